@@ -1,0 +1,1 @@
+"""The `ilflow` command tree (Typer). Thin: parse, call one library function, print."""

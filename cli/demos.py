@@ -1,0 +1,147 @@
+"""`ilflow demos`: make, import, inspect, check and share state-only demo sets."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ilflow_hub.cli.options import EnvOpt, JsonOpt, OutDirOpt, OverwriteOpt, PrivateOpt, RefArg, RepoIdArg
+from ilflow_hub.cli.output import emit
+
+app = typer.Typer(help="State-only demo sets (LeRobot v3.0 datasets): collect, convert, info, validate, push, pull.",
+                  no_args_is_help=True)
+
+
+def _summary_lines(info: dict) -> str:
+    r = info.get("return_stats")
+    ret = f"{r['mean']:.1f} ± {r['std']:.1f} (min {r['min']:.1f}, max {r['max']:.1f})" if r else "unknown"
+    lines = [
+        f"dataset   {info['path']}",
+        f"env       {info['env_id']}",
+        f"episodes  {info['episodes']}   frames {info['frames']}   transitions {info['transitions']}",
+        f"state     {info['state_dim']} dims: {', '.join(info['state_names'][:6])}{' …' if info['state_dim'] > 6 else ''}",
+        f"return    {ret}",
+        f"collected {info['method']}",
+    ]
+    if info.get("commit"):
+        lines.append(f"revision  {info['repo_id']}@{info['commit']}")
+    return "\n".join(lines)
+
+
+def _info_dict(demos, path) -> dict:
+    from ilflow_hub.demos.dataset import _return_stats
+
+    return {
+        "path": str(path),
+        "env_id": demos.env_id,
+        "episodes": len(demos.episodes),
+        "frames": demos.num_frames,
+        "transitions": demos.num_frames - len(demos.episodes),
+        "state_dim": demos.state_dim,
+        "state_names": demos.state_names,
+        "method": demos.meta.get("collection", {}).get("method"),
+        "return_stats": _return_stats([ep.env_return for ep in demos.episodes]),
+        "repo_id": demos.source if demos.commit else None,
+        "commit": demos.commit,
+    }
+
+
+@app.command()
+def convert(
+    src: Annotated[str, typer.Argument(help="Source file (npz, firl) or Minari dataset id.")],
+    fmt: Annotated[str, typer.Option("--from", help="Source format: npz, firl or minari.")],
+    env: EnvOpt,
+    out: OutDirOpt,
+    overwrite: OverwriteOpt = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Import state-only demos from another format.
+
+    Example: ilflow demos convert demos.npz --from npz --env Hopper-v5 --out hopper-demos
+    """
+    from ilflow_hub.demos.convert import convert as run
+    from ilflow_hub.demos.dataset import read_local
+
+    path = run(src, fmt, env, out, overwrite=overwrite)
+    info = _info_dict(read_local(path, check=False), path)
+    emit(info, f"wrote {path}\n" + _summary_lines(info), as_json=as_json)
+
+
+@app.command()
+def info(ref: RefArg, as_json: JsonOpt = False) -> None:
+    """Episodes, frames, state dim, env and return statistics of a demo set.
+
+    Example: ilflow demos info hopper-demos
+    """
+    from ilflow_hub.demos import load_demos
+
+    demos = load_demos(ref)
+    data = _info_dict(demos, ref)
+    emit(data, _summary_lines(data), as_json=as_json)
+
+
+@app.command()
+def validate(ref: RefArg, as_json: JsonOpt = False) -> None:
+    """Check a demo set against the spec (datasets_spec/) and name every violation.
+
+    Example: ilflow demos validate user/hopper-demos@v3.0
+    """
+    from ilflow_hub.demos import validate as run
+    from ilflow_hub.demos.spec import SPEC_VERSION
+
+    result = run(ref)
+    data = {"path": str(result.root), "ok": result.ok, "violations": result.violations,
+            "spec_version": SPEC_VERSION, "commit": result.commit}
+    if result.ok:
+        emit(data, f"{ref}: conforms to the ilflow state-only demo spec {SPEC_VERSION}", as_json=as_json)
+        return
+    if as_json:
+        emit(data, "", as_json=True)
+    else:
+        import sys
+
+        sys.stderr.write(f"{ref}: {len(result.violations)} violation(s) of the spec {SPEC_VERSION}:\n")
+        for v in result.violations:
+            sys.stderr.write(f"  - {v}\n")
+    raise typer.Exit(1)
+
+
+@app.command()
+def push(
+    path: Annotated[Path, typer.Argument(help="Local demo set directory.")],
+    repo_id: RepoIdArg,
+    private: PrivateOpt = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Upload a demo set to the Hub with LeRobot's own push (tagged v3.0).
+
+    Example: ilflow demos push hopper-demos user/hopper-demos
+    """
+    from ilflow_hub.demos.spec import check_dataset
+    from ilflow_hub.hub import push_dataset
+
+    check_dataset(path)
+    pushed = push_dataset(path, repo_id, private=private)
+    data = {"repo_id": pushed.repo_id, "commit": pushed.commit, "url": pushed.url}
+    emit(data, f"pushed {path} to {pushed.repo_id} at {pushed.commit}", as_json=as_json)
+
+
+@app.command()
+def pull(
+    ref: Annotated[str, typer.Argument(help="Hub repo id `user/name[@revision]`.")],
+    out: Annotated[Path | None, typer.Option("--out", help="Copy into this directory (default: the cache).")] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Download a demo set with LeRobot's loader and record the commit it resolved.
+
+    Example: ilflow demos pull user/hopper-demos --out hopper-demos
+    """
+    from ilflow_hub.demos.spec import check_dataset
+    from ilflow_hub.hub import pull_dataset
+
+    pulled = pull_dataset(ref, root=out)
+    check_dataset(pulled.path)
+    data = {"path": str(pulled.path), "repo_id": pulled.repo_id, "revision": pulled.revision, "commit": pulled.commit}
+    emit(data, f"pulled {pulled.repo_id}@{pulled.commit} to {pulled.path}", as_json=as_json)

@@ -1,0 +1,75 @@
+"""Publish outputs atomically: write under a temporary sibling, then rename.
+
+A command that fails half-way leaves nothing at the destination, and a reader never
+sees a half-written file or directory.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from ilflow_hub.errors import IlflowError
+
+
+def check_free(path: str | os.PathLike, *, overwrite: bool = False, what: str = "output") -> Path:
+    """Return ``path`` as a Path, refusing an existing one unless ``overwrite``."""
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise IlflowError(f"{what} {path} already exists; choose another path or pass --overwrite")
+    return path
+
+
+@contextlib.contextmanager
+def atomic_dir(
+    path: str | os.PathLike, *, overwrite: bool = False, what: str = "output", create: bool = True
+) -> Iterator[Path]:
+    """Yield a temporary sibling directory that becomes ``path`` when the block succeeds.
+
+    With ``create=False`` the yielded path does not exist yet (for writers such as
+    LeRobot's that insist on creating their root themselves). On any exception the
+    temporary directory is removed and ``path`` is untouched.
+    """
+    path = check_free(path, overwrite=overwrite, what=what)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    if not create:
+        tmp.rmdir()
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if path.exists():
+        old = path.with_name(f".{path.name}.old-{os.getpid()}")
+        os.replace(path, old)
+        os.replace(tmp, path)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, path)
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same directory."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    atomic_write_bytes(path, text.encode("utf-8"))

@@ -1,0 +1,172 @@
+"""The SAC update, in the paper's order: target, critic loss, actor loss, α, Polyak.
+
+Haarnoja et al., "Soft Actor-Critic Algorithms and Applications" (arXiv:1812.05905).
+The agent sees only batches of ``(s, a, r, s', bootstrap)``: where rewards come from and
+why a transition stops bootstrapping is decided before the buffer (see ``bootstrap_mask``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ilflow_hub.sac.buffer import Batch
+from ilflow_hub.sac.config import SACConfig
+from ilflow_hub.sac.networks import Actor, TwinCritic
+
+
+def bootstrap_mask(terminated: np.ndarray, truncated: np.ndarray, finite_horizon: bool) -> np.ndarray:
+    """1.0 where the TD target may bootstrap from ``s'``, 0.0 where it must not.
+
+    The rule, per mode:
+
+    * classic (infinite horizon, discounted): only a termination stops the bootstrap; a
+      time-limit truncation is an artefact of data collection, so ``s'`` still has value.
+    * finite horizon (IL-flOw, undiscounted): the episode is the whole MDP. Reaching the
+      horizon T is its terminal, so a truncation stops the bootstrap exactly like a
+      termination: ``Q(s_{T-1}, a) = r_{T-1}``, and nothing past T is ever added. The
+      time-to-horizon feature in the state makes this target consistent.
+    """
+    stop = terminated | truncated if finite_horizon else terminated
+    return 1.0 - stop.astype(np.float32)
+
+
+def td_target(rewards: Tensor, bootstrap: Tensor, gamma: float, next_value: Tensor) -> Tensor:
+    """``r + γ · bootstrap · V(s')`` ``(B,)``; ``next_value`` already holds the entropy term."""
+    return rewards + gamma * bootstrap * next_value
+
+
+class SAC:
+    """Actor, twin critics, target critics, α and their optimizers.
+
+    Args:
+        obs_dim, act_dim: widths of the agent's observation and action (actions in [-1, 1]).
+        config: hyperparameters.
+        generator: source of the policy noise (its state is part of a checkpoint).
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, config: SACConfig, generator: torch.Generator):
+        self.config = config
+        self.generator = generator
+        self.actor = Actor(obs_dim, act_dim, config.actor_hidden, config.actor_activation)
+        self.critic = TwinCritic(obs_dim, act_dim, config.critic_hidden, config.critic_activation)
+        self.critic_target = self.critic.flat.detach().clone()
+        # A grad-free view of the actor for acting: shares storage with the trained
+        # parameters, so it is always current and never needs a copy.
+        self.actor_params = self.actor.flat.detach()
+        self.actor_optimizer = torch.optim.Adam([self.actor.flat], lr=config.actor_lr, fused=True)
+        self.critic_optimizer = torch.optim.Adam([self.critic.flat], lr=config.critic_lr, fused=True)
+        self.log_alpha = torch.tensor(float(np.log(config.alpha)), requires_grad=config.autotune_alpha)
+        self.target_entropy = float(-act_dim if config.target_entropy is None else config.target_entropy)
+        self.alpha_optimizer = (
+            torch.optim.Adam([self.log_alpha], lr=config.alpha_lr) if config.autotune_alpha else None
+        )
+        self.act_dim = act_dim
+
+    def _noise(self, n: int) -> Tensor:
+        return torch.randn((n, self.act_dim), generator=self.generator)
+
+    @torch.no_grad()
+    def act(self, obs: Tensor, deterministic: bool = False) -> Tensor:
+        """Actions ``(B, A)`` in [-1, 1] for observations ``(B, d)``."""
+        if deterministic:
+            return self.actor.mode(obs, self.actor_params)
+        return self.actor.sample(obs, self._noise(len(obs)), self.actor_params)[0]
+
+    def update(self, batch: Batch) -> dict[str, Tensor]:
+        """One gradient step on critics, actor and α; returns detached losses (no sync)."""
+        cfg = self.config
+        alpha = self.log_alpha.detach().exp()
+        n = len(batch.obs)
+        with torch.no_grad():
+            next_action, next_log_pi = self.actor.sample(batch.next_obs, self._noise(n), self.actor_params)
+            qf_next_target = self.critic.q(batch.next_obs, next_action, self.critic_target)
+            min_qf_next_target = qf_next_target.min(dim=0).values - alpha * next_log_pi
+            next_q_value = td_target(batch.rewards, batch.bootstrap, cfg.gamma, min_qf_next_target)
+
+        qf_values = self.critic.q(batch.obs, batch.actions)
+        qf_loss = (qf_values - next_q_value).pow(2).mean(dim=1).sum()
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        qf_loss.backward()
+        self.critic_optimizer.step()
+
+        pi, log_pi = self.actor.sample(batch.obs, self._noise(n))
+        # Detached critic weights: the actor loss needs dQ/da only, not critic weight grads.
+        min_qf_pi = self.critic.q(batch.obs, pi, self.critic.flat.detach()).min(dim=0).values
+        actor_loss = (alpha * log_pi - min_qf_pi).mean()
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_optimizer.step()
+
+        losses = {"qf_loss": qf_loss.detach(), "actor_loss": actor_loss.detach(), "alpha": alpha}
+        if self.alpha_optimizer is not None:
+            alpha_loss = -(self.log_alpha.exp() * (log_pi.detach() + self.target_entropy)).mean()
+            self.alpha_optimizer.zero_grad(set_to_none=True)
+            alpha_loss.backward()
+            self.alpha_optimizer.step()
+            losses["alpha_loss"] = alpha_loss.detach()
+
+        self.critic_target.lerp_(self.critic.flat.detach(), cfg.tau)
+        return losses
+
+    def state_dict(self) -> tuple[dict[str, Tensor], dict]:
+        """Tensors and JSON scalars for a checkpoint."""
+        tensors = {
+            "actor": self.actor.flat.detach().clone(),
+            "critic": self.critic.flat.detach().clone(),
+            "critic_target": self.critic_target.clone(),
+            "log_alpha": self.log_alpha.detach().clone(),
+        }
+        meta = {}
+        for name, opt in self._optimizers().items():
+            t, m = optimizer_state(opt, name)
+            tensors.update(t)
+            meta[name] = m
+        return tensors, meta
+
+    def load_state_dict(self, tensors: dict[str, Tensor], meta: dict) -> None:
+        """Restore what :meth:`state_dict` wrote (bit-exact)."""
+        with torch.no_grad():
+            self.actor.flat.copy_(tensors["actor"])
+            self.critic.flat.copy_(tensors["critic"])
+            self.critic_target.copy_(tensors["critic_target"])
+            self.log_alpha.copy_(tensors["log_alpha"])
+        for name, opt in self._optimizers().items():
+            load_optimizer_state(opt, name, tensors, meta[name])
+
+    def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        opts = {"actor_optimizer": self.actor_optimizer, "critic_optimizer": self.critic_optimizer}
+        if self.alpha_optimizer is not None:
+            opts["alpha_optimizer"] = self.alpha_optimizer
+        return opts
+
+
+def optimizer_state(opt: torch.optim.Optimizer, prefix: str) -> tuple[dict[str, Tensor], dict]:
+    """Split an optimizer's state dict into safetensors-ready tensors and JSON scalars."""
+    sd = opt.state_dict()
+    tensors, scalars = {}, {}
+    for pid, state in sd["state"].items():
+        for key, value in state.items():
+            if isinstance(value, Tensor):
+                tensors[f"{prefix}.{pid}.{key}"] = value.detach().clone().contiguous()
+            else:
+                scalars[f"{pid}.{key}"] = value
+    groups = [{k: (list(v) if isinstance(v, tuple) else v) for k, v in g.items()} for g in sd["param_groups"]]
+    return tensors, {"param_groups": groups, "scalars": scalars, "params": [str(p) for p in sd["state"]]}
+
+
+def load_optimizer_state(opt: torch.optim.Optimizer, prefix: str, tensors: dict[str, Tensor], meta: dict) -> None:
+    """Inverse of :func:`optimizer_state`."""
+    state: dict[int, dict] = {}
+    for pid in meta["params"]:
+        state[int(pid)] = {}
+    for name, value in tensors.items():
+        if name.startswith(prefix + "."):
+            pid, key = name[len(prefix) + 1 :].split(".", 1)
+            state[int(pid)][key] = value.clone()
+    for name, value in meta["scalars"].items():
+        pid, key = name.split(".", 1)
+        state[int(pid)][key] = value
+    groups = [{k: (tuple(v) if k == "betas" else v) for k, v in g.items()} for g in meta["param_groups"]]
+    opt.load_state_dict({"state": state, "param_groups": groups})

@@ -1,0 +1,125 @@
+"""Replay buffer: preallocated tensors, typed batches, rewards labeled in chunks.
+
+With a learned, stationary reward the buffer stores transitions unlabeled and a reward
+function labels them in batches (``label``); sampling only ever draws labeled rows. With
+the env reward, rows arrive labeled.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import Tensor
+
+RewardFn = Callable[[Tensor, Tensor, Tensor], Tensor]
+"""``reward_fn(obs (N, d), action (N, a), next_obs (N, d)) -> reward (N,)`` on the agent's view."""
+
+
+class Batch(NamedTuple):
+    """A minibatch of transitions; ``bootstrap`` is 0 where the target must not bootstrap."""
+
+    obs: Tensor  # (B, d)
+    actions: Tensor  # (B, a), in [-1, 1]
+    rewards: Tensor  # (B,)
+    next_obs: Tensor  # (B, d)
+    bootstrap: Tensor  # (B,), 1.0 or 0.0
+
+
+class ReplayBuffer:
+    """A ring of ``capacity`` float32 transitions.
+
+    Args:
+        capacity: rows kept; the oldest are overwritten.
+        obs_dim, act_dim: widths of observation and action rows.
+    """
+
+    FIELDS = ("obs", "actions", "rewards", "next_obs", "bootstrap")
+
+    def __init__(self, capacity: int, obs_dim: int, act_dim: int):
+        self.capacity = int(capacity)
+        self.obs = torch.zeros(self.capacity, obs_dim)
+        self.actions = torch.zeros(self.capacity, act_dim)
+        self.rewards = torch.zeros(self.capacity)
+        self.next_obs = torch.zeros(self.capacity, obs_dim)
+        self.bootstrap = torch.zeros(self.capacity)
+        self.added = 0  # rows ever written; the ring position is added % capacity
+        self.unlabeled = 0  # the newest rows that still need a reward
+
+    @property
+    def size(self) -> int:
+        return min(self.added, self.capacity)
+
+    @property
+    def labeled(self) -> int:
+        return self.size - self.unlabeled
+
+    def add(
+        self,
+        obs: np.ndarray,
+        actions: Tensor,
+        rewards: np.ndarray | None,
+        next_obs: np.ndarray,
+        bootstrap: np.ndarray,
+    ) -> None:
+        """Append ``n`` rows (``obs (n, d)`` …); ``rewards=None`` leaves them for :meth:`label`."""
+        n = len(obs)
+        start = self.added % self.capacity
+        rows = slice(start, start + n) if start + n <= self.capacity else torch.arange(start, start + n) % self.capacity
+        self.obs[rows] = torch.from_numpy(np.asarray(obs, dtype=np.float32))
+        self.actions[rows] = actions
+        self.next_obs[rows] = torch.from_numpy(np.asarray(next_obs, dtype=np.float32))
+        self.bootstrap[rows] = torch.from_numpy(np.asarray(bootstrap, dtype=np.float32))
+        if rewards is None:
+            self.unlabeled = min(self.unlabeled + n, self.capacity)
+        else:
+            self.rewards[rows] = torch.from_numpy(np.asarray(rewards, dtype=np.float32))
+        self.added += n
+
+    @torch.no_grad()
+    def label(self, reward_fn: RewardFn, chunk: int = 16_384) -> int:
+        """Compute rewards for the unlabeled rows with ``reward_fn``, ``chunk`` rows a call; returns rows labeled."""
+        todo = self.unlabeled
+        first = self.added - todo
+        for lo in range(0, todo, chunk):
+            rows = torch.arange(first + lo, first + min(lo + chunk, todo)) % self.capacity
+            r = reward_fn(self.obs[rows], self.actions[rows], self.next_obs[rows])
+            if r.shape != rows.shape:
+                raise ValueError(f"reward_fn returned shape {tuple(r.shape)}, expected ({len(rows)},)")
+            self.rewards[rows] = r.to(self.rewards.dtype)
+        self.unlabeled = 0
+        return todo
+
+    def sample(self, batch_size: int, generator: torch.Generator) -> Batch:
+        """Uniform minibatch over labeled rows."""
+        n = self.labeled
+        if n <= 0:
+            raise ValueError("ReplayBuffer.sample: no labeled transitions yet")
+        j = torch.randint(0, n, (batch_size,), generator=generator)
+        if self.added > self.capacity:  # the ring is full: the oldest row sits at the write position
+            j = (j + self.added) % self.capacity
+        return Batch(self.obs[j], self.actions[j], self.rewards[j], self.next_obs[j], self.bootstrap[j])
+
+    def rows_of(self, first: int, count: int, stride: int = 1) -> Tensor:
+        """Ring indices of rows ``first, first+stride, …`` (``count`` of them) by write order."""
+        idx = first + stride * torch.arange(count)
+        if count and (idx[0] < self.added - self.capacity or idx[-1] >= self.added):
+            raise IndexError("ReplayBuffer: rows were overwritten or never written")
+        return idx % self.capacity
+
+    def state_dict(self) -> tuple[dict[str, Tensor], dict]:
+        """Tensors (only the filled rows) and scalars for a checkpoint."""
+        n = self.size
+        tensors = {f"buffer.{k}": getattr(self, k)[:n].contiguous() for k in self.FIELDS}
+        return tensors, {"capacity": self.capacity, "added": self.added, "unlabeled": self.unlabeled}
+
+    def load_state_dict(self, tensors: dict[str, Tensor], meta: dict) -> None:
+        """Restore what :meth:`state_dict` wrote."""
+        if meta["capacity"] != self.capacity:
+            raise ValueError(f"ReplayBuffer: checkpoint capacity {meta['capacity']} != {self.capacity}")
+        for k in self.FIELDS:
+            t = tensors[f"buffer.{k}"]
+            getattr(self, k)[: len(t)] = t
+        self.added, self.unlabeled = int(meta["added"]), int(meta["unlabeled"])

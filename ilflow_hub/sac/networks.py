@@ -1,0 +1,124 @@
+"""Actor and twin critics whose parameters each live in one flat tensor.
+
+One flat tensor per network makes the hot path cheap: Adam steps one tensor, Polyak
+averaging is a single ``lerp_``, the acting copy of the actor is a detached view that is
+always current, and a checkpoint is one array per network. The twin critics are an
+ensemble of two MLPs evaluated together with batched matmuls (``baddbmm``), which is
+what ``torch.vmap`` over two stacked modules would compute, without its dispatch cost.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+_ACTIVATIONS = {"relu": torch.relu, "tanh": torch.tanh}
+
+
+class FlatMLP(nn.Module):
+    """``ensemble`` MLPs of the same shape, all parameters in one flat ``nn.Parameter``.
+
+    Args:
+        sizes: layer widths ``[in, hidden..., out]``.
+        activation: ``"relu"`` or ``"tanh"`` between layers (none after the last).
+        ensemble: number of stacked MLPs; 1 gives inputs ``(B, in)`` → ``(B, out)``,
+            more gives ``(B, in)`` or ``(E, B, in)`` → ``(E, B, out)``.
+
+    Initialisation matches ``nn.Linear``'s default (uniform ±1/sqrt(fan_in)).
+    """
+
+    def __init__(self, sizes: list[int], activation: str, ensemble: int = 1):
+        super().__init__()
+        self.sizes = [int(s) for s in sizes]
+        self.activation = activation
+        self.ensemble = ensemble
+        self._act = _ACTIVATIONS[activation]
+        self._layout: list[tuple[int, int, int]] = []  # (offset, fan_in, fan_out) per layer
+        offset = 0
+        for fan_in, fan_out in zip(self.sizes[:-1], self.sizes[1:]):
+            self._layout.append((offset, fan_in, fan_out))
+            offset += ensemble * (fan_in * fan_out + fan_out)
+        self.flat = nn.Parameter(torch.empty(offset))
+        with torch.no_grad():
+            for (weight, bias), (_, fan_in, _) in zip(self.layers(self.flat), self._layout):
+                bound = 1.0 / math.sqrt(fan_in)
+                weight.uniform_(-bound, bound)
+                bias.uniform_(-bound, bound)
+
+    def layers(self, flat: Tensor) -> list[tuple[Tensor, Tensor]]:
+        """Views ``(weight (E, in, out) or (in, out), bias (E, 1, out) or (out,))`` into ``flat``."""
+        out = []
+        e = self.ensemble
+        for offset, fan_in, fan_out in self._layout:
+            n_w = e * fan_in * fan_out
+            w = flat[offset : offset + n_w]
+            b = flat[offset + n_w : offset + n_w + e * fan_out]
+            if e == 1:
+                out.append((w.view(fan_in, fan_out), b))
+            else:
+                out.append((w.view(e, fan_in, fan_out), b.view(e, 1, fan_out)))
+        return out
+
+    def forward(self, x: Tensor, flat: Tensor | None = None) -> Tensor:
+        """Evaluate with this module's parameters or with another flat vector of the same layout."""
+        layers = self.layers(self.flat if flat is None else flat)
+        last = len(layers) - 1
+        if self.ensemble == 1:
+            for i, (w, b) in enumerate(layers):
+                x = torch.addmm(b, x, w)
+                if i < last:
+                    x = self._act(x)
+            return x
+        if x.dim() == 2:
+            x = x.unsqueeze(0).expand(self.ensemble, -1, -1)
+        for i, (w, b) in enumerate(layers):
+            x = torch.baddbmm(b, x, w)
+            if i < last:
+                x = self._act(x)
+        return x
+
+
+class Actor(FlatMLP):
+    """Tanh-squashed Gaussian policy; outputs mean and log-std for each action dimension.
+
+    Actions are in [-1, 1]; the trainer maps them to the env's bounds.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], activation: str):
+        super().__init__([obs_dim, *hidden, 2 * act_dim], activation)
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+
+    def sample(self, obs: Tensor, noise: Tensor, flat: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Reparameterised action ``(B, A)`` and its log-probability ``(B,)`` given ``noise (B, A) ~ N(0, I)``."""
+        mean, log_std = self._mean_log_std(obs, flat)
+        u = mean + log_std.exp() * noise
+        # log(1 - tanh(u)^2) written stably: 2 (log 2 - u - softplus(-2u))
+        log_prob = (-0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1) - (
+            2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
+        ).sum(-1)
+        return torch.tanh(u), log_prob
+
+    def mode(self, obs: Tensor, flat: Tensor | None = None) -> Tensor:
+        """Deterministic action ``tanh(mean)`` ``(B, A)``."""
+        mean, _ = self._mean_log_std(obs, flat)
+        return torch.tanh(mean)
+
+    def _mean_log_std(self, obs: Tensor, flat: Tensor | None) -> tuple[Tensor, Tensor]:
+        mean, raw = self(obs, flat).chunk(2, dim=-1)
+        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(raw) + 1.0)
+        return mean, log_std
+
+
+class TwinCritic(FlatMLP):
+    """Two Q networks ``Q_k(s, a)`` evaluated together: ``(B, obs+act)`` → ``(2, B)``."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], activation: str):
+        super().__init__([obs_dim + act_dim, *hidden, 1], activation, ensemble=2)
+
+    def q(self, obs: Tensor, action: Tensor, flat: Tensor | None = None) -> Tensor:
+        """Both Q values ``(2, B)``."""
+        return self(torch.cat([obs, action], dim=-1), flat).squeeze(-1)

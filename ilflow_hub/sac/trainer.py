@@ -1,0 +1,361 @@
+"""The SAC loop over (vectorized) gymnasium envs, with evaluation, checkpoints and resume.
+
+The trainer owns the env loop and the replay buffer; the agent owns the update. Rewards
+come from the env or, for imitation, from a batched ``reward_fn`` that labels new
+transitions in chunks; the agent cannot tell which.
+
+Determinism: every episode is reset with a seed derived from ``(seed, env index, episode
+number)``, every random draw of the trainer and the agent comes from one
+``torch.Generator``, and a checkpoint stores that generator, the networks, the optimizers
+and the buffer. On resume, each env's unfinished episode is replayed from its seed with
+the actions stored in the buffer, which puts a deterministic simulator back in exactly
+the state it had, so a resumed run continues bit-for-bit as if it had never stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from ilflow_hub.atomic import atomic_dir
+from ilflow_hub.errors import IlflowError
+from ilflow_hub.sac.agent import SAC, bootstrap_mask
+from ilflow_hub.sac.buffer import ReplayBuffer, RewardFn
+from ilflow_hub.sac.config import CPU, SACConfig
+
+CHECKPOINT_FORMAT = "ilflow-sac-checkpoint"
+CHECKPOINT_VERSION = 1
+Callback = Callable[[dict], None]
+
+
+@dataclass
+class EvalResult:
+    """Returns and lengths of deterministic evaluation episodes from fixed seeds."""
+
+    returns: list[float]
+    lengths: list[int]
+    seeds: list[int]
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.returns))
+
+    @property
+    def std(self) -> float:
+        return float(np.std(self.returns))
+
+    def to_dict(self) -> dict:
+        return {"episodes": len(self.returns), "return_mean": self.mean, "return_std": self.std,
+                "returns": self.returns, "lengths": self.lengths, "seeds": self.seeds}
+
+
+def episode_seed(seed: int, env_index: int, episode: int) -> int:
+    """The reset seed of episode ``episode`` of env ``env_index`` in a run seeded ``seed``."""
+    return int(np.random.SeedSequence([seed, env_index, episode]).generate_state(1)[0])
+
+
+def box_spaces(env: gym.Env) -> tuple[gym.spaces.Box, gym.spaces.Box]:
+    """The env's observation and action spaces, checked to be flat, bounded-action Boxes."""
+    obs_space, act_space = env.observation_space, env.action_space
+    spec = env.spec.id if env.spec else type(env.unwrapped).__name__
+    if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
+        raise IlflowError(f"env {spec}: SAC needs a flat Box observation space, got {obs_space}")
+    if not isinstance(act_space, gym.spaces.Box) or len(act_space.shape) != 1:
+        raise IlflowError(f"env {spec}: SAC needs a flat Box action space, got {act_space}")
+    if not (np.all(np.isfinite(act_space.low)) and np.all(np.isfinite(act_space.high))):
+        raise IlflowError(f"env {spec}: SAC needs finite action bounds, got {act_space}")
+    return obs_space, act_space
+
+
+class Trainer:
+    """SAC on ``num_envs`` copies of ``make_env()``.
+
+    Args:
+        make_env: builds one env (wrappers included); called ``num_envs`` times plus
+            once per evaluation.
+        config: hyperparameters (a preset, e.g. ``CPU.classic()`` for experts).
+        seed: seeds the networks, every episode reset and every random draw.
+        num_envs: envs stepped together in a ``gymnasium.vector.SyncVectorEnv``.
+        reward_fn: batched ``(obs, action, next_obs) -> reward`` on the agent's view;
+            ``None`` trains on the env reward.
+        eval_seed: first reset seed of evaluation episodes (seeds ``eval_seed + i``).
+    """
+
+    def __init__(
+        self,
+        make_env: Callable[[], gym.Env],
+        config: SACConfig = CPU,
+        *,
+        seed: int = 0,
+        num_envs: int = 1,
+        reward_fn: RewardFn | None = None,
+        eval_seed: int = 10_000,
+    ):
+        torch.set_num_threads(config.num_threads)
+        self.config, self.seed, self.num_envs = config, int(seed), int(num_envs)
+        self.make_env, self.reward_fn, self.eval_seed = make_env, reward_fn, int(eval_seed)
+        self.envs = gym.vector.SyncVectorEnv(
+            [make_env] * self.num_envs, autoreset_mode=gym.vector.AutoresetMode.DISABLED
+        )
+        obs_space, act_space = box_spaces(self.envs.envs[0])
+        self.obs_dim, self.act_dim = obs_space.shape[0], act_space.shape[0]
+        self.action_low = act_space.low.astype(np.float32)
+        self.action_scale = (act_space.high - act_space.low).astype(np.float32) / 2
+        self.env_id = self.envs.envs[0].spec.id if self.envs.envs[0].spec else None
+
+        torch.manual_seed(self.seed)
+        self.generator = torch.Generator().manual_seed(self.seed)
+        self.agent = SAC(self.obs_dim, self.act_dim, config, self.generator)
+        self.buffer = ReplayBuffer(config.buffer_size, self.obs_dim, self.act_dim)
+
+        self.vec_steps = 0
+        self.updates = 0
+        self.episodes = 0
+        self.ep_index = np.zeros(self.num_envs, dtype=np.int64)  # episode number per env
+        self.ep_start = np.zeros(self.num_envs, dtype=np.int64)  # vec step where it began
+        self.ep_return = np.zeros(self.num_envs, dtype=np.float64)
+        self.timers = {"reward_s": 0.0, "update_s": 0.0, "env_s": 0.0}
+        self.obs, _ = self.envs.reset(seed=[episode_seed(self.seed, j, 0) for j in range(self.num_envs)])
+        self.last_losses: dict[str, torch.Tensor] = {}
+
+    @property
+    def env_steps(self) -> int:
+        """Env transitions collected so far (all envs together)."""
+        return self.vec_steps * self.num_envs
+
+    def to_env_action(self, action: np.ndarray) -> np.ndarray:
+        """Map agent actions in [-1, 1] to the env's bounds."""
+        return self.action_low + (action + 1.0) * self.action_scale
+
+    def step(self, callback: Callback | None = None) -> None:
+        """One vector step: act, store, reset finished envs, label, update."""
+        cfg, n = self.config, self.num_envs
+        if self.env_steps < cfg.learning_starts:
+            actions = torch.rand((n, self.act_dim), generator=self.generator) * 2.0 - 1.0
+        else:
+            actions = self.agent.act(torch.from_numpy(self.obs).float())
+        t0 = time.perf_counter()
+        next_obs, rewards, terminated, truncated, _ = self.envs.step(self.to_env_action(actions.numpy()))
+        self.timers["env_s"] += time.perf_counter() - t0
+        bootstrap = bootstrap_mask(terminated, truncated, cfg.finite_horizon)
+        self.buffer.add(self.obs, actions, None if self.reward_fn else rewards, next_obs, bootstrap)
+        self.vec_steps += 1
+        self.ep_return += rewards
+        done = terminated | truncated
+        if done.any():
+            self._finish_episodes(done, callback)
+            next_obs, _ = self.envs.reset(
+                seed=[int(episode_seed(self.seed, j, self.ep_index[j])) for j in range(n)],
+                options={"reset_mask": done},
+            )
+        self.obs = next_obs
+
+        if self.env_steps >= cfg.learning_starts:
+            if self.reward_fn is not None and (
+                self.buffer.unlabeled >= cfg.label_every or self.buffer.labeled < cfg.batch_size
+            ):
+                t0 = time.perf_counter()
+                self.buffer.label(self.reward_fn)
+                self.timers["reward_s"] += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            for _ in range(n * cfg.updates_per_step):
+                self.last_losses = self.agent.update(self.buffer.sample(cfg.batch_size, self.generator))
+            self.updates += n * cfg.updates_per_step
+            self.timers["update_s"] += time.perf_counter() - t0
+
+    def _finish_episodes(self, done: np.ndarray, callback: Callback | None) -> None:
+        for j in np.flatnonzero(done):
+            length = int(self.vec_steps - self.ep_start[j])
+            if callback is not None:
+                callback({"kind": "episode", "step": self.env_steps, "env": int(j),
+                          "return": float(self.ep_return[j]), "length": length})
+            self.episodes += 1
+            self.ep_index[j] += 1
+            self.ep_start[j] = self.vec_steps
+            self.ep_return[j] = 0.0
+
+    def train(
+        self,
+        total_steps: int,
+        *,
+        checkpoint_dir: str | Path | None = None,
+        checkpoint_every: int = 0,
+        eval_every: int = 0,
+        eval_episodes: int = 10,
+        callback: Callback | None = None,
+    ) -> None:
+        """Step until ``total_steps`` env transitions (a resumed run continues to the same total).
+
+        Every ``eval_every`` transitions a deterministic evaluation is reported to
+        ``callback`` (``kind="eval"``); every ``checkpoint_every`` the state is saved to
+        ``checkpoint_dir`` (replaced atomically), and once more at the end.
+        """
+        while self.env_steps < total_steps:
+            self.step(callback)
+            if eval_every and self.env_steps % eval_every < self.num_envs:
+                result = self.evaluate(eval_episodes)
+                if callback is not None:
+                    callback({"kind": "eval", "step": self.env_steps, **result.to_dict()})
+            if checkpoint_dir is not None and checkpoint_every and self.env_steps % checkpoint_every < self.num_envs:
+                self.save_checkpoint(checkpoint_dir)
+                if callback is not None:
+                    callback({"kind": "checkpoint", "step": self.env_steps, "path": str(checkpoint_dir)})
+        if checkpoint_dir is not None:
+            self.save_checkpoint(checkpoint_dir)
+
+    def evaluate(self, episodes: int = 10, seed: int | None = None) -> EvalResult:
+        """Deterministic (mean-action) episodes on a fresh env from seeds ``seed + i``."""
+        first = self.eval_seed if seed is None else seed
+        env = self.make_env()
+        returns, lengths, seeds = [], [], []
+        try:
+            for i in range(episodes):
+                obs, _ = env.reset(seed=first + i)
+                total, length, done = 0.0, 0, False
+                while not done:
+                    action = self.agent.act(torch.from_numpy(np.asarray(obs)).float()[None], deterministic=True)
+                    obs, reward, terminated, truncated, _ = env.step(self.to_env_action(action.numpy())[0])
+                    total += float(reward)
+                    length += 1
+                    done = terminated or truncated
+                returns.append(total)
+                lengths.append(length)
+                seeds.append(first + i)
+        finally:
+            env.close()
+        return EvalResult(returns, lengths, seeds)
+
+    # -- checkpoints ------------------------------------------------------------------
+
+    def save_checkpoint(self, directory: str | Path) -> Path:
+        """Write networks, optimizers, buffer, RNG states and counters to ``directory`` atomically.
+
+        ``state.safetensors`` holds every tensor; ``state.json`` every scalar. No pickle.
+        """
+        tensors, agent_meta = self.agent.state_dict()
+        buffer_tensors, buffer_meta = self.buffer.state_dict()
+        tensors.update(buffer_tensors)
+        tensors["rng.generator"] = self.generator.get_state()
+        tensors["rng.torch"] = torch.get_rng_state()
+        np_state = np.random.get_state()
+        meta = {
+            "format": CHECKPOINT_FORMAT,
+            "format_version": CHECKPOINT_VERSION,
+            "env_id": self.env_id,
+            "config": self.config.to_dict(),
+            "seed": self.seed,
+            "num_envs": self.num_envs,
+            "eval_seed": self.eval_seed,
+            "reward": "env" if self.reward_fn is None else "reward_fn",
+            "vec_steps": self.vec_steps,
+            "env_steps": self.env_steps,
+            "updates": self.updates,
+            "episodes": self.episodes,
+            "ep_index": self.ep_index.tolist(),
+            "ep_start": self.ep_start.tolist(),
+            "ep_return": self.ep_return.tolist(),
+            "timers": self.timers,
+            "agent": agent_meta,
+            "buffer": buffer_meta,
+            "rng": {
+                "numpy": [np_state[0], np_state[1].tolist(), *np_state[2:]],
+                "python": _python_rng_to_json(random.getstate()),
+            },
+        }
+        with atomic_dir(directory, overwrite=True, what="checkpoint") as tmp:
+            save_file(tensors, str(tmp / "state.safetensors"))
+            (tmp / "state.json").write_text(json.dumps(meta))
+        return Path(directory)
+
+    @classmethod
+    def resume(
+        cls,
+        directory: str | Path,
+        make_env: Callable[[], gym.Env],
+        *,
+        reward_fn: RewardFn | None = None,
+    ) -> Trainer:
+        """Rebuild a trainer from :meth:`save_checkpoint`'s ``directory`` and replay unfinished episodes."""
+        directory = Path(directory)
+        meta, tensors = read_checkpoint(directory)
+        if (meta["reward"] == "env") != (reward_fn is None):
+            raise IlflowError(
+                f"checkpoint {directory}: it was trained with reward={meta['reward']}; pass the same kind of reward to resume"
+            )
+        self = cls(
+            make_env,
+            SACConfig.from_dict(meta["config"]),
+            seed=meta["seed"],
+            num_envs=meta["num_envs"],
+            reward_fn=reward_fn,
+            eval_seed=meta["eval_seed"],
+        )
+        if meta["env_id"] != self.env_id:
+            raise IlflowError(f"checkpoint {directory}: trained on {meta['env_id']}, resumed on {self.env_id}")
+        self.agent.load_state_dict(tensors, meta["agent"])
+        self.buffer.load_state_dict(tensors, meta["buffer"])
+        self.generator.set_state(tensors["rng.generator"])
+        torch.set_rng_state(tensors["rng.torch"])
+        np_state = meta["rng"]["numpy"]
+        np.random.set_state((np_state[0], np.array(np_state[1], dtype=np.uint32), *np_state[2:]))
+        random.setstate(_python_rng_from_json(meta["rng"]["python"]))
+        self.vec_steps, self.updates, self.episodes = meta["vec_steps"], meta["updates"], meta["episodes"]
+        self.ep_index = np.array(meta["ep_index"], dtype=np.int64)
+        self.ep_start = np.array(meta["ep_start"], dtype=np.int64)
+        self.ep_return = np.array(meta["ep_return"], dtype=np.float64)
+        self.timers = dict(meta["timers"])
+        self.obs = np.stack([self._replay_episode(j) for j in range(self.num_envs)]).astype(self.obs.dtype)
+        return self
+
+    def _replay_episode(self, j: int) -> np.ndarray:
+        """Put env ``j`` back mid-episode: reset with its seed, re-apply the stored actions."""
+        env = self.envs.envs[j]
+        obs, _ = env.reset(seed=int(episode_seed(self.seed, j, self.ep_index[j])))
+        length = int(self.vec_steps - self.ep_start[j])
+        if length == 0:
+            return obs
+        try:
+            rows = self.buffer.rows_of(int(self.ep_start[j]) * self.num_envs + j, length, stride=self.num_envs)
+        except IndexError as e:
+            raise IlflowError("checkpoint: the unfinished episode is longer than the replay buffer; cannot resume it") from e
+        for action in self.to_env_action(self.buffer.actions[rows].numpy()):
+            obs, *_ = env.step(action)
+        if not np.array_equal(np.asarray(obs, dtype=np.float32), self.buffer.next_obs[rows[-1]].numpy()):
+            raise IlflowError(
+                f"checkpoint: env {self.env_id} did not reproduce its episode from seed and actions "
+                "(non-deterministic env); cannot resume mid-episode"
+            )
+        return obs
+
+
+def read_checkpoint(directory: Path) -> tuple[dict, dict[str, torch.Tensor]]:
+    """Load ``state.json`` and ``state.safetensors`` from a checkpoint directory, checked."""
+    try:
+        meta = json.loads((directory / "state.json").read_text())
+        tensors = load_file(str(directory / "state.safetensors"))
+    except FileNotFoundError as e:
+        raise IlflowError(f"checkpoint {directory}: missing {Path(e.filename).name}; is this a SAC checkpoint directory?") from e
+    except (ValueError, OSError, json.JSONDecodeError) as e:
+        raise IlflowError(f"checkpoint {directory}: unreadable ({e}); it may be corrupt") from e
+    if meta.get("format") != CHECKPOINT_FORMAT or meta.get("format_version") != CHECKPOINT_VERSION:
+        raise IlflowError(f"checkpoint {directory}: not a version-{CHECKPOINT_VERSION} {CHECKPOINT_FORMAT}")
+    return meta, tensors
+
+
+def _python_rng_to_json(state: tuple) -> list:
+    version, internal, gauss = state
+    return [version, list(internal), gauss]
+
+
+def _python_rng_from_json(state: list) -> tuple:
+    version, internal, gauss = state
+    return (version, tuple(internal), gauss)
