@@ -41,7 +41,7 @@ def main() -> None:
     from ilflow_hub.errors import IlflowError
 
     try:
-        app(standalone_mode=False)
+        rc = app(standalone_mode=False)  # click returns, not raises, an Exit's code here
     except IlflowError as e:
         if os.environ.get("ILFLOW_DEBUG"):
             raise
@@ -63,6 +63,7 @@ def main() -> None:
         if isinstance(e, click.exceptions.Exit):
             sys.exit(e.exit_code)
         raise
+    sys.exit(rc if isinstance(rc, int) else 0)
 
 
 if __name__ == "__main__":

@@ -391,6 +391,8 @@ class _Handler(http.server.BaseHTTPRequestHandler):
             return self._validate_yaml()
         if path.startswith("/api/telemetry/"):
             return self._send(200, {})
+        if path == "/api/agent-harnesses":  # huggingface_hub's user-agent detection registry
+            return self._send(200, {"standardEnvVars": [], "harnesses": {}})
         if path == "/api/repos/create" and method == "POST":
             return self._create_repo()
         if path == "/api/repos/delete" and method == "DELETE":

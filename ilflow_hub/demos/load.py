@@ -24,6 +24,8 @@ class Validation:
 
 
 def _local_root(ref: str | Path) -> tuple[Path, str | None, str | None, str | None]:
+    if Path(ref).exists():  # a local path always wins and never touches the network
+        return Path(ref), None, None, None
     from ilflow_hub.hub import parse_ref, pull_dataset
 
     parsed = parse_ref(str(ref))

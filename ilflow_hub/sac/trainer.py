@@ -123,7 +123,7 @@ class Trainer:
         self.ep_index = np.zeros(self.num_envs, dtype=np.int64)  # episode number per env
         self.ep_start = np.zeros(self.num_envs, dtype=np.int64)  # vec step where it began
         self.ep_return = np.zeros(self.num_envs, dtype=np.float64)
-        self.timers = {"reward_s": 0.0, "update_s": 0.0, "env_s": 0.0}
+        self.timers = {"reward_s": 0.0, "update_s": 0.0, "env_s": 0.0, "wall_s": 0.0}
         self.obs, _ = self.envs.reset(seed=[episode_seed(self.seed, j, 0) for j in range(self.num_envs)])
         self.last_losses: dict[str, torch.Tensor] = {}
 
@@ -199,18 +199,33 @@ class Trainer:
         ``callback`` (``kind="eval"``); every ``checkpoint_every`` the state is saved to
         ``checkpoint_dir`` (replaced atomically), and once more at the end.
         """
+        last = time.perf_counter()
+
+        def tick() -> None:  # keep timers["wall_s"] current for callbacks and checkpoints
+            nonlocal last
+            now = time.perf_counter()
+            self.timers["wall_s"] += now - last
+            last = now
+
+        def save() -> None:
+            tick()
+            self.save_checkpoint(checkpoint_dir)
+
         while self.env_steps < total_steps:
             self.step(callback)
             if eval_every and self.env_steps % eval_every < self.num_envs:
                 result = self.evaluate(eval_episodes)
+                tick()
                 if callback is not None:
                     callback({"kind": "eval", "step": self.env_steps, **result.to_dict()})
             if checkpoint_dir is not None and checkpoint_every and self.env_steps % checkpoint_every < self.num_envs:
-                self.save_checkpoint(checkpoint_dir)
+                save()
                 if callback is not None:
                     callback({"kind": "checkpoint", "step": self.env_steps, "path": str(checkpoint_dir)})
         if checkpoint_dir is not None:
-            self.save_checkpoint(checkpoint_dir)
+            save()
+        else:
+            tick()
 
     def evaluate(self, episodes: int = 10, seed: int | None = None) -> EvalResult:
         """Deterministic (mean-action) episodes on a fresh env from seeds ``seed + i``."""

@@ -1,0 +1,73 @@
+"""The env and the batched reward of finite-horizon imitation, built from the wrappers.
+
+``make_imitation_env`` stacks the wrappers IL-flOw needs; ``imitation_reward_fn`` turns a
+reward on raw states and noise level, ``state_reward(s, h, s') -> r``, into the trainer's
+``reward_fn(obs, action, next_obs)`` on the agent's view: it strips the time feature,
+reads h from the extra action coordinate and applies the termination rule.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import gymnasium as gym
+import torch
+from torch import Tensor
+
+from ilflow_hub.envs.absorbing import absorbing_reward
+from ilflow_hub.envs.noise_level import H_MAX, NoiseLevelAction
+from ilflow_hub.envs.registry import make_env
+from ilflow_hub.envs.time_to_horizon import TimeToHorizon
+
+StateReward = Callable[[Tensor, Tensor, Tensor], Tensor]
+"""``state_reward(s (N, d), h (N,), s_next (N, d)) -> r (N,)`` on raw env states."""
+
+
+def make_imitation_env(env_id: str, *, h_max: float | None = H_MAX, horizon: int | None = None) -> gym.Env:
+    """``TimeToHorizon(NoiseLevelAction(make_env(env_id)))``; ``h_max=None`` leaves out the h-action."""
+    env = make_env(env_id)
+    if h_max is not None:
+        env = NoiseLevelAction(env, h_max)
+    return TimeToHorizon(env, horizon)
+
+
+def _find(env: gym.Env, kind: type) -> gym.Wrapper | None:
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, kind):
+            return env
+        env = env.env
+    return None
+
+
+def imitation_reward_fn(
+    env: gym.Env,
+    state_reward: StateReward,
+    *,
+    floor: float | None = None,
+    scale: float = 1.0,
+) -> Callable[[Tensor, Tensor, Tensor], Tensor]:
+    """The trainer's batched reward for ``env`` (an instance built like ``make_imitation_env``).
+
+    Args:
+        env: tells the layout: a TimeToHorizon wrapper appends one observation feature, a
+            NoiseLevelAction wrapper one action coordinate (both last).
+        state_reward: reward on raw states and the chosen noise level h (zeros without
+            the h-action).
+        floor: apply the termination rule (:mod:`ilflow_hub.envs.absorbing`) with this
+            floor; ``None`` uses the raw reward.
+        scale: divisor of the shifted reward under the rule.
+    """
+    has_time = _find(env, TimeToHorizon) is not None
+    noise = _find(env, NoiseLevelAction)
+
+    @torch.no_grad()
+    def reward_fn(obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor:
+        s, s_next = (obs[:, :-1], next_obs[:, :-1]) if has_time else (obs, next_obs)
+        if noise is not None:
+            h = NoiseLevelAction.h_of(action[:, -1], noise.h_max)
+        else:
+            h = torch.zeros(len(obs), dtype=obs.dtype)
+        r = state_reward(s, h, s_next)
+        return r if floor is None else absorbing_reward(r, floor, scale)
+
+    return reward_fn

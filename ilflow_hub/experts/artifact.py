@@ -1,0 +1,226 @@
+"""Policy artifacts: a directory with ``model.safetensors`` and ``config.json``.
+
+``config.json`` says everything needed to use the weights without this run: the env id,
+observation and action spaces (shapes, dtypes, bounds), the network (a tanh-squashed
+Gaussian MLP whose [-1, 1] output is mapped affinely to the action bounds), observation
+normalization (none), how it was trained and how it scored (deterministic return mean ±
+std over fixed-seed episodes). ``model.safetensors`` holds ``actor.{i}.weight`` ``(out,
+in)`` and ``actor.{i}.bias`` per layer, as ``torch.nn.Linear`` stores them. Loading never
+unpickles: a pickle or torch file is refused.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+import ilflow_hub
+from ilflow_hub.atomic import atomic_dir
+from ilflow_hub.errors import IlflowError
+from ilflow_hub.sac.networks import LOG_STD_MAX, LOG_STD_MIN, Actor
+
+FORMAT = "ilflow-policy"
+FORMAT_VERSION = 1
+MODEL_FILE, CONFIG_FILE = "model.safetensors", "config.json"
+_PICKLE_SUFFIXES = (".pt", ".pth", ".pkl", ".pickle", ".bin", ".ckpt", ".zip")
+
+
+def space_to_json(space: gym.spaces.Box) -> dict:
+    """Shape, dtype and bounds of a Box; infinite bounds are written as "inf"/"-inf"."""
+    def bounds(a: np.ndarray) -> list:
+        return [float(v) if math.isfinite(v) else ("inf" if v > 0 else "-inf") for v in a.ravel()]
+
+    return {"type": "Box", "shape": list(space.shape), "dtype": str(space.dtype),
+            "low": bounds(space.low), "high": bounds(space.high)}
+
+
+def space_from_json(d: dict) -> gym.spaces.Box:
+    """Inverse of :func:`space_to_json`."""
+    shape, dtype = tuple(d["shape"]), np.dtype(d["dtype"])
+    low = np.array([float(v) for v in d["low"]], dtype=dtype).reshape(shape)
+    high = np.array([float(v) for v in d["high"]], dtype=dtype).reshape(shape)
+    return gym.spaces.Box(low=low, high=high, shape=shape, dtype=dtype)
+
+
+@dataclass
+class Policy:
+    """A loaded policy: ``act`` maps env observations to env actions (numpy in, numpy out).
+
+    Attributes:
+        actor: the network; outputs in [-1, 1] before the affine map to the bounds.
+        config: the artifact's ``config.json``.
+        path: where it was loaded from (``None`` if built in memory).
+    """
+
+    actor: Actor
+    config: dict
+    path: Path | None = None
+
+    def __post_init__(self) -> None:
+        self.actor.eval().requires_grad_(False)
+        self.action_space = space_from_json(self.config["action_space"])
+        self.observation_space = space_from_json(self.config["observation_space"])
+        self._low = self.action_space.low.astype(np.float32)
+        self._scale = ((self.action_space.high - self.action_space.low) / 2).astype(np.float32)
+
+    @property
+    def env_id(self) -> str:
+        return self.config["env_id"]
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = True, rng: np.random.Generator | None = None) -> np.ndarray:
+        """Action(s) for ``obs`` ``(d,)`` or ``(N, d)``; stochastic draws use ``rng`` (numpy)."""
+        x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+        single = x.dim() == 1
+        x = x[None] if single else x
+        if deterministic:
+            a = self.actor.mode(x)
+        else:
+            rng = rng if rng is not None else np.random.default_rng()
+            noise = torch.from_numpy(rng.standard_normal((len(x), self.actor.act_dim)).astype(np.float32))
+            a = self.actor.sample(x, noise)[0]
+        out = self._low + (a.numpy() + 1.0) * self._scale
+        return out[0] if single else out
+
+    def check_env(self, env: gym.Env) -> None:
+        """Raise an IlflowError unless ``env``'s spaces are the ones this policy was trained on."""
+        where = self.path or "policy"
+        for name, mine, theirs in (("observation", self.observation_space, env.observation_space),
+                                   ("action", self.action_space, env.action_space)):
+            if not isinstance(theirs, gym.spaces.Box) or theirs.shape != mine.shape:
+                raise IlflowError(f"{where}: {name} space {mine.shape} does not match the env's {theirs}; "
+                                  f"this policy is for {self.env_id}")
+            if name == "action" and not (np.allclose(theirs.low, mine.low) and np.allclose(theirs.high, mine.high)):
+                raise IlflowError(f"{where}: action bounds do not match the env's {theirs}; this policy is for {self.env_id}")
+
+
+def policy_config(
+    env: gym.Env,
+    actor: Actor,
+    *,
+    env_id: str,
+    evaluation: dict | None,
+    training: dict,
+) -> dict:
+    """The ``config.json`` of a policy artifact."""
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "env_id": env_id,
+        "observation_space": space_to_json(env.observation_space),
+        "action_space": space_to_json(env.action_space),
+        "network": {
+            "kind": "tanh_gaussian_mlp",
+            "obs_dim": actor.obs_dim,
+            "act_dim": actor.act_dim,
+            "hidden": actor.sizes[1:-1],
+            "activation": actor.activation,
+            "log_std_bounds": [LOG_STD_MIN, LOG_STD_MAX],
+            "dtype": "float32",
+        },
+        "obs_normalization": None,
+        "evaluation": evaluation,
+        "training": training,
+        "library": {"name": "ilflow-hub", "version": ilflow_hub.__version__, "torch": torch.__version__.split("+")[0]},
+    }
+
+
+def save_policy(out: str | Path, actor: Actor, config: dict, *, overwrite: bool = False) -> Path:
+    """Write ``actor`` and ``config`` (from :func:`policy_config`) as an artifact directory, atomically."""
+    tensors = {}
+    for i, (w, b) in enumerate(actor.layers(actor.flat.detach())):
+        tensors[f"actor.{i}.weight"] = w.t().contiguous().float()
+        tensors[f"actor.{i}.bias"] = b.contiguous().float()
+    with atomic_dir(out, overwrite=overwrite, what="policy") as tmp:
+        save_file(tensors, str(tmp / MODEL_FILE), metadata={"format": FORMAT})
+        (tmp / CONFIG_FILE).write_text(json.dumps(config, indent=2) + "\n")
+    return Path(out)
+
+
+def _refuse_pickle(path: Path) -> None:
+    with open(path, "rb") as f:
+        head = f.read(8)
+    if head[:1] == b"\x80" or head[:2] == b"PK":
+        raise IlflowError(f"{path}: is a pickle/torch file; ilflow never unpickles, convert it to safetensors")
+
+
+def load_policy(path: str | Path, env: gym.Env | None = None) -> Policy:
+    """Load an artifact directory; with ``env``, also check that the spaces match it."""
+    path = Path(path)
+    if path.is_file():
+        _refuse_pickle(path)
+        raise IlflowError(f"{path}: a policy is a directory with {MODEL_FILE} and {CONFIG_FILE}, not a file")
+    if not path.is_dir():
+        raise IlflowError(f"{path}: no such policy directory")
+    model = path / MODEL_FILE
+    if not model.is_file():
+        pickles = sorted(p.name for p in path.iterdir() if p.suffix in _PICKLE_SUFFIXES)
+        hint = f"; found {', '.join(pickles)}: pickle files are refused, convert to safetensors" if pickles else ""
+        raise IlflowError(f"{path}: missing {MODEL_FILE}{hint}")
+    _refuse_pickle(model)
+    try:
+        config = json.loads((path / CONFIG_FILE).read_text())
+    except FileNotFoundError as e:
+        raise IlflowError(f"{path}: missing {CONFIG_FILE}") from e
+    except json.JSONDecodeError as e:
+        raise IlflowError(f"{path / CONFIG_FILE}: not valid JSON ({e})") from e
+    if config.get("format") != FORMAT or config.get("format_version") != FORMAT_VERSION:
+        raise IlflowError(f"{path / CONFIG_FILE}: not a version-{FORMAT_VERSION} {FORMAT} config")
+    try:
+        tensors = load_file(str(model))
+    except (SafetensorError, OSError, ValueError) as e:
+        raise IlflowError(f"{model}: corrupt safetensors file ({e})") from e
+    try:
+        net = config["network"]
+        actor = Actor(int(net["obs_dim"]), int(net["act_dim"]), tuple(net["hidden"]), net["activation"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise IlflowError(f"{path / CONFIG_FILE}: bad network section ({e})") from e
+    expected = {}
+    for i, (w, b) in enumerate(actor.layers(actor.flat.detach())):
+        expected[f"actor.{i}.weight"] = tuple(w.t().shape)
+        expected[f"actor.{i}.bias"] = tuple(b.shape)
+    found = {k: tuple(v.shape) for k, v in tensors.items()}
+    if found != expected:
+        missing = sorted(set(expected) - set(found))
+        wrong = sorted(k for k in expected if k in found and found[k] != expected[k])
+        extra = sorted(set(found) - set(expected))
+        raise IlflowError(f"{model}: weights do not match {CONFIG_FILE} (missing {missing}, wrong shape {wrong}, unexpected {extra})")
+    with torch.no_grad():
+        for i, (w, b) in enumerate(actor.layers(actor.flat.data)):
+            w.copy_(tensors[f"actor.{i}.weight"].t())
+            b.copy_(tensors[f"actor.{i}.bias"])
+    try:
+        policy = Policy(actor, config, path)
+    except (KeyError, TypeError, ValueError) as e:
+        raise IlflowError(f"{path / CONFIG_FILE}: bad space description ({e})") from e
+    if (policy.observation_space.shape != (actor.obs_dim,)) or (policy.action_space.shape != (actor.act_dim,)):
+        raise IlflowError(f"{path / CONFIG_FILE}: spaces {policy.observation_space.shape}/{policy.action_space.shape} "
+                          f"do not match the network ({actor.obs_dim} → {actor.act_dim})")
+    if env is not None:
+        policy.check_env(env)
+    return policy
+
+
+def evaluate_policy(policy: Policy, env: gym.Env, episodes: int = 10, seed: int = 0) -> dict:
+    """Deterministic returns over ``episodes`` resets from seeds ``seed + i``."""
+    returns, lengths = [], []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        total, length, done = 0.0, 0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(policy.act(obs))
+            total += float(reward)
+            length += 1
+            done = terminated or truncated
+        returns.append(total)
+        lengths.append(length)
+    return {"episodes": episodes, "return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
+            "returns": returns, "lengths": lengths, "seeds": [seed + i for i in range(episodes)], "deterministic": True}

@@ -1,0 +1,113 @@
+"""Talking to the Hub: the endpoint in use, offline mode, and the client's errors as one line.
+
+``huggingface_hub`` reads ``HF_ENDPOINT`` and ``HF_HUB_OFFLINE`` once, at import; these
+helpers ask it (never the environment) so they agree with what the client does.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+
+from ilflow_hub.errors import HubError
+
+PUBLIC_ENDPOINT = "https://huggingface.co"
+
+
+def endpoint() -> str:
+    """The Hub URL the client talks to (``HF_ENDPOINT``, default huggingface.co)."""
+    from huggingface_hub import constants
+
+    return constants.ENDPOINT
+
+
+def is_offline() -> bool:
+    """Whether the client refuses all network access (``HF_HUB_OFFLINE=1``)."""
+    from huggingface_hub import constants
+
+    return constants.is_offline_mode()
+
+
+@contextlib.contextmanager
+def offline() -> Iterator[None]:
+    """Make every Hub request inside the block fail with ``OfflineModeIsEnabled``.
+
+    Used around LeRobot's loader when only local files may be read: when a local load
+    fails, LeRobot silently falls back to downloading from the Hub, into the same folder.
+    The client checks this flag on each request, so flipping it here is enough.
+    """
+    from huggingface_hub import constants
+
+    before = constants.HF_HUB_OFFLINE
+    constants.HF_HUB_OFFLINE = True
+    try:
+        yield
+    finally:
+        constants.HF_HUB_OFFLINE = before
+
+
+@contextlib.contextmanager
+def cards_validated_on_endpoint() -> Iterator[None]:
+    """Keep ``RepoCard.push_to_hub`` from validating the card on the public Hub.
+
+    huggingface_hub 1.x posts the card to ``https://huggingface.co/api/validate-yaml``
+    whatever ``HF_ENDPOINT`` says: with a private endpoint that leaks the card to the
+    public host, and without internet the push fails. The commit that uploads the card
+    validates the same README.md against ``HF_ENDPOINT`` anyway (``HfApi.create_commit``),
+    so with a custom endpoint the pre-check is skipped for the duration of the block.
+    """
+    if endpoint() == PUBLIC_ENDPOINT:
+        yield
+        return
+    from unittest import mock
+
+    from huggingface_hub.repocard import RepoCard
+
+    with mock.patch.object(RepoCard, "validate", lambda self, repo_type=None: None):
+        yield
+
+
+def not_cached(what: str) -> HubError:
+    """The error for an artifact that must come from the cache but is not there."""
+    if is_offline():
+        return HubError(f"{what} is not in the local cache and the network is off (HF_HUB_OFFLINE=1); pull it once online")
+    return HubError(f"{what} is not in the local cache and the Hub at {endpoint()} is unreachable")
+
+
+@contextlib.contextmanager
+def hub_errors(repo_id: str, *, kind: str, revision: str | None = None, pushing: bool = False) -> Iterator[None]:
+    """Re-raise the client's errors about ``repo_id`` as one-line :class:`HubError` s.
+
+    Args:
+        repo_id: the repo the block works on.
+        kind: ``"model"`` or ``"dataset"``, for the message.
+        revision: the revision asked for, for the message.
+        pushing: the block writes to the Hub (offline then means "cannot push", not "not cached").
+    """
+    import httpx
+    from huggingface_hub import errors as hf
+
+    what = f"Hub {kind} {repo_id}"
+    try:
+        yield
+    except HubError:
+        raise
+    except hf.RevisionNotFoundError as e:
+        raise HubError(f"{what} has no revision {revision or 'main'!r} at {endpoint()}") from e
+    except hf.RepositoryNotFoundError as e:
+        raise HubError(f"Hub repo {repo_id} not found at {endpoint()}") from e
+    except hf.RemoteEntryNotFoundError as e:
+        raise HubError(f"{what}: a file is missing on the Hub at {endpoint()} ({_first_line(e)})") from e
+    except (hf.LocalEntryNotFoundError, hf.OfflineModeIsEnabled, httpx.TransportError) as e:
+        if not pushing:
+            raise not_cached(what) from e
+        if is_offline():
+            raise HubError(f"cannot push {what}: the network is off (HF_HUB_OFFLINE=1)") from e
+        raise HubError(f"cannot push {what}: the Hub at {endpoint()} is unreachable ({type(e).__name__})") from e
+    except hf.HfHubHTTPError as e:
+        raise HubError(f"{what}: the Hub at {endpoint()} refused the request ({_first_line(e)})") from e
+
+
+def _first_line(error: BaseException) -> str:
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    return lines[0] if lines else type(error).__name__

@@ -1,0 +1,171 @@
+"""LeRobot datasets on the Hub, through LeRobot's own ``push_to_hub`` and loader.
+
+LeRobot picks a dataset's revision from its codebase-version tag (``v3.0``), which its
+``push_to_hub`` sets; a pull records the commit that tag (or the asked-for revision)
+resolved to.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+from ilflow_hub.errors import HubError, IlflowError
+from ilflow_hub.hub.client import cards_validated_on_endpoint, endpoint, hub_errors, is_offline, not_cached, offline
+from ilflow_hub.hub.ref import ArtifactRef, Pulled, Pushed, parse_ref, require_hub_id
+
+
+def pull_dataset(ref: str | os.PathLike, *, root: str | os.PathLike | None = None) -> Pulled:
+    """Make the LeRobot dataset at ``ref`` available locally, pinned to its Hub commit.
+
+    Args:
+        ref: a local dataset folder (returned as is), or ``user/name[@revision]``; without
+            a revision LeRobot's rule applies (the ``v3.0`` tag).
+        root: download into this folder (updated in place on later pulls); if None, into
+            LeRobot's revision-safe cache under ``$HF_LEROBOT_HOME/hub``.
+
+    Offline (or with the Hub unreachable) the cache, or an earlier pull into ``root``,
+    answers; the pulled folder is then the one recorded at that earlier pull.
+    """
+    ref = parse_ref(ref)
+    if ref.is_local:
+        return Pulled(path=ref.local_path)
+
+    import httpx
+
+    root = Path(root) if root is not None else None
+    if root is not None and root.is_dir() and any(root.iterdir()) and _download_commit(root) is None:
+        raise IlflowError(f"{root}: exists and is not an earlier pull of a Hub dataset; choose another root")
+    created = root is not None and not root.exists()
+    try:
+        with hub_errors(ref.repo_id, kind="dataset", revision=ref.revision):
+            if not is_offline():
+                try:
+                    return _pull_online(ref, root)
+                except httpx.TransportError:
+                    pass  # unreachable: fall back on what an earlier pull left
+            return _pull_cached(ref, root)
+    except BaseException:
+        if created:
+            shutil.rmtree(root, ignore_errors=True)
+        raise
+
+
+def _load(repo_id: str, **kwargs):
+    """LeRobot's loader, with its version errors as one line."""
+    from lerobot.datasets.dataset_metadata import CODEBASE_VERSION
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.datasets.utils import CompatibilityError
+
+    try:
+        return LeRobotDataset(repo_id, video_backend="pyav", **kwargs)
+    except CompatibilityError as e:
+        raise HubError(
+            f"Hub dataset {repo_id} was written by another LeRobot codebase version; this needs {CODEBASE_VERSION}"
+        ) from e
+
+
+def _pull_online(ref: ArtifactRef, root: Path | None) -> Pulled:
+    from lerobot.datasets.dataset_metadata import CODEBASE_VERSION
+    from lerobot.datasets.utils import get_safe_version
+
+    revision = ref.revision
+    if revision is None:
+        try:
+            revision = get_safe_version(ref.repo_id, CODEBASE_VERSION)
+        except RuntimeError as e:  # LeRobot's "no codebase version tag"
+            raise HubError(
+                f"Hub dataset {ref.repo_id} has no LeRobot version tag ({CODEBASE_VERSION}); "
+                "push it with LeRobot's push_to_hub, or name a revision with @"
+            ) from e
+    # force_cache_sync: a pull fetches the revision's current files even when a copy is
+    # on disk (LeRobot would otherwise load any local copy without asking the Hub).
+    dataset = _load(ref.repo_id, root=root, revision=revision, force_cache_sync=True)
+    path = Path(dataset.root)
+    return Pulled(path=path, repo_id=ref.repo_id, revision=revision, commit=_commit_of(path, root))
+
+
+def _pull_cached(ref: ArtifactRef, root: Path | None) -> Pulled:
+    from huggingface_hub import try_to_load_from_cache
+    from lerobot.datasets.dataset_metadata import CODEBASE_VERSION
+    from lerobot.utils.constants import HF_LEROBOT_HUB_CACHE
+
+    what = f"Hub dataset {ref.repo_id}"
+    revision = ref.revision or CODEBASE_VERSION
+    if root is not None:
+        if _download_commit(root) is None:
+            raise not_cached(what)
+        with offline():
+            dataset = _load(ref.repo_id, root=root)
+        return Pulled(path=Path(dataset.root), repo_id=ref.repo_id, revision=revision, commit=_commit_of(root, root))
+    cached = try_to_load_from_cache(
+        ref.repo_id, "meta/info.json", cache_dir=HF_LEROBOT_HUB_CACHE, revision=revision, repo_type="dataset"
+    )
+    if not isinstance(cached, str):
+        raise not_cached(f"{what}@{revision}")
+    commit = Path(cached).parents[1].name  # .../snapshots/<commit>/meta/info.json
+    with offline():
+        dataset = _load(ref.repo_id, revision=commit)
+    return Pulled(path=Path(dataset.root), repo_id=ref.repo_id, revision=revision, commit=commit)
+
+
+def _commit_of(path: Path, root: Path | None) -> str | None:
+    """The commit a pulled folder holds: the snapshot's name in the cache, or what
+    huggingface_hub recorded when it downloaded into ``root``."""
+    if root is None:
+        return path.name if path.parent.name == "snapshots" else None
+    return _download_commit(root)
+
+
+def _download_commit(root: Path) -> str | None:
+    """The commit huggingface_hub recorded when it downloaded ``meta/info.json`` into
+    ``root`` (``.cache/huggingface/download/<file>.metadata``: commit, etag, time);
+    None if there is no record or the file changed since."""
+    record = root / ".cache" / "huggingface" / "download" / "meta" / "info.json.metadata"
+    info = root / "meta" / "info.json"
+    try:
+        commit, _etag, timestamp = record.read_text().splitlines()[:3]
+        if info.stat().st_mtime - 1 > float(timestamp):  # the same 1 s slack huggingface_hub allows
+            return None
+    except (OSError, ValueError):
+        return None
+    return commit.strip() or None
+
+
+def push_dataset(root: str | os.PathLike, repo_id: str, *, private: bool = False) -> Pushed:
+    """Upload the LeRobot dataset at ``root`` with LeRobot's own ``push_to_hub``.
+
+    Args:
+        root: a finalized LeRobot v3.0 dataset folder.
+        repo_id: ``user/name``; created if missing.
+        private: create the repo private (an existing repo keeps its visibility).
+
+    LeRobot uploads the folder and a dataset card to ``main`` and moves the ``v3.0`` tag
+    there; the returned commit is the one the tag points to.
+    """
+    root = Path(root)
+    if not (root / "meta" / "info.json").is_file():
+        raise IlflowError(f"{root}: not a LeRobot dataset (no meta/info.json)")
+    require_hub_id(repo_id)
+    if is_offline():
+        raise HubError(f"cannot push Hub dataset {repo_id}: the network is off (HF_HUB_OFFLINE=1)")
+
+    from huggingface_hub import HfApi
+    from huggingface_hub.errors import OfflineModeIsEnabled
+    from lerobot.datasets.dataset_metadata import CODEBASE_VERSION
+
+    # Only what is on disk may be read: a dataset with missing files must be an error,
+    # not a download from the Hub into `root`.
+    try:
+        with offline():
+            dataset = _load(repo_id, root=root)
+    except OfflineModeIsEnabled as e:
+        raise IlflowError(f"{root}: incomplete LeRobot dataset (files are missing); finalize() it before pushing") from e
+    except HubError as e:
+        raise IlflowError(f"{root}: {e}") from e
+
+    with hub_errors(repo_id, kind="dataset", pushing=True), cards_validated_on_endpoint():
+        dataset.push_to_hub(private=private)
+        commit = HfApi().dataset_info(repo_id, revision=CODEBASE_VERSION).sha
+    return Pushed(repo_id=repo_id, commit=commit, url=f"{endpoint()}/datasets/{repo_id}")

@@ -1,0 +1,114 @@
+"""Model artifacts (reward models, policies) on the Hub, through ``huggingface_hub``.
+
+A model is a folder of safetensors + JSON + a model card. Pulls never fetch a file that
+can carry a pickle, and refuse a repo that has one.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from ilflow_hub.errors import HubError, IlflowError
+from ilflow_hub.hub.client import hub_errors, is_offline
+from ilflow_hub.hub.ref import Pulled, Pushed, parse_ref, require_hub_id
+
+#: File kinds that torch/pickle can execute code from on load.
+PICKLE_SUFFIXES = (".bin", ".pt", ".pth", ".pkl", ".ckpt", ".pickle")
+DEFAULT_ALLOW_PATTERNS = ("*.safetensors", "*.json", "*.md", "*.png")
+
+
+def _pickle_files(paths) -> list[str]:
+    return sorted(p for p in paths if p.lower().endswith(PICKLE_SUFFIXES))
+
+
+def pull_model(ref: str | os.PathLike, *, allow_patterns=DEFAULT_ALLOW_PATTERNS) -> Pulled:
+    """Make the model at ``ref`` available locally; a Hub pull is pinned to its commit.
+
+    Args:
+        ref: a local folder, or ``user/name[@revision]`` on the Hub.
+        allow_patterns: glob patterns of the repo files to download.
+
+    A local folder is returned as is. On the Hub the repo's file list is checked first
+    and a repo with pickle-capable files is refused; offline (or with the Hub
+    unreachable) the local cache answers.
+    """
+    ref = parse_ref(ref)
+    if ref.is_local:
+        return Pulled(path=ref.local_path)
+
+    import httpx
+    from huggingface_hub import HfApi, snapshot_download
+
+    repo_id, revision = ref.repo_id, ref.revision
+    with hub_errors(repo_id, kind="model", revision=revision):
+        if not is_offline():
+            try:
+                info = HfApi().model_info(repo_id, revision=revision)
+            except httpx.TransportError:
+                info = None  # unreachable: the cache may still have it
+            if info is not None:
+                pickles = _pickle_files(s.rfilename for s in info.siblings or [])
+                if pickles:
+                    raise IlflowError(
+                        f"Hub model {repo_id}: refusing a repo with pickle-capable files ({', '.join(pickles)}); "
+                        "ilflow loads safetensors only"
+                    )
+        path = Path(
+            snapshot_download(
+                repo_id,
+                revision=revision,
+                allow_patterns=list(allow_patterns),
+                ignore_patterns=[f"*{s}" for s in PICKLE_SUFFIXES],  # never on disk, whatever the patterns
+            )
+        )
+    if not path.is_dir() or not any(path.iterdir()):
+        raise HubError(f"Hub model {repo_id} has no files matching {', '.join(allow_patterns)}")
+    return Pulled(path=path, repo_id=repo_id, revision=revision, commit=path.name)
+
+
+def push_model(
+    folder: str | os.PathLike,
+    repo_id: str,
+    *,
+    revision: str | None = None,
+    private: bool = False,
+    commit_message: str | None = None,
+) -> Pushed:
+    """Upload the model ``folder`` to the Hub repo ``repo_id`` (created if missing).
+
+    Args:
+        folder: a local model folder (safetensors + JSON + card); no pickle-capable files.
+        repo_id: ``user/name``.
+        revision: the branch to commit to (created from ``main`` if missing); ``main`` if None.
+        private: create the repo private (an existing repo keeps its visibility).
+        commit_message: defaults to "Upload <folder name> with ilflow-hub".
+
+    Unchanged files are not uploaded again; if nothing changed, no commit is made and
+    the current head is returned.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise IlflowError(f"{folder}: not a model folder (no such directory)")
+    require_hub_id(repo_id)
+    local = [p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()]
+    pickles = _pickle_files(p for p in local if not p.startswith(".cache/"))
+    if pickles:
+        raise IlflowError(f"{folder}: refusing to push pickle-capable files ({', '.join(pickles)}); save safetensors")
+
+    from huggingface_hub import HfApi
+
+    api = HfApi()
+    with hub_errors(repo_id, kind="model", revision=revision, pushing=True):
+        if is_offline():
+            raise HubError(f"cannot push Hub model {repo_id}: the network is off (HF_HUB_OFFLINE=1)")
+        url = api.create_repo(repo_id, private=private, exist_ok=True)
+        if revision not in (None, "main"):
+            api.create_branch(repo_id, branch=revision, exist_ok=True)
+        commit = api.upload_folder(
+            folder_path=folder,
+            repo_id=repo_id,
+            revision=revision,
+            commit_message=commit_message or f"Upload {folder.name} with ilflow-hub",
+        )
+    return Pushed(repo_id=repo_id, commit=commit.oid, url=str(url))

@@ -1,0 +1,294 @@
+"""State-only demo sets: convert → LeRobot dataset → LeRobot's loader, spec checks, bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ilflow_hub.demos.convert import convert
+from ilflow_hub.demos.dataset import Episode, read_local, write_demos
+from ilflow_hub.demos.spec import dataset_violations
+from ilflow_hub.errors import IlflowError
+
+ENV = "InvertedPendulum-v5"  # 4-dim states, cheap to build
+
+
+def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "ilflow_hub.cli.main", *args], capture_output=True, text=True, cwd=cwd, timeout=300
+    )
+
+
+def assert_one_line_error(proc: subprocess.CompletedProcess, *needles: str) -> None:
+    assert proc.returncode != 0, proc.stdout
+    assert "Traceback" not in proc.stderr, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+
+
+def lerobot_states(root: Path) -> np.ndarray:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset("local/test", root=root, video_backend="pyav")
+    return np.asarray(ds.hf_dataset.with_format("numpy")["observation.state"])
+
+
+@pytest.fixture(scope="module")
+def small_npz(tmp_path_factory) -> tuple[Path, np.ndarray]:
+    rng = np.random.default_rng(0)
+    obs = rng.standard_normal((3, 21, 4)).astype(np.float32)
+    path = tmp_path_factory.mktemp("npz") / "demos.npz"
+    np.savez(path, observations=obs, rewards=np.ones((3, 20), np.float32), terminated=np.array([False, True, False]))
+    return path, obs
+
+
+@pytest.fixture(scope="module")
+def small_dataset(tmp_path_factory, small_npz) -> Path:
+    out = tmp_path_factory.mktemp("ds") / "demos"
+    convert(small_npz[0], "npz", ENV, out)
+    return out
+
+
+def test_converted_dataset_loads_in_lerobot_bit_exact(small_npz, small_dataset):
+    _, obs = small_npz
+    states = lerobot_states(small_dataset)
+    assert states.dtype == np.float32
+    np.testing.assert_array_equal(states.view(np.uint32), obs.reshape(-1, 4).view(np.uint32))
+    info = json.loads((small_dataset / "meta" / "info.json").read_text())
+    assert info["codebase_version"] == "v3.0"
+    assert info["total_episodes"] == 3 and info["total_frames"] == 63
+    assert info["features"]["observation.state"]["names"][1] == "pole_angle"
+    assert dataset_violations(small_dataset) == []
+
+
+def test_read_back_keeps_episodes_and_metadata(small_dataset):
+    demos = read_local(small_dataset)
+    assert demos.env_id == ENV and len(demos.episodes) == 3
+    assert [ep.terminated for ep in demos.episodes] == [False, True, False]
+    assert [ep.env_return for ep in demos.episodes] == [20.0, 20.0, 20.0]
+    s, s_next = demos.transitions()
+    assert s.shape == s_next.shape == (60, 4)
+    np.testing.assert_array_equal(s[1], s_next[0])
+
+
+def test_flat_layout_with_episode_ends_and_flat_rewards(tmp_path):
+    rng = np.random.default_rng(1)
+    obs = rng.standard_normal((5 + 8, 4)).astype(np.float32)
+    path = tmp_path / "flat.npz"
+    np.savez(path, observations=obs, episode_ends=np.array([5, 13]), rewards=np.arange(11, dtype=np.float32),
+             actions=np.zeros((11, 1), np.float32))
+    out = convert(path, "npz", ENV, tmp_path / "out")
+    demos = read_local(out)
+    assert [ep.transitions for ep in demos.episodes] == [4, 7]
+    assert demos.episodes[1].env_return == pytest.approx(sum(range(4, 11)))
+    np.testing.assert_array_equal(lerobot_states(out), obs)
+
+
+def test_firl_tensor_has_no_start_state(tmp_path):
+    import torch
+
+    data = torch.randn(2, 10, 4)
+    torch.save(data, tmp_path / "expert.pt")
+    out = convert(tmp_path / "expert.pt", "firl", ENV, tmp_path / "out")
+    demos = read_local(out)
+    assert [ep.transitions for ep in demos.episodes] == [9, 9]
+    np.testing.assert_array_equal(demos.episodes[1].states, data[1].numpy())
+
+
+def test_cli_converts_40_episodes_of_1001_frames_bit_exact(tmp_path):
+    rng = np.random.default_rng(2)
+    obs = rng.standard_normal((40, 1001, 4)).astype(np.float32)
+    np.savez(tmp_path / "big.npz", observations=obs)
+    proc = run_cli("demos", "convert", "big.npz", "--from", "npz", "--env", ENV, "--out", "big", "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    assert result["episodes"] == 40 and result["frames"] == 40040
+    np.testing.assert_array_equal(lerobot_states(tmp_path / "big").view(np.uint32), obs.reshape(-1, 4).view(np.uint32))
+    proc = run_cli("demos", "validate", "big", cwd=tmp_path)
+    assert proc.returncode == 0 and "conforms" in proc.stdout, proc.stderr
+    assert "torchcodec" not in proc.stderr and "Traceback" not in proc.stderr
+
+
+# ── bad input: one line, non-zero exit, nothing left behind ─────────────────
+
+
+def _npz(tmp_path: Path, **arrays) -> Path:
+    path = tmp_path / "bad.npz"
+    np.savez(path, **arrays)
+    return path
+
+
+def _good_obs(episodes=2, frames=6):
+    return np.random.default_rng(3).standard_normal((episodes, frames, 4)).astype(np.float32)
+
+
+@pytest.mark.parametrize(
+    ("make", "needle"),
+    [
+        (lambda p: p / "missing.npz", "no such file"),
+        (lambda p: _write(p / "c.npz", b"PK\x03\x04 definitely not a zip"), "not a readable .npz"),
+        (lambda p: _truncated(_npz(p, observations=_good_obs(4, 200))), "not a readable .npz"),
+        (lambda p: _npz(p, observations=np.zeros((2, 3, 4, 1), np.float32)), "rank 4"),
+        (lambda p: _npz(p, observations=np.zeros(7, np.float32)), "rank 1"),
+        (lambda p: _npz(p, observations=_with_nan(_good_obs())), "not finite"),
+        (lambda p: _npz(p, observations=np.zeros((2, 1, 4), np.float32)), "at least 2 states"),
+        (lambda p: _npz(p, observations=np.zeros((0, 5, 4), np.float32)), "no frames"),
+        (lambda p: _npz(p, observations=np.zeros((6, 4), np.float32), episode_ends=np.array([3, 4, 6])), "at least 2"),
+        (lambda p: _npz(p, observations=_good_obs()[..., :3]), "3 dimensions"),
+        (lambda p: _npz(p, observations=_good_obs(), rewards=np.zeros((2, 6))), "one entry per transition"),
+        (lambda p: _npz(p, observations=_good_obs(), obs=_good_obs()), "unknown keys"),
+        (lambda p: _npz(p, observations=np.array([{"a": 1}], dtype=object)), "pickled"),
+    ],
+    ids=["missing", "corrupt", "truncated", "rank4", "rank1", "nan", "one-frame", "empty", "flat-one-frame",
+         "wrong-dim", "rewards-per-frame", "unknown-key", "pickle"],
+)
+def test_bad_npz_gives_one_line_error_and_no_output(tmp_path, make, needle):
+    src = make(tmp_path)
+    proc = run_cli("demos", "convert", str(src), "--from", "npz", "--env", ENV, "--out", str(tmp_path / "out"))
+    assert_one_line_error(proc, needle)
+    assert not (tmp_path / "out").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")], "temporary output left behind"
+
+
+def _write(path: Path, data: bytes) -> Path:
+    path.write_bytes(data)
+    return path
+
+
+def _truncated(path: Path) -> Path:
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    return path
+
+
+def _with_nan(obs: np.ndarray) -> np.ndarray:
+    obs[1, 3, 2] = np.nan
+    return obs
+
+
+def test_firl_pickle_is_refused(tmp_path):
+    import pickle
+
+    (tmp_path / "evil.pt").write_bytes(pickle.dumps({"states": [1, 2, 3]}))
+    proc = run_cli("demos", "convert", str(tmp_path / "evil.pt"), "--from", "firl", "--env", ENV, "--out", "o",
+                   cwd=tmp_path)
+    assert_one_line_error(proc, "evil.pt")
+    assert not (tmp_path / "o").exists()
+
+
+def test_unknown_env_and_format(tmp_path, small_npz):
+    proc = run_cli("demos", "convert", str(small_npz[0]), "--from", "npz", "--env", "NoSuchEnv-v0", "--out", "o",
+                   cwd=tmp_path)
+    assert_one_line_error(proc, "NoSuchEnv-v0")
+    proc = run_cli("demos", "convert", str(small_npz[0]), "--from", "csv", "--env", ENV, "--out", "o", cwd=tmp_path)
+    assert_one_line_error(proc, "unknown format 'csv'")
+
+
+def test_existing_output_is_not_overwritten(tmp_path, small_npz):
+    (tmp_path / "o").mkdir()
+    proc = run_cli("demos", "convert", str(small_npz[0]), "--from", "npz", "--env", ENV, "--out", "o", cwd=tmp_path)
+    assert_one_line_error(proc, "already exists")
+
+
+# ── validate names each problem in a broken dataset ──────────────────────────
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
+def _break_parquet_truncate(root: Path) -> None:
+    f = root / "data" / "chunk-000" / "file-000.parquet"
+    f.write_bytes(f.read_bytes()[:200])
+
+
+def _break_version(root: Path) -> None:
+    info = json.loads((root / "meta" / "info.json").read_text())
+    info["codebase_version"] = "v2.1"
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+
+
+def _break_nan_state(root: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    f = root / "data" / "chunk-000" / "file-000.parquet"
+    table = pq.read_table(f)
+    states = np.stack(table.column("observation.state").to_numpy(zero_copy_only=False)).astype(np.float32)
+    states[7, 1] = np.inf
+    col = pa.FixedSizeListArray.from_arrays(pa.array(states.reshape(-1)), 4) if pa.types.is_fixed_size_list(
+        table.schema.field("observation.state").type) else pa.array(list(states), type=table.schema.field("observation.state").type)
+    table = table.set_column(table.column_names.index("observation.state"), "observation.state", col)
+    pq.write_table(table, f)
+
+
+def _break_meta_missing(root: Path) -> None:
+    (root / "meta" / "ilflow.json").unlink()
+
+
+def _break_meta_count(root: Path) -> None:
+    meta = json.loads((root / "meta" / "ilflow.json").read_text())
+    meta["episodes"][1]["transitions"] = 5
+    meta["spec"] = "something-else"
+    (root / "meta" / "ilflow.json").write_text(json.dumps(meta))
+
+
+def _break_meta_newer(root: Path) -> None:
+    meta = json.loads((root / "meta" / "ilflow.json").read_text())
+    meta["spec_version"] = "2.0"
+    (root / "meta" / "ilflow.json").write_text(json.dumps(meta))
+
+
+@pytest.mark.parametrize(
+    ("breaker", "needles"),
+    [
+        (_break_parquet_truncate, ["file-000.parquet", "corrupt or truncated"]),
+        (_break_version, ["codebase_version is 'v2.1'"]),
+        (_break_nan_state, ["not finite", "episode 0 frame 7"]),
+        (_break_meta_missing, ["meta/ilflow.json is missing"]),
+        (_break_meta_count, ["'ilflow-state-only-demos' was expected"]),
+        (_break_meta_newer, ["newer than this ilflow-hub"]),
+    ],
+    ids=["truncated-parquet", "codebase-version", "inf-state", "no-extra-metadata", "bad-metadata", "newer-spec"],
+)
+def test_validate_names_the_problem(tmp_path, small_dataset, breaker, needles):
+    root = _copy(small_dataset, tmp_path / "broken")
+    breaker(root)
+    proc = run_cli("demos", "validate", str(root))
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+    for needle in needles:
+        assert needle in proc.stderr, proc.stderr
+    # loading it is the same one-line error
+    assert_one_line_error(run_cli("demos", "info", str(root)), needles[0])
+
+
+def test_validate_lists_every_violation(tmp_path, small_dataset):
+    root = _copy(small_dataset, tmp_path / "broken")
+    _break_meta_count(root)
+    meta = json.loads((root / "meta" / "ilflow.json").read_text())
+    meta["spec"] = "ilflow-state-only-demos"
+    (root / "meta" / "ilflow.json").write_text(json.dumps(meta))
+    info = json.loads((root / "meta" / "info.json").read_text())
+    info["total_frames"] = 1
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+    proc = run_cli("demos", "validate", str(root), "--json")
+    result = json.loads(proc.stdout)
+    assert not result["ok"] and len(result["violations"]) == 2, result
+    assert any("total_frames" in v for v in result["violations"])
+    assert any("says 5 transitions" in v for v in result["violations"])
+
+
+def test_write_demos_refuses_bad_episodes_before_writing(tmp_path):
+    with pytest.raises(IlflowError, match="not finite"):
+        write_demos(tmp_path / "o", ENV, [Episode(states=np.full((3, 4), np.nan, np.float32))], {"method": "other"})
+    assert not (tmp_path / "o").exists()

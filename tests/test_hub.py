@@ -1,0 +1,408 @@
+"""The Hub layer: real round trips through the real client against tests/hubserver.py.
+
+huggingface_hub reads HF_ENDPOINT and HF_HUB_OFFLINE at import, so every step that
+talks to the server runs in a fresh interpreter started with the `hub_env` fixture's
+environment. Tests that need no server run in-process, offline (see conftest.py).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ilflow_hub.errors import HubError, IlflowError
+from ilflow_hub.hub import parse_ref, pull_model, push_dataset, push_model
+
+TESTS = Path(__file__).resolve().parent
+
+
+def run_client(code: str, env: dict, cwd: Path, *args: str) -> dict:
+    """Run ``code`` (with ``json`` and ``sys`` imported) in a fresh interpreter; it prints one JSON line last."""
+    program = "import json, sys\n" + textwrap.dedent(code)
+    proc = subprocess.run(
+        [sys.executable, "-c", program, *args], env=env, cwd=cwd, capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, f"client failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-6000:]}"
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def make_model(folder: Path, scale: float = 1.0) -> Path:
+    from safetensors.numpy import save_file
+
+    folder.mkdir(parents=True)
+    save_file({"weight": np.arange(2048, dtype=np.float32) * scale}, str(folder / "model.safetensors"))
+    (folder / "config.json").write_text(json.dumps({"state_dim": 3, "scale": scale}))
+    (folder / "README.md").write_text("---\nlibrary_name: ilflow-hub\ntags:\n- reward-model\n---\n# A reward\n")
+    return folder
+
+
+def assert_same_files(pulled: Path, original: Path) -> None:
+    names = sorted(p.name for p in original.iterdir())
+    assert sorted(p.name for p in pulled.iterdir()) == names
+    for name in names:
+        assert (pulled / name).read_bytes() == (original / name).read_bytes(), name
+
+
+def dead_endpoint() -> str:
+    """A 127.0.0.1 URL where nothing listens (connections are refused at once)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    return f"http://127.0.0.1:{port}"
+
+
+# ── addressing ────────────────────────────────────────────────────────
+
+
+def test_parse_ref_local_path_wins_over_hub_id(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "alice" / "demos").mkdir(parents=True)
+    assert parse_ref("alice/demos").local_path == Path("alice/demos")
+    assert parse_ref(tmp_path / "alice").is_local
+
+    hub = parse_ref("alice/other@v1.0")
+    assert (hub.local_path, hub.repo_id, hub.revision) == (None, "alice/other", "v1.0")
+    assert parse_ref("gpt2").repo_id == "gpt2" and parse_ref("gpt2").revision is None
+    assert str(parse_ref("a/b@refs/pr/1")) == "a/b@refs/pr/1"
+
+
+@pytest.mark.parametrize("bad", ["/no/such/dir", "./missing", "a/b/c", "a--b/c", "user/name@", ""])
+def test_parse_ref_rejects_what_is_neither(bad, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(IlflowError, match="no such file or Hub id"):
+        parse_ref(bad)
+
+
+def test_missing_pathlike_is_a_missing_file(tmp_path):
+    with pytest.raises(IlflowError, match="no such file or directory"):
+        parse_ref(tmp_path / "alice" / "demos")
+
+
+def test_local_paths_never_touch_the_hub(tmp_path):
+    folder = make_model(tmp_path / "model")
+    pulled = pull_model(str(folder))
+    assert (pulled.path, pulled.repo_id, pulled.commit) == (folder, None, None)
+
+
+# ── offline, in-process (conftest sets HF_HUB_OFFLINE=1 and an empty HF_HOME) ──
+
+
+def test_offline_pull_of_uncached_model_is_one_line():
+    with pytest.raises(HubError, match=r"alice/absent is not in the local cache and the network is off") as e:
+        pull_model("alice/absent")
+    assert "\n" not in str(e.value)
+
+
+def test_offline_push_refuses(tmp_path):
+    with pytest.raises(HubError, match="network is off"):
+        push_model(make_model(tmp_path / "model"), "alice/model")
+    with pytest.raises(IlflowError, match="no meta/info.json"):
+        push_dataset(tmp_path / "model", "alice/data")
+
+
+def test_push_refuses_pickle_files(tmp_path):
+    folder = make_model(tmp_path / "model")
+    (folder / "optimizer.pt").write_bytes(b"\x80\x04K\x01.")
+    with pytest.raises(IlflowError, match=r"pickle-capable files \(optimizer.pt\)"):
+        push_model(folder, "alice/model")
+
+
+# ── models through the server ─────────────────────────────────────────
+
+
+@pytest.mark.parametrize("mode", ["regular", "lfs"])
+def test_model_round_trip_is_byte_identical_and_pinned(mode, hub_server, hub_env, tmp_path):
+    folder = make_model(tmp_path / "model")
+    repo = f"alice/reward-{mode}"
+    with hub_server.forced_upload_mode(mode):
+        out = run_client(
+            """
+            from ilflow_hub.hub import pull_model, push_model
+            folder, repo = sys.argv[1:]
+            first = push_model(folder, repo)
+            again = push_model(folder, repo)  # nothing changed
+            pulled = pull_model(repo)
+            print(json.dumps(dict(first=first.commit, again=again.commit, url=first.url,
+                                  path=str(pulled.path), commit=pulled.commit, revision=pulled.revision)))
+            """,
+            hub_env, tmp_path, str(folder), repo,
+        )
+    head = hub_server.head(repo)
+    assert out["first"] == out["again"] == out["commit"] == head
+    assert out["url"] == f"{hub_server.url}/{repo}"
+    assert len(hub_server.repo(repo).commits) == 2, "the no-op re-upload made a commit"
+    assert_same_files(Path(out["path"]), folder)
+
+    stored = hub_server.repo(repo).commits[head].tree
+    via_lfs = {path for path, entry in stored.items() if entry.lfs}
+    uploads = [oid for r, oid in hub_server.lfs_uploads if r == repo]
+    if mode == "lfs":
+        assert via_lfs == {"model.safetensors", "config.json", "README.md"}
+        assert len(uploads) == 3
+    else:
+        assert via_lfs == set() and uploads == []
+
+
+def test_model_revisions_branches_and_history(hub_server, hub_env, tmp_path):
+    v1, v2 = make_model(tmp_path / "v1", scale=1.0), make_model(tmp_path / "v2", scale=2.0)
+    repo = "alice/reward-history"
+    page_size, hub_server.tree_page_size = hub_server.tree_page_size, 2  # make the client follow Link pages
+    mark = len(hub_server.requests)
+    try:
+        out = run_client(
+            """
+            from ilflow_hub.hub import pull_model, push_model
+            v1, v2, repo = sys.argv[1:]
+            old = push_model(v1, repo)
+            new = push_model(v2, repo, commit_message="scale 2")
+            exp = push_model(v1, repo, revision="exp")
+            pulls = {r: pull_model(r) for r in (repo, f"{repo}@{old.commit}", f"{repo}@{old.commit[:8]}", f"{repo}@exp")}
+            print(json.dumps(dict(old=old.commit, new=new.commit, exp=exp.commit,
+                                  pulls={r: [str(p.path), p.commit] for r, p in pulls.items()})))
+            """,
+            hub_env, tmp_path, str(v1), str(v2), repo,
+        )
+    finally:
+        hub_server.tree_page_size = page_size
+    assert len({out["old"], out["new"], out["exp"]}) == 3
+    assert hub_server.head(repo) == out["new"] and hub_server.head(repo, revision="exp") == out["exp"]
+    pulls = out["pulls"]
+    assert pulls[repo][1] == out["new"]
+    assert_same_files(Path(pulls[repo][0]), v2)
+    for old_ref in (f"{repo}@{out['old']}", f"{repo}@{out['old'][:8]}"):
+        assert pulls[old_ref][1] == out["old"]
+        assert_same_files(Path(pulls[old_ref][0]), v1)
+    assert pulls[f"{repo}@exp"][1] == out["exp"]
+    assert_same_files(Path(pulls[f"{repo}@exp"][0]), v1)
+    assert any("cursor=" in r.path for r in hub_server.requests_since(mark)), "tree listing was not paginated"
+
+
+def test_unknown_repo_and_revision_are_one_line_errors(hub_server, hub_env, tmp_path):
+    folder = make_model(tmp_path / "model")
+    out = run_client(
+        """
+        from ilflow_hub.errors import HubError
+        from ilflow_hub.hub import pull_model, push_model
+        push_model(sys.argv[1], "alice/known")
+        messages = []
+        for ref in ("alice/unknown", "alice/known@no-such-branch"):
+            try:
+                pull_model(ref)
+            except HubError as e:
+                messages.append(str(e))
+        print(json.dumps(messages))
+        """,
+        hub_env, tmp_path, str(folder),
+    )
+    assert out == [
+        f"Hub repo alice/unknown not found at {hub_server.url}",
+        f"Hub model alice/known has no revision 'no-such-branch' at {hub_server.url}",
+    ]
+
+
+def test_pull_refuses_repo_with_pickle_files_without_downloading(hub_server, hub_env, tmp_path):
+    folder = make_model(tmp_path / "model")
+    (folder / "pytorch_model.bin").write_bytes(b"\x80\x04K\x01.")
+    repo = "alice/has-pickle"
+    mark = len(hub_server.requests)
+    out = run_client(
+        """
+        from huggingface_hub import HfApi
+        from ilflow_hub.errors import IlflowError
+        from ilflow_hub.hub import pull_model
+        folder, repo = sys.argv[1:]
+        HfApi().create_repo(repo)
+        HfApi().upload_folder(folder_path=folder, repo_id=repo)  # someone else's repo, pushed without ilflow
+        try:
+            pull_model(repo)
+        except IlflowError as e:
+            print(json.dumps(str(e)))
+        """,
+        hub_env, tmp_path, str(folder), repo,
+    )
+    assert "pytorch_model.bin" in out and "refusing" in out
+    assert not [r for r in hub_server.requests_since(mark) if "/resolve/" in r.path], "pull_model downloaded files"
+
+
+def test_model_offline_and_unreachable_use_the_warm_cache(hub_server, hub_env, tmp_path):
+    folder = make_model(tmp_path / "model")
+    repo = "alice/reward-cached"
+    online = run_client(
+        """
+        from ilflow_hub.hub import pull_model, push_model
+        push_model(sys.argv[1], sys.argv[2])
+        p = pull_model(sys.argv[2])
+        print(json.dumps([str(p.path), p.commit]))
+        """,
+        hub_env, tmp_path, str(folder), repo,
+    )
+    cached = """
+        from ilflow_hub.errors import HubError
+        from ilflow_hub.hub import pull_model
+        p = pull_model(sys.argv[1])
+        try:
+            pull_model("alice/never-pulled")
+        except HubError as e:
+            print(json.dumps([str(p.path), p.commit, str(e)]))
+        """
+    offline = run_client(cached, {**hub_env, "HF_HUB_OFFLINE": "1"}, tmp_path, repo)
+    dead = dead_endpoint()
+    unreachable = run_client(cached, {**hub_env, "HF_ENDPOINT": dead}, tmp_path, repo)
+
+    assert offline[:2] == unreachable[:2] == online == [online[0], hub_server.head(repo)]
+    assert_same_files(Path(online[0]), folder)
+    assert offline[2] == (
+        "Hub model alice/never-pulled is not in the local cache and the network is off (HF_HUB_OFFLINE=1); "
+        "pull it once online"
+    )
+    assert unreachable[2] == f"Hub model alice/never-pulled is not in the local cache and the Hub at {dead} is unreachable"
+
+
+# ── datasets through the server (LeRobot's own push_to_hub and loader) ──
+
+DATASET_STATES = np.random.default_rng(7).normal(size=(2, 5, 3)).astype(np.float32)  # 2 episodes x 5 frames
+
+MAKE_AND_PUSH_DATASET = """
+import numpy as np, torch
+torch.set_num_threads(1)
+from pathlib import Path
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from ilflow_hub.errors import HubError
+from ilflow_hub.hub import pull_dataset, push_dataset
+
+root, repo = Path(sys.argv[1]), sys.argv[2]
+states = np.asarray(json.loads(sys.argv[3]), dtype=np.float32)
+features = {"observation.state": {"dtype": "float32", "shape": (3,), "names": ["x", "y", "z"]}}
+ds = LeRobotDataset.create(repo, fps=10, features=features, root=root, use_videos=False)
+for episode in states:
+    for state in episode:
+        ds.add_frame({"observation.state": state, "task": "Pendulum-v1"})
+    ds.save_episode()
+ds.finalize()
+pushed = push_dataset(root, repo)
+"""
+
+READ_PULLED = """
+def read(pulled):
+    back = LeRobotDataset(repo, root=pulled.path)
+    states = [back[i]["observation.state"].tolist() for i in range(len(back))]
+    return dict(path=str(pulled.path), commit=pulled.commit, revision=pulled.revision, states=states)
+"""
+
+
+def test_dataset_round_trip_with_lerobot_push_and_loader(hub_server, hub_env, tmp_path):
+    repo = "alice/pendulum-demos"
+    states = json.dumps(DATASET_STATES.tolist())
+    pulled_root = tmp_path / "pulled"
+    online = run_client(
+        MAKE_AND_PUSH_DATASET + READ_PULLED + textwrap.dedent("""
+        out = dict(pushed=pushed.commit, url=pushed.url,
+                   cache=read(pull_dataset(repo)), root=read(pull_dataset(repo, root=sys.argv[4])))
+        try:
+            pull_dataset("alice/no-such-dataset", root=sys.argv[4] + "-unknown")
+        except HubError as e:
+            out["unknown"] = str(e)
+        print(json.dumps(out))
+        """),
+        hub_env, tmp_path, str(tmp_path / "made"), repo, states, str(pulled_root),
+    )
+    server_repo = hub_server.repo(repo, "dataset")
+    tagged = server_repo.tags["v3.0"]
+    assert tagged == server_repo.branches["main"] == online["pushed"]
+    assert online["url"] == f"{hub_server.url}/datasets/{repo}"
+    expected = DATASET_STATES.reshape(-1, 3)
+    for where in ("cache", "root"):
+        assert online[where]["commit"] == tagged and online[where]["revision"] == "v3.0"
+        np.testing.assert_array_equal(np.asarray(online[where]["states"], dtype=np.float32), expected)
+    assert Path(online["root"]["path"]) == pulled_root
+    assert online["unknown"] == f"Hub repo alice/no-such-dataset not found at {hub_server.url}"
+    assert not Path(str(pulled_root) + "-unknown").exists(), "a failed pull left its root behind"
+    parquet = [entry for path, entry in server_repo.commits[tagged].tree.items() if path.endswith(".parquet")]
+    assert parquet and all(entry.lfs for entry in parquet)  # the Hub's .gitattributes: parquet via LFS
+
+    offline = run_client(
+        "from lerobot.datasets.lerobot_dataset import LeRobotDataset\n"
+        "from ilflow_hub.errors import HubError\n"
+        "from ilflow_hub.hub import pull_dataset\n"
+        "repo = sys.argv[1]\n" + READ_PULLED + textwrap.dedent("""
+        out = dict(cache=read(pull_dataset(repo)), root=read(pull_dataset(repo, root=sys.argv[2])))
+        try:
+            pull_dataset("alice/never-pulled")
+        except HubError as e:
+            out["uncached"] = str(e)
+        print(json.dumps(out))
+        """),
+        {**hub_env, "HF_HUB_OFFLINE": "1"}, tmp_path, repo, str(pulled_root),
+    )
+    for where in ("cache", "root"):
+        assert offline[where]["commit"] == tagged
+        assert offline[where]["path"] == online[where]["path"]
+        np.testing.assert_array_equal(np.asarray(offline[where]["states"], dtype=np.float32), expected)
+    assert offline["uncached"].startswith("Hub dataset alice/never-pulled@v3.0 is not in the local cache")
+
+
+# ── nothing leaks to the public Hub ───────────────────────────────────
+
+NETNS_PROGRAM = """
+import json, os, socket, subprocess, sys, tempfile, threading
+sys.path.insert(0, sys.argv[1])
+from hubserver import HubServer
+
+hits = []
+def trap(port):  # huggingface.co resolves here inside the namespace: count who calls
+    s = socket.socket(); s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    s.bind(("127.0.0.1", port)); s.listen()
+    while True:
+        conn, _ = s.accept(); hits.append(port); conn.close()
+for port in (80, 443):
+    threading.Thread(target=trap, args=(port,), daemon=True).start()
+
+with HubServer(tempfile.mkdtemp()) as hub:
+    env = {**json.loads(sys.argv[2]), "HF_ENDPOINT": hub.url}
+    proc = subprocess.run([sys.executable, "-c", sys.argv[3], *sys.argv[4:]], env=env, capture_output=True, text=True)
+print(json.dumps(dict(rc=proc.returncode, hits=hits, stdout=proc.stdout[-2000:], stderr=proc.stderr[-4000:])))
+"""
+
+
+def _netns_available() -> bool:
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        return False
+    probe = subprocess.run(["unshare", "-nm", "true"], capture_output=True)
+    return probe.returncode == 0
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _netns_available(), reason="needs `unshare -nm` (root) and `ip`")
+def test_round_trips_in_a_loopback_only_network_namespace(hub_env, tmp_path):
+    hosts = tmp_path / "hosts"
+    hosts.write_text("127.0.0.1 localhost\n127.0.0.1 huggingface.co hub-ci.huggingface.co cdn-lfs.huggingface.co\n")
+    folder = make_model(tmp_path / "model")
+    client = "import json, sys\n" + textwrap.dedent(MAKE_AND_PUSH_DATASET) + textwrap.dedent("""
+        from ilflow_hub.hub import pull_model, push_model
+        model = pull_model(push_model(sys.argv[4], "alice/netns-model").repo_id)
+        data = pull_dataset(repo)
+        print(json.dumps([model.commit, data.commit, pushed.commit]))
+        """)
+    env = {k: v for k, v in hub_env.items() if k != "HF_ENDPOINT"}
+    shell = 'mount --bind "$0" /etc/hosts && ip link set lo up && exec "$@"'
+    proc = subprocess.run(
+        ["unshare", "-nm", "sh", "-c", shell, str(hosts), sys.executable, "-c", NETNS_PROGRAM,
+         str(TESTS), json.dumps(env), client,
+         str(tmp_path / "made"), "alice/netns-demos", json.dumps(DATASET_STATES.tolist()), str(folder)],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["rc"] == 0, result["stderr"]
+    assert result["hits"] == [], "the client called the public Hub host"
+    model_commit, data_commit, pushed_commit = json.loads(result["stdout"].strip().splitlines()[-1])
+    assert data_commit == pushed_commit and len(model_commit) == 40
