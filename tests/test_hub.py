@@ -301,53 +301,48 @@ def read(pulled):
 
 def test_dataset_round_trip_with_lerobot_push_and_loader(hub_server, hub_env, tmp_path):
     repo = "alice/pendulum-demos"
-    states = json.dumps(DATASET_STATES.tolist())
     pulled_root = tmp_path / "pulled"
-    online = run_client(
+    out = run_client(
         MAKE_AND_PUSH_DATASET + READ_PULLED + textwrap.dedent("""
+        from huggingface_hub import constants
         out = dict(pushed=pushed.commit, url=pushed.url,
                    cache=read(pull_dataset(repo)), root=read(pull_dataset(repo, root=sys.argv[4])))
         try:
             pull_dataset("alice/no-such-dataset", root=sys.argv[4] + "-unknown")
         except HubError as e:
             out["unknown"] = str(e)
-        print(json.dumps(out))
-        """),
-        hub_env, tmp_path, str(tmp_path / "made"), repo, states, str(pulled_root),
-    )
-    server_repo = hub_server.repo(repo, "dataset")
-    tagged = server_repo.tags["v3.0"]
-    assert tagged == server_repo.branches["main"] == online["pushed"]
-    assert online["url"] == f"{hub_server.url}/datasets/{repo}"
-    expected = DATASET_STATES.reshape(-1, 3)
-    for where in ("cache", "root"):
-        assert online[where]["commit"] == tagged and online[where]["revision"] == "v3.0"
-        np.testing.assert_array_equal(np.asarray(online[where]["states"], dtype=np.float32), expected)
-    assert Path(online["root"]["path"]) == pulled_root
-    assert online["unknown"] == f"Hub repo alice/no-such-dataset not found at {hub_server.url}"
-    assert not Path(str(pulled_root) + "-unknown").exists(), "a failed pull left its root behind"
-    parquet = [entry for path, entry in server_repo.commits[tagged].tree.items() if path.endswith(".parquet")]
-    assert parquet and all(entry.lfs for entry in parquet)  # the Hub's .gitattributes: parquet via LFS
-
-    offline = run_client(
-        "from lerobot.datasets.lerobot_dataset import LeRobotDataset\n"
-        "from ilflow_hub.errors import HubError\n"
-        "from ilflow_hub.hub import pull_dataset\n"
-        "repo = sys.argv[1]\n" + READ_PULLED + textwrap.dedent("""
-        out = dict(cache=read(pull_dataset(repo)), root=read(pull_dataset(repo, root=sys.argv[2])))
+        # Offline from here on: the flag HF_HUB_OFFLINE=1 sets at import (one LeRobot import, not two).
+        constants.HF_HUB_OFFLINE = True
+        out["offline"] = dict(cache=read(pull_dataset(repo)), root=read(pull_dataset(repo, root=sys.argv[4])))
         try:
             pull_dataset("alice/never-pulled")
         except HubError as e:
             out["uncached"] = str(e)
         print(json.dumps(out))
         """),
-        {**hub_env, "HF_HUB_OFFLINE": "1"}, tmp_path, repo, str(pulled_root),
+        hub_env, tmp_path, str(tmp_path / "made"), repo, json.dumps(DATASET_STATES.tolist()), str(pulled_root),
     )
-    for where in ("cache", "root"):
-        assert offline[where]["commit"] == tagged
-        assert offline[where]["path"] == online[where]["path"]
-        np.testing.assert_array_equal(np.asarray(offline[where]["states"], dtype=np.float32), expected)
-    assert offline["uncached"].startswith("Hub dataset alice/never-pulled@v3.0 is not in the local cache")
+    server_repo = hub_server.repo(repo, "dataset")
+    tagged = server_repo.tags["v3.0"]
+    assert tagged == server_repo.branches["main"] == out["pushed"]
+    assert out["url"] == f"{hub_server.url}/datasets/{repo}"
+    parquet = [entry for path, entry in server_repo.commits[tagged].tree.items() if path.endswith(".parquet")]
+    assert parquet and all(entry.lfs for entry in parquet)  # the Hub's .gitattributes: parquet via LFS
+
+    expected = DATASET_STATES.reshape(-1, 3)
+    for pulled in (out["cache"], out["root"], out["offline"]["cache"], out["offline"]["root"]):
+        assert pulled["commit"] == tagged and pulled["revision"] == "v3.0"
+        np.testing.assert_array_equal(np.asarray(pulled["states"], dtype=np.float32), expected)
+    assert Path(out["root"]["path"]) == pulled_root
+    assert out["offline"]["cache"]["path"] == out["cache"]["path"]
+    assert out["offline"]["root"]["path"] == out["root"]["path"]
+
+    assert out["unknown"] == f"Hub repo alice/no-such-dataset not found at {hub_server.url}"
+    assert not Path(str(pulled_root) + "-unknown").exists(), "a failed pull left its root behind"
+    assert out["uncached"] == (
+        "Hub dataset alice/never-pulled@v3.0 is not in the local cache and the network is off (HF_HUB_OFFLINE=1); "
+        "pull it once online"
+    )
 
 
 # ── nothing leaks to the public Hub ───────────────────────────────────
@@ -402,7 +397,7 @@ def test_round_trips_in_a_loopback_only_network_namespace(hub_env, tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["hits"] == [], f"the client called the public Hub host:\n{result['stderr']}"
     assert result["rc"] == 0, result["stderr"]
-    assert result["hits"] == [], "the client called the public Hub host"
     model_commit, data_commit, pushed_commit = json.loads(result["stdout"].strip().splitlines()[-1])
     assert data_commit == pushed_commit and len(model_commit) == 40

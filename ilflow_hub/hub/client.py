@@ -103,9 +103,18 @@ def hub_errors(repo_id: str, *, kind: str, revision: str | None = None, pushing:
             raise not_cached(what) from e
         if is_offline():
             raise HubError(f"cannot push {what}: the network is off (HF_HUB_OFFLINE=1)") from e
-        raise HubError(f"cannot push {what}: the Hub at {endpoint()} is unreachable ({type(e).__name__})") from e
+        raise HubError(f"cannot push {what}: {_host_of(e)} is unreachable ({type(e).__name__})") from e
     except hf.HfHubHTTPError as e:
         raise HubError(f"{what}: the Hub at {endpoint()} refused the request ({_first_line(e)})") from e
+
+
+def _host_of(error: BaseException) -> str:
+    """The server a failed request went to (not always the endpoint: see cards_validated_on_endpoint)."""
+    try:
+        url = error.request.url  # httpx errors carry their request; OfflineModeIsEnabled does not
+    except (AttributeError, RuntimeError):
+        return f"the Hub at {endpoint()}"
+    return f"the Hub at {endpoint()}" if str(url).startswith(endpoint()) else f"{url.scheme}://{url.host}"
 
 
 def _first_line(error: BaseException) -> str:

@@ -1,0 +1,228 @@
+"""SAC engine: the horizon rule, the buffer, learning, determinism and kill/resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from ilflow_hub.envs import TimeToHorizon
+from ilflow_hub.errors import IlflowError
+from ilflow_hub.sac import CPU, PAPER, SAC, Batch, ReplayBuffer, SACConfig, Trainer, bootstrap_mask, preset, td_target
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = CPU.classic().replace(
+    actor_hidden=(32, 32), critic_hidden=(32, 32), batch_size=32, buffer_size=2_000, learning_starts=50
+)
+
+
+def pendulum() -> gym.Env:
+    return gym.make("Pendulum-v1")
+
+
+# -- config -------------------------------------------------------------------------
+
+
+def test_paper_preset_is_the_paper_table():
+    assert (PAPER.alpha, PAPER.autotune_alpha, PAPER.tau) == (0.1, False, 5e-4)
+    assert (PAPER.actor_hidden, PAPER.actor_activation) == ((512, 512), "tanh")
+    assert (PAPER.critic_hidden, PAPER.critic_activation) == ((1024, 1024), "relu")
+    assert PAPER.actor_lr == PAPER.critic_lr == 3e-4
+    assert PAPER.finite_horizon and PAPER.gamma == 1.0
+    assert preset("CPU") is CPU and CPU.actor_hidden == (256, 256)
+
+
+def test_config_rejects_discounted_finite_horizon_and_unknown_preset():
+    with pytest.raises(IlflowError, match="gamma"):
+        SACConfig(gamma=0.99)
+    with pytest.raises(IlflowError, match="unknown"):
+        preset("fast")
+    assert SACConfig.from_dict(CPU.classic().to_dict()) == CPU.classic()
+
+
+# -- the horizon rule ---------------------------------------------------------------
+
+
+def test_bootstrap_mask_rule_per_mode():
+    terminated = np.array([False, True, False, True])
+    truncated = np.array([False, False, True, True])
+    assert bootstrap_mask(terminated, truncated, finite_horizon=False).tolist() == [1, 0, 1, 0]
+    assert bootstrap_mask(terminated, truncated, finite_horizon=True).tolist() == [1, 0, 0, 0]
+
+
+def test_td_target_never_bootstraps_past_the_horizon():
+    rewards = torch.tensor([1.0, 2.0, 3.0])
+    next_value = torch.tensor([100.0, 100.0, 100.0])
+    target = td_target(rewards, torch.tensor([1.0, 0.0, 0.0]), 1.0, next_value)
+    assert target.tolist() == [101.0, 2.0, 3.0]
+
+
+def _fill(config: SACConfig, horizon: int, steps: int) -> Trainer:
+    trainer = Trainer(lambda: TimeToHorizon(pendulum(), horizon), config.replace(learning_starts=steps), seed=0)
+    for _ in range(steps):
+        trainer.step()
+    return trainer
+
+
+def test_finite_horizon_stores_the_horizon_as_terminal_and_classic_does_not():
+    horizon, steps = 7, 30
+    finite = _fill(TINY.replace(finite_horizon=True, gamma=1.0), horizon, steps)
+    n = finite.buffer.size
+    time_left = finite.buffer.next_obs[:n, -1]
+    at_horizon = time_left == 0
+    assert at_horizon.sum() == steps // horizon
+    assert torch.all(finite.buffer.bootstrap[:n][at_horizon] == 0)
+    assert torch.all(finite.buffer.bootstrap[:n][~at_horizon] == 1)
+    # time left decreases by 1/T along an episode and restarts at 1 after the horizon
+    assert torch.allclose(finite.buffer.obs[:horizon, -1], 1 - torch.arange(horizon) / horizon)
+
+    classic = _fill(TINY, horizon, steps)
+    assert torch.all(classic.buffer.bootstrap[:n] == 1)  # a time limit is not a terminal there
+
+
+def test_update_target_uses_reward_only_where_bootstrap_is_zero():
+    """Through the real update: with zero bootstrap the critic regresses on r alone."""
+    torch.manual_seed(0)
+    config = TINY.replace(finite_horizon=True, gamma=1.0, critic_lr=1e-2, tau=1.0)
+    agent = SAC(3, 1, config, torch.Generator().manual_seed(0))
+    obs = torch.randn(64, 3)
+    actions = torch.rand(64, 1) * 2 - 1
+    rewards = torch.linspace(-1, 1, 64)
+    batch = Batch(obs, actions, rewards, torch.randn(64, 3), torch.zeros(64))
+    for _ in range(400):
+        agent.update(batch)
+    q = agent.critic.q(obs, actions).detach()
+    assert torch.allclose(q, rewards.expand(2, -1), atol=0.1)
+
+
+# -- buffer -------------------------------------------------------------------------
+
+
+def test_buffer_labels_in_chunks_and_samples_only_labeled_rows():
+    buf = ReplayBuffer(10, 2, 1)
+    calls = []
+
+    def reward_fn(s, a, s_next):
+        calls.append(len(s))
+        return s_next[:, 0] * 10
+
+    for i in range(13):  # wraps around the ring
+        obs = np.full((1, 2), i, dtype=np.float64)
+        buf.add(obs, torch.zeros(1, 1), None, obs + 0.5, np.ones(1, dtype=np.float32))
+    with pytest.raises(ValueError, match="no labeled"):
+        buf.sample(4, torch.Generator())
+    assert buf.label(reward_fn, chunk=4) == 10
+    assert calls == [4, 4, 2]
+    assert torch.equal(buf.rewards, buf.next_obs[:, 0] * 10)
+    buf.add(np.full((1, 2), 99.0), torch.zeros(1, 1), None, np.full((1, 2), 99.5), np.ones(1, dtype=np.float32))
+    batch = buf.sample(500, torch.Generator().manual_seed(0))
+    assert 99.0 not in batch.obs  # the new row has no reward yet
+    assert set(batch.obs[:, 0].tolist()) == set(range(4, 13))
+
+
+def test_reward_fn_labels_transitions_and_the_agent_trains_on_them():
+    seen = []
+
+    def reward_fn(s, a, s_next):
+        seen.append(len(s))
+        return -s_next[:, 0]
+
+    config = TINY.replace(label_every=25, learning_starts=40)
+    trainer = Trainer(pendulum, config, seed=0, reward_fn=reward_fn)
+    trainer.train(120)
+    assert sum(seen) == trainer.buffer.added - trainer.buffer.unlabeled
+    assert max(seen) <= 40 and trainer.buffer.unlabeled < 25
+    n = trainer.buffer.labeled
+    assert torch.equal(trainer.buffer.rewards[:n], -trainer.buffer.next_obs[:n, 0])
+    assert trainer.updates == 120 - 40 + 1
+
+
+# -- learning and determinism ---------------------------------------------------------
+
+
+def test_sac_learns_pendulum():
+    """From random behaviour (about -1200) to clearly better within a few thousand steps."""
+    config = CPU.classic().replace(
+        actor_hidden=(64, 64), critic_hidden=(64, 64), learning_starts=500, buffer_size=5_000, critic_lr=1e-3, actor_lr=1e-3
+    )
+    trainer = Trainer(pendulum, config, seed=0)
+    before = trainer.evaluate(5).mean
+    trainer.train(3_500)
+    after = trainer.evaluate(5).mean
+    assert after > before + 400, (before, after)
+    assert after > -800, after
+
+
+def _all_tensors(directory: Path) -> dict[str, torch.Tensor]:
+    return load_file(str(directory / "state.safetensors"))
+
+
+def test_same_seed_same_run(tmp_path):
+    for name in ("a", "b"):
+        Trainer(pendulum, TINY, seed=3, num_envs=2).train(150, checkpoint_dir=tmp_path / name)
+    a, b = _all_tensors(tmp_path / "a"), _all_tensors(tmp_path / "b")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    other = Trainer(pendulum, TINY, seed=4)
+    other.train(150)
+    assert not torch.equal(other.agent.actor.flat.detach(), a["actor"])
+
+
+RESUME = """
+import json, sys, gymnasium as gym
+from ilflow_hub.sac import SACConfig, Trainer
+ckpt, total = sys.argv[1], int(sys.argv[2])
+make = lambda: gym.make("Pendulum-v1")
+if len(sys.argv) > 3:  # a fresh run with periodic checkpoints, to be killed
+    config = SACConfig.from_dict(json.loads(sys.argv[4]))
+    Trainer(make, config, seed=5, num_envs=2).train(total, checkpoint_dir=ckpt, checkpoint_every=int(sys.argv[3]))
+else:
+    Trainer.resume(ckpt, make).train(total, checkpoint_dir=ckpt)
+"""
+
+
+def _python(*args: str, **kwargs) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    return subprocess.Popen([sys.executable, "-c", RESUME, *args], cwd=REPO, env=env, **kwargs)
+
+
+def test_killed_run_resumes_bit_exactly(tmp_path):
+    """Kill a run at an arbitrary moment, resume its last checkpoint in a fresh process, compare."""
+    total = 600
+    reference = tmp_path / "reference"
+    Trainer(pendulum, TINY, seed=5, num_envs=2).train(total, checkpoint_dir=reference)
+
+    ckpt = tmp_path / "killed"
+    proc = _python(str(ckpt), str(total), "46", json.dumps(TINY.to_dict()))  # 46 steps: checkpoints fall mid-episode
+    deadline = time.time() + 60
+    while not (ckpt / "state.json").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    killed_at = json.loads((ckpt / "state.json").read_text())["env_steps"]
+    assert 0 < killed_at < total, "the run must be killed before it finished"
+    assert _python(str(ckpt), str(total)).wait() == 0
+
+    ref, got = _all_tensors(reference), _all_tensors(ckpt)
+    assert ref.keys() == got.keys()
+    different = [k for k in ref if not torch.equal(ref[k], got[k])]
+    assert not different, f"resumed from step {killed_at}, differs in {different}"
+
+
+def test_resume_refuses_a_different_env_and_a_corrupt_checkpoint(tmp_path):
+    Trainer(pendulum, TINY, seed=0).train(60, checkpoint_dir=tmp_path / "c")
+    with pytest.raises(IlflowError, match="trained on Pendulum-v1"):
+        Trainer.resume(tmp_path / "c", lambda: gym.make("MountainCarContinuous-v0"))
+    (tmp_path / "c" / "state.safetensors").write_bytes(b"garbage")
+    with pytest.raises(IlflowError, match="corrupt"):
+        Trainer.resume(tmp_path / "c", pendulum)
