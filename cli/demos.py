@@ -48,6 +48,62 @@ def _info_dict(demos, path) -> dict:
     }
 
 
+def _parse_range(text: str | None) -> tuple[float, float] | None:
+    from ilflow_hub.errors import IlflowError
+
+    if text is None:
+        return None
+    try:
+        lo, hi = (float(x) for x in text.split(","))
+    except ValueError as e:
+        raise IlflowError(f"--noise-range must be LO,HI (two numbers), got {text!r}") from e
+    return lo, hi
+
+
+@app.command()
+def collect(
+    env: EnvOpt,
+    episodes: Annotated[int, typer.Option("--episodes", help="Number of episodes.")],
+    out: OutDirOpt,
+    expert: Annotated[str, typer.Option("--expert", help="builtin, a policy directory, or a Hub id.")] = "builtin",
+    policy: Annotated[str, typer.Option("--policy", help="expert (default) or random (uniform actions).")] = "expert",
+    seed: Annotated[int, typer.Option("--seed", help="Episode i resets with seed + i.")] = 0,
+    deterministic: Annotated[bool, typer.Option("--deterministic/--stochastic",
+                                                help="Expert's mean action, or a sample.")] = True,
+    action_noise: Annotated[float | None, typer.Option("--action-noise",
+                                                       help="Gaussian action-noise std L (normalized units).")] = None,
+    noise_range: Annotated[str | None, typer.Option("--noise-range",
+                                                    help="LO,HI: per-episode L ~ U(LO, HI), e.g. 0,1.5.")] = None,
+    push: Annotated[str | None, typer.Option("--push", help="Also upload to this Hub repo id.")] = None,
+    overwrite: OverwriteOpt = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Roll out an expert (or a random policy) and write its states as a demo set.
+
+    Examples:
+      ilflow demos collect --env InvertedPendulum-v5 --episodes 10 --out ip-demos
+      ilflow demos collect --env Hopper-v5 --episodes 100 --noise-range 0,1.5 --out hopper-noisy
+    """
+    from ilflow_hub.cli.progress import episode_progress
+    from ilflow_hub.demos.collect import collect as run
+    from ilflow_hub.demos.dataset import read_local
+    from ilflow_hub.errors import IlflowError
+
+    if policy not in ("expert", "random"):
+        raise IlflowError(f"--policy must be expert or random, got {policy!r}")
+    with episode_progress(episodes, f"collecting {env}", quiet=as_json) as progress:
+        path = run(env, episodes, out, expert=expert, random_policy=policy == "random", seed=seed,
+                   deterministic=deterministic, action_noise=action_noise, noise_range=_parse_range(noise_range),
+                   overwrite=overwrite, progress=progress)
+    info = _info_dict(read_local(path, check=False), path)
+    if push:
+        from ilflow_hub.hub import push_dataset
+
+        pushed = push_dataset(path, push)
+        info.update(repo_id=pushed.repo_id, commit=pushed.commit)
+    emit(info, f"wrote {path}\n" + _summary_lines(info), as_json=as_json)
+
+
 @app.command()
 def convert(
     src: Annotated[str, typer.Argument(help="Source file (npz, firl) or Minari dataset id.")],

@@ -61,6 +61,11 @@ def lfs_pointer(sha256: str, size: int) -> bytes:
     return f"version https://git-lfs.github.com/spec/v1\noid sha256:{sha256}\nsize {size}\n".encode()
 
 
+def _folder_oid(commit: Commit, path: str) -> str:
+    """A stable id for a folder of a commit's tree (the Hub reports one per folder)."""
+    return hashlib.sha1(f"{commit.oid}:{path}".encode()).hexdigest()
+
+
 def _now_iso() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%S.000Z", time.gmtime())
 
@@ -111,7 +116,7 @@ class Request:
     status: int
 
 
-class HubError(Exception):
+class ErrorAnswer(Exception):
     """An error answer in the Hub's own shape (status + ``X-Error-Code`` header)."""
 
     def __init__(self, status: int, message: str, code: str | None = None, headers: dict | None = None):
@@ -120,12 +125,12 @@ class HubError(Exception):
         self.headers = headers or {}
 
 
-def repo_not_found(repo_id: str) -> HubError:
-    return HubError(404, f"Repository not found: {repo_id}", "RepoNotFound")
+def repo_not_found(repo_id: str) -> ErrorAnswer:
+    return ErrorAnswer(404, f"Repository not found: {repo_id}", "RepoNotFound")
 
 
-def revision_not_found(revision: str) -> HubError:
-    return HubError(404, f"Invalid rev id: {revision}", "RevisionNotFound")
+def revision_not_found(revision: str) -> ErrorAnswer:
+    return ErrorAnswer(404, f"Invalid rev id: {revision}", "RevisionNotFound")
 
 
 class HubServer:
@@ -288,7 +293,7 @@ class HubServer:
             return "lfs"
         return "regular"
 
-    def _entry_json(self, path: str, entry: Entry, blobs: bool = True) -> dict:
+    def _entry_json(self, path: str, entry: Entry) -> dict:
         data = None if entry.lfs else self._read_blob(entry.sha256)
         out = {"type": "file", "oid": entry.git_oid(data), "size": entry.size, "path": path}
         if entry.lfs:
@@ -373,7 +378,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         try:
             with self.hub._lock:
                 self._route(method, parsed.path)
-        except HubError as e:
+        except ErrorAnswer as e:
             headers = dict(e.headers)
             if e.code:
                 headers["X-Error-Code"] = e.code
@@ -410,13 +415,13 @@ class _Handler(http.server.BaseHTTPRequestHandler):
             if len(rest) >= n and rest[n - 1].endswith(".git") and rest[n:] == ["info", "lfs", "objects", "batch"]:
                 repo_id = "/".join(rest[:n])[: -len(".git")]
                 return self._lfs_batch(repo_type, repo_id)
-        raise HubError(404, f"hubserver does not serve {method} {path}")
+        raise ErrorAnswer(404, f"hubserver does not serve {method} {path}")
 
     # ── repos ─────────────────────────────────────────────────────────
 
     def _require_token(self) -> None:
         if not self.headers.get("Authorization", "").startswith("Bearer "):
-            raise HubError(401, "Invalid credentials in Authorization header")
+            raise ErrorAnswer(401, "Invalid credentials in Authorization header")
 
     def _find_repo(self, repo_type: str, repo_id: str) -> Repo:
         repo = self.hub.repos.get((repo_type, repo_id))
@@ -498,7 +503,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
             return self._branch(method, repo, arg)
         if verb == "tag" and method in ("POST", "DELETE"):
             return self._tag(method, repo, arg)
-        raise HubError(404, f"hubserver does not serve {method} {self.path}")
+        raise ErrorAnswer(404, f"hubserver does not serve {method} {self.path}")
 
     def _repo_info(self, repo: Repo, revision: str) -> None:
         commit = self.hub._resolve(repo, revision)
@@ -532,7 +537,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
             if prefix in commit.tree:
                 entries = [self.hub._entry_json(prefix, commit.tree[prefix])]
                 return self._send(200, entries)
-            raise HubError(404, f"Entry not found: {prefix}", "EntryNotFound", {"X-Repo-Commit": commit.oid})
+            raise ErrorAnswer(404, f"Entry not found: {prefix}", "EntryNotFound", {"X-Repo-Commit": commit.oid})
         files, folders = [], set()
         for path, entry in sorted(commit.tree.items()):
             if not path.startswith(base):
@@ -544,7 +549,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
             if recursive or len(parts) == 1:
                 files.append(self.hub._entry_json(path, entry))
         dirs = [
-            {"type": "directory", "oid": hashlib.sha1(f"{commit.oid}:{d}".encode()).hexdigest(), "size": 0, "path": d}
+            {"type": "directory", "oid": _folder_oid(commit, d), "size": 0, "path": d}
             for d in sorted(folders)
         ]
         listing = dirs + files
@@ -569,7 +574,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
             if p in commit.tree:
                 out.append(self.hub._entry_json(p, commit.tree[p]))
             elif any(q.startswith(p + "/") for q in commit.tree):
-                out.append({"type": "directory", "oid": hashlib.sha1(f"{commit.oid}:{p}".encode()).hexdigest(), "size": 0, "path": p})
+                out.append({"type": "directory", "oid": _folder_oid(commit, p), "size": 0, "path": p})
         self._send(200, out)
 
     def _refs(self, repo: Repo) -> None:
@@ -598,7 +603,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
                 raise revision_not_found(branch)
             return self._send(200, {})
         if branch in repo.branches:
-            raise HubError(409, f"Reference already exists: refs/heads/{branch}")
+            raise ErrorAnswer(409, f"Reference already exists: refs/heads/{branch}")
         start = self._json_body().get("startingPoint") or "main"
         repo.branches[branch] = self.hub._resolve(repo, start).oid
         self._send(200, {})
@@ -611,7 +616,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
             return self._send(200, {})
         tag = self._json_body()["tag"]
         if tag in repo.tags:
-            raise HubError(409, f"Tag already exists: {tag}")
+            raise ErrorAnswer(409, f"Tag already exists: {tag}")
         repo.tags[tag] = self.hub._resolve(repo, arg).oid
         self._send(200, {})
 
@@ -640,44 +645,45 @@ class _Handler(http.server.BaseHTTPRequestHandler):
     def _commit(self, repo: Repo, revision: str) -> None:
         self._require_token()
         if self.query.get("create_pr"):
-            raise HubError(400, "hubserver does not support pull requests")
+            raise ErrorAnswer(400, "hubserver does not support pull requests")
         head = self._branch_head(repo, revision)
         lines = [json.loads(line) for line in self.body.splitlines() if line.strip()]
         if not lines or lines[0].get("key") != "header":
-            raise HubError(400, "commit payload must start with a header line")
+            raise ErrorAnswer(400, "commit payload must start with a header line")
         header = lines[0]["value"]
         parent = header.get("parentCommit")
         if parent and not head.oid.startswith(parent):
-            raise HubError(412, f"A commit has happened since {parent}; head is {head.oid}")
+            raise ErrorAnswer(412, f"A commit has happened since {parent}; head is {head.oid}")
         tree = dict(head.tree)
         for line in lines[1:]:
             key, value = line["key"], line["value"]
             path = value["path"].strip("/")
             if key == "file":
                 if value.get("encoding", "base64") != "base64":
-                    raise HubError(400, f"unsupported encoding {value.get('encoding')!r}")
+                    raise ErrorAnswer(400, f"unsupported encoding {value.get('encoding')!r}")
                 data = base64.b64decode(value["content"])
                 tree[path] = Entry(size=len(data), sha256=self.hub._store_blob(data), lfs=False)
             elif key == "lfsFile":
                 if value.get("algo", "sha256") != "sha256" or value["oid"] not in repo.lfs_objects:
-                    raise HubError(422, f"LFS object {value['oid']} for {path} was never uploaded")
+                    raise ErrorAnswer(422, f"LFS object {value['oid']} for {path} was never uploaded")
                 size = (self.hub.blobs / value["oid"]).stat().st_size
                 tree[path] = Entry(size=size, sha256=value["oid"], lfs=True)
             elif key == "deletedFile":
                 if tree.pop(path, None) is None:
-                    raise HubError(404, f"A file with this name doesn't exist: {path}", "EntryNotFound")
+                    raise ErrorAnswer(404, f"A file with this name doesn't exist: {path}", "EntryNotFound")
             elif key == "deletedFolder":
                 gone = [p for p in tree if p.startswith(path + "/")]
                 if not gone:
-                    raise HubError(404, f"A folder with this name doesn't exist: {path}", "EntryNotFound")
+                    raise ErrorAnswer(404, f"A folder with this name doesn't exist: {path}", "EntryNotFound")
                 for p in gone:
                     del tree[p]
             else:
-                raise HubError(400, f"hubserver does not support commit operation {key!r}")
+                raise ErrorAnswer(400, f"hubserver does not support commit operation {key!r}")
         commit = self.hub._new_commit(repo, head.oid, tree, header.get("summary", ""), header.get("description", ""))
         repo.branches[revision] = commit.oid
         url = f"{self.hub._url_of(repo)}/commit/{commit.oid}"
-        self._send(200, {"success": True, "commitOid": commit.oid, "commitUrl": url, "hookOutput": "", "pullRequestUrl": None})
+        answer = {"success": True, "commitOid": commit.oid, "commitUrl": url, "hookOutput": "", "pullRequestUrl": None}
+        self._send(200, answer)
 
     # ── git-LFS ───────────────────────────────────────────────────────
 
@@ -686,7 +692,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         repo = self._find_repo(repo_type, repo_id)
         body = self._json_body()
         if body.get("operation") != "upload":
-            raise HubError(400, "hubserver's LFS batch API only uploads")
+            raise ErrorAnswer(400, "hubserver's LFS batch API only uploads")
         objects = []
         for obj in body.get("objects", []):
             oid, size = obj["oid"], int(obj["size"])
@@ -702,7 +708,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         repo = self._find_repo(repo_type, repo_id)
         if method == "PUT" and len(rest) == 4:
             if hashlib.sha256(self.body).hexdigest() != oid or len(self.body) != size:
-                raise HubError(400, f"uploaded bytes do not match LFS object {oid} ({size} bytes)")
+                raise ErrorAnswer(400, f"uploaded bytes do not match LFS object {oid} ({size} bytes)")
             self.hub._store_blob(self.body)
             repo.lfs_objects.add(oid)
             self.hub.lfs_uploads.append((repo.id, oid))
@@ -710,9 +716,9 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         if method == "POST" and rest[4:] == ["verify"]:
             self._require_token()
             if oid not in repo.lfs_objects or self._json_body().get("oid") != oid:
-                raise HubError(404, f"LFS object {oid} not found", "EntryNotFound")
+                raise ErrorAnswer(404, f"LFS object {oid} not found", "EntryNotFound")
             return self._send(200, {})
-        raise HubError(404, f"hubserver does not serve {method} {self.path}")
+        raise ErrorAnswer(404, f"hubserver does not serve {method} {self.path}")
 
     # ── download ──────────────────────────────────────────────────────
 
@@ -721,7 +727,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         commit = self.hub._resolve(repo, revision)
         entry = commit.tree.get(path)
         if entry is None:
-            raise HubError(404, f"Entry not found: {path}", "EntryNotFound", {"X-Repo-Commit": commit.oid})
+            raise ErrorAnswer(404, f"Entry not found: {path}", "EntryNotFound", {"X-Repo-Commit": commit.oid})
         data = self.hub._read_blob(entry.sha256)
         headers = {
             "X-Repo-Commit": commit.oid,
@@ -739,7 +745,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
             start = int(first) if first else max(len(data) - int(last), 0)
             end = int(last) if first and last else len(data) - 1
             if start >= len(data):
-                raise HubError(416, "Requested range not satisfiable", headers={"Content-Range": f"bytes */{len(data)}"})
+                raise ErrorAnswer(416, "Requested range not satisfiable", headers={"Content-Range": f"bytes */{len(data)}"})
             headers["Content-Range"] = f"bytes {start}-{end}/{len(data)}"
             data, status = data[start : end + 1], 206
         self._send(status, data, headers)

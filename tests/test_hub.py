@@ -8,7 +8,6 @@ environment. Tests that need no server run in-process, offline (see conftest.py)
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import socket
 import subprocess
@@ -311,6 +310,27 @@ def test_dataset_round_trip_with_lerobot_push_and_loader(hub_server, hub_env, tm
             pull_dataset("alice/no-such-dataset", root=sys.argv[4] + "-unknown")
         except HubError as e:
             out["unknown"] = str(e)
+        from huggingface_hub import HfApi
+        HfApi().create_repo("alice/not-lerobot", repo_type="dataset")
+        HfApi().upload_file(
+            path_or_fileobj=b"hi", path_in_repo="notes.txt", repo_id="alice/not-lerobot", repo_type="dataset"
+        )
+        out["not_lerobot"] = []
+        for ref in ("alice/not-lerobot", "alice/not-lerobot@main"):
+            try:
+                pull_dataset(ref)
+            except HubError as e:
+                out["not_lerobot"].append(str(e))
+        import shutil
+        from ilflow_hub.errors import IlflowError
+        broken = root.with_name("broken")
+        shutil.copytree(root, broken)
+        for parquet in (broken / "data").rglob("*.parquet"):
+            parquet.unlink()
+        try:
+            push_dataset(broken, "alice/broken")
+        except IlflowError as e:
+            out["broken"] = str(e)
         # Offline from here on: the flag HF_HUB_OFFLINE=1 sets at import (one LeRobot import, not two).
         constants.HF_HUB_OFFLINE = True
         out["offline"] = dict(cache=read(pull_dataset(repo)), root=read(pull_dataset(repo, root=sys.argv[4])))
@@ -339,6 +359,13 @@ def test_dataset_round_trip_with_lerobot_push_and_loader(hub_server, hub_env, tm
 
     assert out["unknown"] == f"Hub repo alice/no-such-dataset not found at {hub_server.url}"
     assert not Path(str(pulled_root) + "-unknown").exists(), "a failed pull left its root behind"
+    assert out["not_lerobot"] == [
+        "Hub dataset alice/not-lerobot has no LeRobot version tag (v3.0); push it with LeRobot's push_to_hub, "
+        "or name a revision with @",
+        "Hub dataset alice/not-lerobot is not a LeRobot dataset (no info.json)",
+    ]
+    assert out["broken"].endswith("incomplete LeRobot dataset (files are missing); finalize() it before pushing")
+    assert ("dataset", "alice/broken") not in hub_server.repos, "a broken dataset was pushed"
     assert out["uncached"] == (
         "Hub dataset alice/never-pulled@v3.0 is not in the local cache and the network is off (HF_HUB_OFFLINE=1); "
         "pull it once online"
@@ -348,7 +375,7 @@ def test_dataset_round_trip_with_lerobot_push_and_loader(hub_server, hub_env, tm
 # ── nothing leaks to the public Hub ───────────────────────────────────
 
 NETNS_PROGRAM = """
-import json, os, socket, subprocess, sys, tempfile, threading
+import json, socket, subprocess, sys, tempfile, threading
 sys.path.insert(0, sys.argv[1])
 from hubserver import HubServer
 

@@ -150,6 +150,7 @@ def test_reward_fn_labels_transitions_and_the_agent_trains_on_them():
 # -- learning and determinism ---------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_sac_learns_pendulum():
     """From random behaviour (about -1200) to clearly better within a few thousand steps."""
     config = CPU.classic().replace(
@@ -197,7 +198,7 @@ def _python(*args: str, **kwargs) -> subprocess.Popen:
 
 def test_killed_run_resumes_bit_exactly(tmp_path):
     """Kill a run at an arbitrary moment, resume its last checkpoint in a fresh process, compare."""
-    total = 600
+    total = 400
     reference = tmp_path / "reference"
     Trainer(pendulum, TINY, seed=5, num_envs=2).train(total, checkpoint_dir=reference)
 

@@ -70,7 +70,9 @@ def cards_validated_on_endpoint() -> Iterator[None]:
 def not_cached(what: str) -> HubError:
     """The error for an artifact that must come from the cache but is not there."""
     if is_offline():
-        return HubError(f"{what} is not in the local cache and the network is off (HF_HUB_OFFLINE=1); pull it once online")
+        return HubError(
+            f"{what} is not in the local cache and the network is off (HF_HUB_OFFLINE=1); pull it once online"
+        )
     return HubError(f"{what} is not in the local cache and the Hub at {endpoint()} is unreachable")
 
 
@@ -94,10 +96,12 @@ def hub_errors(repo_id: str, *, kind: str, revision: str | None = None, pushing:
         raise
     except hf.RevisionNotFoundError as e:
         raise HubError(f"{what} has no revision {revision or 'main'!r} at {endpoint()}") from e
+    except hf.GatedRepoError as e:
+        raise HubError(f"Hub repo {repo_id} is gated: accept its conditions on {endpoint()} and set HF_TOKEN") from e
     except hf.RepositoryNotFoundError as e:
         raise HubError(f"Hub repo {repo_id} not found at {endpoint()}") from e
     except hf.RemoteEntryNotFoundError as e:
-        raise HubError(f"{what}: a file is missing on the Hub at {endpoint()} ({_first_line(e)})") from e
+        raise HubError(f"{what}: a file is missing on the Hub at {endpoint()} ({first_line(e)})") from e
     except (hf.LocalEntryNotFoundError, hf.OfflineModeIsEnabled, httpx.TransportError) as e:
         if not pushing:
             raise not_cached(what) from e
@@ -105,7 +109,7 @@ def hub_errors(repo_id: str, *, kind: str, revision: str | None = None, pushing:
             raise HubError(f"cannot push {what}: the network is off (HF_HUB_OFFLINE=1)") from e
         raise HubError(f"cannot push {what}: {_host_of(e)} is unreachable ({type(e).__name__})") from e
     except hf.HfHubHTTPError as e:
-        raise HubError(f"{what}: the Hub at {endpoint()} refused the request ({_first_line(e)})") from e
+        raise HubError(f"{what}: the Hub at {endpoint()} refused the request ({first_line(e)})") from e
 
 
 def _host_of(error: BaseException) -> str:
@@ -117,6 +121,7 @@ def _host_of(error: BaseException) -> str:
     return f"the Hub at {endpoint()}" if str(url).startswith(endpoint()) else f"{url.scheme}://{url.host}"
 
 
-def _first_line(error: BaseException) -> str:
+def first_line(error: BaseException) -> str:
+    """The first non-empty line of an error's message (client errors run to many lines)."""
     lines = [line.strip() for line in str(error).splitlines() if line.strip()]
     return lines[0] if lines else type(error).__name__

@@ -12,7 +12,15 @@ import shutil
 from pathlib import Path
 
 from ilflow_hub.errors import HubError, IlflowError
-from ilflow_hub.hub.client import cards_validated_on_endpoint, endpoint, hub_errors, is_offline, not_cached, offline
+from ilflow_hub.hub.client import (
+    cards_validated_on_endpoint,
+    endpoint,
+    first_line,
+    hub_errors,
+    is_offline,
+    not_cached,
+    offline,
+)
 from ilflow_hub.hub.ref import ArtifactRef, Pulled, Pushed, parse_ref, require_hub_id
 
 
@@ -53,17 +61,21 @@ def pull_dataset(ref: str | os.PathLike, *, root: str | os.PathLike | None = Non
 
 
 def _load(repo_id: str, **kwargs):
-    """LeRobot's loader, with its version errors as one line."""
+    """LeRobot's loader, with "not a LeRobot dataset" and version errors as one line."""
+    from huggingface_hub.errors import LocalEntryNotFoundError
     from lerobot.datasets.dataset_metadata import CODEBASE_VERSION
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.datasets.utils import CompatibilityError
 
+    where = f"{kwargs['root']}" if kwargs.get("root") else f"Hub dataset {repo_id}"
     try:
         return LeRobotDataset(repo_id, video_backend="pyav", **kwargs)
+    except LocalEntryNotFoundError:
+        raise  # not cached: hub_errors says so
+    except FileNotFoundError as e:
+        raise HubError(f"{where} is not a LeRobot dataset (no {Path(e.filename or 'meta/info.json').name})") from e
     except CompatibilityError as e:
-        raise HubError(
-            f"Hub dataset {repo_id} was written by another LeRobot codebase version; this needs {CODEBASE_VERSION}"
-        ) from e
+        raise HubError(f"{where} was written by another LeRobot codebase version; this needs {CODEBASE_VERSION}") from e
 
 
 def _pull_online(ref: ArtifactRef, root: Path | None) -> Pulled:
@@ -163,7 +175,9 @@ def push_dataset(root: str | os.PathLike, repo_id: str, *, private: bool = False
     except OfflineModeIsEnabled as e:
         raise IlflowError(f"{root}: incomplete LeRobot dataset (files are missing); finalize() it before pushing") from e
     except HubError as e:
-        raise IlflowError(f"{root}: {e}") from e
+        raise IlflowError(str(e)) from e
+    except Exception as e:  # a corrupt file: LeRobot's own error, on one line
+        raise IlflowError(f"{root}: LeRobot could not load the dataset ({type(e).__name__}: {first_line(e)})") from e
 
     with hub_errors(repo_id, kind="dataset", pushing=True), cards_validated_on_endpoint():
         dataset.push_to_hub(private=private)

@@ -24,6 +24,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from ilflow_hub.atomic import atomic_dir
@@ -359,7 +360,7 @@ def read_checkpoint(directory: Path) -> tuple[dict, dict[str, torch.Tensor]]:
         tensors = load_file(str(directory / "state.safetensors"))
     except FileNotFoundError as e:
         raise IlflowError(f"checkpoint {directory}: missing {Path(e.filename).name}; is this a SAC checkpoint directory?") from e
-    except (ValueError, OSError, json.JSONDecodeError) as e:
+    except (SafetensorError, ValueError, OSError) as e:
         raise IlflowError(f"checkpoint {directory}: unreadable ({e}); it may be corrupt") from e
     if meta.get("format") != CHECKPOINT_FORMAT or meta.get("format_version") != CHECKPOINT_VERSION:
         raise IlflowError(f"checkpoint {directory}: not a version-{CHECKPOINT_VERSION} {CHECKPOINT_FORMAT}")

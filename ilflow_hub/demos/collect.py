@@ -1,0 +1,159 @@
+"""Roll out an expert (or a random policy) and keep the states: ``ilflow demos collect``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ilflow_hub.demos.dataset import Episode, write_demos
+from ilflow_hub.errors import IlflowError
+
+
+@dataclass
+class ResolvedPolicy:
+    """What acts in the env, and how to name it in the dataset's metadata."""
+
+    act: Callable[[np.ndarray, np.random.Generator], np.ndarray] | None  # None: uniform random
+    name: str
+    commit: str | None = None
+
+
+def resolve_expert(expert: str, env_id: str, env, *, deterministic: bool = True) -> ResolvedPolicy:
+    """``builtin``, a local policy artifact directory, or a Hub id ``user/name[@rev]``."""
+    from ilflow_hub.experts import builtin_expert, load_policy
+
+    commit = None
+    if expert == "builtin":
+        path, name = builtin_expert(env_id), f"builtin:{env_id}"
+    elif Path(expert).exists():
+        path, name = Path(expert), str(expert)
+    else:
+        from ilflow_hub.hub import pull_model
+
+        pulled = pull_model(expert)
+        path, name, commit = pulled.path, f"{pulled.repo_id}@{pulled.commit}", pulled.commit
+    policy = load_policy(path, env=env)
+    if policy.env_id != env_id:
+        raise IlflowError(f"expert {name} was trained on {policy.env_id}, not {env_id}")
+    return ResolvedPolicy(act=lambda obs, rng: policy.act(obs, deterministic=deterministic, rng=rng), name=name,
+                          commit=commit)
+
+
+def collect_episodes(
+    env_id: str,
+    episodes: int,
+    policy: ResolvedPolicy,
+    *,
+    seed: int = 0,
+    action_noise: float | None = None,
+    noise_range: tuple[float, float] | None = None,
+    progress: Callable[[int, float], None] | None = None,
+    env=None,
+) -> list[Episode]:
+    """Run ``episodes`` rollouts from reset seeds ``seed, seed+1, …`` and record their states.
+
+    Action noise is Gaussian with std ``L`` in normalized action units (a fraction of the
+    half-range of the action bounds: on MuJoCo's [-1, 1] actions exactly the paper's
+    L), added to the policy's action and clipped to the bounds. ``noise_range`` draws
+    one ``L ~ U(lo, hi)`` per episode (the paper's noisy-expert set uses 0–1.5).
+    """
+    import gymnasium as gym
+
+    if episodes < 1:
+        raise IlflowError(f"--episodes must be at least 1, got {episodes}")
+    if action_noise is not None and action_noise < 0:
+        raise IlflowError(f"--action-noise must be >= 0, got {action_noise}")
+    if noise_range is not None and not (0 <= noise_range[0] <= noise_range[1]):
+        raise IlflowError(f"--noise-range must be LO,HI with 0 <= LO <= HI, got {noise_range}")
+    own_env = env is None
+    env = env or gym.make(env_id)
+    low, high = env.action_space.low.astype(np.float32), env.action_space.high.astype(np.float32)
+    half = (high - low) / 2
+    rng = np.random.default_rng(seed)
+    out = []
+    try:
+        for i in range(episodes):
+            level = float(rng.uniform(*noise_range)) if noise_range is not None else action_noise
+            obs, _ = env.reset(seed=seed + i)
+            states, rewards, actions = [np.asarray(obs, np.float32)], [], []
+            terminated = truncated = False
+            while not (terminated or truncated):
+                if policy.act is None:
+                    a = rng.uniform(low, high).astype(np.float32)
+                else:
+                    a = np.asarray(policy.act(obs, rng), np.float32)
+                if level:
+                    a = np.clip(a + level * half * rng.standard_normal(a.shape).astype(np.float32), low, high)
+                obs, r, terminated, truncated, _ = env.step(a)
+                states.append(np.asarray(obs, np.float32))
+                rewards.append(float(r))
+                actions.append(a)
+            ep = Episode(
+                states=np.stack(states),
+                rewards=np.asarray(rewards, np.float32),
+                actions=np.stack(actions),
+                terminated=bool(terminated),
+                env_return=float(np.sum(rewards)),
+                action_noise=level,
+                seed=seed + i,
+            )
+            out.append(ep)
+            if progress is not None:
+                progress(i + 1, ep.env_return)
+    finally:
+        if own_env:
+            env.close()
+    return out
+
+
+def collect(
+    env_id: str,
+    episodes: int,
+    out: str | Path,
+    *,
+    expert: str = "builtin",
+    random_policy: bool = False,
+    seed: int = 0,
+    deterministic: bool = True,
+    action_noise: float | None = None,
+    noise_range: tuple[float, float] | None = None,
+    overwrite: bool = False,
+    progress: Callable[[int, float], None] | None = None,
+) -> Path:
+    """Collect a spec-conforming demo set at ``out`` (see :func:`collect_episodes`)."""
+    import gymnasium as gym
+
+    from ilflow_hub.atomic import check_free
+    from ilflow_hub.demos.envinfo import env_info
+
+    check_free(out, overwrite=overwrite, what="dataset")
+    info = env_info(env_id)
+    if action_noise is not None and noise_range is not None:
+        raise IlflowError("give --action-noise or --noise-range, not both")
+    env = gym.make(env_id)
+    try:
+        policy = ResolvedPolicy(act=None, name="random") if random_policy else resolve_expert(
+            expert, env_id, env, deterministic=deterministic)
+        eps = collect_episodes(env_id, episodes, policy, seed=seed, action_noise=action_noise,
+                               noise_range=noise_range, progress=progress, env=env)
+    finally:
+        env.close()
+    if random_policy:
+        method = "random"
+    elif noise_range is not None or action_noise:
+        method = "noisy-expert"
+    else:
+        method = "expert"
+    collection = {
+        "method": method,
+        "policy": policy.name,
+        "policy_commit": policy.commit,
+        "deterministic": None if random_policy else deterministic,
+        "seed": seed,
+        "action_noise": action_noise,
+        "noise_range": list(noise_range) if noise_range is not None else None,
+    }
+    return write_demos(out, env_id, eps, collection, env=info, overwrite=overwrite)

@@ -1,0 +1,78 @@
+"""Open a recording in the Rerun viewer, and read one back with Rerun's own reader.
+
+The viewer is the ``rerun`` binary that ships inside the rerun-sdk wheel (package
+``rerun_cli``), so it always matches the SDK that wrote the file.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from ilflow_hub.errors import IlflowError
+
+RECORDING_NAME = "rollouts.rrd"
+
+
+def rerun_binary() -> Path | None:
+    """The ``rerun`` executable shipped with rerun-sdk, else one on PATH, else None."""
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin is not None:
+        shipped = Path(spec.origin).parent / ("rerun.exe" if sys.platform == "win32" else "rerun")
+        if shipped.is_file():
+            return shipped
+    found = shutil.which("rerun")
+    return Path(found) if found else None
+
+
+def recording_path(path: str | os.PathLike) -> Path:
+    """The ``.rrd`` file meant by ``path``: the file itself, or ``RUN/rollouts.rrd`` for a run directory."""
+    path = Path(path)
+    rrd = path / RECORDING_NAME if path.is_dir() else path
+    if not rrd.is_file():
+        where = f"run directory {path} has no {RECORDING_NAME}" if path.is_dir() else f"{path} does not exist"
+        raise IlflowError(f"{where}; record one with `ilflow policy eval RUN --record`")
+    return rrd
+
+
+def open_viewer(path: str | os.PathLike, *, wait: bool = True) -> subprocess.Popen:
+    """Open the Rerun viewer on a recording or a run directory.
+
+    Args:
+        path: an ``.rrd`` file or a run directory holding ``rollouts.rrd``.
+        wait: block until the viewer window is closed.
+    """
+    rrd = recording_path(path)
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise IlflowError(
+            f"cannot open the Rerun viewer on {rrd}: no display (DISPLAY and WAYLAND_DISPLAY are unset); "
+            "copy the file to a machine with a screen and run `rerun <file>` there"
+        )
+    binary = rerun_binary()
+    if binary is None:
+        raise IlflowError(f"cannot open {rrd}: the `rerun` viewer binary was not found; reinstall rerun-sdk")
+    try:
+        viewer = subprocess.Popen([str(binary), str(rrd)])
+    except OSError as e:
+        raise IlflowError(f"cannot start the Rerun viewer {binary}: {e}") from e
+    if wait:
+        viewer.wait()
+    return viewer
+
+
+def read_recording(path: str | os.PathLike) -> set[str]:
+    """Open an ``.rrd`` with Rerun's reader and return its entity paths, e.g. ``"/rollouts/ep_0/h"``.
+
+    Raises IlflowError when the file is missing or Rerun cannot read it.
+    """
+    from rerun.chunk import RrdReader
+
+    rrd = recording_path(path)
+    try:
+        return set(RrdReader(rrd).store().schema().entity_paths())
+    except (ValueError, OSError) as e:
+        raise IlflowError(f"{rrd}: not a readable Rerun recording ({e})") from e

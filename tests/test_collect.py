@@ -1,0 +1,53 @@
+"""`ilflow demos collect`: rollouts become spec-conforming demo sets."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from ilflow_hub.demos.collect import ResolvedPolicy, collect, collect_episodes
+from ilflow_hub.demos.dataset import read_local
+from ilflow_hub.demos.spec import dataset_violations
+from ilflow_hub.errors import IlflowError
+
+
+def test_random_policy_dataset_conforms_and_records_returns(tmp_path):
+    out = collect("Pendulum-v1", 2, tmp_path / "rnd", random_policy=True, seed=3)
+    assert dataset_violations(out) == []
+    demos = read_local(out)
+    meta = demos.meta
+    assert meta["collection"]["method"] == "random" and meta["collection"]["seed"] == 3
+    assert [ep.transitions for ep in demos.episodes] == [200, 200]
+    for ep in demos.episodes:
+        assert ep.env_return == pytest.approx(float(ep.rewards.sum()), rel=1e-5)
+    assert meta["return_stats"]["count"] == 2
+
+
+def test_same_seed_same_states(tmp_path):
+    a = collect_episodes("InvertedPendulum-v5", 2, ResolvedPolicy(None, "random"), seed=7)
+    b = collect_episodes("InvertedPendulum-v5", 2, ResolvedPolicy(None, "random"), seed=7)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x.states, y.states)
+
+
+def test_noise_range_draws_one_level_per_episode():
+    def zero(obs, rng):
+        return np.zeros(1, np.float32)
+
+    eps = collect_episodes("Pendulum-v1", 4, ResolvedPolicy(zero, "zero"), noise_range=(0.0, 1.5), seed=0)
+    levels = [ep.action_noise for ep in eps]
+    assert len(set(levels)) == 4 and all(0.0 <= lv <= 1.5 for lv in levels)
+    # noise reaches the actions (clipped to the bounds [-2, 2])
+    assert np.abs(eps[0].actions).max() > 0 and np.abs(np.concatenate([e.actions for e in eps])).max() <= 2.0
+
+
+def test_bad_arguments_write_nothing(tmp_path):
+    with pytest.raises(IlflowError, match="not both"):
+        collect("Pendulum-v1", 1, tmp_path / "o", action_noise=0.1, noise_range=(0, 1))
+    with pytest.raises(IlflowError, match="NoSuchEnv"):
+        collect("NoSuchEnv-v3", 1, tmp_path / "o", random_policy=True)
+    with pytest.raises(IlflowError, match="no such file or Hub id"):
+        collect("Pendulum-v1", 1, tmp_path / "o", expert=str(tmp_path / "missing-policy"))
+    assert not (tmp_path / "o").exists()
