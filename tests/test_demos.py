@@ -292,3 +292,35 @@ def test_write_demos_refuses_bad_episodes_before_writing(tmp_path):
     with pytest.raises(IlflowError, match="not finite"):
         write_demos(tmp_path / "o", ENV, [Episode(states=np.full((3, 4), np.nan, np.float32))], {"method": "other"})
     assert not (tmp_path / "o").exists()
+
+
+# ── the CLI through the local Hub server ──────────────────────────────────────
+
+
+def test_cli_push_pull_round_trip_is_byte_identical_and_pinned(hub_server, hub_env, small_dataset, tmp_path):
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", *args], capture_output=True, text=True,
+                              env=hub_env, cwd=tmp_path, timeout=300)
+
+    proc = cli("demos", "push", str(small_dataset), "alice/ip-demos", "--json")
+    assert proc.returncode == 0, proc.stderr
+    pushed = json.loads(proc.stdout)
+    proc = cli("demos", "pull", "alice/ip-demos", "--out", "pulled", "--json")
+    assert proc.returncode == 0, proc.stderr
+    pulled = json.loads(proc.stdout)
+    assert pulled["commit"] == pushed["commit"] and len(pulled["commit"]) == 40
+    for f in sorted(small_dataset.rglob("*")):
+        if f.is_file():
+            rel = f.relative_to(small_dataset)
+            assert (tmp_path / "pulled" / rel).read_bytes() == f.read_bytes(), rel
+    # info on the Hub id records the revision it resolved
+    proc = cli("demos", "info", "alice/ip-demos", "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["commit"] == pushed["commit"]
+    proc = cli("demos", "validate", f"alice/ip-demos@{pushed['commit']}")
+    assert proc.returncode == 0, proc.stderr
+    assert_one_line_error(cli("demos", "pull", "alice/no-such-demos"), "alice/no-such-demos", "not found")
+
+
+def test_unknown_hub_dataset_offline_is_one_line(tmp_path):
+    assert_one_line_error(run_cli("demos", "info", "alice/never-pulled", cwd=tmp_path), "alice/never-pulled")

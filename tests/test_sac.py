@@ -196,6 +196,23 @@ def _python(*args: str, **kwargs) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", RESUME, *args], cwd=REPO, env=env, **kwargs)
 
 
+def test_resume_mid_episode_continues_bit_exactly(tmp_path):
+    """Checkpoint mid-episode, rebuild from the files alone, finish: same bits as one run."""
+    total, k = 260, 137
+    reference = Trainer(pendulum, TINY, seed=7, num_envs=2)
+    reference.train(total, checkpoint_dir=tmp_path / "reference")
+    first = Trainer(pendulum, TINY, seed=7, num_envs=2)
+    first.train(k, checkpoint_dir=tmp_path / "resumed")
+    del first
+    resumed = Trainer.resume(tmp_path / "resumed", pendulum)
+    assert resumed.env_steps == k + 1 and resumed.ep_start.tolist() != [k + 1] * 2
+    resumed.train(total, checkpoint_dir=tmp_path / "resumed")
+    ref, got = _all_tensors(tmp_path / "reference"), _all_tensors(tmp_path / "resumed")
+    assert ref.keys() == got.keys()
+    assert [k for k in ref if not torch.equal(ref[k], got[k])] == []
+
+
+@pytest.mark.slow
 def test_killed_run_resumes_bit_exactly(tmp_path):
     """Kill a run at an arbitrary moment, resume its last checkpoint in a fresh process, compare."""
     total = 400

@@ -17,6 +17,7 @@ from pathlib import Path
 from ilflow_hub.envs.registry import make_env
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.experts.artifact import evaluate_policy, load_policy, policy_config, save_policy
+from ilflow_hub.sac.config import SACConfig
 from ilflow_hub.sac.config import preset as sac_preset
 from ilflow_hub.sac.trainer import Trainer
 
@@ -33,6 +34,7 @@ def train_expert(
     *,
     seed: int = 0,
     preset: str = "cpu",
+    config: SACConfig | None = None,
     progress: Callable[[dict], None] | None = None,
     eval_every: int | None = None,
     eval_episodes: int = 10,
@@ -49,6 +51,7 @@ def train_expert(
         out: run directory; if it holds a checkpoint, training resumes from it.
         seed: run seed.
         preset: SAC preset name (``cpu`` or ``paper``), used in classic mode.
+        config: a full configuration instead of the preset (switched to classic mode).
         progress: called with every event dict (``kind`` = episode/eval/checkpoint/final,
             ``step``, ``total``, returns).
         eval_every: env steps between evaluations (default ``steps // 20``).
@@ -67,11 +70,14 @@ def train_expert(
     else:
         if out.exists() and any(out.iterdir()):
             raise IlflowError(f"{out}: exists and holds no checkpoint to resume; choose an empty or new directory")
-        config = sac_preset(preset).classic().replace(
-            learning_starts=LEARNING_STARTS.get(env_id, DEFAULT_LEARNING_STARTS) if learning_starts is None else learning_starts,
-            buffer_size=min(sac_preset(preset).buffer_size, steps) if buffer_size is None else buffer_size,
+        base = (config if config is not None else sac_preset(preset)).classic(
+            gamma=config.gamma if config is not None and not config.finite_horizon else 0.99
         )
-        trainer = Trainer(make, config, seed=seed, num_envs=num_envs, eval_seed=SELECTION_SEED)
+        base = base.replace(
+            learning_starts=LEARNING_STARTS.get(env_id, DEFAULT_LEARNING_STARTS) if learning_starts is None else learning_starts,
+            buffer_size=min(base.buffer_size, steps) if buffer_size is None else buffer_size,
+        )
+        trainer = Trainer(make, base, seed=seed, num_envs=num_envs, eval_seed=SELECTION_SEED)
     out.mkdir(parents=True, exist_ok=True)
 
     best = -math.inf
@@ -79,7 +85,8 @@ def train_expert(
         best = json.loads((policy_dir / "config.json").read_text())["training"]["selection"]["return_mean"]
 
     def training_info(selection: dict) -> dict:
-        return {"algorithm": "SAC (ilflow_hub.sac, classic mode: discounted, env reward)", "preset": preset,
+        return {"algorithm": "SAC (ilflow_hub.sac, classic mode: discounted, env reward)",
+                "preset": preset if config is None else "custom",
                 "config": trainer.config.to_dict(), "seed": trainer.seed, "steps": trainer.env_steps,
                 "total_steps": steps, "wall_time_s": round(trainer.timers["wall_s"], 1),
                 "selection": selection}
@@ -87,9 +94,9 @@ def train_expert(
     def save_current(evaluation: dict) -> None:
         nonlocal best
         best = evaluation["return_mean"]
-        config = policy_config(trainer.envs.envs[0], trainer.agent.actor, env_id=env_id,
-                               evaluation=evaluation, training=training_info(evaluation))
-        save_policy(policy_dir, trainer.agent.actor, config, overwrite=True)
+        artifact = policy_config(trainer.envs.envs[0], trainer.agent.actor, env_id=env_id,
+                                 evaluation=evaluation, training=training_info(evaluation))
+        save_policy(policy_dir, trainer.agent.actor, artifact, overwrite=True)
 
     def on_event(event: dict) -> None:
         event = dict(event, total=steps)
@@ -117,7 +124,6 @@ def train_expert(
     policy = load_policy(policy_dir, env)
     final = evaluate_policy(policy, env, max(eval_episodes, 10), seed=FINAL_SEED)
     env.close()
-    config = dict(policy.config, evaluation=final)
-    save_policy(policy_dir, policy.actor, config, overwrite=True)
+    save_policy(policy_dir, policy.actor, dict(policy.config, evaluation=final), overwrite=True)
     on_event({"kind": "final", "step": trainer.env_steps, **final})
     return policy_dir

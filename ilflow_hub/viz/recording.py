@@ -65,8 +65,7 @@ class _Episode:
     name: str
     scene: Scene | None
     steps: list[int] = field(default_factory=list)
-    translations: list[np.ndarray] = field(default_factory=list)
-    quaternions: list[np.ndarray] = field(default_factory=list)
+    snapshots: list[np.ndarray] = field(default_factory=list)
     env_reward: list[float] = field(default_factory=list)
     learned_reward: list[float] = field(default_factory=list)
     h: list[float] = field(default_factory=list)
@@ -74,9 +73,7 @@ class _Episode:
     def add_pose(self, step: int, env: Any) -> None:
         self.steps.append(step)
         if self.scene is not None:
-            translations, quaternions = self.scene.poses(env)
-            self.translations.append(translations)
-            self.quaternions.append(quaternions)
+            self.snapshots.append(self.scene.snapshot(env))
 
 
 class RolloutRecorder:
@@ -189,8 +186,7 @@ class RolloutRecorder:
         root = f"{ROLLOUTS}/{episode.name}"
         all_steps = rr.TimeColumn(STEP, sequence=episode.steps)
         if episode.scene is not None:
-            translations = np.stack(episode.translations)  # (T + 1, B, 3)
-            quaternions = np.stack(episode.quaternions)  # (T + 1, B, 4)
+            translations, quaternions = episode.scene.poses(np.stack(episode.snapshots))  # (T + 1, B, 3 | 4)
             for b, body in enumerate(episode.scene.body_names):
                 self._rec.send_columns(
                     f"{root}/bodies/{body}",

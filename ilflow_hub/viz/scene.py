@@ -6,7 +6,9 @@ headless machine.
 
 A scene has a fixed list of bodies. Each body is one entity whose pose (translation and
 quaternion, in the episode's world frame) changes every step; its shapes are static
-children posed in the body's frame:
+children posed in the body's frame. Per step a scene only copies the raw state it needs
+(:meth:`Scene.snapshot`, a few microseconds); poses are computed for a whole episode at
+once (:meth:`Scene.poses`).
 
 - MuJoCo (``env.unwrapped`` has ``.model`` and ``.data``): one body per MuJoCo body that
   carries a visible geom, posed from ``data.xpos`` / ``data.xquat``; each geom is a static
@@ -43,8 +45,11 @@ class Scene(Protocol):
     def log_shapes(self, rec: rr.RecordingStream, bodies_path: str) -> None:
         """Log every body's shapes, static, under ``bodies_path/<body>/...``."""
 
-    def poses(self, env: Any) -> tuple[np.ndarray, np.ndarray]:
-        """Poses in ``env`` now: translations ``(B, 3)`` and quaternions xyzw ``(B, 4)``, float32."""
+    def snapshot(self, env: Any) -> np.ndarray:
+        """A copy of the part of ``env``'s current state that the poses come from."""
+
+    def poses(self, snapshots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Poses from stacked snapshots ``(T, ...)``: translations ``(T, B, 3)``, quaternions xyzw ``(T, B, 4)``."""
 
     def lateral_span(self, env: Any) -> float:
         """Width of the bodies in ``env`` across the world y axis now, in metres."""
@@ -139,11 +144,13 @@ class MujocoScene:
                     static=True,
                 )
 
-    def poses(self, env: Any) -> tuple[np.ndarray, np.ndarray]:
+    def snapshot(self, env: Any) -> np.ndarray:
         data = env.unwrapped.data
-        translations = data.xpos[self.body_ids].astype(np.float32)
-        quats_xyzw = data.xquat[self.body_ids][:, [1, 2, 3, 0]].astype(np.float32)
-        return translations, quats_xyzw
+        return np.concatenate([data.xpos, data.xquat], axis=1)  # (nbody, 3 + 4), quaternions wxyz
+
+    def poses(self, snapshots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        bodies = snapshots[:, self.body_ids].astype(np.float32)
+        return bodies[..., :3], bodies[..., [4, 5, 6, 3]]
 
     def lateral_span(self, env: Any) -> float:
         y = env.unwrapped.data.geom_xpos[self._visible_geoms, 1]
@@ -172,12 +179,16 @@ class PendulumScene:
             static=True,
         )
 
-    def poses(self, env: Any) -> tuple[np.ndarray, np.ndarray]:
+    def snapshot(self, env: Any) -> np.ndarray:
+        return np.array(env.unwrapped.state[:1], dtype=np.float64)  # the angle θ
+
+    def poses(self, snapshots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # Gymnasium draws the rod at (-sin θ, cos θ): θ = 0 is upright. Turning the rod's
         # +z axis that way is a rotation by -θ about y.
-        theta = float(env.unwrapped.state[0])
-        quat = np.array([[0.0, np.sin(-theta / 2), 0.0, np.cos(-theta / 2)]], dtype=np.float32)
-        return np.zeros((1, 3), dtype=np.float32), quat
+        half = -snapshots / 2  # (T, 1): one body
+        zeros = np.zeros_like(half)
+        quaternions = np.stack([zeros, np.sin(half), zeros, np.cos(half)], axis=-1).astype(np.float32)
+        return np.zeros((*half.shape, 3), dtype=np.float32), quaternions
 
     def lateral_span(self, env: Any) -> float:
         return 2 * self.ROD_RADIUS

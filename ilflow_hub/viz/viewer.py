@@ -74,5 +74,5 @@ def read_recording(path: str | os.PathLike) -> set[str]:
     rrd = recording_path(path)
     try:
         return set(RrdReader(rrd).store().schema().entity_paths())
-    except (ValueError, OSError) as e:
+    except (ValueError, OSError, RuntimeError) as e:  # the bindings raise RuntimeError for a corrupt file
         raise IlflowError(f"{rrd}: not a readable Rerun recording ({e})") from e

@@ -1,0 +1,120 @@
+"""Policy artifacts, expert training and the bundled experts."""
+
+from __future__ import annotations
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+from ilflow_hub.envs import make_env
+from ilflow_hub.errors import IlflowError
+from ilflow_hub.experts import builtin_expert, load_policy, manifest, policy_config, save_policy, train_expert
+from ilflow_hub.experts.artifact import evaluate_policy
+from ilflow_hub.sac import CPU
+from ilflow_hub.sac.networks import Actor
+
+
+@pytest.fixture
+def artifact(tmp_path):
+    env = make_env("Pendulum-v1")
+    torch.manual_seed(0)
+    actor = Actor(3, 1, (16, 16), "relu")
+    config = policy_config(env, actor, env_id="Pendulum-v1", evaluation=None, training={"steps": 0})
+    return save_policy(tmp_path / "policy", actor, config), actor
+
+
+def test_save_load_round_trip_acts_like_the_actor(artifact):
+    path, actor = artifact
+    config = json.loads((path / "config.json").read_text())
+    assert config["env_id"] == "Pendulum-v1"
+    assert config["action_space"] == {"type": "Box", "shape": [1], "dtype": "float32", "low": [-2.0], "high": [2.0]}
+    assert config["network"]["hidden"] == [16, 16] and config["obs_normalization"] is None
+    assert config["library"]["name"] == "ilflow-hub"
+    policy = load_policy(path, make_env("Pendulum-v1"))
+    obs = np.random.default_rng(0).normal(size=(5, 3))
+    expected = -2.0 + (actor.mode(torch.tensor(obs, dtype=torch.float32)).detach().numpy() + 1.0) * 2.0
+    assert np.allclose(policy.act(obs), expected, atol=1e-6)
+    assert policy.act(obs[0]).shape == (1,)
+    stochastic = policy.act(obs, deterministic=False, rng=np.random.default_rng(1))
+    assert stochastic.shape == (5, 1) and np.all(np.abs(stochastic) <= 2.0)
+    assert not np.allclose(stochastic, policy.act(obs))
+    result = evaluate_policy(policy, make_env("Pendulum-v1"), episodes=2, seed=0)
+    assert result["episodes"] == 2 and len(result["returns"]) == 2
+
+
+def test_refuses_pickles(artifact, tmp_path):
+    path, _ = artifact
+    (path / "model.safetensors").write_bytes(pickle.dumps({"weights": [1, 2]}))
+    with pytest.raises(IlflowError, match="pickle"):
+        load_policy(path)
+    other = tmp_path / "torch_only"
+    other.mkdir()
+    (other / "policy.pt").write_bytes(b"PK\x03\x04...")
+    with pytest.raises(IlflowError, match="policy.pt: pickle files are refused"):
+        load_policy(other)
+    with pytest.raises(IlflowError, match="pickle"):
+        load_policy(other / "policy.pt")
+
+
+def test_corrupt_and_mismatched_files_are_one_line_errors(artifact, tmp_path):
+    path, _ = artifact
+    config = json.loads((path / "config.json").read_text())
+    config["network"]["hidden"] = [32, 32]
+    (path / "config.json").write_text(json.dumps(config))
+    with pytest.raises(IlflowError, match="weights do not match") as e:
+        load_policy(path)
+    assert "\n" not in str(e.value)
+    (path / "config.json").write_text("{not json")
+    with pytest.raises(IlflowError, match="not valid JSON"):
+        load_policy(path)
+    (path / "model.safetensors").write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00{garbage")
+    with pytest.raises(IlflowError, match="corrupt"):
+        load_policy(path)
+    with pytest.raises(IlflowError, match="no such policy"):
+        load_policy(tmp_path / "nothing")
+
+
+def test_spaces_mismatch_with_env(artifact):
+    path, _ = artifact
+    with pytest.raises(IlflowError, match="observation space .* this policy is for Pendulum-v1"):
+        load_policy(path, make_env("MountainCarContinuous-v0"))
+
+
+def test_train_expert_writes_an_evaluated_artifact_and_resumes(tmp_path):
+    events = []
+    out = tmp_path / "run"
+    tiny = CPU.replace(actor_hidden=(16, 16), critic_hidden=(16, 16), batch_size=32)
+    kwargs = dict(seed=0, config=tiny, eval_every=100, eval_episodes=3, learning_starts=50, progress=events.append)
+    policy_dir = train_expert("Pendulum-v1", 200, out, **kwargs)
+    config = json.loads((policy_dir / "config.json").read_text())
+    assert config["evaluation"]["episodes"] == 10 and config["evaluation"]["seeds"][0] == 20_000
+    assert config["training"]["total_steps"] == 200 and config["training"]["selection"]["episodes"] == 3
+    assert config["training"]["config"]["finite_horizon"] is False
+    assert [e["step"] for e in events if e["kind"] == "eval"] == [100, 200]
+    assert events[-1]["kind"] == "final"
+    load_policy(policy_dir, make_env("Pendulum-v1"))
+    assert len((out / "metrics.jsonl").read_text().splitlines()) == len(events)
+
+    train_expert("Pendulum-v1", 300, out, **kwargs)  # resumes from the checkpoint at 200
+    assert [e["step"] for e in events if e["kind"] == "eval"] == [100, 200, 300]
+    with pytest.raises(IlflowError, match="no checkpoint"):
+        (tmp_path / "busy").mkdir()
+        (tmp_path / "busy" / "x").write_text("")
+        train_expert("Pendulum-v1", 100, tmp_path / "busy")
+    with pytest.raises(IlflowError, match="NoSuchEnv"):
+        train_expert("NoSuchEnv-v0", 100, tmp_path / "new")
+    assert not (tmp_path / "new").exists()
+
+
+def test_builtin_experts_match_the_manifest():
+    experts = manifest()["experts"]
+    with pytest.raises(IlflowError, match="no bundled expert for env 'NoSuchEnv-v0'"):
+        builtin_expert("NoSuchEnv-v0")
+    for env_id, entry in experts.items():
+        env = make_env(env_id)
+        policy = load_policy(builtin_expert(env_id), env)
+        assert policy.config["evaluation"]["episodes"] >= 10
+        assert entry["return_mean"] == pytest.approx(policy.config["evaluation"]["return_mean"])
