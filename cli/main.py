@@ -40,6 +40,9 @@ def main() -> None:
     """Run the CLI; user errors become one line on stderr and a non-zero exit."""
     from ilflow_hub.errors import IlflowError
 
+    if not sys.stderr.isatty():  # no download/upload bars in logs and pipes
+        os.environ.setdefault("HF_HUB_DISABLE_PROGRESS_BARS", "1")
+        os.environ.setdefault("TQDM_DISABLE", "1")
     try:
         rc = app(standalone_mode=False)  # click returns, not raises, an Exit's code here
     except IlflowError as e:
