@@ -1,7 +1,7 @@
 """SAC env-steps/s: ilflow_hub.sac against Stable-Baselines3's SAC, measured in the same run.
 
 Equal settings on both sides: MLPs [256, 256] ReLU for actor and critics, batch 256, one
-gradient step per env step, learned α, τ = 0.005, γ = 0.99, one torch thread, the same env.
+gradient step per env step, learned α (initial 0.1), τ = 0.005, γ = 0.99, one torch thread, the same env.
 Each repeat builds a fresh agent, warms up with random actions, then times a window of
 env steps with updates; repeats alternate between the two so machine noise hits both.
 Also measures the machine's single-core matmul FLOP/s and the share of it that our update
@@ -46,7 +46,7 @@ def sb3(env_id: str, steps: int, seed: int) -> float:
     from stable_baselines3 import SAC
 
     model = SAC("MlpPolicy", gym.make(env_id), learning_starts=WARMUP, batch_size=256, train_freq=1, gradient_steps=1,
-                buffer_size=WARMUP + steps, policy_kwargs={"net_arch": list(HIDDEN)}, device="cpu", seed=seed, verbose=0)
+                buffer_size=WARMUP + steps, policy_kwargs={"net_arch": list(HIDDEN)}, ent_coef="auto_0.1", device="cpu", seed=seed, verbose=0)
     model.learn(WARMUP)
     t = time.perf_counter()
     model.learn(steps, reset_num_timesteps=False)

@@ -51,3 +51,23 @@ def test_bad_arguments_write_nothing(tmp_path):
     with pytest.raises(IlflowError, match="no such file or Hub id"):
         collect("Pendulum-v1", 1, tmp_path / "o", expert=str(tmp_path / "missing-policy"))
     assert not (tmp_path / "o").exists()
+
+
+def test_builtin_inverted_pendulum_expert_returns_at_least_950_random_far_less(tmp_path):
+    import subprocess
+    import sys
+
+    def cli(*args):
+        proc = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", "demos", "collect", *args, "--json"],
+                              capture_output=True, text=True, cwd=tmp_path, timeout=600)
+        assert proc.returncode == 0, proc.stderr
+        return json.loads(proc.stdout)
+
+    expert = cli("--env", "InvertedPendulum-v5", "--episodes", "10", "--out", "expert")
+    random = cli("--env", "InvertedPendulum-v5", "--episodes", "10", "--out", "random", "--policy", "random")
+    assert expert["return_stats"]["min"] >= 950, expert["return_stats"]
+    assert random["return_stats"]["mean"] < 100, random["return_stats"]
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset("local/expert", root=tmp_path / "expert", video_backend="pyav")
+    assert ds.num_episodes == 10 and len(ds) == expert["frames"]

@@ -196,15 +196,21 @@ def _python(*args: str, **kwargs) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", RESUME, *args], cwd=REPO, env=env, **kwargs)
 
 
-def test_resume_mid_episode_continues_bit_exactly(tmp_path):
+def _speed_reward(s, a, s_next):
+    return -s_next[:, 2].abs()
+
+
+@pytest.mark.parametrize("reward_fn", [None, _speed_reward], ids=["env_reward", "reward_fn"])
+def test_resume_mid_episode_continues_bit_exactly(tmp_path, reward_fn):
     """Checkpoint mid-episode, rebuild from the files alone, finish: same bits as one run."""
     total, k = 260, 137
-    reference = Trainer(pendulum, TINY, seed=7, num_envs=2)
+    config = TINY.replace(label_every=30)
+    reference = Trainer(pendulum, config, seed=7, num_envs=2, reward_fn=reward_fn)
     reference.train(total, checkpoint_dir=tmp_path / "reference")
-    first = Trainer(pendulum, TINY, seed=7, num_envs=2)
+    first = Trainer(pendulum, config, seed=7, num_envs=2, reward_fn=reward_fn)
     first.train(k, checkpoint_dir=tmp_path / "resumed")
     del first
-    resumed = Trainer.resume(tmp_path / "resumed", pendulum)
+    resumed = Trainer.resume(tmp_path / "resumed", pendulum, reward_fn=reward_fn)
     assert resumed.env_steps == k + 1 and resumed.ep_start.tolist() != [k + 1] * 2
     resumed.train(total, checkpoint_dir=tmp_path / "resumed")
     ref, got = _all_tensors(tmp_path / "reference"), _all_tensors(tmp_path / "resumed")
@@ -244,3 +250,17 @@ def test_resume_refuses_a_different_env_and_a_corrupt_checkpoint(tmp_path):
     (tmp_path / "c" / "state.safetensors").write_bytes(b"garbage")
     with pytest.raises(IlflowError, match="corrupt"):
         Trainer.resume(tmp_path / "c", pendulum)
+
+
+def test_evaluation_scores_env_and_learned_reward_and_reports_h():
+    from ilflow_hub.envs import imitation_reward_fn, make_imitation_env
+
+    make = lambda: make_imitation_env("Pendulum-v1", h_max=4.5, horizon=20)  # noqa: E731
+    reward_fn = imitation_reward_fn(make(), lambda s, h, s_next: -h)
+    config = TINY.replace(finite_horizon=True, gamma=1.0)
+    trainer = Trainer(make, config, seed=0, reward_fn=reward_fn)
+    trainer.train(80)
+    result = trainer.evaluate(2)
+    assert result.lengths == [20, 20]
+    assert result.mean_h is not None and 0.0 <= result.mean_h <= 4.5
+    assert sum(result.learned_returns) == pytest.approx(-40 * result.mean_h, rel=1e-4)  # reward = -h per step

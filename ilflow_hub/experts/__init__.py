@@ -18,6 +18,7 @@ _EXPORTS = {
     "train_expert": "train",
     "builtin_expert": "bundled",
     "manifest": "bundled",
+    "add_to_bundle": "bundled",
 }
 
 __all__ = sorted(_EXPORTS)

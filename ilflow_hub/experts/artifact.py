@@ -109,12 +109,25 @@ def policy_config(
     env_id: str,
     evaluation: dict | None,
     training: dict,
+    wrappers: list[dict] | None = None,
 ) -> dict:
-    """The ``config.json`` of a policy artifact."""
+    """The ``config.json`` of a policy artifact.
+
+    Args:
+        env: the env as the policy sees it (wrappers included): its spaces are recorded.
+        actor: the trained network.
+        env_id: the gymnasium id of the inner env.
+        evaluation: deterministic return statistics, or ``None`` if not evaluated yet.
+        training: how it was trained (algorithm, config, steps, seed, wall time).
+        wrappers: the wrappers between ``gymnasium.make(env_id)`` and ``env``, innermost
+            first, e.g. ``[{"name": "NoiseLevelAction", "h_max": 4.5}, {"name":
+            "TimeToHorizon", "horizon": 1000}]``; empty for plain experts.
+    """
     return {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "env_id": env_id,
+        "wrappers": list(wrappers or []),
         "observation_space": space_to_json(env.observation_space),
         "action_space": space_to_json(env.action_space),
         "network": {

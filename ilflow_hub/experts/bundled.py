@@ -34,3 +34,67 @@ def builtin_expert(env_id: str) -> Path:
         choices = ", ".join(sorted(k for k in known if (BUNDLED_DIR / k / "model.safetensors").is_file())) or "none"
         raise IlflowError(f"no bundled expert for env {env_id!r}; bundled: {choices} (or pass --expert PATH)")
     return path
+
+
+def add_to_bundle(policy_dir: str | Path, note: str | None = None) -> Path:
+    """Copy a trained artifact into ``bundled/<env_id>/`` and record it in the manifest (maintainers)."""
+    from ilflow_hub.atomic import atomic_dir, atomic_write_text
+    from ilflow_hub.experts.artifact import CONFIG_FILE, MODEL_FILE, load_policy
+
+    policy = load_policy(policy_dir)
+    config, training, evaluation = policy.config, policy.config["training"], policy.config["evaluation"]
+    if evaluation is None or evaluation["episodes"] < 10:
+        raise IlflowError(f"{policy_dir}: bundled experts need an evaluation over at least 10 episodes")
+    env_id = config["env_id"]
+    with atomic_dir(BUNDLED_DIR / env_id, overwrite=True, what="bundled expert") as tmp:
+        tmp.chmod(0o755)  # package data must be readable by everyone
+        for name in (MODEL_FILE, CONFIG_FILE):
+            (tmp / name).write_bytes((Path(policy_dir) / name).read_bytes())
+    data = manifest()
+    data["experts"][env_id] = {
+        "path": env_id,
+        "return_mean": evaluation["return_mean"],
+        "return_std": evaluation["return_std"],
+        "eval_episodes": evaluation["episodes"],
+        "eval_seeds": [evaluation["seeds"][0], evaluation["seeds"][-1]],
+        "algorithm": training["algorithm"],
+        "preset": training["preset"],
+        "network": {"hidden": config["network"]["hidden"], "activation": config["network"]["activation"]},
+        "steps": training["steps"],
+        "steps_budget": training["total_steps"],
+        "seed": training["seed"],
+        "wall_time_s": training["wall_time_s"],
+        "selection_return_mean": training["selection"]["return_mean"],
+        "random_return_mean": random_return(env_id, evaluation["seeds"]),
+        "library_version": config["library"]["version"],
+        "note": note,
+    }
+    data["description"] = (
+        "Experts trained with ilflow_hub.experts.train_expert on 2 shared CPU cores. return_* is the "
+        "deterministic return over eval_episodes episodes from seeds the policy was not selected on; "
+        "steps is the env step at which the bundled policy was selected (best periodic evaluation), "
+        "steps_budget the run's total; random_return_mean is a uniform-random policy on the same seeds."
+    )
+    atomic_write_text(MANIFEST, json.dumps(data, indent=2) + "\n")
+    return BUNDLED_DIR / env_id
+
+
+def random_return(env_id: str, seeds: list[int]) -> float:
+    """Mean return of uniform-random actions from the given reset seeds (actions seeded too)."""
+    import numpy as np
+
+    from ilflow_hub.envs.registry import make_env
+
+    env = make_env(env_id)
+    returns = []
+    for seed in seeds:
+        env.reset(seed=seed)
+        env.action_space.seed(seed)
+        total, done = 0.0, False
+        while not done:
+            _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    env.close()
+    return float(np.mean(returns))

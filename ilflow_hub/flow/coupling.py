@@ -1,14 +1,29 @@
-"""Conditional neural spline flow: RQ-spline coupling layers over a conditional diagonal normal.
+"""A stack of conditional neural spline flows, evaluated in lockstep.
 
-Alternating binary masks split the features into the even- and odd-indexed halves; layer
-``i`` transforms the half ``i % 2`` with a spline whose parameters an MLP computes from the
-other half and the context. The pass keeps the two halves apart, feature-major
-(features, N), from start to end instead of masking and scattering per layer: with 8-wide
-networks, the number of tensor operations is the cost.
+Each flow is the paper's: rational-quadratic spline coupling layers with alternating
+binary masks (layer ``i`` transforms the even- or odd-indexed features, ``i % 2``, with a
+spline whose parameters an MLP computes from the other half and the context) over a
+conditional diagonal normal base whose mean and log-std an MLP computes from the context.
+
+``F`` such flows with the same features and sizes (here: the transition flow
+``p(s'|s,h)`` and the state flow ``p(s'|h)``) share every tensor operation: parameters
+carry a leading flow dimension, as :class:`zuko.nn.Linear`'s ``stack`` does. With
+8-wide networks the count of operations, not their size, is the cost, so two flows
+train in little more than the time of one. Flows may read different context widths:
+flow ``f`` sees the first ``contexts[f]`` columns of the (padded) context.
+
+Inside, activations are feature-major, (F, features, N): each conditioner's output is
+then directly the parameter-major input of :func:`ilflow_hub.flow.spline.rqs_forward`.
 
 References:
     | Neural Spline Flows (Durkan et al., 2019)
     | https://arxiv.org/abs/1906.04032
+
+    | Implicit Neural Representations with Periodic Activation Functions (Sitzmann et al., 2020)
+    | https://arxiv.org/abs/2006.09661
+
+    | Spectral Normalization for Generative Adversarial Networks (Miyato et al., 2018)
+    | https://arxiv.org/abs/1802.05957
 """
 
 from __future__ import annotations
@@ -17,39 +32,46 @@ import math
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ilflow_hub.flow.mlp import MLP
 from ilflow_hub.flow.spline import rqs_forward, rqs_inverse, spline_params
 
+ACTIVATIONS = ("sine", "relu", "tanh")
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 
 
-class SplineCouplingFlow(nn.Module):
-    """A density ``p(x | c)`` on ``R^features``; spline tails are the identity outside ``[-bound, bound]``.
+class SplineCouplingFlows(nn.Module):
+    """``F`` densities ``p_f(x | c_f)`` on ``R^features``; splines are the identity outside ``[-bound, bound]``.
+
+    Every network (one conditioner per coupling layer, one base network) is an MLP with
+    the same hidden widths; hidden layers use ``sin(omega0 x)`` (or ReLU/tanh) and, with
+    ``spectral_norm``, have their weights divided by their spectral norm (one power
+    iteration per training step); output layers start near zero, so each flow starts
+    as the identity over a standard normal.
 
     Args:
         features: dimension of ``x``.
-        context: dimension of ``c``.
+        contexts: context width of each flow; its length is ``F``.
         transforms: number of coupling layers.
         bins: spline bins per layer.
-        hidden: hidden widths of every conditioner and of the base network.
-        activation: hidden activation, see :data:`ilflow_hub.flow.mlp.ACTIVATIONS`.
+        hidden: hidden widths of every network.
+        activation: one of ``ACTIVATIONS``.
         omega0: sine frequency.
-        spectral_norm: spectrally normalize hidden layers.
+        spectral_norm: spectrally normalize the hidden layers.
         bound: spline bound B.
-        slope: minimum spline slope.
+        min_size: smallest bin width and height (fraction of 2B) and knot derivative.
 
     Example:
-        >>> flow = SplineCouplingFlow(3, 2)
-        >>> flow.log_prob(torch.randn(5, 3), torch.randn(5, 2)).shape
-        torch.Size([5])
+        >>> flows = SplineCouplingFlows(3, contexts=(4, 1))
+        >>> flows.log_prob(torch.randn(2, 5, 3), torch.randn(2, 5, 4)).shape
+        torch.Size([2, 5])
     """
 
     def __init__(
         self,
         features: int,
-        context: int,
+        contexts: Sequence[int],
         *,
         transforms: int = 3,
         bins: int = 8,
@@ -58,75 +80,156 @@ class SplineCouplingFlow(nn.Module):
         omega0: float = 2 * math.pi,
         spectral_norm: bool = True,
         bound: float = 5.0,
-        slope: float = 1e-3,
+        min_size: float = 1e-3,
     ):
         super().__init__()
-        self.features, self.context = features, context
-        self.bins, self.bound, self.slope = bins, bound, slope
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"activation {activation!r}: expected one of {', '.join(ACTIVATIONS)}")
+        if not hidden:
+            raise ValueError("hidden: at least one hidden layer is needed")
+        self.features, self.contexts = features, tuple(contexts)
+        self.bins, self.spectral_norm = bins, spectral_norm
+        self.spline = dict(bins=bins, bound=bound, min_width=min_size, min_height=min_size, min_derivative=min_size)
+        self.activation = {"sine": torch.sin, "relu": torch.relu, "tanh": torch.tanh}[activation]
+        self.gain = omega0 if activation == "sine" else 1.0
+        n_flows, context = len(self.contexts), max(self.contexts)
         self.sizes = sizes = ((features + 1) // 2, features // 2)
-        mlp = dict(hidden=tuple(hidden), activation=activation, omega0=omega0, spectral_norm=spectral_norm)
-        # Layer i transforms half i % 2; with one feature the empty odd half has no layers.
+        # Layer i transforms half i % 2; with one feature the empty odd half gets no layers.
         self.halves = [i % 2 for i in range(transforms) if sizes[i % 2] > 0]
-        self.conditioners = nn.ModuleList(
-            MLP(sizes[1 - half] + context, sizes[half] * spline_params(bins), **mlp) for half in self.halves
+        nets = len(self.halves) + 1  # the conditioners, then the base network
+        self.x_width = sizes[0]
+
+        # First hidden layer of every net: [other-half columns | context columns], masked per net and flow.
+        mask = torch.zeros(n_flows, nets, 1, self.x_width + context)
+        for i, half in enumerate(self.halves):
+            mask[:, i, :, : sizes[1 - half]] = 1
+        for f, width in enumerate(self.contexts):
+            mask[f, :, :, self.x_width : self.x_width + width] = 1
+        self.register_buffer("mask", mask, persistent=False)
+        widths = (self.x_width + context, *hidden)
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for depth, (fan_in, fan_out) in enumerate(zip(widths[:-1], widths[1:], strict=True)):
+            if activation == "sine":  # SIREN's initialization, omega0 folded out
+                limit = 1 / fan_in if depth == 0 else math.sqrt(6 / fan_in) / omega0
+            else:
+                limit = 1 / math.sqrt(fan_in)
+            weight = torch.empty(n_flows, nets, fan_out, fan_in).uniform_(-limit, limit)
+            self.weights.append(nn.Parameter(weight * mask if depth == 0 else weight))
+            self.biases.append(nn.Parameter(torch.empty(n_flows, nets, fan_out, 1).uniform_(-1, 1) / math.sqrt(fan_in)))
+            if spectral_norm:
+                self.register_buffer(f"sn_u{depth}", F.normalize(torch.randn(n_flows, nets, fan_out), dim=-1))
+                self.register_buffer(f"sn_v{depth}", F.normalize(torch.randn(n_flows, nets, fan_in), dim=-1))
+        outs = [sizes[half] * spline_params(bins) for half in self.halves] + [2 * features]
+        limit = 1e-2 / math.sqrt(hidden[-1])
+        self.out_weights = nn.ParameterList(
+            nn.Parameter(torch.empty(n_flows, out, hidden[-1]).uniform_(-limit, limit)) for out in outs
         )
-        self.base = MLP(context, 2 * features, **mlp)
+        self.out_biases = nn.ParameterList(nn.Parameter(torch.zeros(n_flows, out, 1)) for out in outs)
 
-    def _split(self, x: Tensor) -> list[Tensor]:
-        """(N, features) -> feature-major even and odd halves, (features_half, N) each."""
-        return [x[:, 0::2].t(), x[:, 1::2].t()]
+    @property
+    def flows(self) -> int:
+        """Number of stacked flows F."""
+        return len(self.contexts)
 
-    def _merge(self, halves: list[Tensor]) -> Tensor:
-        """Inverse of :meth:`_split`."""
-        x = halves[0].new_empty(halves[0].shape[1], self.features)
-        x[:, 0::2], x[:, 1::2] = halves[0].t(), halves[1].t()
-        return x
+    def _hidden_weights(self) -> list[tuple[Tensor, Tensor]]:
+        """Effective (weight, bias) of each hidden depth, (F, nets, out, in) and (F, nets, out, 1), gain folded in."""
+        layers = []
+        for depth, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
+            w = weight * self.mask if depth == 0 else weight
+            if self.spectral_norm:
+                u, v = getattr(self, f"sn_u{depth}"), getattr(self, f"sn_v{depth}")
+                if self.training:
+                    # Fresh iterates (not the buffers) enter the graph, so buffers may change before backward.
+                    with torch.no_grad():
+                        v = F.normalize((u[..., None, :] @ w).squeeze(-2), dim=-1)
+                        u = F.normalize((w @ v[..., None]).squeeze(-1), dim=-1)
+                        getattr(self, f"sn_u{depth}").copy_(u)
+                        getattr(self, f"sn_v{depth}").copy_(v)
+                sigma = u[..., None, :] @ w @ v[..., None]
+                w = w * (self.gain / sigma)
+            elif self.gain != 1.0:
+                w = w * self.gain
+            layers.append((w, bias * self.gain if self.gain != 1.0 else bias))
+        return layers
 
-    def _spline(self, layer: int, halves: list[Tensor], c: Tensor) -> Tensor:
-        """Spline parameters (3K - 1, features_half, N) of ``layer`` from the other half and ``c`` (context, N)."""
+    def _mlp(self, layers: list[tuple[Tensor, Tensor]], net: int, first: Tensor) -> Tensor:
+        """Run net ``net`` from its first-layer pre-activation (F, h0, N) to its output (F, out, N)."""
+        a = self.activation(first)
+        for w, b in layers[1:]:
+            a = self.activation(torch.baddbmm(b[:, net], w[:, net], a))
+        return torch.baddbmm(self.out_biases[net], self.out_weights[net], a)
+
+    def _context_terms(self, layers: list[tuple[Tensor, Tensor]], ct: Tensor) -> Tensor:
+        """First-layer context terms plus biases of every net at once, (F, nets, h0, N)."""
+        w, b = layers[0]
+        n_flows, nets, h0, _ = w.shape
+        w_c = w[..., self.x_width :].reshape(n_flows, nets * h0, -1)
+        return torch.baddbmm(b.reshape(n_flows, nets * h0, 1), w_c, ct).view(n_flows, nets, h0, -1)
+
+    def _phi(self, layers, pre_c: Tensor, layer: int, halves: list[Tensor]) -> Tensor:
+        """Spline parameters of ``layer``, parameter-major (3K - 1, F, features_half, N)."""
         half = self.halves[layer]
-        phi = self.conditioners[layer](torch.cat((halves[1 - half], c)))
-        return phi.view(spline_params(self.bins), -1, phi.shape[-1])
+        other = halves[1 - half]
+        w_x = layers[0][0][:, layer, :, : other.shape[1]]
+        out = self._mlp(layers, layer, torch.baddbmm(pre_c[:, layer], w_x, other))
+        n_flows, _, n = out.shape
+        return out.view(n_flows, spline_params(self.bins), -1, n).transpose(0, 1).contiguous()
 
-    def _base(self, c: Tensor) -> tuple[list[Tensor], list[Tensor]]:
-        """Base mean and log-std for ``c`` (context, N), each split into halves like the data."""
-        loc_even, loc_odd, ls_even, ls_odd = self.base(c).split(2 * self.sizes)
-        return [loc_even, loc_odd], [ls_even, ls_odd]
+    def _prepare(self, x: Tensor, c: Tensor) -> tuple[list, Tensor, list[Tensor], Tensor]:
+        layers = self._hidden_weights()
+        ct = c.transpose(1, 2)
+        if ct.shape[1] != self.mask.shape[-1] - self.x_width:
+            raise ValueError(f"context: expected width {self.mask.shape[-1] - self.x_width}, got {ct.shape[1]}")
+        pre_c = self._context_terms(layers, ct)
+        xt = x.transpose(1, 2)
+        return layers, pre_c, [xt[:, 0::2], xt[:, 1::2]], ct
+
+    def _base(self, layers, pre_c: Tensor) -> tuple[Tensor, Tensor]:
+        """Base mean and log-std, (F, features, N) each, features ordered [even half, odd half]."""
+        out = self._mlp(layers, len(self.halves), pre_c[:, -1])
+        return out.chunk(2, dim=1)
 
     def log_prob(self, x: Tensor, c: Tensor) -> Tensor:
-        """Log-density of ``x`` (N, features) given ``c`` (N, context), shape (N,)."""
-        halves, ct = self._split(x), c.t()
-        total = 0.0
+        """Log-densities of ``x`` (F, N, features) given ``c`` (F, N, max(contexts)), shape (F, N)."""
+        layers, pre_c, halves, _ = self._prepare(x, c)
+        total = None
         for layer, half in enumerate(self.halves):
-            halves[half], ladj = rqs_forward(
-                halves[half], self._spline(layer, halves, ct), bins=self.bins, bound=self.bound, slope=self.slope
-            )
-            total = total + ladj.sum(dim=0)
-        loc, log_scale = self._base(ct)
-        for z, mu, ls in zip(halves, loc, log_scale, strict=True):
-            total = total - (0.5 * ((z - mu) * torch.exp(-ls)).square() + ls).sum(dim=0)
-        return total - self.features * _HALF_LOG_2PI
+            phi = self._phi(layers, pre_c, layer, halves)
+            halves[half], ladj = rqs_forward(halves[half], phi, **self.spline)
+            total = ladj.sum(dim=1) if total is None else total + ladj.sum(dim=1)
+        loc, log_scale = self._base(layers, pre_c)
+        z = torch.cat(halves, dim=1)
+        quad = ((z - loc) * torch.exp(-log_scale)).square().sum(dim=1)
+        logp = -0.5 * quad - log_scale.sum(dim=1) - self.features * _HALF_LOG_2PI
+        return logp if total is None else logp + total
 
     def transform(self, x: Tensor, c: Tensor) -> Tensor:
-        """Map data ``x`` (N, features) to the base space given ``c`` (N, context)."""
-        halves, ct = self._split(x), c.t()
+        """Map data ``x`` (F, N, features) to base space given ``c``; same shape."""
+        layers, pre_c, halves, _ = self._prepare(x, c)
         for layer, half in enumerate(self.halves):
-            phi = self._spline(layer, halves, ct)
-            halves[half] = rqs_forward(halves[half], phi, bins=self.bins, bound=self.bound, slope=self.slope)[0]
+            halves[half] = rqs_forward(halves[half], self._phi(layers, pre_c, layer, halves), **self.spline)[0]
         return self._merge(halves)
 
     def inverse(self, z: Tensor, c: Tensor) -> Tensor:
-        """Map base-space ``z`` (N, features) back to data given ``c`` (N, context)."""
-        halves, ct = self._split(z), c.t()
+        """Map base-space ``z`` (F, N, features) back to data given ``c``; same shape."""
+        layers, pre_c, halves, _ = self._prepare(z, c)
         for layer in reversed(range(len(self.halves))):
             half = self.halves[layer]
-            phi = self._spline(layer, halves, ct)
-            halves[half] = rqs_inverse(halves[half], phi, bins=self.bins, bound=self.bound, slope=self.slope)
+            halves[half] = rqs_inverse(halves[half], self._phi(layers, pre_c, layer, halves), **self.spline)
         return self._merge(halves)
 
     def sample(self, c: Tensor, generator: torch.Generator | None = None) -> Tensor:
-        """Draw one ``x`` (N, features) per context row of ``c`` (N, context)."""
-        loc, log_scale = self._base(c.t())
-        loc, log_scale = self._merge(loc), self._merge(log_scale)
+        """Draw one ``x`` (F, N, features) per context row of ``c`` (F, N, max(contexts))."""
+        layers = self._hidden_weights()
+        loc, log_scale = self._base(layers, self._context_terms(layers, c.transpose(1, 2)))
         eps = torch.randn(loc.shape, generator=generator, dtype=loc.dtype, device=loc.device)
-        return self.inverse(loc + log_scale.exp() * eps, c)
+        z = loc + log_scale.exp() * eps
+        return self.inverse(self._merge([z[:, : self.sizes[0]], z[:, self.sizes[0] :]]), c)
+
+    def _merge(self, halves: list[Tensor]) -> Tensor:
+        """Feature-major halves (F, features_half, N) -> (F, N, features)."""
+        even, odd = halves
+        x = even.new_empty(even.shape[0], even.shape[2], self.features)
+        x[:, :, 0::2], x[:, :, 1::2] = even.transpose(1, 2), odd.transpose(1, 2)
+        return x

@@ -45,6 +45,8 @@ class EvalResult:
     returns: list[float]
     lengths: list[int]
     seeds: list[int]
+    learned_returns: list[float] | None = None  # episode sums of reward_fn, when there is one
+    mean_h: float | None = None  # mean of info["h"] (NoiseLevelAction) over all steps, if reported
 
     @property
     def mean(self) -> float:
@@ -55,8 +57,13 @@ class EvalResult:
         return float(np.std(self.returns))
 
     def to_dict(self) -> dict:
-        return {"episodes": len(self.returns), "return_mean": self.mean, "return_std": self.std,
-                "returns": self.returns, "lengths": self.lengths, "seeds": self.seeds}
+        d = {"episodes": len(self.returns), "return_mean": self.mean, "return_std": self.std,
+             "returns": self.returns, "lengths": self.lengths, "seeds": self.seeds}
+        if self.learned_returns is not None:
+            d.update(learned_return_mean=float(np.mean(self.learned_returns)), learned_returns=self.learned_returns)
+        if self.mean_h is not None:
+            d["mean_h"] = self.mean_h
+        return d
 
 
 def episode_seed(seed: int, env_index: int, episode: int) -> int:
@@ -84,7 +91,8 @@ class Trainer:
         make_env: builds one env (wrappers included); called ``num_envs`` times plus
             once per evaluation.
         config: hyperparameters (a preset, e.g. ``CPU.classic()`` for experts).
-        seed: seeds the networks, every episode reset and every random draw.
+        seed: seeds the networks (through torch's global RNG), every episode reset and
+            every random draw.
         num_envs: envs stepped together in a ``gymnasium.vector.SyncVectorEnv``.
         reward_fn: batched ``(obs, action, next_obs) -> reward`` on the agent's view;
             ``None`` trains on the env reward.
@@ -148,7 +156,7 @@ class Trainer:
         next_obs, rewards, terminated, truncated, _ = self.envs.step(self.to_env_action(actions.numpy()))
         self.timers["env_s"] += time.perf_counter() - t0
         bootstrap = bootstrap_mask(terminated, truncated, cfg.finite_horizon)
-        self.buffer.add(self.obs, actions, None if self.reward_fn else rewards, next_obs, bootstrap)
+        self.buffer.add(self.obs, actions, None if self.reward_fn is not None else rewards, next_obs, bootstrap)
         self.vec_steps += 1
         self.ep_return += rewards
         done = terminated | truncated
@@ -229,26 +237,37 @@ class Trainer:
             tick()
 
     def evaluate(self, episodes: int = 10, seed: int | None = None) -> EvalResult:
-        """Deterministic (mean-action) episodes on a fresh env from seeds ``seed + i``."""
+        """Deterministic (mean-action) episodes on a fresh env from seeds ``seed + i``.
+
+        Scored with the env's reward and, when the trainer has a ``reward_fn``, with it too
+        (one batched call per episode); ``info["h"]`` is averaged when the env reports it.
+        """
         first = self.eval_seed if seed is None else seed
         env = self.make_env()
-        returns, lengths, seeds = [], [], []
+        returns, lengths, seeds, learned, hs = [], [], [], [], []
         try:
             for i in range(episodes):
                 obs, _ = env.reset(seed=first + i)
-                total, length, done = 0.0, 0, False
+                total, done, rows = 0.0, False, []
                 while not done:
-                    action = self.agent.act(torch.from_numpy(np.asarray(obs)).float()[None], deterministic=True)
-                    obs, reward, terminated, truncated, _ = env.step(self.to_env_action(action.numpy())[0])
+                    x = torch.from_numpy(np.asarray(obs)).float()[None]
+                    action = self.agent.act(x, deterministic=True)
+                    obs, reward, terminated, truncated, info = env.step(self.to_env_action(action.numpy())[0])
+                    rows.append((x[0], action[0], torch.from_numpy(np.asarray(obs)).float()))
+                    if "h" in info:
+                        hs.append(float(info["h"]))
                     total += float(reward)
-                    length += 1
                     done = terminated or truncated
+                if self.reward_fn is not None:
+                    s, a, s_next = (torch.stack(column) for column in zip(*rows))
+                    learned.append(float(self.reward_fn(s, a, s_next).sum()))
                 returns.append(total)
-                lengths.append(length)
+                lengths.append(len(rows))
                 seeds.append(first + i)
         finally:
             env.close()
-        return EvalResult(returns, lengths, seeds)
+        return EvalResult(returns, lengths, seeds, learned if self.reward_fn is not None else None,
+                          float(np.mean(hs)) if hs else None)
 
     # -- checkpoints ------------------------------------------------------------------
 

@@ -59,10 +59,27 @@ _SERIES = {  # entity (relative to the episode) → (legend suffix, colour)
 
 
 @dataclass
+class _Round:
+    """The episodes sharing a parent path: one viewer tab, laid out side by side."""
+
+    episodes: list[str] = field(default_factory=list)
+    spacing: float = 0.0  # metres between neighbouring episodes along world y
+    lo: np.ndarray | None = None  # box around the episodes' bodies at the start, for the camera
+    hi: np.ndarray | None = None
+    tracked: str | None = None  # the body the camera follows (first episode's root body)
+    series: set[str] = field(default_factory=set)  # per-step series some episode has, e.g. "h"
+
+    def include(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        self.lo = lo if self.lo is None else np.minimum(self.lo, lo)
+        self.hi = hi if self.hi is None else np.maximum(self.hi, hi)
+
+
+@dataclass
 class _Episode:
     """Per-step values of the episode being recorded, sent when it ends."""
 
     name: str
+    group: _Round
     scene: Scene | None
     steps: list[int] = field(default_factory=list)
     snapshots: list[np.ndarray] = field(default_factory=list)
@@ -102,8 +119,6 @@ class RolloutRecorder:
         self, path: str | os.PathLike, env_id: str, *, application_id: str = "ilflow", overwrite: bool = False
     ):
         self.path = check_free(path, overwrite=overwrite, what="recording")
-        self.env_id = env_id
-        self.application_id = application_id
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
         os.close(fd)
@@ -113,8 +128,7 @@ class RolloutRecorder:
         self._rec.send_recording_name(env_id)
         self._rec.log(ROLLOUTS, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._episode: _Episode | None = None
-        self._rounds: dict[str, list[str]] = {}  # round → its episodes' names, in order
-        self._round_spacing: dict[str, float] = {}
+        self._rounds: dict[str, _Round] = {}  # in the order first seen
         self._curves: list[str] = []
         self._open = True
 
@@ -132,24 +146,29 @@ class RolloutRecorder:
         self._end_episode()
         name = name.strip("/")
         round_name = name.rpartition("/")[0]
-        if not name or name in self._rounds.get(round_name, []):
+        if not name or (round_name in self._rounds and name in self._rounds[round_name].episodes):
             raise IlflowError(f"episode name {name!r}: must be non-empty and unique within the recording")
         if round_name not in self._rounds:
-            self._rounds[round_name] = []
+            self._rounds[round_name] = _Round()
             if round_name:  # a view whose origin is the round looks for its axes there
                 self._rec.log(f"{ROLLOUTS}/{round_name}", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        episodes = self._rounds[round_name]
+        group = self._rounds[round_name]
         scene = scene_for(env)
         root = f"{ROLLOUTS}/{name}"
+        self._episode = _Episode(name, group, scene)
+        self._episode.add_pose(0, env)
         if scene is not None:
-            if round_name not in self._round_spacing:
-                self._round_spacing[round_name] = max(1.5 * scene.lateral_span(env), 0.5)
-            offset = [0.0, len(episodes) * self._round_spacing[round_name], 0.0]
+            lo, hi = scene.bounds(env)
+            if not group.episodes:
+                width, depth, height = hi - lo
+                group.spacing = max(1.5 * float(depth), 0.5 * float(max(width, height)), 0.5)
+                if scene.root_body is not None:
+                    group.tracked = f"{root}/bodies/{scene.root_body}"
+            offset = np.array([0.0, len(group.episodes) * group.spacing, 0.0])
             self._rec.log(root, rr.Transform3D(translation=offset), static=True)
             scene.log_shapes(self._rec, f"{root}/bodies")
-        episodes.append(name)
-        self._episode = _Episode(name, scene)
-        self._episode.add_pose(0, env)
+            group.include(lo + offset, hi + offset)
+        group.episodes.append(name)
 
     def log_step(
         self,
@@ -195,11 +214,14 @@ class RolloutRecorder:
                 )
         # Step 0 is the reset state: no transition, so the per-step series start at 1.
         transition_steps = episode.steps[1:]
-        learned = np.asarray(episode.learned_reward)
-        series = {"reward/env": np.asarray(episode.env_reward), "h": np.asarray(episode.h)}
-        series["return/env"] = np.cumsum(series["reward/env"])
-        series["reward/learned"] = learned
-        series["return/learned"] = np.cumsum(learned)
+        env_reward, learned_reward = np.asarray(episode.env_reward), np.asarray(episode.learned_reward)
+        series = {
+            "reward/env": env_reward,
+            "reward/learned": learned_reward,
+            "h": np.asarray(episode.h),
+            "return/env": np.cumsum(env_reward),
+            "return/learned": np.cumsum(learned_reward),
+        }
         short = episode.name.rpartition("/")[2]
         for entity, values in series.items():
             if not transition_steps or np.isnan(values).all():
@@ -212,6 +234,7 @@ class RolloutRecorder:
                 indexes=[rr.TimeColumn(STEP, sequence=transition_steps)],
                 columns=rr.Scalars.columns(scalars=values),
             )
+            episode.group.series.add(entity)
 
     # ── training progress ─────────────────────────────────────────────
 
@@ -242,7 +265,7 @@ class RolloutRecorder:
         """Send the last episode and the layout, finish the file and move it to ``path``."""
         self._require_open()
         self._end_episode()
-        self._rec.send_blueprint(default_blueprint(self._rounds, self._curves))
+        self._rec.send_blueprint(_blueprint(self._rounds, self._curves))
         self._rec.flush()
         self._rec.disconnect()
         self._open = False
@@ -273,33 +296,43 @@ class RolloutRecorder:
             self.abort()
 
 
-def default_blueprint(rounds: dict[str, list[str]], curves: list[str]) -> rrb.Blueprint:
-    """The viewer layout: a tab per round (3D bodies beside reward, h and return plots), then learning curves.
+# The 3D camera looks at a round from the front left and above, so that a row of episodes
+# along y is seen at an angle instead of end-on, and follows the first episode's root body
+# (a hopper leaves any fixed frame within a few seconds).
+_EYE_DIRECTION = np.array([0.5, -1.0, 0.35]) / np.linalg.norm([0.5, -1.0, 0.35])
 
-    Args:
-        rounds: round name (``""`` for episodes without one) → its episodes' names.
-        curves: the ``curves/<metric>`` metric names.
-    """
+
+def _bodies_view(origin: str, group: _Round, episodes: list[str]) -> rrb.Spatial3DView:
+    """The 3D view of one round, framed on where its bodies start."""
+    eye = None
+    if group.lo is not None and group.hi is not None:
+        centre = (group.lo + group.hi) / 2
+        radius = max(float(np.linalg.norm(group.hi - group.lo)) / 2, 0.5)
+        eye = rrb.EyeControls3D(
+            position=centre + 2.5 * radius * _EYE_DIRECTION, look_target=centre, tracking_entity=group.tracked
+        )
+    return rrb.Spatial3DView(
+        origin=origin,
+        contents=[f"+ $origin/{e}/bodies/**" for e in episodes],
+        name="bodies",
+        line_grid=rrb.LineGrid3D(visible=True),
+        eye_controls=eye,
+    )
+
+
+def _blueprint(rounds: dict[str, _Round], curves: list[str]) -> rrb.Blueprint:
+    """The viewer layout: a tab per round (3D bodies beside reward, h and return plots), then learning curves."""
     tabs: list[rrb.Container | rrb.View] = []
-    for round_name, episodes in rounds.items():
+    for round_name, group in rounds.items():
         origin = f"{ROLLOUTS}/{round_name}" if round_name else ROLLOUTS
-        short = [e.rpartition("/")[2] for e in episodes]
-        plots = rrb.Vertical(
-            rrb.TimeSeriesView(
-                origin=origin, contents=[f"+ $origin/{e}/reward/**" for e in short], name="reward per step"
-            ),
-            rrb.TimeSeriesView(origin=origin, contents=[f"+ $origin/{e}/h" for e in short], name="chosen h"),
-            rrb.TimeSeriesView(
-                origin=origin, contents=[f"+ $origin/{e}/return/**" for e in short], name="cumulative return"
-            ),
-        )
-        bodies = rrb.Spatial3DView(
-            origin=origin,
-            contents=[f"+ $origin/{e}/bodies/**" for e in short],
-            name="bodies",
-            line_grid=rrb.LineGrid3D(visible=True),
-        )
-        tabs.append(rrb.Horizontal(bodies, plots, column_shares=[3, 2], name=round_name or ROLLOUTS))
+        short = [e.rpartition("/")[2] for e in group.episodes]
+        plots = [  # only what some episode has: an expert's evaluation has no learned reward or h
+            rrb.TimeSeriesView(origin=origin, contents=[f"+ $origin/{e}/{kind}/**" for e in short], name=title)
+            for kind, title in (("reward", "reward per step"), ("h", "chosen h"), ("return", "cumulative return"))
+            if any(series.partition("/")[0] == kind for series in group.series)
+        ]
+        bodies = _bodies_view(origin, group, short)
+        tabs.append(rrb.Horizontal(bodies, rrb.Vertical(*plots), column_shares=[3, 2], name=round_name or ROLLOUTS))
     if curves:
         views = [rrb.TimeSeriesView(origin=f"{CURVES}/{m}", name=m) for m in curves]
         tabs.append(rrb.Grid(*views, name="learning curves (timeline env_steps)"))

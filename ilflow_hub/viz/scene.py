@@ -16,8 +16,9 @@ once (:meth:`Scene.poses`).
   Ellipsoids3D, capsule → Capsules3D, cylinder → Cylinders3D, mesh / height field / SDF →
   their bounding box. Planes are left out: the 3D view's line grid stands for the floor
   (a 40 m plane would also make the viewer's camera frame the floor, not the robot).
-- Pendulum-v1: one body ``pole`` hinged at the origin, turning in the x–z plane with the
-  angle ``env.unwrapped.state[0]`` (0 = upright), and a static pivot.
+- Pendulum-v1: one body ``pole`` hinged at a pivot 1.2 m above the origin (so that it
+  hangs above the view's floor grid), turning in the x–z plane with the angle
+  ``env.unwrapped.state[0]`` (0 = upright), and the static ``pivot``.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ class Scene(Protocol):
     """The bodies of one environment: static shapes plus per-step poses."""
 
     body_names: list[str]
+    root_body: str | None  # the body that carries the others (a camera follows it), if any
 
     def log_shapes(self, rec: rr.RecordingStream, bodies_path: str) -> None:
         """Log every body's shapes, static, under ``bodies_path/<body>/...``."""
@@ -51,8 +53,8 @@ class Scene(Protocol):
     def poses(self, snapshots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Poses from stacked snapshots ``(T, ...)``: translations ``(T, B, 3)``, quaternions xyzw ``(T, B, 4)``."""
 
-    def lateral_span(self, env: Any) -> float:
-        """Width of the bodies in ``env`` across the world y axis now, in metres."""
+    def bounds(self, env: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned box ``(lo, hi)``, each ``(3,)``, around the shapes in ``env`` now (world frame)."""
 
 
 def scene_for(env: Any) -> Scene | None:
@@ -96,6 +98,9 @@ class MujocoScene:
         self.body_ids = np.array(sorted(geoms_by_body), dtype=np.int64)
         self.body_names = [_entity_name(model.body(b).name, f"body_{b}") for b in self.body_ids]
         self._geoms = [geoms_by_body[b] for b in self.body_ids]
+        # The first moving body hung directly from the world: Hopper's torso, the cart.
+        roots = [n for b, n in zip(self.body_ids, self.body_names, strict=True) if b and model.body_parentid[b] == 0]
+        self.root_body = roots[0] if roots else None
         self._visible_geoms = np.array([g.index for gs in self._geoms for g in gs], dtype=np.int64)
 
     def _rgba(self, g: int) -> np.ndarray:
@@ -120,7 +125,10 @@ class MujocoScene:
             # Rerun's capsule runs from its origin along +z; MuJoCo's is centred.
             radius, half_length = size[0], size[1]
             return rr.Capsules3D(
-                lengths=[2 * half_length], radii=[radius], translations=[[0, 0, -half_length]], colors=[color],
+                lengths=[2 * half_length],
+                radii=[radius],
+                translations=[[0, 0, -half_length]],
+                colors=[color],
                 fill_mode="solid",
             )
         if kind == kinds.mjGEOM_CYLINDER:
@@ -152,30 +160,34 @@ class MujocoScene:
         bodies = snapshots[:, self.body_ids].astype(np.float32)
         return bodies[..., :3], bodies[..., [4, 5, 6, 3]]
 
-    def lateral_span(self, env: Any) -> float:
-        y = env.unwrapped.data.geom_xpos[self._visible_geoms, 1]
-        r = self.model.geom_rbound[self._visible_geoms]
-        return float(np.max(y + r) - np.min(y - r)) if len(y) else 0.0
+    def bounds(self, env: Any) -> tuple[np.ndarray, np.ndarray]:
+        # Bounding spheres: loose, but only used to frame the camera and space episodes.
+        centres = env.unwrapped.data.geom_xpos[self._visible_geoms]
+        radii = self.model.geom_rbound[self._visible_geoms][:, None]
+        if not len(centres):
+            return np.zeros(3), np.zeros(3)
+        return (centres - radii).min(axis=0), (centres + radii).max(axis=0)
 
 
 class PendulumScene:
-    """Gymnasium's Pendulum-v1: a unit rod hinged at the origin, in the x–z plane."""
+    """Gymnasium's Pendulum-v1: a unit rod hinged at a pivot, turning in the x–z plane."""
 
     ROD_LENGTH = 1.0
     ROD_RADIUS = 0.05
+    PIVOT = np.array([0.0, 0.0, 1.2])
 
     def __init__(self) -> None:
         self.body_names = ["pole"]
+        self.root_body = None  # the pole only turns: a fixed camera is best
 
     def log_shapes(self, rec: rr.RecordingStream, bodies_path: str) -> None:
-        rec.log(
-            f"{bodies_path}/pole/rod",
-            rr.Capsules3D(lengths=[self.ROD_LENGTH], radii=[self.ROD_RADIUS], colors=[[204, 77, 77]], fill_mode="solid"),
-            static=True,
+        rod = rr.Capsules3D(
+            lengths=[self.ROD_LENGTH], radii=[self.ROD_RADIUS], colors=[[204, 77, 77]], fill_mode="solid"
         )
+        rec.log(f"{bodies_path}/pole/rod", rod, static=True)
         rec.log(
             f"{bodies_path}/pivot",
-            rr.Ellipsoids3D(half_sizes=[[0.06] * 3], colors=[[40, 40, 40]], fill_mode="solid"),
+            rr.Ellipsoids3D(half_sizes=[[0.06] * 3], centers=[self.PIVOT], colors=[[40, 40, 40]], fill_mode="solid"),
             static=True,
         )
 
@@ -188,7 +200,9 @@ class PendulumScene:
         half = -snapshots / 2  # (T, 1): one body
         zeros = np.zeros_like(half)
         quaternions = np.stack([zeros, np.sin(half), zeros, np.cos(half)], axis=-1).astype(np.float32)
-        return np.zeros((*half.shape, 3), dtype=np.float32), quaternions
+        translations = np.broadcast_to(self.PIVOT, (*half.shape, 3)).astype(np.float32)
+        return translations, quaternions
 
-    def lateral_span(self, env: Any) -> float:
-        return 2 * self.ROD_RADIUS
+    def bounds(self, env: Any) -> tuple[np.ndarray, np.ndarray]:
+        reach = np.array([1.0, 0.0, 1.0]) * self.ROD_LENGTH + self.ROD_RADIUS  # wherever the rod swings
+        return self.PIVOT - reach, self.PIVOT + reach

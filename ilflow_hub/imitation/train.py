@@ -1,0 +1,342 @@
+"""``ilflow policy train``: finite-horizon SAC against a pulled flow reward, in a run directory.
+
+A run directory holds::
+
+    run.json          what was asked and what was resolved: env, reward (pinned commit),
+                      shaping (floor, scale, state weight), random and expert returns
+    checkpoint/       the trainer's state (safetensors + JSON), replaced atomically
+    policy/           the latest policy artifact (safetensors + config.json)
+    snapshots/        policy artifacts at the recording points, for rollouts.rrd
+    metrics.jsonl     episodes and evaluations, one JSON object a line
+    rollouts.rrd      the Rerun recording (rebuilt from snapshots + metrics at the end)
+    summary.json      the final evaluation and normalized return
+
+A run is never overwritten: an existing directory is continued with ``resume=True``
+(from its last checkpoint, as if uninterrupted) or refused.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ilflow_hub import __version__
+from ilflow_hub.atomic import atomic_write_text
+from ilflow_hub.errors import IlflowError
+from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, random_return, read_metrics, rollout
+from ilflow_hub.imitation.shaping import RewardShaping
+
+RECORD_EPISODES = 2
+RUN_FORMAT = "ilflow-imitation-run"
+
+
+@dataclass(frozen=True)
+class RunFiles:
+    """The paths inside a run directory."""
+
+    root: Path
+
+    @property
+    def run_json(self) -> Path:
+        return self.root / "run.json"
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.root / "checkpoint"
+
+    @property
+    def policy(self) -> Path:
+        return self.root / "policy"
+
+    @property
+    def snapshots(self) -> Path:
+        return self.root / "snapshots"
+
+    @property
+    def metrics(self) -> Path:
+        return self.root / "metrics.jsonl"
+
+    @property
+    def recording(self) -> Path:
+        return self.root / "rollouts.rrd"
+
+    @property
+    def summary(self) -> Path:
+        return self.root / "summary.json"
+
+
+def load_reward(ref: str):
+    """Resolve ``ref`` (path or ``user/name[@rev]``) to a loaded reward model and its pin."""
+    from ilflow_hub.hub import parse_ref, pull_model
+    from ilflow_hub.reward import FlowRewardModel
+
+    parsed = parse_ref(ref)
+    if parsed.local_path is not None:
+        return FlowRewardModel.from_pretrained(parsed.local_path), {"ref": str(parsed.local_path), "commit": None}
+    pulled = pull_model(ref)
+    model = FlowRewardModel.from_pretrained(pulled.path)
+    return model, {"ref": f"{pulled.repo_id}@{pulled.commit}", "repo_id": pulled.repo_id,
+                   "revision": pulled.revision, "commit": pulled.commit}
+
+
+def check_compatible(model, env_id: str, env) -> None:
+    """Refuse a reward whose env or state layout does not match ``env``."""
+    cfg = model.config
+    where = cfg.get("source") or "reward"
+    if cfg.get("env_id") and cfg["env_id"] != env_id:
+        raise IlflowError(f"{where}: reward was trained on {cfg['env_id']} demos, not {env_id}; pass --env {cfg['env_id']}")
+    d = int(np.prod(env.observation_space.shape))
+    if int(cfg["state_dim"]) != d:
+        raise IlflowError(f"{where}: reward models {cfg['state_dim']}-dim states, {env_id} observations have {d}")
+
+
+@dataclass
+class RunSetup:
+    """Everything rebuilt from ``run.json``: the reward, its shaping, the env factory."""
+
+    files: RunFiles
+    run: dict
+    model: object
+    shaping: RewardShaping
+
+    @property
+    def env_id(self) -> str:
+        return self.run["env_id"]
+
+    def make_env(self):
+        from ilflow_hub.envs.imitation import make_imitation_env
+
+        return make_imitation_env(self.env_id, h_max=self.run["h_max"])
+
+    def load_policy(self, path: Path | None = None):
+        from ilflow_hub.experts import load_policy
+
+        path = path or self.files.policy
+        if not (path / "config.json").is_file():
+            raise IlflowError(f"{self.files.root}: no policy yet (the run has not reached its first evaluation)")
+        env = self.make_env()
+        try:
+            return load_policy(path, env)
+        finally:
+            env.close()
+
+    def build_recording(self) -> Path:
+        """Write ``rollouts.rrd`` from the snapshots (2 episodes each) and the learning curves."""
+        from ilflow_hub.viz import RolloutRecorder
+
+        snapshots = sorted(self.files.snapshots.glob("step_*")) if self.files.snapshots.is_dir() else []
+        env = self.make_env()
+        try:
+            with RolloutRecorder(self.files.recording, self.env_id, overwrite=True) as rec:
+                for snap in snapshots:
+                    policy = self.load_policy(snap)
+                    for k in range(RECORD_EPISODES):
+                        rollout(env, lambda obs, p=policy: p.act(obs), EVAL_SEED + k, recorder=rec,
+                                name=f"eval_{snap.name.removeprefix('step_')}/ep_{k}", model=self.model,
+                                shaping=self.shaping)
+                for m in read_metrics(self.files.metrics):
+                    if m.get("kind") == "eval":
+                        rec.log_learning_curve(m["step"], true_return=m["return_mean"],
+                                               learned_return=m["learned_return_mean"],
+                                               normalized_return=m.get("normalized_return"), mean_h=m["h_mean"])
+        finally:
+            env.close()
+        return self.files.recording
+
+
+def load_run(files: RunFiles) -> RunSetup:
+    """Rebuild a run's setup from its ``run.json`` (the reward is loaded at its pinned commit)."""
+    if not files.run_json.is_file():
+        raise IlflowError(f"{files.root}: not a run directory (no run.json)")
+    run = json.loads(files.run_json.read_text())
+    if run.get("format") != RUN_FORMAT:
+        raise IlflowError(f"{files.run_json}: not an ilflow imitation run")
+    model, _ = load_reward(run["reward"]["ref"])
+    return RunSetup(files, run, model, RewardShaping(**run["shaping"]))
+
+
+def train_policy(
+    reward: str | None,
+    env_id: str | None,
+    steps: int,
+    out: str | Path,
+    *,
+    seed: int = 0,
+    preset: str = "cpu",
+    resume: bool = False,
+    eval_every: int | None = None,
+    record_every: int | None = None,
+    eval_episodes: int = 10,
+    state_weight: float = 0.0,
+    learning_starts: int | None = None,
+    progress: Callable[[dict], None] | None = None,
+) -> dict:
+    """Train (or resume) an IL-flOw policy for ``steps`` env steps; return the summary.
+
+    Args:
+        reward: reward model path or Hub id (pinned at its commit in ``run.json``); on
+            resume it may be None (the pinned one is used).
+        env_id: the gymnasium env; must match the reward's.
+        steps: total env steps (a resumed run continues to this total).
+        out: the run directory.
+        seed: run seed (networks, resets, warm-up).
+        preset: SAC preset, ``cpu`` or ``paper`` (finite-horizon either way).
+        resume: continue the run in ``out`` from its last checkpoint.
+        eval_every: env steps between evaluations (default ``steps // 10``).
+        record_every: env steps between recorded snapshots (default ``steps // 5``).
+        eval_episodes: deterministic evaluation episodes (fixed seeds).
+        state_weight: w of the optional state-density term (0: the paper's reward).
+        learning_starts: uniform-random warm-up steps (default: 10% of ``steps``, ≤ 5000).
+        progress: called with each event dict (episodes and evaluations).
+    """
+    from ilflow_hub.envs.imitation import imitation_reward_fn
+    from ilflow_hub.experts import policy_config, save_policy
+    from ilflow_hub.sac.config import preset as sac_preset
+    from ilflow_hub.sac.trainer import Trainer
+
+    files = RunFiles(Path(out))
+    if steps < 1:
+        raise IlflowError(f"--steps must be at least 1, got {steps}")
+    if resume:
+        if not files.checkpoint.is_dir():
+            raise IlflowError(f"{files.root}: nothing to resume (no checkpoint/); start it without --resume")
+        run = json.loads(files.run_json.read_text())
+        if env_id is not None and env_id != run["env_id"]:
+            raise IlflowError(f"{files.root}: this run trains on {run['env_id']}, not {env_id}")
+        run["steps"] = steps
+        atomic_write_text(files.run_json, json.dumps(run, indent=2) + "\n")
+    else:
+        if files.root.exists() and any(files.root.iterdir()):
+            raise IlflowError(f"{files.root}: run directory exists; pass --resume to continue it or choose another --out")
+        if reward is None or env_id is None:
+            raise IlflowError("--reward and --env are required for a new run")
+        if state_weight < 0:
+            raise IlflowError(f"--state-weight must be >= 0, got {state_weight}")
+        model, pin = load_reward(reward)
+        if state_weight and not model.has_state_flow:
+            raise IlflowError(f"{reward}: this reward has no state-density flow; --state-weight needs one "
+                              "(train it with --state-flow)")
+        from ilflow_hub.envs.registry import make_env
+
+        probe = make_env(env_id)
+        try:
+            check_compatible(model, env_id, probe)
+        finally:
+            probe.close()
+        shaping = RewardShaping.for_model(model, state_weight)
+        files.root.mkdir(parents=True, exist_ok=True)
+        run = {
+            "format": RUN_FORMAT,
+            "format_version": 1,
+            "tool": f"ilflow-hub {__version__}",
+            "env_id": env_id,
+            "reward": pin,
+            "h_max": float(model.config["h_max"]),
+            "shaping": shaping.to_dict(),
+            "preset": preset,
+            "seed": seed,
+            "steps": steps,
+            "eval_episodes": eval_episodes,
+            "eval_seed": EVAL_SEED,
+            "expert_return": model.config.get("dataset", {}).get("return_mean"),
+        }
+        setup_env = RunSetup(files, run, model, shaping)
+        run["random"] = random_return(setup_env.make_env, episodes=eval_episodes)
+        atomic_write_text(files.run_json, json.dumps(run, indent=2) + "\n")
+
+    setup = load_run(files)
+    model, shaping = setup.model, setup.shaping
+    probe = setup.make_env()
+    reward_fn = imitation_reward_fn(
+        probe, lambda s, h, s_next: model.reward(s, s_next, h, state_weight=shaping.state_weight),
+        floor=shaping.floor, scale=shaping.scale,
+    )
+    probe.close()
+    if resume:
+        trainer = Trainer.resume(files.checkpoint, setup.make_env, reward_fn=reward_fn)
+    else:
+        config = sac_preset(preset).replace(
+            learning_starts=min(5_000, max(steps // 10, 256)) if learning_starts is None else learning_starts,
+            buffer_size=min(sac_preset(preset).buffer_size, steps),
+        )
+        trainer = Trainer(setup.make_env, config, seed=seed, reward_fn=reward_fn, eval_seed=EVAL_SEED)
+
+    eval_every = eval_every or max(steps // 10, 1)
+    record_every = record_every or max(steps // 5, eval_every)
+    random_mean = setup.run["random"]["return_mean"]
+    expert_mean = setup.run.get("expert_return")
+
+    def log(event: dict) -> None:
+        with open(files.metrics, "a") as f:
+            f.write(json.dumps(event) + "\n")
+        if progress is not None:
+            progress(event)
+
+    def on_trainer_event(event: dict) -> None:
+        if event["kind"] == "episode":
+            log({**event, "total": steps})
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            a = trainer.agent.act(torch.from_numpy(np.asarray(obs, np.float32))[None], deterministic=True)
+        return trainer.to_env_action(a.numpy())[0]
+
+    def save_artifact(where: Path, evaluation: dict) -> None:
+        env = setup.make_env()
+        try:
+            cfg = policy_config(env, trainer.agent.actor, env_id=setup.env_id, evaluation=evaluation,
+                                training={"algorithm": "IL-flOw: finite-horizon SAC on a flow reward",
+                                          "reward": setup.run["reward"], "shaping": shaping.to_dict(),
+                                          "steps": trainer.env_steps, "config": trainer.config.to_dict()})
+        finally:
+            env.close()
+        save_policy(where, trainer.agent.actor, cfg, overwrite=True)
+
+    started = time.perf_counter()
+    last_recorded = max((int(p.name.removeprefix("step_")) for p in files.snapshots.glob("step_*")), default=-1) \
+        if files.snapshots.is_dir() else -1
+    next_point = (trainer.env_steps // eval_every + 1) * eval_every
+    while trainer.env_steps < steps:
+        trainer.train(min(next_point, steps), checkpoint_dir=files.checkpoint, callback=on_trainer_event)
+        result = evaluate(setup.make_env, act, model, shaping, episodes=run["eval_episodes"])
+        result["normalized_return"] = normalized(result["return_mean"], random_mean, expert_mean)
+        step = trainer.env_steps
+        save_artifact(files.policy, {k: result[k] for k in ("episodes", "return_mean", "return_std", "returns", "seeds")})
+        if step >= steps or last_recorded < 0 or step - last_recorded >= record_every:
+            save_artifact(files.snapshots / f"step_{step:09d}", {"return_mean": result["return_mean"]})
+            last_recorded = step
+        timers = trainer.timers
+        log({"kind": "eval", "step": step, "total": steps, **result,
+             "reward_share": timers["reward_s"] / max(timers["wall_s"], 1e-9),
+             "wall_s": timers["wall_s"]})
+        next_point += eval_every
+
+    recording = setup.build_recording()
+    final = [m for m in read_metrics(files.metrics) if m.get("kind") == "eval"][-1]
+    timers = trainer.timers
+    summary = {
+        "run": str(files.root),
+        "env_id": setup.env_id,
+        "reward": setup.run["reward"],
+        "steps": trainer.env_steps,
+        "state_weight": shaping.state_weight,
+        "return_mean": final["return_mean"],
+        "return_std": final["return_std"],
+        "learned_return_mean": final["learned_return_mean"],
+        "h_mean": final["h_mean"],
+        "random_return": random_mean,
+        "expert_return": expert_mean,
+        "normalized_return": final["normalized_return"],
+        "wall_s": timers["wall_s"],
+        "this_session_s": time.perf_counter() - started,
+        "time_shares": {k: v / max(timers["wall_s"], 1e-9) for k, v in timers.items() if k != "wall_s"},
+        "recording": str(recording),
+    }
+    atomic_write_text(files.summary, json.dumps(summary, indent=2) + "\n")
+    return summary
