@@ -170,6 +170,7 @@ class _RQSpline(torch.autograd.Function):
         g_cr = g_size * scale
         g_total = -(g_left * ends[:2, 0] + g_size * (ends[:2, 1] - ends[:2, 0])) * (scale * inv_total)
         # C_k sums e_j over j < k, C_{k+1} over j <= k, T over all j; below[i - 1] is [i <= k].
+        # Outside the bound these terms cancel exactly (the clamped end knot is fixed), so no mask.
         steps = below.to(x.dtype)
         g_e = g_total[:, None].expand(2, bins, -1).clone()
         g_e[:, 0] += g_cr
@@ -179,7 +180,6 @@ class _RQSpline(torch.autograd.Function):
         torch.mul(g_e, e, out=g_phi[: 2 * bins].view(2, bins, -1))
         g_raw = torch.stack((g_dl, g_dr)).mul_(torch.sigmoid(ends[2]))
         g_phi[2 * bins :] = e.new_zeros(bins + 1, e.shape[-1]).scatter_add_(0, index, g_raw)[1:bins]
-        g_phi.mul_(inside)
         # y = x + 2B (y_unit - u): dy/dx = 1 + [inside] (dy_unit/du - 1).
         g_x = torch.addcmul(g_y, g_u / (2 * bound) - g_y, inside)
         return g_x.view(shape), g_phi.view(-1, *shape), None, None, None, None, None
