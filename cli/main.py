@@ -5,9 +5,12 @@ from __future__ import annotations
 import os
 import sys
 
+from pathlib import Path
+from typing import Annotated
+
 import typer
 
-from ilflow_hub.cli import demos
+from ilflow_hub.cli import demos, expert, policy
 
 app = typer.Typer(
     name="ilflow",
@@ -25,10 +28,36 @@ def reward_placeholder() -> None:
     raise typer.Exit(_not_yet("reward"))
 
 
-@app.command("policy", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
-def policy_placeholder() -> None:
-    """Train a policy against a pulled reward with finite-horizon SAC (coming later)."""
-    raise typer.Exit(_not_yet("policy"))
+app.add_typer(policy.app, name="policy")
+app.add_typer(expert.app, name="expert")
+
+
+@app.command("view")
+def view(run: Annotated[Path, typer.Argument(help="A run directory or an .rrd file.")]) -> None:
+    """Open a run's rollouts.rrd in the Rerun viewer.
+
+    Example: ilflow view runs/pendulum
+    """
+    from ilflow_hub.viz import open_viewer
+
+    open_viewer(run)
+
+
+@app.command("quickstart")
+def quickstart(
+    out: Annotated[Path, typer.Option("--out", help="Where the demos, reward and run go.")] = Path("quickstart"),
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")] = False,
+) -> None:
+    """Run the whole chain locally: bundled expert → demos → flow reward → IL-flOw policy (Pendulum-v1).
+
+    Example: ilflow quickstart --out quickstart
+    """
+    from ilflow_hub import quickstart as qs
+    from ilflow_hub.cli.output import emit, note
+    from ilflow_hub.cli.policy import _summary
+
+    summary = qs.run(out, note=note)
+    emit(summary, _summary(summary), as_json=as_json)
 
 
 def _not_yet(name: str) -> int:

@@ -1,0 +1,45 @@
+"""`ilflow expert`: train expert policies with plain SAC on the env reward."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ilflow_hub.cli.options import EnvOpt, JsonOpt
+from ilflow_hub.cli.output import emit
+
+app = typer.Typer(help="Expert policies: SAC on the env reward (to make demos).", no_args_is_help=True)
+
+
+@app.command()
+def train(
+    env: EnvOpt,
+    steps: Annotated[int, typer.Option("--steps", help="Total env steps (a resumed run continues to this total).")],
+    out: Annotated[Path, typer.Option("--out", help="Run directory; resumed if it holds a checkpoint.")],
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    preset: Annotated[str, typer.Option("--preset", help="SAC preset: cpu or paper.")] = "cpu",
+    eval_every: Annotated[int | None, typer.Option("--eval-every", help="Env steps between evaluations.")] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Train (or resume) an expert; the artifact is OUT/policy.
+
+    Example: ilflow expert train --env Hopper-v5 --steps 300000 --out experts/hopper
+    """
+    from ilflow_hub.cli.progress import step_progress
+    from ilflow_hub.experts import load_policy, train_expert
+
+    last: dict = {}
+    with step_progress(steps, f"SAC on {env}", quiet=as_json) as bar:
+        def on_event(event: dict) -> None:
+            if event["kind"] == "eval":
+                last["eval"] = event["return_mean"]
+            if event["kind"] in ("episode", "eval"):
+                bar(event["step"], **({"return": last["eval"]} if "eval" in last else {}))
+
+        path = train_expert(env, steps, out, seed=seed, preset=preset, progress=on_event, eval_every=eval_every)
+    evaluation = load_policy(path).config["evaluation"]
+    data = {"policy": str(path), "env_id": env, **{k: evaluation[k] for k in ("return_mean", "return_std", "episodes")}}
+    emit(data, f"expert {path}: return {evaluation['return_mean']:.1f} ± {evaluation['return_std']:.1f} "
+               f"over {evaluation['episodes']} episodes", as_json=as_json)

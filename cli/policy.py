@@ -1,0 +1,91 @@
+"""`ilflow policy`: IL-flOw policy training against a pulled reward, and evaluation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ilflow_hub.cli.options import JsonOpt
+from ilflow_hub.cli.output import emit
+
+app = typer.Typer(help="Train a policy against a pulled flow reward (finite-horizon SAC); evaluate it.",
+                  no_args_is_help=True)
+
+
+def _summary(s: dict) -> str:
+    norm = s.get("normalized_return")
+    lines = [
+        f"run        {s['run']}",
+        f"env        {s['env_id']}   steps {s['steps']}   reward {s['reward']['ref']}",
+        f"return     {s['return_mean']:.1f} ± {s['return_std']:.1f} (true env reward, 10 fixed seeds)",
+        f"baselines  random {s['random_return']:.1f}   expert {s['expert_return'] if s['expert_return'] is None else round(s['expert_return'], 1)}",
+        f"normalized {'unknown' if norm is None else f'{norm:.2f}'}   (agent − random) / (expert − random)",
+        f"learned    return {s['learned_return_mean']:.1f}   mean h {s['h_mean']:.2f}   "
+        f"reward share of step time {100 * s['time_shares'].get('reward_s', 0):.1f}%",
+        f"recording  {s['recording']}   (open it: ilflow view {s['run']})",
+    ]
+    return "\n".join(lines)
+
+
+@app.command()
+def train(
+    out: Annotated[Path, typer.Option("--out", help="Run directory (never overwritten; see --resume).")],
+    steps: Annotated[int, typer.Option("--steps", help="Total env steps.")],
+    reward: Annotated[str | None, typer.Option("--reward", help="Reward model: a path or user/name[@rev].")] = None,
+    env: Annotated[str | None, typer.Option("--env", help="Gymnasium env id (must match the reward's).")] = None,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its checkpoint.")] = False,
+    preset: Annotated[str, typer.Option("--preset", help="SAC preset: cpu or paper.")] = "cpu",
+    eval_every: Annotated[int | None, typer.Option("--eval-every", help="Env steps between evaluations.")] = None,
+    record_every: Annotated[int | None, typer.Option("--record-every",
+                                                     help="Env steps between recorded rollouts.")] = None,
+    state_weight: Annotated[float, typer.Option("--state-weight",
+                                                help="Weight w of the state-density term (0: the paper).")] = 0.0,
+    as_json: JsonOpt = False,
+) -> None:
+    """Train a policy with IL-flOw against a reward model; true returns reported beside learned ones.
+
+    Examples:
+      ilflow policy train --reward rewards/pendulum --env Pendulum-v1 --steps 20000 --out runs/pendulum
+      ilflow policy train --reward user/hopper-flow@main --env Hopper-v5 --steps 100000 --out runs/hopper
+      ilflow policy train --out runs/hopper --steps 200000 --resume
+    """
+    from ilflow_hub.cli.progress import step_progress
+    from ilflow_hub.imitation import train_policy
+
+    last: dict = {}
+    with step_progress(steps, f"IL-flOw on {env or out}", quiet=as_json) as bar:
+        def on_event(event: dict) -> None:
+            if event["kind"] == "eval":
+                last.update(ret=event["return_mean"], h=event["h_mean"])
+            bar(event["step"], **last)
+
+        summary = train_policy(reward, env, steps, out, seed=seed, preset=preset, resume=resume,
+                               eval_every=eval_every, record_every=record_every, state_weight=state_weight,
+                               progress=on_event)
+    emit(summary, _summary(summary), as_json=as_json)
+
+
+@app.command("eval")
+def evaluate(
+    run: Annotated[Path, typer.Argument(help="Run directory.")],
+    episodes: Annotated[int, typer.Option("--episodes", help="Deterministic episodes from fixed seeds.")] = 10,
+    record: Annotated[bool, typer.Option("--record", help="Rebuild RUN/rollouts.rrd.")] = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Evaluate a run's policy with the env's true reward (and the learned one).
+
+    Example: ilflow policy eval runs/pendulum --episodes 20 --record
+    """
+    from ilflow_hub.imitation import evaluate_run
+
+    r = evaluate_run(run, episodes=episodes, record=record)
+    norm = r["normalized_return"]
+    text = (f"{run}: return {r['return_mean']:.1f} ± {r['return_std']:.1f} over {episodes} episodes, "
+            f"normalized {'unknown' if norm is None else f'{norm:.2f}'}, learned {r['learned_return_mean']:.1f}, "
+            f"mean h {r['h_mean']:.2f}")
+    if record:
+        text += f"\nrecording {r['recording']}"
+    emit(r, text, as_json=as_json)

@@ -1,0 +1,61 @@
+"""The whole IL-flOw chain on local defaults: demos → reward → policy (``ilflow quickstart``).
+
+On Pendulum-v1 (swing-up: success is not mere survival, so an alive bonus cannot fake
+it) with the bundled expert: collect 10 expert demos, fit the noise-conditioned flow
+reward (with its state-density term), train finite-horizon SAC against it, and report
+the normalized return of the true env reward. Each stage's output is kept under the
+output directory and reused when the command is run again; an unfinished policy run
+is resumed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class QuickstartConfig:
+    """The quickstart's settings (chosen from the measurements in the README)."""
+
+    env_id: str = "Pendulum-v1"
+    demos: int = 10
+    reward_epochs: int = 300
+    state_flow: bool = True
+    state_weight: float = 1.0
+    policy_steps: int = 20_000
+    seed: int = 0
+
+
+def run(out: str | Path = "quickstart", config: QuickstartConfig = QuickstartConfig(),
+        note: Callable[[str], None] = print) -> dict:
+    """Run (or finish) the chain under ``out``; returns the policy run's summary."""
+    import json
+
+    from ilflow_hub.demos.collect import collect
+    from ilflow_hub.demos.spec import dataset_violations
+    from ilflow_hub.imitation import train_policy
+    from ilflow_hub.reward.fit import train_reward
+
+    out = Path(out)
+    demos, reward, policy = out / "demos", out / "reward", out / "policy"
+    if demos.is_dir() and not dataset_violations(demos):
+        note(f"[1/3] demos: reusing {demos}")
+    else:
+        note(f"[1/3] demos: collecting {config.demos} episodes of {config.env_id} with the bundled expert")
+        collect(config.env_id, config.demos, demos, seed=config.seed)
+    if (reward / "config.json").is_file():
+        note(f"[2/3] reward: reusing {reward}")
+    else:
+        note(f"[2/3] reward: fitting the noise-conditioned flow ({config.reward_epochs} epochs)")
+        train_reward(str(demos), reward, epochs=config.reward_epochs, state_flow=config.state_flow,
+                     seed=config.seed)
+    if (policy / "summary.json").is_file():
+        note(f"[3/3] policy: already trained, {policy}")
+        return json.loads((policy / "summary.json").read_text())
+    resume = (policy / "checkpoint").is_dir()
+    note(f"[3/3] policy: {'resuming' if resume else 'training'} finite-horizon SAC for {config.policy_steps} steps "
+         f"(state weight {config.state_weight})")
+    return train_policy(str(reward), config.env_id, config.policy_steps, policy, seed=config.seed, resume=resume,
+                        state_weight=config.state_weight)
