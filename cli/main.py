@@ -10,7 +10,7 @@ from typing import Annotated
 
 import typer
 
-from ilflow_hub.cli import demos, expert, policy
+from ilflow_hub.cli import demos, expert, policy, reward
 
 app = typer.Typer(
     name="ilflow",
@@ -22,12 +22,7 @@ app = typer.Typer(
 app.add_typer(demos.app, name="demos")
 
 
-@app.command("reward", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
-def reward_placeholder() -> None:
-    """Train, score, calibrate and share flow reward models (coming in a later release)."""
-    raise typer.Exit(_not_yet("reward"))
-
-
+app.add_typer(reward.app, name="reward")
 app.add_typer(policy.app, name="policy")
 app.add_typer(expert.app, name="expert")
 
@@ -58,11 +53,6 @@ def quickstart(
 
     summary = qs.run(out, note=note)
     emit(summary, _summary(summary), as_json=as_json)
-
-
-def _not_yet(name: str) -> int:
-    print(f"error: `ilflow {name}` is not available in this version yet", file=sys.stderr)
-    return 2
 
 
 def main() -> None:

@@ -264,3 +264,18 @@ def test_evaluation_scores_env_and_learned_reward_and_reports_h():
     assert result.lengths == [20, 20]
     assert result.mean_h is not None and 0.0 <= result.mean_h <= 4.5
     assert sum(result.learned_returns) == pytest.approx(-40 * result.mean_h, rel=1e-4)  # reward = -h per step
+
+
+def test_alpha_gradient_in_closed_form_matches_autograd_and_moves_alpha_towards_the_target():
+    config = TINY.replace(autotune_alpha=True, alpha_lr=1e-2)
+    agent = SAC(3, 2, config, torch.Generator().manual_seed(0))
+    log_pi = torch.randn(64)
+    log_alpha = agent.log_alpha.detach().clone().requires_grad_(True)
+    (-(log_alpha.exp() * (log_pi + agent.target_entropy)).mean()).backward()
+    closed = -log_alpha.detach().exp() * (log_pi + agent.target_entropy).mean()
+    assert torch.allclose(log_alpha.grad, closed)
+
+    batch = Batch(torch.randn(64, 3), torch.rand(64, 2) * 2 - 1, torch.zeros(64), torch.randn(64, 3), torch.ones(64))
+    before = agent.log_alpha.item()
+    agent.update(batch)  # a fresh policy's entropy is far above the target -2, so α must shrink
+    assert agent.log_alpha.item() < before

@@ -35,9 +35,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ilflow_hub.flow.config import ACTIVATIONS
 from ilflow_hub.flow.spline import rqs_forward, rqs_inverse, spline_params
 
-ACTIVATIONS = ("sine", "relu", "tanh")
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 
 
@@ -219,15 +219,19 @@ class SplineCouplingFlows(nn.Module):
             halves[half] = rqs_inverse(halves[half], self._phi(layers, pre_c, layer, halves), **self.spline)
         return self._merge(halves)
 
-    def sample(self, c: Tensor, generator: torch.Generator | None = None) -> Tensor:
-        """Draw one ``x`` (F, N, features) per context row of ``c`` (F, N, max(contexts))."""
+    def base_params(self, c: Tensor) -> tuple[Tensor, Tensor]:
+        """Mean and log-std of the base normal given ``c`` (F, N, max(contexts)), each (F, N, features)."""
         layers = self._hidden_weights()
         loc, log_scale = self._base(layers, self._context_terms(layers, c.transpose(1, 2)))
-        eps = torch.randn(loc.shape, generator=generator, dtype=loc.dtype, device=loc.device)
-        z = loc + log_scale.exp() * eps
-        return self.inverse(self._merge([z[:, : self.sizes[0]], z[:, self.sizes[0] :]]), c)
+        return self._merge(loc.split(self.sizes, dim=1)), self._merge(log_scale.split(self.sizes, dim=1))
 
-    def _merge(self, halves: list[Tensor]) -> Tensor:
+    def sample(self, c: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        """Draw one ``x`` (F, N, features) per context row of ``c`` (F, N, max(contexts))."""
+        loc, log_scale = self.base_params(c)
+        eps = torch.randn(loc.shape, generator=generator, dtype=loc.dtype, device=loc.device)
+        return self.inverse(loc + log_scale.exp() * eps, c)
+
+    def _merge(self, halves: Sequence[Tensor]) -> Tensor:
         """Feature-major halves (F, features_half, N) -> (F, N, features)."""
         even, odd = halves
         x = even.new_empty(even.shape[0], even.shape[2], self.features)

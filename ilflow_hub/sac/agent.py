@@ -60,7 +60,7 @@ class SAC:
         self.log_alpha = torch.tensor(float(np.log(config.alpha)), requires_grad=config.autotune_alpha)
         self.target_entropy = float(-act_dim if config.target_entropy is None else config.target_entropy)
         self.alpha_optimizer = (
-            torch.optim.Adam([self.log_alpha], lr=config.alpha_lr) if config.autotune_alpha else None
+            torch.optim.Adam([self.log_alpha], lr=config.alpha_lr, fused=True) if config.autotune_alpha else None
         )
         self.act_dim = act_dim
 
@@ -101,11 +101,12 @@ class SAC:
 
         losses = {"qf_loss": qf_loss.detach(), "actor_loss": actor_loss.detach(), "alpha": alpha}
         if self.alpha_optimizer is not None:
-            alpha_loss = -(self.log_alpha.exp() * (log_pi.detach() + self.target_entropy)).mean()
-            self.alpha_optimizer.zero_grad(set_to_none=True)
-            alpha_loss.backward()
+            # alpha_loss = -(exp(log_alpha) * (log_pi + target_entropy)).mean(); its gradient
+            # in closed form, which spares an autograd pass for one scalar.
+            entropy_gap = (log_pi.detach() + self.target_entropy).mean()
+            self.log_alpha.grad = -alpha * entropy_gap
             self.alpha_optimizer.step()
-            losses["alpha_loss"] = alpha_loss.detach()
+            losses["alpha_loss"] = -alpha * entropy_gap
 
         self.critic_target.lerp_(self.critic.flat.detach(), cfg.tau)
         return losses

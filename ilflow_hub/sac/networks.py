@@ -37,31 +37,24 @@ class FlatMLP(nn.Module):
         self.activation = activation
         self.ensemble = ensemble
         self._act = _ACTIVATIONS[activation]
-        self._layout: list[tuple[int, int, int]] = []  # (offset, fan_in, fan_out) per layer
-        offset = 0
+        e = ensemble
+        self._shapes: list[tuple[int, ...]] = []  # weight, bias, weight, bias, ...
         for fan_in, fan_out in zip(self.sizes[:-1], self.sizes[1:]):
-            self._layout.append((offset, fan_in, fan_out))
-            offset += ensemble * (fan_in * fan_out + fan_out)
-        self.flat = nn.Parameter(torch.empty(offset))
+            self._shapes += [(fan_in, fan_out), (fan_out,)] if e == 1 else [(e, fan_in, fan_out), (e, 1, fan_out)]
+        self._numels = [math.prod(shape) for shape in self._shapes]
+        self.flat = nn.Parameter(torch.empty(sum(self._numels)))
         with torch.no_grad():
-            for (weight, bias), (_, fan_in, _) in zip(self.layers(self.flat), self._layout):
+            for (weight, bias), fan_in in zip(self.layers(self.flat), self.sizes[:-1]):
                 bound = 1.0 / math.sqrt(fan_in)
                 weight.uniform_(-bound, bound)
                 bias.uniform_(-bound, bound)
 
     def layers(self, flat: Tensor) -> list[tuple[Tensor, Tensor]]:
         """Views ``(weight (E, in, out) or (in, out), bias (E, 1, out) or (out,))`` into ``flat``."""
-        out = []
-        e = self.ensemble
-        for offset, fan_in, fan_out in self._layout:
-            n_w = e * fan_in * fan_out
-            w = flat[offset : offset + n_w]
-            b = flat[offset + n_w : offset + n_w + e * fan_out]
-            if e == 1:
-                out.append((w.view(fan_in, fan_out), b))
-            else:
-                out.append((w.view(e, fan_in, fan_out), b.view(e, 1, fan_out)))
-        return out
+        # One split, not one slice per tensor: its backward is a single concatenation
+        # instead of a full-size zero gradient per slice.
+        views = [chunk.view(shape) for chunk, shape in zip(flat.split(self._numels), self._shapes)]
+        return list(zip(views[0::2], views[1::2]))
 
     def forward(self, x: Tensor, flat: Tensor | None = None) -> Tensor:
         """Evaluate with this module's parameters or with another flat vector of the same layout."""
@@ -76,7 +69,10 @@ class FlatMLP(nn.Module):
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(self.ensemble, -1, -1)
         for i, (w, b) in enumerate(layers):
-            x = torch.baddbmm(b, x, w)
+            if w.shape[-1] == 1:  # a scalar head: multiply-and-sum beats a skinny matmul on CPU
+                x = (x * w.transpose(1, 2)).sum(-1, keepdim=True) + b
+            else:
+                x = torch.baddbmm(b, x, w)
             if i < last:
                 x = self._act(x)
         return x

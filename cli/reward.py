@@ -1,0 +1,197 @@
+"""`ilflow reward`: fit, score, calibrate and share noise-conditioned flow rewards."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ilflow_hub.cli.options import JsonOpt, OverwriteOpt, PrivateOpt, RefArg, RepoIdArg
+from ilflow_hub.cli.output import emit
+
+app = typer.Typer(help="Flow reward models log p(s'|s,h): train, score, calibrate, info, push, pull.",
+                  no_args_is_help=True)
+
+
+@app.command()
+def train(
+    dataset: Annotated[str, typer.Option("--dataset", help="Demo set: a path or user/name[@rev].")],
+    out: Annotated[Path, typer.Option("--out", help="Artifact directory (must not exist).")],
+    epochs: Annotated[int, typer.Option("--epochs", help="Passes over the transitions (paper: 1000).")] = 1000,
+    h_max: Annotated[float, typer.Option("--h-max", help="Largest noise level, in state std units.")] = 4.5,
+    noise: Annotated[str, typer.Option("--noise", help="normal or cauchy.")] = "normal",
+    episodes: Annotated[int | None, typer.Option("--episodes", help="Use the first K episodes only.")] = None,
+    state_flow: Annotated[bool, typer.Option("--state-flow/--no-state-flow",
+                                             help="Also fit the state-density flow p(s'|h).")] = True,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    calibrate_with: Annotated[str, typer.Option("--calibrate-expert",
+                                                help="Expert for the calibration figure: builtin, a path, a Hub id, "
+                                                     "or none.")] = "builtin",
+    push: Annotated[str | None, typer.Option("--push", help="Also upload to this Hub repo id.")] = None,
+    overwrite: OverwriteOpt = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Fit the noise-conditioned flow to a demo set's state transitions.
+
+    Examples:
+      ilflow reward train --dataset pendulum-demos --out rewards/pendulum
+      ilflow reward train --dataset user/hopper-demos --episodes 10 --out rewards/hopper --push user/hopper-flow
+    """
+    from ilflow_hub.cli.progress import step_progress
+    from ilflow_hub.reward.fit import train_reward
+
+    with step_progress(epochs, "fitting flow", quiet=as_json) as bar:
+        def on_epoch(epoch: int, train_ll: float, val_ll: float | None) -> None:
+            fields = {"train_ll": train_ll}
+            if val_ll is not None:
+                fields["val_ll"] = val_ll
+            bar(epoch, **fields)
+
+        result = train_reward(dataset, out, epochs=epochs, h_max=h_max, noise=noise, episodes=episodes,
+                              state_flow=state_flow, seed=seed, calibrate_expert=calibrate_with,
+                              overwrite=overwrite, progress=on_epoch)
+    if push:
+        from ilflow_hub.hub import push_model
+
+        pushed = push_model(out, push)
+        result.update(repo_id=pushed.repo_id, commit=pushed.commit)
+    cal = result.get("calibration_summary") or {}
+    lines = [f"wrote {out}", f"held-out log-likelihood {result['val_ll']:.3f} per transition (h = 0)"
+             if result.get("val_ll") is not None else "no held-out episodes",
+             f"fit {result['seconds']:.0f} s over {result['epochs_run']} epochs"]
+    if cal:
+        lines.append(f"calibration: expert > noisy > random: {cal.get('orders_expert_noisy_random')}, "
+                     f"noisy-set Spearman {cal.get('spearman_learned_return')}")
+    if push:
+        lines.append(f"pushed to {result['repo_id']}@{result['commit']}")
+    emit(result, "\n".join(lines), as_json=as_json)
+
+
+@app.command()
+def score(
+    reward: Annotated[str, typer.Option("--reward", help="Reward model: a path or user/name[@rev].")],
+    dataset: Annotated[str, typer.Option("--dataset", help="Demo set to score.")],
+    h: Annotated[float, typer.Option("--h", help="Noise level to score at.")] = 0.0,
+    state_weight: Annotated[float, typer.Option("--state-weight", help="Weight of the state term.")] = 0.0,
+    as_json: JsonOpt = False,
+) -> None:
+    """Learned return per episode beside the env return, and their rank correlation.
+
+    Example: ilflow reward score --reward rewards/pendulum --dataset pendulum-noisy
+    """
+    from ilflow_hub.demos import load_demos
+    from ilflow_hub.imitation.train import load_reward
+    from ilflow_hub.reward.score import score_episodes
+
+    model, pin = load_reward(reward)
+    demos = load_demos(dataset)
+    result = score_episodes(model, demos.episodes, h=h, state_weight=state_weight)
+    result.update(reward=pin, dataset=dataset)
+    rows = ["episode  env return  learned return  log p sum  log p mean  noise"]
+    for r in result["episodes"]:
+        env_r = "?" if r["env_return"] is None else f"{r['env_return']:.1f}"
+        noise = "" if r["action_noise"] is None else f"{r['action_noise']:.2f}"
+        rows.append(f"{r['episode']:>7}  {env_r:>10}  {r['learned_return']:>14.1f}  {r['logp_sum']:>9.1f}  "
+                    f"{r['logp_mean']:>10.3f}  {noise:>5}")
+    sp = result["spearman"]
+
+    def fmt(v):
+        return "n/a" if v is None else f"{v:.3f}"
+
+    rows.append(f"Spearman vs env return: learned return {fmt(sp['learned_return'])}, "
+                f"per-step mean {fmt(sp['logp_mean'])}, plain sum {fmt(sp['logp_sum'])}")
+    ps = result["per_step"]
+    rows.append(f"per step: mean {ps['mean']:.3f}  std {ps['std']:.3f}  min {ps['min']:.3f}  max {ps['max']:.3f}")
+    emit(result, "\n".join(rows), as_json=as_json)
+
+
+@app.command()
+def calibrate(
+    reward: Annotated[str, typer.Option("--reward", help="Reward model: a path or user/name[@rev].")],
+    env: Annotated[str | None, typer.Option("--env", help="Env id (default: the reward's).")] = None,
+    out: Annotated[Path, typer.Option("--out", help="Figure path (.png).")] = Path("calibration.png"),
+    expert: Annotated[str, typer.Option("--expert", help="Expert to roll out: builtin, a path or Hub id.")] = "builtin",
+    state_weight: Annotated[float, typer.Option("--state-weight")] = 0.0,
+    as_json: JsonOpt = False,
+) -> None:
+    """The paper's Figure 2: learned vs env reward for expert, noisy-expert and random data.
+
+    Example: ilflow reward calibrate --reward rewards/pendulum --out pendulum-calibration.png
+    """
+    from ilflow_hub.errors import IlflowError
+    from ilflow_hub.imitation.train import load_reward
+    from ilflow_hub.reward.calibrate import calibration_numbers, collect_sets, draw
+
+    model, pin = load_reward(reward)
+    env_id = env or model.config["env_id"]
+    if env_id != model.config["env_id"]:
+        raise IlflowError(f"{reward}: reward was trained on {model.config['env_id']}, not {env_id}")
+    sets = collect_sets(env_id, expert=expert)
+    numbers = calibration_numbers(model, sets, state_weight=state_weight)
+    draw(model, sets, out, state_weight=state_weight)
+    numbers.update(figure=str(out), reward=pin)
+    sp = numbers.get("noisy_spearman", {})
+    text = [f"wrote {out}"] + [f"{k:>7}: env return {v['env_return_mean']:.1f}, learned return {v['learned_return_mean']:.1f}"
+                               for k, v in numbers["sets"].items()]
+    text.append(f"expert > noisy > random: {numbers.get('orders_expert_noisy_random')}; noisy-set Spearman "
+                f"learned return {sp.get('learned_return')}, per-step mean {sp.get('logp_mean')}")
+    emit(numbers, "\n".join(text), as_json=as_json)
+
+
+@app.command()
+def info(ref: RefArg, as_json: JsonOpt = False) -> None:
+    """What a reward model is: env, state layout, h range, training data, calibration."""
+    from ilflow_hub.imitation.train import load_reward
+
+    model, pin = load_reward(ref)
+    cfg = model.config
+    data = {"reward": pin, **{k: cfg.get(k) for k in ("env_id", "state_dim", "state_names", "h_max", "noise",
+                                                    "dataset", "calibration")},
+            "has_state_flow": bool(model.has_state_flow)}
+    ds = cfg.get("dataset") or {}
+    text = "\n".join([
+        f"reward   {pin['ref']}",
+        f"env      {cfg.get('env_id')}   state dim {cfg.get('state_dim')}   h in [0, {cfg.get('h_max')}]   "
+        f"noise {cfg.get('noise')}   state flow {'yes' if model.has_state_flow else 'no'}",
+        f"trained  on {ds.get('source')} ({ds.get('episodes')} episodes, commit {ds.get('commit')})",
+    ])
+    emit(data, text, as_json=as_json)
+
+
+@app.command()
+def push(
+    path: Annotated[Path, typer.Argument(help="Reward model directory.")],
+    repo_id: RepoIdArg,
+    private: PrivateOpt = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Upload a reward model to the Hub (safetensors, config.json, model card, figures).
+
+    Example: ilflow reward push rewards/pendulum user/pendulum-flow
+    """
+    from ilflow_hub.hub import push_model
+    from ilflow_hub.reward import FlowRewardModel
+
+    FlowRewardModel.from_pretrained(path)  # refuse to publish a broken artifact
+    pushed = push_model(path, repo_id, private=private)
+    emit({"repo_id": pushed.repo_id, "commit": pushed.commit, "url": pushed.url},
+         f"pushed {path} to {pushed.repo_id} at {pushed.commit}", as_json=as_json)
+
+
+@app.command()
+def pull(
+    ref: Annotated[str, typer.Argument(help="Hub repo id `user/name[@revision]`.")],
+    as_json: JsonOpt = False,
+) -> None:
+    """Download a reward model (safetensors and JSON only) and record the commit it resolved.
+
+    Example: ilflow reward pull user/pendulum-flow@main
+    """
+    from ilflow_hub.hub import pull_model
+    from ilflow_hub.reward import FlowRewardModel
+
+    pulled = pull_model(ref)
+    FlowRewardModel.from_pretrained(pulled.path)
+    emit({"path": str(pulled.path), "repo_id": pulled.repo_id, "revision": pulled.revision, "commit": pulled.commit},
+         f"pulled {pulled.repo_id}@{pulled.commit} to {pulled.path}", as_json=as_json)

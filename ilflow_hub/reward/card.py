@@ -1,0 +1,97 @@
+"""The reward model's card: ``README.md`` with Hub metadata, usage, training data, calibration."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def _fmt(v, digits: int = 3) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def card_text(model) -> str:
+    """The model card of ``model`` (a :class:`~ilflow_hub.reward.FlowRewardModel`) as Markdown."""
+    cfg = model.config
+    env_id = cfg.get("env_id", "")
+    ds = cfg.get("dataset") or {}
+    tags = ["reward-model", "imitation-learning", "normalizing-flow", "il-flow", "learning-from-observation",
+            env_id]
+    meta = {"library_name": "ilflow-hub", "tags": [t for t in tags if t], "license": "apache-2.0"}
+    if ds.get("repo_id"):
+        meta["datasets"] = [ds["repo_id"]]
+    front = "---\n" + "\n".join(f"{k}: {json.dumps(v)}" for k, v in meta.items()) + "\n---\n"
+    cal = cfg.get("calibration") or {}
+    fig = cal.get("figure") or {}
+    lines = [
+        front,
+        f"# IL-flOw reward for {env_id}",
+        "",
+        "A noise-conditioned normalizing flow `log p(s'|s,h)` fitted to state-only expert transitions "
+        "(IL-flOw, Chang et al.): a stationary reward for imitation learning from observation. "
+        "Rational-quadratic spline coupling flow, conditioned on the standardized state and the noise "
+        "level h, conditional diagonal-normal base."
+        + (" The artifact also holds the unconditional state flow `log p(s'|h)` for the optional "
+           "state-density term." if model.has_state_flow else ""),
+        "",
+        "## Use",
+        "",
+        "```bash",
+        f"ilflow policy train --reward <this repo id> --env {env_id} --steps 100000 --out run",
+        "```",
+        "",
+        "```python",
+        "import gymnasium as gym",
+        "from ilflow_hub.reward import FlowRewardModel, FlowReward",
+        "model = FlowRewardModel.from_pretrained('<local dir>')  # safetensors + JSON only, never unpickled",
+        f"env = FlowReward(gym.make('{env_id}'), model, h=0.0)  # reward = log p(s'|s,h)",
+        "```",
+        "",
+        "## Training data",
+        "",
+        f"- dataset: `{ds.get('source')}`" + (f" at commit `{ds['commit']}`" if ds.get("commit") else ""),
+        f"- episodes: {ds.get('episodes')} ({len(ds.get('train_episodes', []))} for training, "
+        f"{len(ds.get('val_episodes', []))} held out), {ds.get('transitions')} training transitions",
+        f"- expert return in the data: {_fmt(ds.get('return_mean'), 1)} ± {_fmt(ds.get('return_std'), 1)}",
+        "",
+        "## Model",
+        "",
+        f"- state dim {cfg.get('state_dim')}: {', '.join(cfg.get('state_names', []))}",
+        f"- h ∈ [0, {cfg.get('h_max')}] in state standard deviations, {cfg.get('noise')} noise",
+        f"- flow: {json.dumps(cfg.get('flow', {}))}",
+        f"- training: {json.dumps(cfg.get('training', {}))}",
+        "",
+        "## Calibration",
+        "",
+        "Medians used by policy training's reward shaping (floor and scale): expert transitions at h = 0 "
+        f"{_fmt(cal.get('expert', {}).get('conditional_h0'))}, uniform-random rollouts at h = h_max "
+        f"{_fmt(cal.get('random', {}).get('conditional_hmax'))} (log p(s'|s,h), nats per transition).",
+        "",
+    ]
+    for key, label in (("conditional", "log p(s'|s,h)"), ("with_state_term", "log p(s'|s,h) + log p(s'|h)")):
+        numbers = fig.get(key)
+        if not numbers:
+            continue
+        sp = numbers.get("noisy_spearman", {})
+        lines += [f"### {label}", "", "| set | episodes | env return | learned return | log p per step |",
+                  "|---|---|---|---|---|"]
+        for name, v in numbers["sets"].items():
+            lines.append(f"| {name} | {v['episodes']} | {_fmt(v['env_return_mean'], 1)} | "
+                         f"{_fmt(v['learned_return_mean'], 1)} | {_fmt(v['logp_per_step_mean'])} |")
+        lines += ["", f"Expert > noisy > random (mean learned return): **{numbers.get('orders_expert_noisy_random')}**. "
+                  f"Spearman(env return, learned return) on the noisy-expert set: **{_fmt(sp.get('learned_return'))}** "
+                  f"(per-step mean {_fmt(sp.get('logp_mean'))}, plain sum {_fmt(sp.get('logp_sum'))}).", ""]
+        png = "calibration.png" if key == "conditional" else "calibration_state_w1.png"
+        lines += [f"![calibration]({png})", ""]
+    return "\n".join(lines)
+
+
+def write_card(directory: str | Path, model) -> Path:
+    """Write ``README.md`` into ``directory``."""
+    path = Path(directory) / "README.md"
+    path.write_text(card_text(model))
+    return path

@@ -1,0 +1,163 @@
+"""``ilflow reward train``: a demo set in, a reward artifact out (weights, config, card, figure).
+
+Steps: load the demo set (pinned to its commit when it comes from the Hub), hold out
+episodes for validation, fit the noise-conditioned flow (:func:`ilflow_hub.flow.train_flow`),
+measure the calibration numbers that policy training's shaping reads (median log-prob of
+held-out expert transitions at h = 0 and of uniform-random rollouts at h = h_max), draw
+the paper's Figure 2 when an expert is available to roll out, and publish the directory
+atomically with its model card.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ilflow_hub import __version__
+from ilflow_hub.atomic import atomic_dir, check_free
+from ilflow_hub.errors import IlflowError
+
+RANDOM_SEED = 90_000  # reset seeds of the random rollouts used for the floor
+RANDOM_EPISODES = 10
+
+
+def validation_split(episodes: int) -> tuple[list[int], list[int]]:
+    """Train and held-out episode indices: the last ~10% (at least one) are held out from 4 episodes on."""
+    held = 0 if episodes < 4 else max(1, round(0.1 * episodes))
+    return list(range(episodes - held)), list(range(episodes - held, episodes))
+
+
+def _medians(model, s: np.ndarray, s_next: np.ndarray, h: float) -> dict:
+    with torch.no_grad():
+        lp = model.flow.log_probs(torch.from_numpy(s), torch.from_numpy(s_next), h).double().numpy()
+    out = {"conditional": float(np.median(lp[0]))}
+    if lp.shape[0] > 1:
+        out["state"] = float(np.median(lp[1]))
+    return out
+
+
+def shaping_numbers(model, s_expert: np.ndarray, s_next_expert: np.ndarray, env_id: str) -> dict:
+    """The numbers :class:`~ilflow_hub.imitation.shaping.RewardShaping` reads from the config."""
+    from ilflow_hub.demos.collect import ResolvedPolicy, collect_episodes
+
+    h_max = float(model.config["h_max"])
+    expert = _medians(model, s_expert, s_next_expert, 0.0)
+    random_eps = collect_episodes(env_id, RANDOM_EPISODES, ResolvedPolicy(None, "random"), seed=RANDOM_SEED)
+    s_r = np.concatenate([ep.states[:-1] for ep in random_eps])
+    s_next_r = np.concatenate([ep.states[1:] for ep in random_eps])
+    random = _medians(model, s_r, s_next_r, h_max)
+    return {
+        "expert": {"conditional_h0": expert["conditional"], "state_h0": expert.get("state"),
+                   "transitions": int(len(s_expert))},
+        "random": {"conditional_hmax": random["conditional"], "state_hmax": random.get("state"),
+                   "episodes": RANDOM_EPISODES, "seed": RANDOM_SEED},
+    }
+
+
+def train_reward(
+    dataset: str,
+    out: str | Path,
+    *,
+    epochs: int = 1000,
+    h_max: float = 4.5,
+    noise: str = "normal",
+    episodes: int | None = None,
+    state_flow: bool = True,
+    seed: int = 0,
+    calibrate_expert: str | None = "builtin",
+    overwrite: bool = False,
+    progress: Callable[[int, float, float | None], None] | None = None,
+) -> dict:
+    """Fit a flow reward to ``dataset`` and write the artifact to ``out``; returns a summary dict."""
+    from ilflow_hub.demos import load_demos
+    from ilflow_hub.flow import FlowConfig, train_flow
+    from ilflow_hub.reward import FlowRewardModel
+    from ilflow_hub.reward.card import write_card
+
+    out = check_free(out, overwrite=overwrite, what="reward model")
+    demos = load_demos(dataset)
+    eps = demos.episodes
+    if episodes is not None:
+        if episodes < 1 or episodes > len(eps):
+            raise IlflowError(f"--episodes {episodes}: the dataset has {len(eps)} episodes")
+        eps = eps[:episodes]
+    train_idx, val_idx = validation_split(len(eps))
+    demos.episodes = eps
+    s, s_next = demos.transitions(train_idx)
+    val = demos.transitions(val_idx) if val_idx else None
+    config = FlowConfig(epochs=epochs, h_max=h_max, noise=noise, state_flow=state_flow)
+    flow, history = train_flow(s, s_next, config, val=val, seed=seed, progress=progress)
+
+    returns = [ep.env_return for ep in eps if ep.env_return is not None]
+    dataset_info = {
+        "source": demos.source if demos.commit is None else f"{demos.source}",
+        "repo_id": demos.source if demos.commit else None,
+        "revision": demos.revision,
+        "commit": demos.commit,
+        "episodes": len(eps),
+        "train_episodes": train_idx,
+        "val_episodes": val_idx,
+        "transitions": int(len(s)),
+        "collection": demos.meta.get("collection", {}).get("method"),
+        "return_mean": float(np.mean(returns)) if returns else None,
+        "return_std": float(np.std(returns)) if returns else None,
+    }
+    model = FlowRewardModel(flow, env_id=demos.env_id, state_names=demos.state_names, dataset=dataset_info,
+                            training={"seed": seed, "epochs_run": history["epochs_run"],
+                                      "stopped_early": history["stopped_early"], "best_epoch": history["best_epoch"],
+                                      "seconds": history["seconds"], "final_train_ll": history["train_ll"][-1],
+                                      "val_ll": history["val_ll"][-1] if history["val_ll"] else None,
+                                      "library_version": __version__})
+    s_cal, s_next_cal = val if val is not None else (s, s_next)
+    model.config["calibration"] = shaping_numbers(model, s_cal, s_next_cal, demos.env_id)
+
+    figure_numbers = None
+    with atomic_dir(out, overwrite=overwrite, what="reward model") as tmp:
+        if calibrate_expert and calibrate_expert != "none":
+            figure_numbers = _calibrate_into(model, tmp, calibrate_expert)
+            model.config["calibration"]["figure"] = figure_numbers
+        model.save_pretrained(tmp)
+        write_card(tmp, model)
+    summary = {
+        "path": str(out),
+        "env_id": demos.env_id,
+        "dataset": dataset_info,
+        "epochs_run": history["epochs_run"],
+        "seconds": history["seconds"],
+        "train_ll": history["train_ll"][-1],
+        "val_ll": history["val_ll"][-1] if history["val_ll"] else None,
+        "calibration": model.config["calibration"],
+    }
+    if figure_numbers:
+        sp = figure_numbers["conditional"].get("noisy_spearman", {})
+        summary["calibration_summary"] = {
+            "orders_expert_noisy_random": figure_numbers["conditional"].get("orders_expert_noisy_random"),
+            "spearman_learned_return": sp.get("learned_return"),
+            "spearman_logp_mean": sp.get("logp_mean"),
+        }
+    return summary
+
+
+def _calibrate_into(model, directory: Path, expert: str) -> dict | None:
+    """Roll out held-out expert / noisy / random sets, draw the figure(s), return the numbers."""
+    from ilflow_hub.reward.calibrate import calibration_numbers, collect_sets, draw
+
+    env_id = model.config["env_id"]
+    try:
+        sets = collect_sets(env_id, expert=expert)
+    except IlflowError as e:
+        import sys
+
+        print(f"note: no calibration figure ({e})", file=sys.stderr)
+        return None
+    numbers = {"conditional": calibration_numbers(model, sets, state_weight=0.0)}
+    draw(model, sets, directory / "calibration.png", title=f"{env_id}: log p(s'|s,h)")
+    if model.has_state_flow:
+        numbers["with_state_term"] = calibration_numbers(model, sets, state_weight=1.0)
+        draw(model, sets, directory / "calibration_state_w1.png", state_weight=1.0,
+             title=f"{env_id}: log p(s'|s,h) + log p(s'|h)")
+    numbers["expert"] = expert
+    return numbers
