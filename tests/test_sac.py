@@ -92,17 +92,20 @@ def test_finite_horizon_stores_the_horizon_as_terminal_and_classic_does_not():
 
 def test_update_target_uses_reward_only_where_bootstrap_is_zero():
     """Through the real update: with zero bootstrap the critic regresses on r alone."""
-    torch.manual_seed(0)
-    config = TINY.replace(finite_horizon=True, gamma=1.0, critic_lr=1e-2, tau=1.0)
-    agent = SAC(3, 1, config, torch.Generator().manual_seed(0))
-    obs = torch.randn(64, 3)
-    actions = torch.rand(64, 1) * 2 - 1
-    rewards = torch.linspace(-1, 1, 64)
-    batch = Batch(obs, actions, rewards, torch.randn(64, 3), torch.zeros(64))
-    for _ in range(400):
-        agent.update(batch)
-    q = agent.critic.q(obs, actions).detach()
-    assert torch.allclose(q, rewards.expand(2, -1), atol=0.1)
+
+    def fitted_error(bootstrap: float) -> float:
+        torch.manual_seed(0)
+        config = TINY.replace(finite_horizon=True, gamma=1.0, critic_lr=1e-2, tau=1.0)
+        agent = SAC(3, 1, config, torch.Generator().manual_seed(0))
+        obs, actions = torch.randn(64, 3), torch.rand(64, 1) * 2 - 1
+        rewards = torch.linspace(-1, 1, 64)
+        batch = Batch(obs, actions, rewards, torch.randn(64, 3), torch.full((64,), bootstrap))
+        for _ in range(500):
+            agent.update(batch)
+        return (agent.critic.q(obs, actions).detach() - rewards).abs().mean().item()
+
+    assert fitted_error(0.0) < 0.05
+    assert fitted_error(1.0) > 0.3  # bootstrapping adds V(s') and the entropy bonus
 
 
 # -- buffer -------------------------------------------------------------------------

@@ -150,7 +150,7 @@ def save_policy(out: str | Path, actor: Actor, config: dict, *, overwrite: bool 
     """Write ``actor`` and ``config`` (from :func:`policy_config`) as an artifact directory, atomically."""
     tensors = {}
     for i, (w, b) in enumerate(actor.layers(actor.flat.detach())):
-        tensors[f"actor.{i}.weight"] = w.t().contiguous().float()
+        tensors[f"actor.{i}.weight"] = w.contiguous().float()
         tensors[f"actor.{i}.bias"] = b.contiguous().float()
     with atomic_dir(out, overwrite=overwrite, what="policy") as tmp:
         save_file(tensors, str(tmp / MODEL_FILE), metadata={"format": FORMAT})
@@ -198,7 +198,7 @@ def load_policy(path: str | Path, env: gym.Env | None = None) -> Policy:
         raise IlflowError(f"{path / CONFIG_FILE}: bad network section ({e})") from e
     expected = {}
     for i, (w, b) in enumerate(actor.layers(actor.flat.detach())):
-        expected[f"actor.{i}.weight"] = tuple(w.t().shape)
+        expected[f"actor.{i}.weight"] = tuple(w.shape)
         expected[f"actor.{i}.bias"] = tuple(b.shape)
     found = {k: tuple(v.shape) for k, v in tensors.items()}
     if found != expected:
@@ -208,7 +208,7 @@ def load_policy(path: str | Path, env: gym.Env | None = None) -> Policy:
         raise IlflowError(f"{model}: weights do not match {CONFIG_FILE} (missing {missing}, wrong shape {wrong}, unexpected {extra})")
     with torch.no_grad():
         for i, (w, b) in enumerate(actor.layers(actor.flat.data)):
-            w.copy_(tensors[f"actor.{i}.weight"].t())
+            w.copy_(tensors[f"actor.{i}.weight"])
             b.copy_(tensors[f"actor.{i}.bias"])
     try:
         policy = Policy(actor, config, path)

@@ -126,6 +126,7 @@ class SplineCouplingFlows(nn.Module):
             nn.Parameter(torch.empty(n_flows, out, hidden[-1]).uniform_(-limit, limit)) for out in outs
         )
         self.out_biases = nn.ParameterList(nn.Parameter(torch.zeros(n_flows, out, 1)) for out in outs)
+        self._cache: tuple | None = None
 
     @property
     def flows(self) -> int:
@@ -133,7 +134,19 @@ class SplineCouplingFlows(nn.Module):
         return len(self.contexts)
 
     def _hidden_weights(self) -> list[tuple[Tensor, Tensor]]:
-        """Effective (weight, bias) of each hidden depth, (F, nets, out, in) and (F, nets, out, 1), gain folded in."""
+        """Effective (weight, bias) of each hidden depth, (F, nets, out, in) and (F, nets, out, 1), gain folded in.
+
+        In eval mode without gradients (reward inference) they are computed once and
+        reused until a parameter or buffer changes.
+        """
+        if self.training or torch.is_grad_enabled():
+            return self._compute_hidden_weights()
+        key = tuple((t.data_ptr(), t._version, t.dtype) for t in (*self.parameters(), *self.buffers()))
+        if self._cache is None or self._cache[0] != key:
+            self._cache = (key, self._compute_hidden_weights())
+        return self._cache[1]
+
+    def _compute_hidden_weights(self) -> list[tuple[Tensor, Tensor]]:
         layers = []
         for depth, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
             w = weight * self.mask if depth == 0 else weight

@@ -80,7 +80,8 @@ def train_flow(
         torch.manual_seed(seed)
         model = NoiseConditionedFlow(config, dim, stats)
     generator = torch.Generator().manual_seed(seed)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay, foreach=True)
+    # fused: one kernel for all parameters; with ~12 tiny tensors the per-tensor loop costs more than the math.
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay, fused=True)
     z, z_next = model.standardize(torch.from_numpy(s)), model.standardize(torch.from_numpy(s_next))
     n_flows = model.flows.flows
     history: dict[str, Any] = {

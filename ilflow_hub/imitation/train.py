@@ -175,6 +175,7 @@ def train_policy(
     eval_episodes: int = 10,
     state_weight: float = 0.0,
     learning_starts: int | None = None,
+    config=None,
     progress: Callable[[dict], None] | None = None,
 ) -> dict:
     """Train (or resume) an IL-flOw policy for ``steps`` env steps; return the summary.
@@ -193,6 +194,7 @@ def train_policy(
         eval_episodes: deterministic evaluation episodes (fixed seeds).
         state_weight: w of the optional state-density term (0: the paper's reward).
         learning_starts: uniform-random warm-up steps (default: 10% of ``steps``, ≤ 5000).
+        config: a full :class:`~ilflow_hub.sac.SACConfig` instead of the preset.
         progress: called with each event dict (episodes and evaluations).
     """
     from ilflow_hub.envs.imitation import imitation_reward_fn
@@ -239,7 +241,7 @@ def train_policy(
             "reward": pin,
             "h_max": float(model.config["h_max"]),
             "shaping": shaping.to_dict(),
-            "preset": preset,
+            "preset": preset if config is None else "custom",
             "seed": seed,
             "steps": steps,
             "eval_episodes": eval_episodes,
@@ -261,11 +263,14 @@ def train_policy(
     if resume:
         trainer = Trainer.resume(files.checkpoint, setup.make_env, reward_fn=reward_fn)
     else:
-        config = sac_preset(preset).replace(
+        base = config if config is not None else sac_preset(preset)
+        if not base.finite_horizon:
+            raise IlflowError("policy training is finite-horizon SAC; the given SAC config is in classic mode")
+        base = base.replace(
             learning_starts=min(5_000, max(steps // 10, 256)) if learning_starts is None else learning_starts,
-            buffer_size=min(sac_preset(preset).buffer_size, steps),
+            buffer_size=min(base.buffer_size, steps),
         )
-        trainer = Trainer(setup.make_env, config, seed=seed, reward_fn=reward_fn, eval_seed=EVAL_SEED)
+        trainer = Trainer(setup.make_env, base, seed=seed, reward_fn=reward_fn, eval_seed=EVAL_SEED)
 
     eval_every = eval_every or max(steps // 10, 1)
     record_every = record_every or max(steps // 5, eval_every)

@@ -28,7 +28,9 @@ class FlatMLP(nn.Module):
         ensemble: number of stacked MLPs; 1 gives inputs ``(B, in)`` → ``(B, out)``,
             more gives ``(B, in)`` or ``(E, B, in)`` → ``(E, B, out)``.
 
-    Initialisation matches ``nn.Linear``'s default (uniform ±1/sqrt(fan_in)).
+    Weights are laid out as ``torch.nn.Linear`` stores them, ``(out, in)`` (``(E, out, in)``
+    for an ensemble), which is also the faster layout for the skinny output layers on
+    CPU. Initialisation matches ``nn.Linear``'s default (uniform ±1/sqrt(fan_in)).
     """
 
     def __init__(self, sizes: list[int], activation: str, ensemble: int = 1):
@@ -40,7 +42,7 @@ class FlatMLP(nn.Module):
         e = ensemble
         self._shapes: list[tuple[int, ...]] = []  # weight, bias, weight, bias, ...
         for fan_in, fan_out in zip(self.sizes[:-1], self.sizes[1:]):
-            self._shapes += [(fan_in, fan_out), (fan_out,)] if e == 1 else [(e, fan_in, fan_out), (e, 1, fan_out)]
+            self._shapes += [(fan_out, fan_in), (fan_out,)] if e == 1 else [(e, fan_out, fan_in), (e, 1, fan_out)]
         self._numels = [math.prod(shape) for shape in self._shapes]
         self.flat = nn.Parameter(torch.empty(sum(self._numels)))
         with torch.no_grad():
@@ -50,7 +52,7 @@ class FlatMLP(nn.Module):
                 bias.uniform_(-bound, bound)
 
     def layers(self, flat: Tensor) -> list[tuple[Tensor, Tensor]]:
-        """Views ``(weight (E, in, out) or (in, out), bias (E, 1, out) or (out,))`` into ``flat``."""
+        """Views ``(weight (out, in) or (E, out, in), bias (out,) or (E, 1, out))`` into ``flat``."""
         # One split, not one slice per tensor: its backward is a single concatenation
         # instead of a full-size zero gradient per slice.
         views = [chunk.view(shape) for chunk, shape in zip(flat.split(self._numels), self._shapes)]
@@ -62,17 +64,17 @@ class FlatMLP(nn.Module):
         last = len(layers) - 1
         if self.ensemble == 1:
             for i, (w, b) in enumerate(layers):
-                x = torch.addmm(b, x, w)
+                x = F.linear(x, w, b)
                 if i < last:
                     x = self._act(x)
             return x
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(self.ensemble, -1, -1)
         for i, (w, b) in enumerate(layers):
-            if w.shape[-1] == 1:  # a scalar head: multiply-and-sum beats a skinny matmul on CPU
-                x = (x * w.transpose(1, 2)).sum(-1, keepdim=True) + b
+            if w.shape[1] == 1:  # a scalar head: multiply-and-sum beats a skinny matmul on CPU
+                x = (x * w).sum(-1, keepdim=True) + b
             else:
-                x = torch.baddbmm(b, x, w)
+                x = torch.baddbmm(b, x, w.transpose(1, 2))
             if i < last:
                 x = self._act(x)
         return x

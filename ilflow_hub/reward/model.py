@@ -1,0 +1,187 @@
+"""The reward artifact: a noise-conditioned flow saved as ``model.safetensors`` + ``config.json``.
+
+LeRobot's vocabulary: :meth:`FlowRewardModel.save_pretrained` / :meth:`from_pretrained`.
+Loading reads safetensors and JSON only (never a pickle) and checks everything before
+it builds anything: the format version, that no pickle-capable file sits beside the
+weights, that every tensor the config implies is there with its shape and finite.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ilflow_hub import __version__
+from ilflow_hub.atomic import atomic_write_bytes, atomic_write_text
+from ilflow_hub.errors import IlflowError
+
+FORMAT = "ilflow-flow-reward"
+FORMAT_VERSION = 1
+MODEL_FILE = "model.safetensors"
+CONFIG_FILE = "config.json"
+PICKLE_SUFFIXES = (".bin", ".pt", ".pth", ".pkl", ".pickle", ".ckpt")
+
+
+class FlowRewardModel:
+    """IL-flOw's reward: ``log p̃(s'|s,h)`` (+ ``w · log p̃(s'|h)`` with the state flow).
+
+    Args:
+        flow: the trained :class:`~ilflow_hub.flow.NoiseConditionedFlow`.
+        env_id: the env whose states it models.
+        state_names: names of the d state dimensions.
+        dataset: where the training transitions came from (id, commit, episodes, returns).
+        training: how it was fitted (epochs, seconds, log-likelihoods).
+        calibration: the numbers policy training's shaping reads, and the figure's.
+    """
+
+    def __init__(self, flow, *, env_id: str, state_names: list[str], dataset: dict | None = None,
+                 training: dict | None = None, calibration: dict | None = None, source: str | None = None):
+        self.flow = flow.eval()
+        self.flow.requires_grad_(False)
+        self.config = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "library": "ilflow-hub",
+            "library_version": __version__,
+            "env_id": env_id,
+            "state_dim": int(flow.dim),
+            "state_names": list(state_names),
+            "h_max": float(flow.config.h_max),
+            "noise": flow.config.noise,
+            "increment": bool(flow.config.increment),
+            "has_state_flow": bool(flow.has_state_flow),
+            "default_state_weight": 0.0,
+            "flow": flow.config.to_dict(),
+            "dataset": dataset or {},
+            "training": training or {},
+            "calibration": calibration or {},
+        }
+        self.source = source
+
+    @property
+    def has_state_flow(self) -> bool:
+        return bool(self.flow.has_state_flow)
+
+    @property
+    def h_max(self) -> float:
+        return float(self.config["h_max"])
+
+    def log_prob(self, s, s_next, h) -> Tensor:
+        """``log p̃(s'|s,h)``, shape ``(N,)``, for states ``(N, d)`` and ``h`` scalar or ``(N,)``."""
+        with torch.no_grad():
+            return self.flow.log_prob(s, s_next, h)
+
+    def state_log_prob(self, s_next, h) -> Tensor:
+        """``log p̃(s'|h)``, shape ``(N,)``; needs the state flow."""
+        with torch.no_grad():
+            return self.flow.state_log_prob(s_next, h)
+
+    def reward(self, s, s_next, h, state_weight: float = 0.0) -> Tensor:
+        """``log p̃(s'|s,h) + w · log p̃(s'|h)`` in one pass over both flows; shape ``(N,)``."""
+        with torch.no_grad():
+            lp = self.flow.log_probs(s, s_next, h)
+        if not state_weight:
+            return lp[0]
+        if lp.shape[0] < 2:
+            raise IlflowError("this reward has no state-density flow; use state_weight=0 or retrain with --state-flow")
+        return lp[0] + state_weight * lp[1]
+
+    # ── artifact ───────────────────────────────────────────────────────
+
+    def save_pretrained(self, directory: str | Path) -> Path:
+        """Write ``model.safetensors`` and ``config.json`` into ``directory`` (each atomically)."""
+        from safetensors.torch import save
+
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        tensors = {k: v.detach().contiguous().clone() for k, v in self.flow.state_dict().items()}
+        atomic_write_bytes(directory / MODEL_FILE, save(tensors, metadata={"format": FORMAT}))
+        atomic_write_text(directory / CONFIG_FILE, json.dumps(self.config, indent=2, default=_json_default) + "\n")
+        return directory
+
+    @classmethod
+    def from_pretrained(cls, directory: str | Path) -> FlowRewardModel:
+        """Load and check an artifact directory; the model comes back in eval mode."""
+        from safetensors import SafetensorError
+        from safetensors.torch import load_file
+
+        from ilflow_hub.flow import FlowConfig, NoiseConditionedFlow
+
+        directory = Path(directory)
+        if not directory.is_dir():
+            raise IlflowError(f"{directory}: no such reward model directory")
+        pickles = sorted(p.name for p in directory.iterdir() if p.suffix.lower() in PICKLE_SUFFIXES)
+        if pickles:
+            raise IlflowError(f"{directory}: holds {', '.join(pickles)}; pickle-capable files are refused "
+                              "(a reward model is model.safetensors + config.json)")
+        try:
+            cfg = json.loads((directory / CONFIG_FILE).read_text())
+        except FileNotFoundError as e:
+            raise IlflowError(f"{directory}: missing {CONFIG_FILE}") from e
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise IlflowError(f"{directory / CONFIG_FILE}: not valid JSON ({e})") from e
+        if not isinstance(cfg, dict) or cfg.get("format") != FORMAT:
+            raise IlflowError(f"{directory / CONFIG_FILE}: not an ilflow flow-reward config (format {cfg.get('format')!r})"
+                              if isinstance(cfg, dict) else f"{directory / CONFIG_FILE}: not a JSON object")
+        version = cfg.get("format_version")
+        if not isinstance(version, int) or version > FORMAT_VERSION:
+            raise IlflowError(f"{directory / CONFIG_FILE}: format_version {version} is newer than this ilflow-hub "
+                              f"reads ({FORMAT_VERSION}); upgrade ilflow-hub")
+        model_file = directory / MODEL_FILE
+        if not model_file.is_file():
+            raise IlflowError(f"{directory}: missing {MODEL_FILE}")
+        try:
+            tensors = load_file(str(model_file))
+        except (SafetensorError, OSError, ValueError) as e:
+            raise IlflowError(f"{model_file}: corrupt safetensors file ({e})") from e
+        try:
+            flow_config = FlowConfig.from_dict(cfg["flow"])
+            dim = int(cfg["state_dim"])
+            names = list(cfg["state_names"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise IlflowError(f"{directory / CONFIG_FILE}: bad or missing field ({e})") from e
+        if len(names) != dim:
+            raise IlflowError(f"{directory / CONFIG_FILE}: {len(names)} state_names for state_dim {dim}")
+        placeholder = {"state_mean": np.zeros(dim), "state_std": np.ones(dim), "target_mean": np.zeros(dim),
+                       "target_var": np.ones(dim), "state_target_mean": np.zeros(dim), "state_target_var": np.ones(dim)}
+        flow = NoiseConditionedFlow(flow_config, dim, placeholder)
+        expected = {k: tuple(v.shape) for k, v in flow.state_dict().items()}
+        found = {k: tuple(v.shape) for k, v in tensors.items()}
+        if found != expected:
+            missing = sorted(set(expected) - set(found))
+            unexpected = sorted(set(found) - set(expected))
+            wrong = sorted(k for k in set(expected) & set(found) if expected[k] != found[k])
+            raise IlflowError(f"{model_file}: weights do not match {CONFIG_FILE} (missing {missing[:3]}, "
+                              f"unexpected {unexpected[:3]}, wrong shape {wrong[:3]})")
+        bad = sorted(k for k, v in tensors.items() if v.is_floating_point() and not torch.isfinite(v).all())
+        if bad:
+            raise IlflowError(f"{model_file}: tensors {bad[:3]} hold NaN or inf")
+        flow.load_state_dict(tensors)
+        model = cls.__new__(cls)
+        model.flow = flow.eval().requires_grad_(False)
+        model.config = cfg
+        model.source = str(directory)
+        if bool(cfg.get("has_state_flow", flow.has_state_flow)) != flow.has_state_flow:
+            raise IlflowError(f"{directory / CONFIG_FILE}: has_state_flow disagrees with the flow config")
+        return model
+
+    def check_env(self, env_id: str, state_dim: int) -> None:
+        """Refuse an env whose id or state dimension is not this reward's."""
+        if self.config.get("env_id") and self.config["env_id"] != env_id:
+            raise IlflowError(f"{self.source}: reward was trained on {self.config['env_id']}, not {env_id}")
+        if int(self.config["state_dim"]) != int(state_dim):
+            raise IlflowError(f"{self.source}: reward models {self.config['state_dim']}-dim states, "
+                              f"{env_id} has {state_dim}")
+
+
+def _json_default(v):
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    raise TypeError(f"not JSON serializable: {type(v).__name__}")

@@ -1,0 +1,153 @@
+"""The reward artifact: save/load round trip and one-line errors for every bad input."""
+
+from __future__ import annotations
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+
+from ilflow_hub.errors import IlflowError
+from ilflow_hub.flow import FlowConfig, NoiseConditionedFlow, dataset_statistics
+from ilflow_hub.reward.model import CONFIG_FILE, FORMAT_VERSION, MODEL_FILE, FlowRewardModel
+
+torch.set_num_threads(1)
+DIM = 3
+
+
+def _reward(state_flow: bool = True) -> FlowRewardModel:
+    rng = np.random.default_rng(0)
+    s = rng.normal(size=(100, DIM))
+    s_next = 0.9 * s + 0.1 * rng.normal(size=(100, DIM))
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        flow = NoiseConditionedFlow(FlowConfig(state_flow=state_flow), DIM, dataset_statistics(s, s_next, increment=True))
+        with torch.no_grad():
+            for p in [*flow.flows.out_weights, *flow.flows.out_biases]:
+                p.normal_(0, 0.05)
+    return FlowRewardModel(flow, env_id="Pendulum-v1", state_names=["cos", "sin", "omega"],
+                           dataset={"id": "user/pendulum-demos", "revision": "abc123"}, training={"epochs_run": 1})
+
+
+def _states(n: int = 5):
+    gen = torch.Generator().manual_seed(1)
+    return torch.randn(n, DIM, generator=gen), torch.randn(n, DIM, generator=gen)
+
+
+@pytest.fixture
+def saved(tmp_path):
+    path = tmp_path / "reward"
+    _reward().save_pretrained(path)
+    return path
+
+
+def _load_error(path) -> str:
+    with pytest.raises(IlflowError) as info:
+        FlowRewardModel.from_pretrained(path)
+    message = str(info.value)
+    assert "\n" not in message
+    return message
+
+
+@pytest.mark.parametrize("weight", [0.0, 2.0])
+def test_save_load_round_trip_gives_identical_rewards(saved, weight):
+    original = _reward()
+    loaded = FlowRewardModel.from_pretrained(saved)
+    s, s_next = _states()
+    assert not loaded.flow.training
+    torch.testing.assert_close(loaded.reward(s, s_next, 0.7, state_weight=weight),
+                               original.reward(s, s_next, 0.7, state_weight=weight), rtol=0, atol=0)
+    torch.testing.assert_close(loaded.state_log_prob(s_next, 1.0), original.state_log_prob(s_next, 1.0), rtol=0, atol=0)
+    config = json.loads((saved / CONFIG_FILE).read_text())
+    assert config["state_dim"] == DIM and config["env_id"] == "Pendulum-v1"
+    assert config["dataset"] == {"id": "user/pendulum-demos", "revision": "abc123"}
+    assert config["has_state_flow"] and config["flow"]["h_max"] == 4.5
+
+
+def test_reward_is_the_sum_of_both_log_densities(saved):
+    model = FlowRewardModel.from_pretrained(saved)
+    s, s_next = _states()
+    expected = model.log_prob(s, s_next, 0.5) + 2.0 * model.state_log_prob(s_next, 0.5)
+    torch.testing.assert_close(model.reward(s, s_next, 0.5, state_weight=2.0), expected)
+
+
+def test_state_weight_without_state_flow_is_refused(tmp_path):
+    _reward(state_flow=False).save_pretrained(tmp_path / "r")
+    model = FlowRewardModel.from_pretrained(tmp_path / "r")
+    s, s_next = _states()
+    assert model.reward(s, s_next, 0.0).shape == (5,)
+    with pytest.raises(IlflowError):
+        model.reward(s, s_next, 0.0, state_weight=1.0)
+
+
+def test_weights_not_matching_the_config(saved):
+    config = json.loads((saved / CONFIG_FILE).read_text())
+    config["flow"]["hidden"] = [16, 16]
+    (saved / CONFIG_FILE).write_text(json.dumps(config))
+    assert "do not match" in _load_error(saved)
+
+
+@pytest.mark.parametrize("change", ["missing", "unexpected"])
+def test_missing_or_unexpected_weights(saved, change):
+    tensors = load_file(saved / MODEL_FILE)
+    if change == "missing":
+        key = sorted(tensors)[0]
+        tensors.pop(key)
+    else:
+        key = "extra.weight"
+        tensors[key] = torch.zeros(2)
+    save_file(tensors, saved / MODEL_FILE)
+    message = _load_error(saved)
+    assert "do not match" in message and key in message
+
+
+def test_config_from_a_newer_format(saved):
+    config = json.loads((saved / CONFIG_FILE).read_text())
+    config["format_version"] = FORMAT_VERSION + 1
+    (saved / CONFIG_FILE).write_text(json.dumps(config))
+    assert "upgrade" in _load_error(saved)
+
+
+def test_nan_weights(saved):
+    tensors = load_file(saved / MODEL_FILE)
+    name = next(k for k in tensors if "out_weights" in k)
+    tensors[name][0, 0, 0] = float("nan")
+    save_file(tensors, saved / MODEL_FILE)
+    assert "NaN" in _load_error(saved)
+
+
+class _Tripwire:
+    """Unpickling this creates a file: proof that a loader unpickled."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (str(self.marker), "w"))
+
+
+@pytest.mark.parametrize("name", ["pytorch_model.bin", "model.pt", "weights.pth", "extra.pkl"])
+def test_pickle_files_are_refused_and_never_unpickled(saved, tmp_path, name):
+    marker = tmp_path / "unpickled"
+    (saved / name).write_bytes(pickle.dumps(_Tripwire(marker)))
+    assert name in _load_error(saved)
+    assert not marker.exists()
+
+
+def test_corrupt_or_missing_files(saved):
+    (saved / MODEL_FILE).write_bytes(b"not safetensors")
+    assert "corrupt" in _load_error(saved)
+    (saved / CONFIG_FILE).unlink()
+    assert "missing" in _load_error(saved)
+
+
+def test_state_dim_or_env_mismatch(saved):
+    model = FlowRewardModel.from_pretrained(saved)
+    model.check_env("Pendulum-v1", DIM)
+    for env_id, dim in (("Pendulum-v1", DIM + 1), ("Hopper-v5", DIM)):
+        with pytest.raises(IlflowError) as info:
+            model.check_env(env_id, dim)
+        assert "\n" not in str(info.value)
