@@ -25,7 +25,14 @@ class QuickstartConfig:
     state_flow: bool = True
     state_weight: float = 1.0
     policy_steps: int = 20_000
+    sac_hidden: tuple[int, ...] = (64, 64)
     seed: int = 0
+
+    def sac_config(self):
+        """The CPU preset with small networks: Pendulum needs no more, and it runs 10× faster."""
+        from ilflow_hub.sac import CPU
+
+        return CPU.replace(actor_hidden=self.sac_hidden, critic_hidden=self.sac_hidden)
 
 
 def run(out: str | Path = "quickstart", config: QuickstartConfig = QuickstartConfig(),
@@ -58,4 +65,4 @@ def run(out: str | Path = "quickstart", config: QuickstartConfig = QuickstartCon
     note(f"[3/3] policy: {'resuming' if resume else 'training'} finite-horizon SAC for {config.policy_steps} steps "
          f"(state weight {config.state_weight})")
     return train_policy(str(reward), config.env_id, config.policy_steps, policy, seed=config.seed, resume=resume,
-                        state_weight=config.state_weight)
+                        state_weight=config.state_weight, config=config.sac_config())

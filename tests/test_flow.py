@@ -169,7 +169,8 @@ def test_save_load_gives_identical_log_probs(which, tmp_path):
         fresh = NoiseConditionedFlow(model.config, 3, {name: np.ones(3) for name in STAT_NAMES})
     fresh.load_state_dict(load_file(tmp_path / "model.safetensors"))
     fresh.eval()
-    torch.testing.assert_close(_density(fresh, which)(s, s_next, 0.5), _density(model, which)(s, s_next, 0.5), rtol=0, atol=0)
+    loaded, original = _density(fresh, which)(s, s_next, 0.5), _density(model, which)(s, s_next, 0.5)
+    torch.testing.assert_close(loaded, original, rtol=0, atol=0)
 
 
 def test_train_flow_rejects_bad_arrays():

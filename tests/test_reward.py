@@ -24,7 +24,8 @@ def _reward(state_flow: bool = True) -> FlowRewardModel:
     s_next = 0.9 * s + 0.1 * rng.normal(size=(100, DIM))
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(0)
-        flow = NoiseConditionedFlow(FlowConfig(state_flow=state_flow), DIM, dataset_statistics(s, s_next, increment=True))
+        stats = dataset_statistics(s, s_next, increment=True)
+        flow = NoiseConditionedFlow(FlowConfig(state_flow=state_flow), DIM, stats)
         with torch.no_grad():
             for p in [*flow.flows.out_weights, *flow.flows.out_biases]:
                 p.normal_(0, 0.05)
@@ -151,3 +152,11 @@ def test_state_dim_or_env_mismatch(saved):
         with pytest.raises(IlflowError) as info:
             model.check_env(env_id, dim)
         assert "\n" not in str(info.value)
+
+
+def test_states_of_the_wrong_dimension(saved):
+    model = FlowRewardModel.from_pretrained(saved)
+    states = np.zeros((4, DIM + 1), np.float32)
+    with pytest.raises(IlflowError) as info:
+        model.reward(states, states, 0.0)
+    assert f"{DIM}-dim" in str(info.value) and "\n" not in str(info.value)

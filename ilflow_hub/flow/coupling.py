@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -39,6 +40,16 @@ from ilflow_hub.flow.config import ACTIVATIONS
 from ilflow_hub.flow.spline import rqs_forward, rqs_inverse, spline_params
 
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+
+
+class _Weights(NamedTuple):
+    """Effective weights of one forward pass: hidden (F, nets, out, in) and output (F, out, h) layers
+    as (weight, bias) pairs, and the first layers' context part of all nets, (F, nets h0, context)."""
+
+    hidden: list[tuple[Tensor, Tensor]]
+    out: list[tuple[Tensor, Tensor]]
+    context: Tensor
+    context_bias: Tensor
 
 
 class SplineCouplingFlows(nn.Module):
@@ -133,21 +144,27 @@ class SplineCouplingFlows(nn.Module):
         """Number of stacked flows F."""
         return len(self.contexts)
 
-    def _hidden_weights(self) -> list[tuple[Tensor, Tensor]]:
-        """Effective (weight, bias) of each hidden depth, (F, nets, out, in) and (F, nets, out, 1), gain folded in.
-
-        In eval mode without gradients (reward inference) they are computed once and
-        reused until a parameter or buffer changes.
-        """
+    def _weights(self, flows: slice) -> _Weights:
+        """The effective weights of ``flows``; in eval mode without gradients (reward inference)
+        computed once and reused until a parameter or buffer changes."""
         if self.training or torch.is_grad_enabled():
-            return self._compute_hidden_weights()
-        key = tuple((t.data_ptr(), t._version, t.dtype) for t in (*self.parameters(), *self.buffers()))
-        if self._cache is None or self._cache[0] != key:
-            self._cache = (key, self._compute_hidden_weights())
-        return self._cache[1]
+            weights = self._compute_weights()
+        else:
+            key = tuple((t.data_ptr(), t._version, t.dtype) for t in (*self.parameters(), *self.buffers()))
+            if self._cache is None or self._cache[0] != key:
+                self._cache = (key, self._compute_weights())
+            weights = self._cache[1]
+        if flows == slice(None):
+            return weights
+        return _Weights(
+            [(w[flows], b[flows]) for w, b in weights.hidden],
+            [(w[flows], b[flows]) for w, b in weights.out],
+            weights.context[flows],
+            weights.context_bias[flows],
+        )
 
-    def _compute_hidden_weights(self) -> list[tuple[Tensor, Tensor]]:
-        layers = []
+    def _compute_weights(self) -> _Weights:
+        hidden = []
         for depth, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
             w = weight * self.mask if depth == 0 else weight
             if self.spectral_norm:
@@ -163,55 +180,59 @@ class SplineCouplingFlows(nn.Module):
                 w = w * (self.gain / sigma)
             elif self.gain != 1.0:
                 w = w * self.gain
-            layers.append((w, bias * self.gain if self.gain != 1.0 else bias))
-        return layers
+            hidden.append((w, bias * self.gain if self.gain != 1.0 else bias))
+        w, b = hidden[0]
+        n_flows, nets, h0, _ = w.shape
+        context = w[..., self.x_width :].reshape(n_flows, nets * h0, -1)
+        out = list(zip(self.out_weights, self.out_biases, strict=True))
+        return _Weights(hidden, out, context, b.reshape(n_flows, nets * h0, 1))
 
-    def _mlp(self, layers: list[tuple[Tensor, Tensor]], net: int, first: Tensor) -> Tensor:
+    def _mlp(self, weights: _Weights, net: int, first: Tensor) -> Tensor:
         """Run net ``net`` from its first-layer pre-activation (F, h0, N) to its output (F, out, N)."""
         a = self.activation(first)
-        for w, b in layers[1:]:
+        for w, b in weights.hidden[1:]:
             a = self.activation(torch.baddbmm(b[:, net], w[:, net], a))
-        return torch.baddbmm(self.out_biases[net], self.out_weights[net], a)
+        w, b = weights.out[net]
+        return torch.baddbmm(b, w, a)
 
-    def _context_terms(self, layers: list[tuple[Tensor, Tensor]], ct: Tensor) -> Tensor:
+    def _context_terms(self, weights: _Weights, ct: Tensor) -> Tensor:
         """First-layer context terms plus biases of every net at once, (F, nets, h0, N)."""
-        w, b = layers[0]
-        n_flows, nets, h0, _ = w.shape
-        w_c = w[..., self.x_width :].reshape(n_flows, nets * h0, -1)
-        return torch.baddbmm(b.reshape(n_flows, nets * h0, 1), w_c, ct).view(n_flows, nets, h0, -1)
+        w = weights.hidden[0][0]
+        return torch.baddbmm(weights.context_bias, weights.context, ct).view(*w.shape[:3], -1)
 
-    def _phi(self, layers, pre_c: Tensor, layer: int, halves: list[Tensor]) -> Tensor:
+    def _phi(self, weights: _Weights, pre_c: Tensor, layer: int, halves: list[Tensor]) -> Tensor:
         """Spline parameters of ``layer``, parameter-major (3K - 1, F, features_half, N)."""
         half = self.halves[layer]
         other = halves[1 - half]
-        w_x = layers[0][0][:, layer, :, : other.shape[1]]
-        out = self._mlp(layers, layer, torch.baddbmm(pre_c[:, layer], w_x, other))
+        w_x = weights.hidden[0][0][:, layer, :, : other.shape[1]]
+        out = self._mlp(weights, layer, torch.baddbmm(pre_c[:, layer], w_x, other))
         n_flows, _, n = out.shape
         return out.view(n_flows, spline_params(self.bins), -1, n).transpose(0, 1).contiguous()
 
-    def _prepare(self, x: Tensor, c: Tensor) -> tuple[list, Tensor, list[Tensor], Tensor]:
-        layers = self._hidden_weights()
+    def _prepare(self, x: Tensor, c: Tensor, flows: slice) -> tuple[_Weights, Tensor, list[Tensor]]:
+        weights = self._weights(flows)
         ct = c.transpose(1, 2)
-        if ct.shape[1] != self.mask.shape[-1] - self.x_width:
-            raise ValueError(f"context: expected width {self.mask.shape[-1] - self.x_width}, got {ct.shape[1]}")
-        pre_c = self._context_terms(layers, ct)
+        if ct.shape[1] != weights.context.shape[-1]:
+            raise ValueError(f"context: expected width {weights.context.shape[-1]}, got {ct.shape[1]}")
         xt = x.transpose(1, 2)
-        return layers, pre_c, [xt[:, 0::2], xt[:, 1::2]], ct
+        return weights, self._context_terms(weights, ct), [xt[:, 0::2], xt[:, 1::2]]
 
-    def _base(self, layers, pre_c: Tensor) -> tuple[Tensor, Tensor]:
+    def _base(self, weights: _Weights, pre_c: Tensor) -> tuple[Tensor, Tensor]:
         """Base mean and log-std, (F, features, N) each, features ordered [even half, odd half]."""
-        out = self._mlp(layers, len(self.halves), pre_c[:, -1])
-        return out.chunk(2, dim=1)
+        return self._mlp(weights, len(self.halves), pre_c[:, -1]).chunk(2, dim=1)
 
-    def log_prob(self, x: Tensor, c: Tensor) -> Tensor:
-        """Log-densities of ``x`` (F, N, features) given ``c`` (F, N, max(contexts)), shape (F, N)."""
-        layers, pre_c, halves, _ = self._prepare(x, c)
+    def log_prob(self, x: Tensor, c: Tensor, flows: slice = slice(None)) -> Tensor:
+        """Log-densities of ``x`` (F', N, features) given ``c`` (F', N, max(contexts)), shape (F', N).
+
+        ``flows`` picks the F' flows evaluated (all by default); inputs hold those only.
+        """
+        weights, pre_c, halves = self._prepare(x, c, flows)
         total = None
         for layer, half in enumerate(self.halves):
-            phi = self._phi(layers, pre_c, layer, halves)
+            phi = self._phi(weights, pre_c, layer, halves)
             halves[half], ladj = rqs_forward(halves[half], phi, **self.spline)
             total = ladj.sum(dim=1) if total is None else total + ladj.sum(dim=1)
-        loc, log_scale = self._base(layers, pre_c)
+        loc, log_scale = self._base(weights, pre_c)
         z = torch.cat(halves, dim=1)
         quad = ((z - loc) * torch.exp(-log_scale)).square().sum(dim=1)
         logp = -0.5 * quad - log_scale.sum(dim=1) - self.features * _HALF_LOG_2PI
@@ -219,23 +240,23 @@ class SplineCouplingFlows(nn.Module):
 
     def transform(self, x: Tensor, c: Tensor) -> Tensor:
         """Map data ``x`` (F, N, features) to base space given ``c``; same shape."""
-        layers, pre_c, halves, _ = self._prepare(x, c)
+        weights, pre_c, halves = self._prepare(x, c, slice(None))
         for layer, half in enumerate(self.halves):
-            halves[half] = rqs_forward(halves[half], self._phi(layers, pre_c, layer, halves), **self.spline)[0]
+            halves[half] = rqs_forward(halves[half], self._phi(weights, pre_c, layer, halves), **self.spline)[0]
         return self._merge(halves)
 
     def inverse(self, z: Tensor, c: Tensor) -> Tensor:
         """Map base-space ``z`` (F, N, features) back to data given ``c``; same shape."""
-        layers, pre_c, halves, _ = self._prepare(z, c)
+        weights, pre_c, halves = self._prepare(z, c, slice(None))
         for layer in reversed(range(len(self.halves))):
             half = self.halves[layer]
-            halves[half] = rqs_inverse(halves[half], self._phi(layers, pre_c, layer, halves), **self.spline)
+            halves[half] = rqs_inverse(halves[half], self._phi(weights, pre_c, layer, halves), **self.spline)
         return self._merge(halves)
 
     def base_params(self, c: Tensor) -> tuple[Tensor, Tensor]:
         """Mean and log-std of the base normal given ``c`` (F, N, max(contexts)), each (F, N, features)."""
-        layers = self._hidden_weights()
-        loc, log_scale = self._base(layers, self._context_terms(layers, c.transpose(1, 2)))
+        weights = self._weights(slice(None))
+        loc, log_scale = self._base(weights, self._context_terms(weights, c.transpose(1, 2)))
         return self._merge(loc.split(self.sizes, dim=1)), self._merge(log_scale.split(self.sizes, dim=1))
 
     def sample(self, c: Tensor, generator: torch.Generator | None = None) -> Tensor:

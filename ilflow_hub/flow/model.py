@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from ilflow_hub.errors import IlflowError
 from ilflow_hub.flow.config import FlowConfig
 from ilflow_hub.flow.coupling import SplineCouplingFlows
 
@@ -132,29 +133,33 @@ class NoiseConditionedFlow(nn.Module):
         s = _as_tensor(s, self.state_mean.dtype)
         s_next = _as_tensor(s_next, self.state_mean.dtype)
         if s.ndim != 2 or s.shape[1] != self.dim or s_next.shape != s.shape:
-            raise ValueError(f"s, s_next: expected two (N, {self.dim}) arrays, got {tuple(s.shape)} and {tuple(s_next.shape)}")
+            raise IlflowError(
+                f"states: this flow models {self.dim}-dim states as two (N, {self.dim}) arrays, "
+                f"got {tuple(s.shape)} and {tuple(s_next.shape)}"
+            )
         h = _as_tensor(h, s.dtype).reshape(-1, 1).expand(s.shape[0], 1)
         return self.flow_inputs(self.standardize(s), self.standardize(s_next), h)
 
-    def log_probs(self, s, s_next, h) -> Tensor:
-        """All flows at once: (F, N) with row 0 ``log p̃(s'|s,h)`` and row 1 ``log p̃(s'|h)`` if present.
+    def log_probs(self, s, s_next, h, flows: slice = slice(None)) -> Tensor:
+        """Both flows in one pass: (F, N) with row 0 ``log p̃(s'|s,h)`` and row 1 ``log p̃(s'|h)`` if present.
 
         Args:
             s, s_next: states (N, d), numpy or torch, original units.
             h: noise level, a scalar or (N,).
+            flows: which rows to compute (all by default).
         """
         x, c, logdet = self._prepare(s, s_next, h)
-        return self.flows.log_prob(x, c) + logdet
+        return self.flows.log_prob(x[flows], c[flows], flows) + logdet[flows]
 
     def log_prob(self, s, s_next, h) -> Tensor:
         """``log p̃(s'|s,h)`` of transitions ``s, s_next`` (N, d) at noise ``h`` (scalar or (N,)), shape (N,)."""
-        return self.log_probs(s, s_next, h)[0]
+        return self.log_probs(s, s_next, h, slice(0, 1))[0]
 
     def state_log_prob(self, s_next, h) -> Tensor:
         """``log p̃(s'|h)`` of states ``s_next`` (N, d) at noise ``h`` (scalar or (N,)), shape (N,)."""
         if not self.has_state_flow:
-            raise ValueError("state_log_prob: this model was trained without a state flow (state_flow=False)")
-        return self.log_probs(s_next, s_next, h)[1]
+            raise IlflowError("state_log_prob: this model was trained without a state flow (state_flow=False)")
+        return self.log_probs(s_next, s_next, h, slice(1, 2))[0]
 
     @torch.no_grad()
     def sample(self, s, h, generator: torch.Generator | None = None) -> Tensor:

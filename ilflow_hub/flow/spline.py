@@ -76,7 +76,11 @@ def _constants(bins, min_width, min_height, min_derivative, dtype, device) -> _C
 
 
 def _table(phi: Tensor, bins: int, c: _Constants) -> tuple[Tensor, Tensor]:
-    """Knot table (3, K + 1, M): cumulative exp-widths and exp-heights (leading 0), padded raw derivatives; and exp (2, K, M)."""
+    """Knot table (3, K + 1, M) and exp of the clamped width/height logits (2, K, M).
+
+    Table rows: cumulative exp-widths and exp-heights with a leading 0, raw derivatives
+    padded with the value whose derivative is 1.
+    """
     m = phi.shape[1]
     e = phi[: 2 * bins].clamp(-_LOGIT_CLIP, _LOGIT_CLIP).exp_().view(2, bins, m)
     table = phi.new_empty(3, bins + 1, m)
@@ -132,13 +136,17 @@ class _RQSpline(torch.autograd.Function):
         # Spline at the clamped input plus the overshoot: the identity outside the bound.
         y = torch.add(x, torch.addcmul(yl, hh, r).sub_(u), alpha=2 * bound)
         ladj = (s / den).square_().mul_(jac).log_()
-        ctx.save_for_backward(x, u, e, below, index, ends, inv_total, xl, w, hh, s, z, omz, zz, z2, omz2, dl, dr, c2, den, jac, r)
+        ctx.save_for_backward(
+            x, u, e, below, index, ends, inv_total, xl, w, hh, s, z, omz, zz, z2, omz2, dl, dr, c2, den, jac, r
+        )
         ctx.constants = bins, bound, c
         return y.view(shape), ladj.view(shape)
 
     @staticmethod
     def backward(ctx, g_y, g_ladj):
-        x, u, e, below, index, ends, inv_total, xl, w, hh, s, z, omz, zz, z2, omz2, dl, dr, c2, den, jac, r = ctx.saved_tensors
+        (x, u, e, below, index, ends, inv_total, xl, w, hh, s, z, omz, zz, z2, omz2, dl, dr, c2, den, jac, r) = (
+            ctx.saved_tensors
+        )
         bins, bound, c = ctx.constants
         shape, g_y, g_ladj = g_y.shape, g_y.reshape(-1), g_ladj.reshape(-1)
         # Zero gradients outside the bound, where the clamped input does not move.

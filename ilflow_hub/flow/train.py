@@ -28,7 +28,9 @@ Progress = Callable[[int, float, "float | None"], None]
 def _check_transitions(name: str, s, s_next) -> tuple[np.ndarray, np.ndarray]:
     s, s_next = np.asarray(s), np.asarray(s_next)
     if s.ndim != 2 or s_next.shape != s.shape:
-        raise IlflowError(f"{name}: s and s_next must be arrays of the same shape (N, d), got {s.shape} and {s_next.shape}")
+        raise IlflowError(
+            f"{name}: s and s_next must be arrays of the same shape (N, d), got {s.shape} and {s_next.shape}"
+        )
     if s.shape[0] < 2:
         raise IlflowError(f"{name}: need at least 2 transitions, got {s.shape[0]}")
     if not (np.isfinite(s).all() and np.isfinite(s_next).all()):

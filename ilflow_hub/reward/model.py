@@ -83,12 +83,12 @@ class FlowRewardModel:
 
     def reward(self, s, s_next, h, state_weight: float = 0.0) -> Tensor:
         """``log p̃(s'|s,h) + w · log p̃(s'|h)`` in one pass over both flows; shape ``(N,)``."""
+        if not state_weight:  # the paper's reward: skip the state flow's half of the work
+            return self.log_prob(s, s_next, h)
+        if not self.has_state_flow:
+            raise IlflowError("this reward has no state-density flow; use state_weight=0 or retrain with --state-flow")
         with torch.no_grad():
             lp = self.flow.log_probs(s, s_next, h)
-        if not state_weight:
-            return lp[0]
-        if lp.shape[0] < 2:
-            raise IlflowError("this reward has no state-density flow; use state_weight=0 or retrain with --state-flow")
         return lp[0] + state_weight * lp[1]
 
     # ── artifact ───────────────────────────────────────────────────────

@@ -1,0 +1,111 @@
+"""IL-flOw policy training end to end: reward pinned, runs never overwritten, recording readable."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ilflow_hub.errors import IlflowError
+from ilflow_hub.imitation.shaping import RewardShaping
+
+ENV = "Pendulum-v1"
+
+
+@pytest.fixture(scope="module")
+def reward_dir(tmp_path_factory) -> Path:
+    from ilflow_hub.demos.collect import collect
+    from ilflow_hub.reward.fit import train_reward
+
+    work = tmp_path_factory.mktemp("imitation")
+    collect(ENV, 4, work / "demos", seed=0)
+    train_reward(str(work / "demos"), work / "reward", epochs=15, state_flow=True, calibrate_expert="none")
+    return work / "reward"
+
+
+def small_config():
+    from ilflow_hub.sac import CPU
+
+    return CPU.replace(actor_hidden=(32, 32), critic_hidden=(32, 32), batch_size=64)
+
+
+def test_falling_early_never_beats_surviving():
+    shaping = RewardShaping(floor=-10.0, scale=4.0)
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        survive = rng.uniform(-10.0, 5.0, size=50)  # any log-prob at or above the floor
+        k = int(rng.integers(1, 50))
+        fall = rng.uniform(-10.0, 5.0, size=k)  # episode ends after k steps
+        # even a fall through the best steps loses to surviving through the worst ones
+        assert shaping.episode_return(np.sort(fall)[::-1], 50) <= shaping.episode_return(
+            np.concatenate([np.sort(fall)[::-1], np.full(50 - k, -10.0)]), 50) + 1e-12
+        assert shaping.episode_return(survive, 50) >= 0
+    # below the floor is clipped: nothing is worth less than the absorbing state
+    assert shaping(np.array([-1e6]))[0] == 0.0
+
+
+def test_train_run_files_recording_and_resume(reward_dir, tmp_path):
+    from ilflow_hub.imitation import evaluate_run, train_policy
+    from ilflow_hub.imitation.evaluate import read_metrics
+    from ilflow_hub.viz import read_recording
+
+    run = tmp_path / "run"
+    summary = train_policy(str(reward_dir), ENV, 400, run, state_weight=1.0, eval_every=200, eval_episodes=10,
+                           config=small_config(), learning_starts=100)
+    assert summary["steps"] == 400 and summary["normalized_return"] is not None
+    meta = json.loads((run / "run.json").read_text())
+    assert meta["reward"]["ref"] == str(reward_dir) and meta["shaping"]["state_weight"] == 1.0
+    assert meta["random"]["episodes"] == 10
+    evals = [m for m in read_metrics(run / "metrics.jsonl") if m["kind"] == "eval"]
+    assert [e["step"] for e in evals] == [200, 400]
+    for e in evals:
+        assert len(e["returns"]) == 10 and e["seeds"] == list(range(10_000, 10_010))
+        assert 0.0 <= e["h_mean"] <= meta["h_max"] and np.isfinite(e["learned_return_mean"])
+    assert 0 < evals[-1]["reward_share"] < 0.5  # batched labeling: the reward is not the cost
+
+    proc = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(run / "rollouts.rrd")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    entities = read_recording(run / "rollouts.rrd")
+    assert any(e.endswith("/ep_0/bodies/rod") or "/ep_0/bodies/" in e for e in entities), sorted(entities)[:20]
+    assert any(e.endswith("/ep_0/reward/learned") for e in entities)
+    assert any(e.endswith("/ep_0/reward/env") for e in entities)
+    assert any(e.endswith("/ep_0/h") for e in entities)
+    assert any(e.startswith("/curves/") for e in entities)
+
+    with pytest.raises(IlflowError, match="run directory exists"):
+        train_policy(str(reward_dir), ENV, 400, run, config=small_config())
+    summary = train_policy(None, None, 600, run, resume=True, eval_every=200)
+    assert summary["steps"] == 600
+    assert [m["step"] for m in read_metrics(run / "metrics.jsonl") if m["kind"] == "eval"] == [200, 400, 600]
+    result = evaluate_run(run, episodes=3)
+    assert result["episodes"] == 3 and result["normalized_return"] is not None
+
+
+def test_reward_for_another_env_is_refused(reward_dir, tmp_path):
+    from ilflow_hub.imitation import train_policy
+
+    with pytest.raises(IlflowError, match="trained on Pendulum-v1 demos, not InvertedPendulum-v5"):
+        train_policy(str(reward_dir), "InvertedPendulum-v5", 100, tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+
+
+def test_policy_train_against_a_hub_reward_pins_the_commit(reward_dir, hub_server, hub_env, tmp_path):
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", *args], capture_output=True, text=True,
+                              env=hub_env, cwd=tmp_path, timeout=600)
+
+    proc = cli("reward", "push", str(reward_dir), "alice/pendulum-flow", "--json")
+    assert proc.returncode == 0, proc.stderr
+    commit = json.loads(proc.stdout)["commit"]
+    proc = cli("policy", "train", "--reward", "alice/pendulum-flow", "--env", ENV, "--steps", "300",
+               "--eval-every", "300", "--out", "run", "--preset", "cpu", "--json")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["reward"]["commit"] == commit
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["reward"]["ref"] == f"alice/pendulum-flow@{commit}"
+    assert "Traceback" not in proc.stderr
