@@ -324,3 +324,11 @@ def test_cli_push_pull_round_trip_is_byte_identical_and_pinned(hub_server, hub_e
 
 def test_unknown_hub_dataset_offline_is_one_line(tmp_path):
     assert_one_line_error(run_cli("demos", "info", "alice/never-pulled", cwd=tmp_path), "alice/never-pulled")
+
+
+def test_shipped_spec_example_conforms_and_loads():
+    root = Path(__file__).resolve().parents[1] / "datasets_spec" / "example"
+    assert dataset_violations(root) == []
+    demos = read_local(root)
+    assert demos.env_id == "Pendulum-v1" and [ep.transitions for ep in demos.episodes] == [200, 200]
+    np.testing.assert_array_equal(lerobot_states(root), np.concatenate([ep.states for ep in demos.episodes]))

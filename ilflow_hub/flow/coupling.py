@@ -43,8 +43,12 @@ _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 
 
 class _Weights(NamedTuple):
-    """Effective weights of one forward pass: hidden (F, nets, out, in) and output (F, out, h) layers
-    as (weight, bias) pairs, and the first layers' context part of all nets, (F, nets h0, context)."""
+    """Effective weights of one pass, sine gain and spectral norm applied.
+
+    ``hidden``: (weight (F, nets, out, in), bias (F, nets, out, 1)) per depth; ``out``: (weight
+    (F, out, h), bias (F, out, 1)) per net; ``context``/``context_bias``: the first layers'
+    context columns and biases of all nets stacked, (F, nets h0, context) and (F, nets h0, 1).
+    """
 
     hidden: list[tuple[Tensor, Tensor]]
     out: list[tuple[Tensor, Tensor]]
@@ -145,8 +149,11 @@ class SplineCouplingFlows(nn.Module):
         return len(self.contexts)
 
     def _weights(self, flows: slice) -> _Weights:
-        """The effective weights of ``flows``; in eval mode without gradients (reward inference)
-        computed once and reused until a parameter or buffer changes."""
+        """Effective weights of ``flows`` for one pass.
+
+        In eval mode without gradients (reward inference) they are computed once and reused
+        until a parameter or buffer changes.
+        """
         if self.training or torch.is_grad_enabled():
             weights = self._compute_weights()
         else:

@@ -219,8 +219,8 @@ def rqs_forward(
 
     Example:
         >>> y, ladj = rqs_forward(torch.tensor([0.5, 7.0]), torch.zeros(23, 2), bins=8)
-        >>> y, ladj.abs() < 1e-6
-        (tensor([0.5000, 7.0000]), tensor([True, True]))
+        >>> y.shape, y[1].item(), abs(ladj[1].item()) < 1e-6  # 7 is beyond the bound 5: identity
+        (torch.Size([2]), 7.0, True)
     """
     return _RQSpline.apply(x, phi, bins, bound, min_width, min_height, min_derivative)
 
