@@ -24,6 +24,7 @@ FORMAT = "ilflow-flow-reward"
 FORMAT_VERSION = 1
 MODEL_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
+NORMALIZATION_KEYS = ("state_mean", "state_std")
 PICKLE_SUFFIXES = (".bin", ".pt", ".pth", ".pkl", ".pickle", ".ckpt")
 
 
@@ -100,6 +101,9 @@ class FlowRewardModel:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         tensors = {k: v.detach().contiguous().clone() for k, v in self.flow.state_dict().items()}
+        # The standardization statistics live in the weights; config.json repeats them so a
+        # reader can check compatibility without torch (from_pretrained checks they agree).
+        self.config["normalization"] = {k: tensors[k].double().tolist() for k in NORMALIZATION_KEYS}
         atomic_write_bytes(directory / MODEL_FILE, save(tensors, metadata={"format": FORMAT}))
         atomic_write_text(directory / CONFIG_FILE, json.dumps(self.config, indent=2, default=_json_default) + "\n")
         return directory
@@ -161,6 +165,10 @@ class FlowRewardModel:
         bad = sorted(k for k, v in tensors.items() if v.is_floating_point() and not torch.isfinite(v).all())
         if bad:
             raise IlflowError(f"{model_file}: tensors {bad[:3]} hold NaN or inf")
+        for key, values in (cfg.get("normalization") or {}).items():
+            if key in tensors and not np.allclose(np.asarray(values, np.float64), tensors[key].double().numpy(),
+                                                  rtol=1e-6, atol=1e-9):
+                raise IlflowError(f"{directory / CONFIG_FILE}: normalization {key} disagrees with {MODEL_FILE}")
         flow.load_state_dict(tensors)
         model = cls.__new__(cls)
         model.flow = flow.eval().requires_grad_(False)
