@@ -1,0 +1,46 @@
+"""LeRobot config for IL-flOw flow rewards: registers the reward-model type ``"ilflow_flow"``."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from lerobot.configs.rewards import RewardModelConfig
+
+from ilflow_hub.errors import IlflowError
+
+
+@RewardModelConfig.register_subclass("ilflow_flow")
+@dataclass
+class IlflowFlowConfig(RewardModelConfig):
+    """How LeRobot scores transitions with an ilflow reward artifact.
+
+    The artifact itself (``model.safetensors`` + ilflow's ``config.json``) is named by
+    ``pretrained_path`` (a local folder or ``user/name``, with ``pretrained_revision``);
+    everything about the flow is read from it, so only the scoring knobs live here.
+
+    Args:
+        h: the noise level the reward is evaluated at, in ``[0, h_max]`` of the artifact
+            (0: the sharpest density, the paper's default for scoring data).
+        state_weight: w of the state-density term ``w · log p̃(s'|h)``; ``None`` takes the
+            artifact's ``default_state_weight`` (0 reproduces the paper).
+        device: only ``"cpu"``: ilflow's flow evaluates on CPU tensors.
+    """
+
+    device: str | None = "cpu"
+    h: float = 0.0
+    state_weight: float | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.device != "cpu":
+            raise IlflowError(f"ilflow_flow: device {self.device!r} is not supported; ilflow's flow runs on 'cpu'")
+        if not (math.isfinite(self.h) and self.h >= 0):
+            raise IlflowError(f"ilflow_flow: h = {self.h} must be a finite noise level >= 0")
+        if self.state_weight is not None and not math.isfinite(self.state_weight):
+            raise IlflowError(f"ilflow_flow: state_weight = {self.state_weight} must be finite")
+
+    @property
+    def observation_delta_indices(self) -> list[int]:
+        # A reward scores a transition: LeRobot datasets then give observation.state as (s, s').
+        return [0, 1]

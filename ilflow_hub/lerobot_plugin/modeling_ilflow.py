@@ -1,0 +1,112 @@
+"""LeRobot reward model wrapping :class:`~ilflow_hub.reward.FlowRewardModel` (type ``"ilflow_flow"``).
+
+LeRobot's ``make_reward_model`` finds :class:`IlflowFlowRewardModel` by its naming
+convention (``IlflowFlowConfig`` in ``configuration_ilflow`` → ``IlflowFlowRewardModel``
+in ``modeling_ilflow``) and calls :meth:`IlflowFlowRewardModel.from_pretrained`, which
+reads ilflow's own artifact with ilflow's loader and its checks (never a pickle).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.rewards.pretrained import PreTrainedRewardModel
+from lerobot.utils.constants import OBS_STATE
+
+from ilflow_hub.errors import IlflowError
+from ilflow_hub.lerobot_plugin.configuration_ilflow import IlflowFlowConfig
+
+#: LeRobot's padding flags for ``observation.state`` (B, 2): True where s' lies past the episode.
+OBS_STATE_IS_PAD = OBS_STATE + "_is_pad"
+
+
+class IlflowFlowRewardModel(PreTrainedRewardModel):
+    """IL-flOw's reward ``log p̃(s'|s,h) + w · log p̃(s'|h)`` behind LeRobot's reward-model API.
+
+    Zero-shot from LeRobot's side: the flow is fitted by ``ilflow reward train``, so
+    ``lerobot-train`` does not train it; :meth:`compute_reward` scores transitions.
+
+    Args:
+        config: the scoring knobs (``h``, ``state_weight``) and where the artifact lives.
+        flow_reward: the loaded artifact; :meth:`from_pretrained` supplies it.
+        **kwargs: what ``make_reward_model`` and ``from_pretrained`` forward (``dataset_stats``,
+            ``dataset_meta``, download options); unused: the flow carries its own standardization.
+    """
+
+    name = "ilflow_flow"
+    config_class = IlflowFlowConfig
+
+    def __init__(self, config: IlflowFlowConfig, flow_reward=None, **kwargs: Any):
+        super().__init__(config)
+        if flow_reward is None:
+            raise IlflowError("ilflow_flow: set pretrained_path to a reward artifact (a folder or user/name); "
+                              "train one with `ilflow reward train`")
+        self.flow_reward = flow_reward
+        self.flow = flow_reward.flow  # a submodule, so LeRobot's .to()/.eval() reach the weights
+        self.state_dim = int(flow_reward.config["state_dim"])
+        weight = config.state_weight
+        self.state_weight = float(flow_reward.config.get("default_state_weight", 0.0) if weight is None else weight)
+        if self.state_weight and not flow_reward.has_state_flow:
+            raise IlflowError(f"ilflow_flow: state_weight {self.state_weight} needs a state-density flow, and "
+                              f"{flow_reward.source} has none; use state_weight=0 or retrain with --state-flow")
+        if config.h > flow_reward.h_max:
+            raise IlflowError(f"ilflow_flow: h = {config.h} is above the h_max {flow_reward.h_max} the flow was "
+                              f"trained on ({flow_reward.source})")
+        config.input_features = {OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(self.state_dim,))}
+        config.output_features = {"reward": PolicyFeature(type=FeatureType.REWARD, shape=(1,))}
+
+    @classmethod
+    def from_pretrained(
+        cls,
+        pretrained_name_or_path: str | Path,
+        *,
+        config: IlflowFlowConfig | None = None,
+        revision: str | None = None,
+        **kwargs: Any,
+    ) -> IlflowFlowRewardModel:
+        """Load an ilflow reward artifact (a folder, or ``user/name`` on the Hub at ``revision``), in eval mode.
+
+        LeRobot's other download options (``token``, ``cache_dir``, ...) are not used:
+        the Hub is reached through ``huggingface_hub``'s environment, as everywhere in ilflow.
+        """
+        from ilflow_hub.hub import pull_model
+        from ilflow_hub.reward import FlowRewardModel
+
+        ref = str(pretrained_name_or_path)
+        if revision and not Path(ref).expanduser().exists():
+            ref = f"{ref}@{revision}"
+        if config is None:
+            config = IlflowFlowConfig(pretrained_path=str(pretrained_name_or_path), pretrained_revision=revision)
+        model = cls(config, FlowRewardModel.from_pretrained(pull_model(ref).path), **kwargs)
+        return model.to(config.device).eval()
+
+    def _save_pretrained(self, save_directory: Path) -> None:
+        # ilflow's artifact format, so ilflow and LeRobot both load what LeRobot saves.
+        self.flow_reward.save_pretrained(save_directory)
+
+    def compute_reward(self, batch: dict[str, Tensor]) -> Tensor:
+        """Rewards ``(B,)`` of the transitions in ``batch[OBS_STATE]`` ``(B, 2, d)`` = ``(s, s')``.
+
+        That is the layout a LeRobot dataset yields with this config's
+        ``observation_delta_indices`` ``[0, 1]``. Where ``batch["observation.state_is_pad"]``
+        ``(B, 2)`` marks s' as padding (an episode's last frame: no transition) the reward is NaN.
+        """
+        states = batch.get(OBS_STATE)
+        if states is None:
+            raise IlflowError(f"ilflow_flow: the batch has no {OBS_STATE!r}; it needs (s, s') as "
+                              f"(B, 2, {self.state_dim})")
+        states = torch.as_tensor(states)
+        if states.ndim != 3 or states.shape[1:] != (2, self.state_dim):
+            raise IlflowError(f"ilflow_flow: {OBS_STATE} has shape {tuple(states.shape)}, expected (B, 2, "
+                              f"{self.state_dim}) = (s, s'); load the dataset with delta_timestamps from "
+                              "this config's observation_delta_indices [0, 1]")
+        reward = self.flow_reward.reward(states[:, 0], states[:, 1], self.config.h, state_weight=self.state_weight)
+        pad = batch.get(OBS_STATE_IS_PAD)
+        if pad is not None:
+            reward = reward.masked_fill(torch.as_tensor(pad, dtype=torch.bool)[:, 1].to(reward.device), float("nan"))
+        return reward

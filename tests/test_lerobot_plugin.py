@@ -1,0 +1,145 @@
+"""LeRobot's own reward-model factory loads an ilflow reward and scores exactly as ilflow does."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from ilflow_hub.errors import IlflowError
+
+torch.set_num_threads(1)
+ENV = "Pendulum-v1"
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> tuple[Path, Path]:
+    """A tiny Pendulum reward (with the state flow) and the demos it was fitted on."""
+    from ilflow_hub.demos.collect import collect
+    from ilflow_hub.reward.fit import train_reward
+
+    work = tmp_path_factory.mktemp("lerobot_plugin")
+    collect(ENV, 4, work / "demos", seed=0)
+    train_reward(str(work / "demos"), work / "reward", epochs=15, state_flow=True, calibrate_expert="none")
+    return work / "reward", work / "demos"
+
+
+def _lerobot_reward(path, **knobs):
+    from lerobot.rewards import make_reward_model, make_reward_model_config
+
+    from ilflow_hub.lerobot_plugin import IlflowFlowConfig  # noqa: F401  (registers "ilflow_flow")
+
+    return make_reward_model(make_reward_model_config("ilflow_flow", pretrained_path=str(path), **knobs))
+
+
+def _transitions(demos: Path) -> tuple[torch.Tensor, torch.Tensor]:
+    from ilflow_hub.demos import load_demos
+
+    s, s_next = load_demos(demos).transitions()
+    return torch.from_numpy(s), torch.from_numpy(s_next)
+
+
+def test_make_reward_model_scores_like_flow_reward(trained):
+    from lerobot.rewards import PreTrainedRewardModel
+
+    from ilflow_hub.reward import FlowRewardModel
+
+    reward_dir, demos = trained
+    s, s_next = _transitions(demos)
+    ours = FlowRewardModel.from_pretrained(reward_dir)
+    model = _lerobot_reward(reward_dir, h=0.3, state_weight=1.0)
+    assert isinstance(model, PreTrainedRewardModel) and not model.training and not model.is_trainable
+    assert model.config.type == "ilflow_flow" and model.config.input_features["observation.state"].shape == (3,)
+    got = model.compute_reward({"observation.state": torch.stack([s, s_next], dim=1)})
+    assert got.shape == (len(s),)
+    torch.testing.assert_close(got, ours.reward(s, s_next, 0.3, state_weight=1.0), rtol=0, atol=0)
+    # the knobs reach the flow: the artifact's default (w = 0) at h = 0 is the paper's log p(s'|s, 0)
+    default = _lerobot_reward(reward_dir).compute_reward({"observation.state": torch.stack([s, s_next], dim=1)})
+    torch.testing.assert_close(default, ours.log_prob(s, s_next, 0.0), rtol=0, atol=0)
+    assert not torch.allclose(default, got)
+
+
+def test_lerobot_dataset_batch_through_lerobot_processors(trained):
+    from lerobot.datasets import LeRobotDataset, LeRobotDatasetMetadata
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.rewards import make_reward_pre_post_processors
+
+    from ilflow_hub.demos import load_demos
+    from ilflow_hub.reward import FlowRewardModel
+
+    reward_dir, demos = trained
+    model = _lerobot_reward(reward_dir, h=0.3)
+    delta = resolve_delta_timestamps(model.config, LeRobotDatasetMetadata("local/demos", root=demos))
+    dataset = LeRobotDataset("local/demos", root=demos, delta_timestamps=delta, video_backend="pyav")
+    frames = torch.utils.data.Subset(dataset, range(150, 260))  # across the end of episode 0
+    batch = next(iter(torch.utils.data.DataLoader(frames, batch_size=len(frames), shuffle=False)))
+    pre, post = make_reward_pre_post_processors(model.config)  # found by LeRobot's naming convention
+    got = post(model.compute_reward(pre(batch)))
+
+    episodes = load_demos(demos).episodes
+    rows = list(zip(batch["episode_index"].tolist(), batch["frame_index"].tolist(), strict=True))
+    last = torch.tensor([k == len(episodes[e].states) - 1 for e, k in rows])  # no transition from there
+    assert last.sum() == 1 and torch.equal(got.isnan(), last)
+    s = torch.from_numpy(np.stack([episodes[e].states[k] for e, k in rows if k < len(episodes[e].states) - 1]))
+    s_next = torch.from_numpy(np.stack([episodes[e].states[k + 1] for e, k in rows
+                                        if k < len(episodes[e].states) - 1]))
+    torch.testing.assert_close(got[~last], FlowRewardModel.from_pretrained(reward_dir).reward(s, s_next, 0.3),
+                               rtol=0, atol=0)
+
+
+def test_save_pretrained_writes_an_ilflow_artifact(trained, tmp_path):
+    from ilflow_hub.reward import FlowRewardModel
+
+    reward_dir, demos = trained
+    s, s_next = _transitions(demos)
+    batch = {"observation.state": torch.stack([s, s_next], dim=1)}
+    model = _lerobot_reward(reward_dir, h=0.3)
+    model.save_pretrained(tmp_path / "copy")
+    assert json.loads((tmp_path / "copy" / "config.json").read_text())["format"] == "ilflow-flow-reward"
+    torch.testing.assert_close(FlowRewardModel.from_pretrained(tmp_path / "copy").reward(s, s_next, 0.3),
+                               model.compute_reward(batch), rtol=0, atol=0)
+    torch.testing.assert_close(_lerobot_reward(tmp_path / "copy", h=0.3).compute_reward(batch),
+                               model.compute_reward(batch), rtol=0, atol=0)
+
+
+def test_bad_use_gives_one_line_errors(trained, tmp_path):
+    from lerobot.rewards import make_reward_model, make_reward_model_config
+
+    from ilflow_hub.flow import FlowConfig, NoiseConditionedFlow, dataset_statistics
+    from ilflow_hub.reward import FlowRewardModel
+
+    reward_dir, _ = trained
+    with pytest.raises(IlflowError, match="set pretrained_path"):
+        make_reward_model(make_reward_model_config("ilflow_flow"))
+    with pytest.raises(IlflowError, match="no such"):
+        _lerobot_reward(tmp_path / "missing")
+    with pytest.raises(IlflowError, match="above the h_max"):
+        _lerobot_reward(reward_dir, h=100.0)
+    with pytest.raises(IlflowError, match=r"expected \(B, 2, 3\)"):
+        _lerobot_reward(reward_dir).compute_reward({"observation.state": torch.zeros(4, 3)})
+
+    rng = np.random.default_rng(0)
+    s = rng.normal(size=(50, 3))
+    flow = NoiseConditionedFlow(FlowConfig(state_flow=False), 3, dataset_statistics(s, s, increment=True))
+    FlowRewardModel(flow, env_id=ENV, state_names=["a", "b", "c"]).save_pretrained(tmp_path / "no_state_flow")
+    with pytest.raises(IlflowError, match="needs a state-density flow"):
+        _lerobot_reward(tmp_path / "no_state_flow", state_weight=1.0)
+
+
+def test_plugin_package_is_lazy_and_lerobots_loader_registers_it():
+    lazy = "import sys, ilflow_hub, ilflow_hub.lerobot_plugin; assert 'lerobot' not in sys.modules, sorted(sys.modules)"
+    proc = subprocess.run([sys.executable, "-c", lazy], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+
+    from lerobot.configs.parser import load_plugin
+    from lerobot.rewards import get_reward_model_class
+
+    load_plugin("ilflow_hub.lerobot_plugin")  # what LeRobot's --*.discover_packages_path=... does
+    from ilflow_hub.lerobot_plugin import IlflowFlowRewardModel
+
+    assert get_reward_model_class("ilflow_flow") is IlflowFlowRewardModel
