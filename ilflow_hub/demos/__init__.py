@@ -13,6 +13,8 @@ if TYPE_CHECKING:
     from ilflow_hub.demos.dataset import DemoSet, Episode, write_demos
     from ilflow_hub.demos.load import load_demos, validate
 
+from ilflow_hub.lazy import lazy_exports
+
 _EXPORTS = {
     "Episode": "ilflow_hub.demos.dataset",
     "DemoSet": "ilflow_hub.demos.dataset",
@@ -22,13 +24,5 @@ _EXPORTS = {
     "convert": "ilflow_hub.demos.convert",
 }
 
-__all__ = list(_EXPORTS)
+__getattr__, __all__ = lazy_exports(__name__, _EXPORTS)
 
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        import importlib
-
-        module = importlib.import_module(_EXPORTS[name])
-        return getattr(module, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

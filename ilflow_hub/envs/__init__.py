@@ -8,7 +8,7 @@ batched reward on the agent's view). Importing this package imports no gymnasium
 
 from __future__ import annotations
 
-import importlib
+from ilflow_hub.lazy import lazy_exports
 
 _EXPORTS = {
     "make_env": "registry",
@@ -22,10 +22,5 @@ _EXPORTS = {
     "imitation_reward_fn": "imitation",
 }
 
-__all__ = sorted(_EXPORTS)
+__getattr__, __all__ = lazy_exports(__name__, _EXPORTS)
 
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

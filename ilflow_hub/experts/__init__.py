@@ -7,7 +7,7 @@ package imports no torch; its names do.
 
 from __future__ import annotations
 
-import importlib
+from ilflow_hub.lazy import lazy_exports
 
 _EXPORTS = {
     "Policy": "artifact",
@@ -21,10 +21,5 @@ _EXPORTS = {
     "add_to_bundle": "bundled",
 }
 
-__all__ = sorted(_EXPORTS)
+__getattr__, __all__ = lazy_exports(__name__, _EXPORTS)
 
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -8,8 +8,9 @@ Names are imported lazily so that ``import ilflow_hub.flow`` does not import tor
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from ilflow_hub.lazy import lazy_exports
 
 _EXPORTS = {
     "FlowConfig": "ilflow_hub.flow.config",
@@ -19,16 +20,11 @@ _EXPORTS = {
     "train_flow": "ilflow_hub.flow.train",
 }
 
-__all__ = sorted(_EXPORTS)
+__getattr__, __all__ = lazy_exports(__name__, _EXPORTS)
+
 
 if TYPE_CHECKING:
     from ilflow_hub.flow.config import FlowConfig
     from ilflow_hub.flow.coupling import SplineCouplingFlows
     from ilflow_hub.flow.model import NoiseConditionedFlow, dataset_statistics
     from ilflow_hub.flow.train import train_flow
-
-
-def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'ilflow_hub.flow' has no attribute {name!r}")

@@ -18,8 +18,7 @@ Names are imported lazily so that importing this package does not import LeRobot
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from ilflow_hub.lazy import lazy_exports
 
 _EXPORTS = {
     "IlflowFlowConfig": "ilflow_hub.lerobot_plugin.configuration_ilflow",
@@ -27,10 +26,5 @@ _EXPORTS = {
     "make_ilflow_flow_pre_post_processors": "ilflow_hub.lerobot_plugin.processor_ilflow",
 }
 
-__all__ = sorted(_EXPORTS)
+__getattr__, __all__ = lazy_exports(__name__, _EXPORTS)
 
-
-def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'ilflow_hub.lerobot_plugin' has no attribute {name!r}")

@@ -7,8 +7,7 @@ Names are imported lazily so that importing this package does not import torch.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from ilflow_hub.lazy import lazy_exports
 
 _EXPORTS = {
     "FlowRewardModel": "ilflow_hub.reward.model",
@@ -17,10 +16,5 @@ _EXPORTS = {
     "score_episodes": "ilflow_hub.reward.score",
 }
 
-__all__ = sorted(_EXPORTS)
+__getattr__, __all__ = lazy_exports(__name__, _EXPORTS)
 
-
-def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'ilflow_hub.reward' has no attribute {name!r}")

@@ -8,7 +8,7 @@ evaluation, checkpoints). Importing this package does not import torch; its name
 
 from __future__ import annotations
 
-import importlib
+from ilflow_hub.lazy import lazy_exports
 
 _EXPORTS = {
     "SACConfig": "config",
@@ -25,10 +25,5 @@ _EXPORTS = {
     "EvalResult": "trainer",
 }
 
-__all__ = sorted(_EXPORTS)
+__getattr__, __all__ = lazy_exports(__name__, _EXPORTS)
 
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -10,8 +10,7 @@ Names are imported lazily so that ``import ilflow_hub.viz`` does not load rerun.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from ilflow_hub.lazy import lazy_exports
 
 _EXPORTS = {
     "RolloutRecorder": "ilflow_hub.viz.recording",
@@ -20,10 +19,5 @@ _EXPORTS = {
     "rerun_binary": "ilflow_hub.viz.viewer",
 }
 
-__all__ = sorted(_EXPORTS)
+__getattr__, __all__ = lazy_exports(__name__, _EXPORTS)
 
-
-def __getattr__(name: str) -> Any:
-    if name not in _EXPORTS:
-        raise AttributeError(f"module 'ilflow_hub.viz' has no attribute {name!r}")
-    return getattr(importlib.import_module(_EXPORTS[name]), name)
