@@ -109,3 +109,24 @@ def test_policy_train_against_a_hub_reward_pins_the_commit(reward_dir, hub_serve
     assert summary["reward"]["commit"] == commit
     assert json.loads((tmp_path / "run" / "run.json").read_text())["reward"]["ref"] == f"alice/pendulum-flow@{commit}"
     assert "Traceback" not in proc.stderr
+
+
+def test_reward_push_pull_through_the_hub_gives_identical_log_probs(reward_dir, hub_server, hub_env, tmp_path):
+    import torch
+
+    from ilflow_hub.reward import FlowRewardModel
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", *args], capture_output=True, text=True,
+                              env=hub_env, cwd=tmp_path, timeout=300)
+
+    assert cli("reward", "push", str(reward_dir), "alice/flow-roundtrip").returncode == 0
+    proc = cli("reward", "pull", "alice/flow-roundtrip", "--json")
+    assert proc.returncode == 0, proc.stderr
+    pulled = json.loads(proc.stdout)
+    for name in ("model.safetensors", "config.json", "README.md"):
+        assert (Path(pulled["path"]) / name).read_bytes() == (reward_dir / name).read_bytes()
+    local, remote = FlowRewardModel.from_pretrained(reward_dir), FlowRewardModel.from_pretrained(pulled["path"])
+    s, s_next = torch.randn(64, 3), torch.randn(64, 3)
+    h = torch.rand(64) * 4.5
+    assert torch.equal(local.reward(s, s_next, h, state_weight=1.0), remote.reward(s, s_next, h, state_weight=1.0))
