@@ -71,3 +71,17 @@ def test_builtin_inverted_pendulum_expert_returns_at_least_950_random_far_less(t
 
     ds = LeRobotDataset("local/expert", root=tmp_path / "expert", video_backend="pyav")
     assert ds.num_episodes == 10 and len(ds) == expert["frames"]
+
+
+def test_progress_without_a_terminal_prints_milestone_lines(tmp_path):
+    """Under nohup or a batch scheduler (stderr is a file) a run still reports how far it got."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", "demos", "collect", "--env", "Pendulum-v1",
+                           "--episodes", "4", "--policy", "random", "--out", "d"],
+                          capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if "/4 (" in line]
+    assert lines and lines[-1].split(": ", 1)[1].startswith("4/4 (100%)"), proc.stderr
+    assert "return" in lines[-1]
