@@ -62,6 +62,10 @@ def main() -> None:
     if not sys.stderr.isatty():  # no download/upload bars in logs and pipes
         os.environ.setdefault("HF_HUB_DISABLE_PROGRESS_BARS", "1")
         os.environ.setdefault("TQDM_DISABLE", "1")
+    # Our networks are small: one intra-op thread is fastest, and on a machine shared with a
+    # training run more threads oversubscribe the cores (flow training measured 10x slower).
+    # Commands that want more (SAC's num_threads) set it explicitly; the user's setting wins.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         rc = app(standalone_mode=False)  # click returns, not raises, an Exit's code here
     except IlflowError as e:

@@ -52,6 +52,7 @@ def train_flow(
     val: tuple[np.ndarray, np.ndarray] | None = None,
     seed: int = 0,
     progress: Progress | None = None,
+    num_threads: int | None = 1,
 ) -> tuple[NoiseConditionedFlow, dict[str, Any]]:
     """Train the noise-conditioned flow(s) on transitions ``s -> s_next``.
 
@@ -64,6 +65,10 @@ def train_flow(
         progress: called after every epoch as ``progress(epoch, train_ll, val_ll)``; log-
             likelihoods are per transition in state units, ``val_ll`` is None on epochs
             without validation.
+        num_threads: torch intra-op threads while training (restored afterwards); None
+            leaves torch's setting alone. One is the default: these networks are tiny, and
+            with two threads on two busy cores an epoch was measured 10x slower (1.5 s
+            against 0.15 s for Hopper-sized data) while an SAC run shared the machine.
 
     Returns:
         ``(model, history)``: the trained model in eval mode, and a dict with per-epoch
@@ -71,6 +76,17 @@ def train_flow(
         ``val_epochs``/``val_ll``/``state_val_ll``, and ``best_epoch``, ``epochs_run``,
         ``stopped_early``, ``seconds``, ``n_train``, ``n_val``.
     """
+    if num_threads is None:
+        return _train_flow(s, s_next, config, val, seed, progress)
+    previous = torch.get_num_threads()
+    torch.set_num_threads(num_threads)
+    try:
+        return _train_flow(s, s_next, config, val, seed, progress)
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _train_flow(s, s_next, config: FlowConfig, val, seed: int, progress: Progress | None):
     s, s_next = _check_transitions("training transitions", s, s_next)
     if val is not None:
         s_val, s_next_val = _check_transitions("validation transitions", *val)
