@@ -100,6 +100,14 @@ def test_train_expert_writes_an_evaluated_artifact_and_resumes(tmp_path):
 
     train_expert("Pendulum-v1", 300, out, **kwargs)  # resumes from the checkpoint at 200
     assert [e["step"] for e in events if e["kind"] == "eval"] == [100, 200, 300]
+    # events logged after the last checkpoint (a kill) are dropped on resume, not duplicated
+    with open(out / "metrics.jsonl", "a") as f:
+        f.write(json.dumps({"kind": "episode", "step": 350, "env": 0, "return": 0.0, "length": 50}) + "\n")
+    train_expert("Pendulum-v1", 300, out, **kwargs)
+    logged = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert max(e["step"] for e in logged) == 300
+    assert [e["step"] for e in logged if e["kind"] == "eval"] == [100, 200, 300]
+    assert [e["step"] for e in logged if e["kind"] == "final"] == [200, 300, 300]  # one per session
     with pytest.raises(IlflowError, match="no checkpoint"):
         (tmp_path / "busy").mkdir()
         (tmp_path / "busy" / "x").write_text("")

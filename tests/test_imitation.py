@@ -85,6 +85,18 @@ def test_train_run_files_recording_and_resume(reward_dir, tmp_path):
     result = evaluate_run(run, episodes=3)
     assert result["episodes"] == 3 and result["normalized_return"] is not None
 
+    # Killed after the checkpoint at 600 but before its evaluation was logged, with some
+    # episodes of the next chunk logged: a resume drops those and redoes the evaluation.
+    metrics = run / "metrics.jsonl"
+    lines = metrics.read_text().splitlines()
+    last_eval = max(i for i, line in enumerate(lines) if '"kind": "eval"' in line)
+    stale = json.dumps({"kind": "episode", "step": 650, "env": 0, "return": -1.0, "length": 50, "total": 800})
+    metrics.write_text("\n".join(lines[:last_eval] + lines[last_eval + 1:] + [stale]) + "\n")
+    summary = train_policy(None, None, 600, run, resume=True, eval_every=200)
+    events = read_metrics(metrics)
+    assert [m["step"] for m in events if m["kind"] == "eval"] == [200, 400, 600]
+    assert max(m["step"] for m in events) == 600 and summary["steps"] == 600
+
 
 def test_reward_for_another_env_is_refused(reward_dir, tmp_path):
     from ilflow_hub.imitation import train_policy

@@ -17,6 +17,7 @@ from pathlib import Path
 from ilflow_hub.envs.registry import make_env
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.experts.artifact import evaluate_policy, load_policy, policy_config, save_policy
+from ilflow_hub.runlog import trim_metrics
 from ilflow_hub.sac.config import SACConfig
 from ilflow_hub.sac.config import preset as sac_preset
 from ilflow_hub.sac.trainer import Trainer
@@ -67,6 +68,7 @@ def train_expert(
     make = lambda: make_env(env_id)  # noqa: E731
     if ckpt.is_dir():
         trainer = Trainer.resume(ckpt, make)
+        trim_metrics(metrics, trainer.env_steps)  # what came after the checkpoint is redone
     else:
         if out.exists() and any(out.iterdir()):
             raise IlflowError(f"{out}: exists and holds no checkpoint to resume; choose an empty or new directory")

@@ -7,7 +7,6 @@ rule of :mod:`ilflow_hub.imitation.shaping`), and records the mean h the agent c
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ilflow_hub.runlog import read_metrics  # noqa: F401  (re-exported: the run-log reader)
 from ilflow_hub.envs.time_to_horizon import TimeToHorizon
 
 EVAL_SEED = 10_000
@@ -138,10 +138,3 @@ def evaluate_run(run: str | Path, *, episodes: int = 10, record: bool = False, s
     if record:
         result["recording"] = str(setup.build_recording())
     return result
-
-
-def read_metrics(path: Path) -> list[dict]:
-    """The JSON lines of ``metrics.jsonl`` (missing file: none)."""
-    if not path.is_file():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]

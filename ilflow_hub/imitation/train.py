@@ -18,6 +18,7 @@ A run is never overwritten: an existing directory is continued with ``resume=Tru
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ from ilflow_hub.atomic import atomic_write_text
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, random_return, read_metrics, rollout
 from ilflow_hub.imitation.shaping import RewardShaping
+from ilflow_hub.runlog import trim_metrics
 
 RECORD_EPISODES = 2
 RUN_FORMAT = "ilflow-imitation-run"
@@ -304,11 +306,17 @@ def train_policy(
         save_policy(where, trainer.agent.actor, cfg, overwrite=True)
 
     started = time.perf_counter()
+    # What was logged after the checkpoint is redone below; snapshots past it are stale too.
+    logged = trim_metrics(files.metrics, trainer.env_steps)
+    if files.snapshots.is_dir():
+        for p in files.snapshots.glob("step_*"):
+            if int(p.name.removeprefix("step_")) > trainer.env_steps:
+                shutil.rmtree(p)
     last_recorded = max((int(p.name.removeprefix("step_")) for p in files.snapshots.glob("step_*")), default=-1) \
         if files.snapshots.is_dir() else -1
-    next_point = (trainer.env_steps // eval_every + 1) * eval_every
-    while trainer.env_steps < steps:
-        trainer.train(min(next_point, steps), checkpoint_dir=files.checkpoint, callback=on_trainer_event)
+
+    def evaluate_and_log() -> None:
+        nonlocal last_recorded
         result = evaluate(setup.make_env, act, model, shaping, episodes=run["eval_episodes"])
         result["normalized_return"] = normalized(result["return_mean"], random_mean, expert_mean)
         step = trainer.env_steps
@@ -320,6 +328,13 @@ def train_policy(
         log({"kind": "eval", "step": step, "total": steps, **result,
              "reward_share": timers["reward_s"] / max(timers["wall_s"], 1e-9),
              "wall_s": timers["wall_s"]})
+
+    if trainer.env_steps > 0 and not any(e.get("kind") == "eval" and e["step"] == trainer.env_steps for e in logged):
+        evaluate_and_log()  # killed after the checkpoint, before its evaluation was logged
+    next_point = (trainer.env_steps // eval_every + 1) * eval_every
+    while trainer.env_steps < steps:
+        trainer.train(min(next_point, steps), checkpoint_dir=files.checkpoint, callback=on_trainer_event)
+        evaluate_and_log()
         next_point += eval_every
 
     recording = setup.build_recording()
