@@ -134,3 +134,20 @@ def test_unknown_env_id_is_one_line_error():
     with pytest.raises(IlflowError, match="NoSuchEnv-v0") as e:
         make_env("NoSuchEnv-v0")
     assert "\n" not in str(e.value)
+
+
+def test_gymnasium_model_noise_is_silenced_and_no_mujoco_log_is_written(tmp_path, monkeypatch, capfd):
+    """HalfCheetah-v5's XML triggers a MuJoCo deprecation warning on every env creation."""
+    import warnings
+
+    from ilflow_hub.envs.registry import make_env
+
+    monkeypatch.chdir(tmp_path)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        env = make_env("HalfCheetah-v5")
+        env.reset(seed=0)
+        env.close()
+    assert "settotalmass" not in capfd.readouterr().err
+    assert not [w for w in caught if "settotalmass" in str(w.message)]
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()

@@ -60,7 +60,7 @@ def collect_episodes(
     L), added to the policy's action and clipped to the bounds. ``noise_range`` draws
     one ``L ~ U(lo, hi)`` per episode (the paper's noisy-expert set uses 0–1.5).
     """
-    import gymnasium as gym
+    from ilflow_hub.envs.registry import make_env
 
     if episodes < 1:
         raise IlflowError(f"--episodes must be at least 1, got {episodes}")
@@ -69,7 +69,7 @@ def collect_episodes(
     if noise_range is not None and not (0 <= noise_range[0] <= noise_range[1]):
         raise IlflowError(f"--noise-range must be LO,HI with 0 <= LO <= HI, got {noise_range}")
     own_env = env is None
-    env = env or gym.make(env_id)
+    env = env or make_env(env_id)
     low, high = env.action_space.low.astype(np.float32), env.action_space.high.astype(np.float32)
     half = (high - low) / 2
     rng = np.random.default_rng(seed)
@@ -124,7 +124,7 @@ def collect(
     progress: Callable[[int, float], None] | None = None,
 ) -> Path:
     """Collect a spec-conforming demo set at ``out`` (see :func:`collect_episodes`)."""
-    import gymnasium as gym
+    from ilflow_hub.envs.registry import make_env
 
     from ilflow_hub.atomic import check_free
     from ilflow_hub.demos.envinfo import env_info
@@ -133,7 +133,7 @@ def collect(
     info = env_info(env_id)
     if action_noise is not None and noise_range is not None:
         raise IlflowError("give --action-noise or --noise-range, not both")
-    env = gym.make(env_id)
+    env = make_env(env_id)
     try:
         policy = ResolvedPolicy(act=None, name="random") if random_policy else resolve_expert(
             expert, env_id, env, deterministic=deterministic)

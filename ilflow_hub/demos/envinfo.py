@@ -56,6 +56,9 @@ def env_info(env_id: str) -> EnvInfo:
     import gymnasium as gym
     import numpy as np
 
+    from ilflow_hub.envs.registry import route_mujoco_warnings
+
+    route_mujoco_warnings()
     try:
         env = gym.make(env_id)
     except gym.error.Error as e:
