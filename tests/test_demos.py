@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -100,6 +101,47 @@ def test_firl_tensor_has_no_start_state(tmp_path):
     demos = read_local(out)
     assert [ep.transitions for ep in demos.episodes] == [9, 9]
     np.testing.assert_array_equal(demos.episodes[1].states, data[1].numpy())
+
+
+def test_minari_dataset_converts_bit_exact(tmp_path, monkeypatch):
+    """A dataset written by Minari's own API (arrow backend), read by Minari, converted, read by LeRobot."""
+    minari = pytest.importorskip("minari")
+    import gymnasium as gym
+    from minari.data_collector import EpisodeBuffer
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    env = gym.make(ENV)
+    env.action_space.seed(0)
+    buffers, states = [], []
+    for ep in range(3):
+        obs, _ = env.reset(seed=ep)
+        obs_list, actions, rewards, terminated = [obs], [], [], False
+        for _ in range(30):
+            action = env.action_space.sample()
+            obs, reward, terminated, truncated, _ = env.step(action)
+            obs_list.append(obs)
+            actions.append(action)
+            rewards.append(reward)
+            if terminated or truncated:
+                break
+        n = len(actions)
+        buffers.append(EpisodeBuffer(id=ep, seed=ep, observations=np.asarray(obs_list), actions=np.asarray(actions),
+                                     rewards=np.asarray(rewards), terminations=np.r_[np.zeros(n - 1, bool), [terminated]],
+                                     truncations=np.r_[np.zeros(n - 1, bool), [not terminated]], infos={}))
+        states.append(np.asarray(obs_list, np.float32))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # Minari asks for a description and an eval env
+        minari.create_dataset_from_buffers("ip/random-v0", buffers, env=env, algorithm_name="random",
+                                           author="test", author_email="test@example.com", code_permalink="none",
+                                           data_format="arrow")
+    out = convert("ip/random-v0", "minari", ENV, tmp_path / "out")
+    np.testing.assert_array_equal(lerobot_states(out), np.concatenate(states))
+    demos = read_local(out)
+    assert [ep.transitions for ep in demos.episodes] == [len(x) - 1 for x in states]
+    assert dataset_violations(out) == []
+    with pytest.raises(IlflowError, match="not available locally"):
+        convert("ip/missing-v0", "minari", ENV, tmp_path / "out2")
+    assert not (tmp_path / "out2").exists()
 
 
 def test_cli_converts_40_episodes_of_1001_frames_bit_exact(tmp_path):
