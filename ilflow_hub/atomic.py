@@ -16,6 +16,17 @@ from pathlib import Path
 from ilflow_hub.errors import IlflowError
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _published_mode(directory: bool) -> int:
+    """The mode a plain ``open``/``mkdir`` would give (tempfile's are private: 0600/0700)."""
+    return (0o777 if directory else 0o666) & ~_umask()
+
+
 def check_free(path: str | os.PathLike, *, overwrite: bool = False, what: str = "output") -> Path:
     """Return ``path`` as a Path, refusing an existing one unless ``overwrite``."""
     path = Path(path)
@@ -39,6 +50,8 @@ def atomic_dir(
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     if not create:
         tmp.rmdir()
+    else:
+        tmp.chmod(_published_mode(directory=True))
     try:
         yield tmp
     except BaseException:
@@ -63,6 +76,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, _published_mode(directory=False))
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

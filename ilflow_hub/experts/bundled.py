@@ -47,7 +47,6 @@ def add_to_bundle(policy_dir: str | Path, note: str | None = None) -> Path:
         raise IlflowError(f"{policy_dir}: bundled experts need an evaluation over at least 10 episodes")
     env_id = config["env_id"]
     with atomic_dir(BUNDLED_DIR / env_id, overwrite=True, what="bundled expert") as tmp:
-        tmp.chmod(0o755)  # package data must be readable by everyone
         for name in (MODEL_FILE, CONFIG_FILE):
             (tmp / name).write_bytes((Path(policy_dir) / name).read_bytes())
     data = manifest()
