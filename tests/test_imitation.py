@@ -66,6 +66,11 @@ def test_train_run_files_recording_and_resume(reward_dir, tmp_path):
         assert len(e["returns"]) == 10 and e["seeds"] == list(range(10_000, 10_010))
         assert 0.0 <= e["h_mean"] <= meta["h_max"] and np.isfinite(e["learned_return_mean"])
     assert 0 < evals[-1]["reward_share"] < 0.5  # batched labeling: the reward is not the cost
+    # best/ is chosen by the learned return (never the env's) and reported beside the last evaluation
+    top = max(evals, key=lambda e: e["learned_return_mean"])
+    assert summary["best"]["step"] == top["step"] and summary["best"]["return_mean"] == top["return_mean"]
+    assert [e["best"] for e in evals][0] is True and sum(e["best"] for e in evals) >= 1
+    assert json.loads((run / "best" / "config.json").read_text())["training"]["steps"] == top["step"]
 
     proc = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(run / "rollouts.rrd")],
                           capture_output=True, text=True)

@@ -6,6 +6,8 @@ A run directory holds::
                       shaping (floor, scale, state weight), random and expert returns
     checkpoint/       the trainer's state (safetensors + JSON), replaced atomically
     policy/           the latest policy artifact (safetensors + config.json)
+    best/             the policy of the evaluation with the highest learned return (model
+                      selection without the env reward; SAC's evaluations swing a lot)
     snapshots/        policy artifacts at the recording points, for rollouts.rrd
     metrics.jsonl     episodes and evaluations, one JSON object a line
     rollouts.rrd      the Rerun recording (rebuilt from snapshots + metrics at the end)
@@ -18,6 +20,7 @@ A run is never overwritten: an existing directory is continued with ``resume=Tru
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import time
 from collections.abc import Callable
@@ -55,6 +58,11 @@ class RunFiles:
     @property
     def policy(self) -> Path:
         return self.root / "policy"
+
+    @property
+    def best(self) -> Path:
+        """The policy of the evaluation with the highest *learned* return (no env reward used)."""
+        return self.root / "best"
 
     @property
     def snapshots(self) -> Path:
@@ -315,12 +323,20 @@ def train_policy(
     last_recorded = max((int(p.name.removeprefix("step_")) for p in files.snapshots.glob("step_*")), default=-1) \
         if files.snapshots.is_dir() else -1
 
+    best_learned = max((e["learned_return_mean"] for e in logged if e.get("kind") == "eval"), default=-math.inf)
+
     def evaluate_and_log() -> None:
-        nonlocal last_recorded
+        nonlocal last_recorded, best_learned
         result = evaluate(setup.make_env, act, model, shaping, episodes=run["eval_episodes"])
         result["normalized_return"] = normalized(result["return_mean"], random_mean, expert_mean)
         step = trainer.env_steps
-        save_artifact(files.policy, {k: result[k] for k in ("episodes", "return_mean", "return_std", "returns", "seeds")})
+        evaluation = {k: result[k] for k in ("episodes", "return_mean", "return_std", "returns", "seeds")}
+        save_artifact(files.policy, evaluation)
+        # Model selection an imitation learner may do: by the learned return, never the env's.
+        result["best"] = result["learned_return_mean"] > best_learned
+        if result["best"]:
+            best_learned = result["learned_return_mean"]
+            save_artifact(files.best, evaluation)
         if step >= steps or last_recorded < 0 or step - last_recorded >= record_every:
             save_artifact(files.snapshots / f"step_{step:09d}", {"return_mean": result["return_mean"]})
             last_recorded = step
@@ -338,7 +354,9 @@ def train_policy(
         next_point += eval_every
 
     recording = setup.build_recording()
-    final = [m for m in read_metrics(files.metrics) if m.get("kind") == "eval"][-1]
+    evals = [m for m in read_metrics(files.metrics) if m.get("kind") == "eval"]
+    final = evals[-1]
+    best = max(evals, key=lambda m: m["learned_return_mean"])
     timers = trainer.timers
     summary = {
         "run": str(files.root),
@@ -353,6 +371,8 @@ def train_policy(
         "random_return": random_mean,
         "expert_return": expert_mean,
         "normalized_return": final["normalized_return"],
+        "best": {"policy": str(files.best), "step": best["step"], "learned_return_mean": best["learned_return_mean"],
+                 "return_mean": best["return_mean"], "normalized_return": best["normalized_return"]},
         "wall_s": timers["wall_s"],
         "this_session_s": time.perf_counter() - started,
         "time_shares": {k: v / max(timers["wall_s"], 1e-9) for k, v in timers.items() if k != "wall_s"},
