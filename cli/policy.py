@@ -24,12 +24,13 @@ def _summary(s: dict) -> str:
         f"normalized {'unknown' if norm is None else f'{norm:.2f}'}   (agent − random) / (expert − random)",
         f"learned    return {s['learned_return_mean']:.1f}   mean h {s['h_mean']:.2f}   "
         f"reward share of step time {100 * s['time_shares'].get('reward_s', 0):.1f}%",
-        f"best       step {s['best']['step']} by learned return ({s['best']['learned_return_mean']:.1f}): "
-        f"true return {s['best']['return_mean']:.1f}, normalized "
-        f"{'unknown' if s['best']['normalized_return'] is None else format(s['best']['normalized_return'], '.2f')}"
-        f"   policy {s['best']['policy']}",
         f"recording  {s['recording']}   (open it: ilflow view {s['run']})",
     ]
+    best = s.get("best")  # absent in summaries written before best/ existed
+    if best is not None:
+        norm = "unknown" if best["normalized_return"] is None else f"{best['normalized_return']:.2f}"
+        lines.insert(-1, f"best       step {best['step']} by learned return ({best['learned_return_mean']:.1f}): "
+                         f"true return {best['return_mean']:.1f}, normalized {norm}   policy {best['policy']}")
     return "\n".join(lines)
 
 
