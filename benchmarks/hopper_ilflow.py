@@ -59,7 +59,12 @@ def main() -> None:
     weights = [float(x) for x in args.weights.split(",")]
     names = {wt: f"il_w{wt:g}" for wt in weights}
     for wt, name in names.items():
-        if not (w / name / "summary.json").is_file():
+        if (w / name / "summary.json").is_file():
+            continue
+        if (w / name / "checkpoint").is_dir():  # an interrupted run: continue it
+            run("policy", "train", "--out", str(w / name), "--steps", str(args.il_steps), "--eval-every", "5000",
+                "--resume")
+        else:
             run("policy", "train", "--reward", str(w / "reward"), "--env", "Hopper-v5", "--steps", str(args.il_steps),
                 "--state-weight", f"{wt:g}", "--eval-every", "5000", "--out", str(w / name))
 
