@@ -84,7 +84,7 @@ def test_train_run_files_recording_and_resume(reward_dir, tmp_path):
 
     with pytest.raises(IlflowError, match="run directory exists"):
         train_policy(str(reward_dir), ENV, 400, run, config=small_config())
-    summary = train_policy(None, None, 600, run, resume=True, eval_every=200)
+    summary = train_policy(None, None, 600, run, resume=True)  # keeps the run's eval_every (200)
     assert summary["steps"] == 600
     assert [m["step"] for m in read_metrics(run / "metrics.jsonl") if m["kind"] == "eval"] == [200, 400, 600]
     result = evaluate_run(run, episodes=3)

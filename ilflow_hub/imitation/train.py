@@ -199,8 +199,10 @@ def train_policy(
         seed: run seed (networks, resets, warm-up).
         preset: SAC preset, ``cpu`` or ``paper`` (finite-horizon either way).
         resume: continue the run in ``out`` from its last checkpoint.
-        eval_every: env steps between evaluations (default ``steps // 10``).
-        record_every: env steps between recorded snapshots (default ``steps // 5``).
+        eval_every: env steps between evaluations (default ``steps // 10``; a resumed run
+            keeps the one it started with, recorded in run.json).
+        record_every: env steps between recorded snapshots (default ``steps // 5``; kept
+            on resume likewise).
         eval_episodes: deterministic evaluation episodes (fixed seeds).
         state_weight: w of the optional state-density term (0: the paper's reward).
         learning_starts: uniform-random warm-up steps (default: 10% of ``steps``, ≤ 5000).
@@ -282,8 +284,12 @@ def train_policy(
         )
         trainer = Trainer(setup.make_env, base, seed=seed, reward_fn=reward_fn, eval_seed=EVAL_SEED)
 
-    eval_every = eval_every or max(steps // 10, 1)
-    record_every = record_every or max(steps // 5, eval_every)
+    # A resumed run keeps the cadence it was started with unless told otherwise.
+    eval_every = eval_every or setup.run.get("eval_every") or max(steps // 10, 1)
+    record_every = record_every or setup.run.get("record_every") or max(steps // 5, eval_every)
+    if not resume:
+        setup.run.update(eval_every=eval_every, record_every=record_every)
+        atomic_write_text(files.run_json, json.dumps(setup.run, indent=2) + "\n")
     random_mean = setup.run["random"]["return_mean"]
     expert_mean = setup.run.get("expert_return")
 
