@@ -50,7 +50,7 @@ def test_falling_early_never_beats_surviving():
 
 def test_train_run_files_recording_and_resume(reward_dir, tmp_path):
     from ilflow_hub.imitation import evaluate_run, train_policy
-    from ilflow_hub.imitation.evaluate import read_metrics
+    from ilflow_hub.runlog import read_metrics
     from ilflow_hub.viz import read_recording
 
     run = tmp_path / "run"

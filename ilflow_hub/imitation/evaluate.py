@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ilflow_hub.runlog import read_metrics  # noqa: F401  (re-exported: the run-log reader)
 from ilflow_hub.envs.time_to_horizon import TimeToHorizon
 
 EVAL_SEED = 10_000

@@ -33,9 +33,9 @@ import torch
 from ilflow_hub import __version__
 from ilflow_hub.atomic import atomic_write_text
 from ilflow_hub.errors import IlflowError
-from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, random_return, read_metrics, rollout
+from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, random_return, rollout
 from ilflow_hub.imitation.shaping import RewardShaping
-from ilflow_hub.runlog import trim_metrics
+from ilflow_hub.runlog import read_metrics, trim_metrics
 
 RECORD_EPISODES = 2
 RUN_FORMAT = "ilflow-imitation-run"
@@ -258,8 +258,11 @@ def train_policy(
             "steps": steps,
             "eval_episodes": eval_episodes,
             "eval_seed": EVAL_SEED,
+            # the cadence, kept by a resume unless given again
+            "eval_every": eval_every or max(steps // 10, 1),
             "expert_return": model.config.get("dataset", {}).get("return_mean"),
         }
+        run["record_every"] = record_every or max(steps // 5, run["eval_every"])
         setup_env = RunSetup(files, run, model, shaping)
         run["random"] = random_return(setup_env.make_env, episodes=eval_episodes)
         atomic_write_text(files.run_json, json.dumps(run, indent=2) + "\n")
@@ -284,12 +287,9 @@ def train_policy(
         )
         trainer = Trainer(setup.make_env, base, seed=seed, reward_fn=reward_fn, eval_seed=EVAL_SEED)
 
-    # A resumed run keeps the cadence it was started with unless told otherwise.
+    # run.json holds the cadence a run started with (runs from before it did: the old defaults)
     eval_every = eval_every or setup.run.get("eval_every") or max(steps // 10, 1)
     record_every = record_every or setup.run.get("record_every") or max(steps // 5, eval_every)
-    if not resume:
-        setup.run.update(eval_every=eval_every, record_every=record_every)
-        atomic_write_text(files.run_json, json.dumps(setup.run, indent=2) + "\n")
     random_mean = setup.run["random"]["return_mean"]
     expert_mean = setup.run.get("expert_return")
 

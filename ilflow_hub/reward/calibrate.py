@@ -23,9 +23,8 @@ FIRST_SEED = 50_000  # far from the seeds demos and evaluations use, so the data
 def collect_sets(env_id: str, *, expert: str = "builtin", episodes: tuple[int, int, int] = (10, 40, 20),
                  seed: int = FIRST_SEED) -> dict:
     """Fresh expert / noisy-expert / random episodes for ``env_id`` from held-out seeds."""
-    from ilflow_hub.envs.registry import make_env
-
     from ilflow_hub.demos.collect import ResolvedPolicy, collect_episodes, resolve_expert
+    from ilflow_hub.envs.registry import make_env
 
     env = make_env(env_id)
     try:
