@@ -40,14 +40,20 @@ def train(
     steps: Annotated[int, typer.Option("--steps", help="Total env steps.")],
     reward: Annotated[str | None, typer.Option("--reward", help="Reward model: a path or user/name[@rev].")] = None,
     env: Annotated[str | None, typer.Option("--env", help="Gymnasium env id (must match the reward's).")] = None,
-    seed: Annotated[int, typer.Option("--seed")] = 0,
+    seed: Annotated[int | None, typer.Option("--seed", help="Run seed (default 0).")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its checkpoint.")] = False,
-    preset: Annotated[str, typer.Option("--preset", help="SAC preset: cpu or paper.")] = "cpu",
+    preset: Annotated[str | None, typer.Option("--preset", help="SAC preset: cpu (default) or paper.")] = None,
     eval_every: Annotated[int | None, typer.Option("--eval-every", help="Env steps between evaluations.")] = None,
     record_every: Annotated[int | None, typer.Option("--record-every",
                                                      help="Env steps between recorded rollouts.")] = None,
-    state_weight: Annotated[float, typer.Option("--state-weight",
-                                                help="Weight w of the state-density term (0: the paper).")] = 0.0,
+    form: Annotated[str | None, typer.Option("--form", help="Reward form: paper (log p(s'|s,h), h-action, "
+                                             "alive-bonus floor) or state (log p(s'), h = 0, zero level at doing "
+                                             "nothing); see the README.")] = None,
+    state_weight: Annotated[float | None, typer.Option("--state-weight",
+                                                       help="Weight w of the state-density term "
+                                                            "(default: the form's).")] = None,
+    buffer_size: Annotated[int | None, typer.Option("--buffer-size", help="Replay capacity in transitions "
+                                                    "(default: --steps, at most 1M); a resume may grow it.")] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Train a policy with IL-flOw against a reward model; true returns reported beside learned ones.
@@ -69,7 +75,7 @@ def train(
 
         summary = train_policy(reward, env, steps, out, seed=seed, preset=preset, resume=resume,
                                eval_every=eval_every, record_every=record_every, state_weight=state_weight,
-                               progress=on_event)
+                               form=form, buffer_size=buffer_size, progress=on_event)
     emit(summary, _summary(summary), as_json=as_json)
 
 

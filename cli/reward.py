@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -50,7 +51,8 @@ def train(
 
         result = train_reward(dataset, out, epochs=epochs, h_max=h_max, noise=noise, episodes=episodes,
                               state_flow=state_flow, seed=seed, calibrate_expert=calibrate_with,
-                              overwrite=overwrite, progress=on_epoch)
+                              overwrite=overwrite, progress=on_epoch,
+                              stage=None if as_json else lambda msg: print(msg, file=sys.stderr, flush=True))
     if push:
         from ilflow_hub.hub import push_model
 
@@ -63,6 +65,10 @@ def train(
     if cal:
         lines.append(f"calibration: expert > noisy > random: {cal.get('orders_expert_noisy_random')}, "
                      f"noisy-set Spearman {cal.get('spearman_learned_return')}")
+    margins = result.get("trap_margin") or {}
+    if margins:
+        lines.append("trap margin (1: doing little earns what random does; <= 0: it earns an expert's): "
+                     + ", ".join(f"{k} {'n/a' if v is None else f'{v:.2f}'}" for k, v in margins.items()))
     if push:
         lines.append(f"pushed to {result['repo_id']}@{result['commit']}")
     emit(result, "\n".join(lines), as_json=as_json)
@@ -131,11 +137,16 @@ def calibrate(
     numbers = calibration_numbers(model, sets, state_weight=state_weight)
     draw(model, sets, out, state_weight=state_weight)
     numbers.update(figure=str(out), reward=pin)
+    from ilflow_hub.reward.audit import audit_table, run_audit
+
+    numbers["audit"] = run_audit(model, expert_episodes=sets["expert"], expert=expert,
+                                 progress=None if as_json else lambda msg: print(msg, file=sys.stderr, flush=True))
     sp = numbers.get("noisy_spearman", {})
     text = [f"wrote {out}"] + [f"{k:>7}: env return {v['env_return_mean']:.1f}, learned return {v['learned_return_mean']:.1f}"
                                for k, v in numbers["sets"].items()]
     text.append(f"expert > noisy > random: {numbers.get('orders_expert_noisy_random')}; noisy-set Spearman "
                 f"learned return {sp.get('learned_return')}, per-step mean {sp.get('logp_mean')}")
+    text += ["", "trap audit: full-horizon learned return per behaviour and reward form", audit_table(numbers["audit"])]
     emit(numbers, "\n".join(text), as_json=as_json)
 
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from ilflow_hub.errors import IlflowError
-from ilflow_hub.imitation.shaping import RewardShaping
+from ilflow_hub.reward.shaping import RewardShaping
 
 ENV = "Pendulum-v1"
 
@@ -147,3 +147,54 @@ def test_reward_push_pull_through_the_hub_gives_identical_log_probs(reward_dir, 
     s, s_next = torch.randn(64, 3), torch.randn(64, 3)
     h = torch.rand(64) * 4.5
     assert torch.equal(local.reward(s, s_next, h, state_weight=1.0), remote.reward(s, s_next, h, state_weight=1.0))
+
+
+def test_resume_refuses_conflicting_options_and_grows_the_replay_buffer(reward_dir, tmp_path):
+    from ilflow_hub.imitation import train_policy
+    from ilflow_hub.sac.trainer import read_checkpoint
+
+    run = tmp_path / "run"
+    train_policy(str(reward_dir), ENV, 300, run, state_weight=1.0, eval_every=300, eval_episodes=2,
+                 config=small_config(), learning_starts=100, buffer_size=300)
+    assert json.loads((run / "run.json").read_text())["buffer_size"] == 300
+    conflicts = [({"state_weight": 0.0}, "--state-weight 0.0 conflicts"), ({"seed": 3}, "--seed 3 conflicts"),
+                 ({"preset": "paper"}, "--preset paper conflicts"), ({"form": "state"}, "--form state conflicts"),
+                 ({"reward": str(tmp_path / "other")}, "is not the run's reward"),
+                 ({"buffer_size": 100}, "can grow its replay buffer, not shrink")]
+    for kwargs, message in conflicts:
+        with pytest.raises(IlflowError, match=message):
+            kwargs = dict(kwargs)
+            train_policy(kwargs.pop("reward", None), None, 600, run, resume=True, **kwargs)
+    # the same values as recorded are fine, and the buffer grows past the first --steps
+    summary = train_policy(str(reward_dir), ENV, 600, run, resume=True, state_weight=1.0, seed=0, buffer_size=1000)
+    assert summary["steps"] == 600
+    meta, tensors = read_checkpoint(run / "checkpoint")
+    assert meta["config"]["buffer_size"] == 1000 and meta["buffer"]["added"] == 600
+    assert meta["buffer"]["oldest"] == 0  # nothing of the first 300 steps was dropped
+    assert json.loads((run / "run.json").read_text())["buffer_size"] == 1000
+
+
+def test_reward_forms_record_their_rule_in_the_run(reward_dir, tmp_path):
+    from ilflow_hub.imitation import train_policy
+    from ilflow_hub.reward import FlowRewardModel
+
+    model = FlowRewardModel.from_pretrained(reward_dir)
+    paper = RewardShaping.for_model(model, form="paper")
+    state = RewardShaping.for_model(model, form="state")
+    cal = model.config["calibration"]
+    assert paper.floor == pytest.approx(cal["random"]["conditional_hmax"]) and paper.h_action
+    assert state.conditional_weight == 0 and not state.h_action
+    assert state.floor == pytest.approx(cal["zero_action"]["state_h0"])
+    assert state.scale == pytest.approx(cal["expert"]["state_h0"] - cal["zero_action"]["state_h0"])
+    with pytest.raises(IlflowError, match="unknown; choose one of"):
+        RewardShaping.for_model(model, form="bogus")
+    with pytest.raises(IlflowError, match="finite number"):
+        RewardShaping.for_model(model, float("nan"))
+    run = tmp_path / "run"
+    train_policy(str(reward_dir), ENV, 200, run, form="state", eval_every=200, eval_episodes=2,
+                 config=small_config(), learning_starts=100)
+    meta = json.loads((run / "run.json").read_text())
+    assert meta["shaping"]["form"] == "state" and meta["h_max"] is None  # no h-action: h = 0
+    from ilflow_hub.imitation.train import RunFiles, load_run
+
+    assert load_run(RunFiles(run)).make_env().action_space.shape == (1,)  # Pendulum's torque only

@@ -282,3 +282,23 @@ def test_alpha_gradient_in_closed_form_matches_autograd_and_moves_alpha_towards_
     before = agent.log_alpha.item()
     agent.update(batch)  # a fresh policy's entropy is far above the target -2, so α must shrink
     assert agent.log_alpha.item() < before
+
+
+def test_buffer_grows_on_load_keeping_every_row_in_write_order():
+    gen = torch.Generator().manual_seed(0)
+    for added in (5, 8, 13):  # not full, exactly full, wrapped
+        small = ReplayBuffer(8, 2, 1)
+        for g in range(added):
+            small.add(np.full((1, 2), g, np.float32), torch.full((1, 1), float(g)), np.array([float(g)]),
+                      np.full((1, 2), g + 1, np.float32), np.ones(1))
+        tensors, meta = small.state_dict()
+        big = ReplayBuffer(20, 2, 1)
+        big.load_state_dict(tensors, meta)
+        kept = list(range(max(0, added - 8), added))
+        assert big.size == len(kept) and big.added == added
+        assert big.rewards[big.rows_of(kept[0], len(kept))].tolist() == [float(g) for g in kept]
+        assert set(big.sample(256, gen).rewards.tolist()) == {float(g) for g in kept}
+        with pytest.raises(IndexError):
+            big.rows_of(kept[0] - 1, 1) if kept[0] else big.rows_of(added, 1)
+        with pytest.raises(ValueError, match="can grow, not shrink"):
+            ReplayBuffer(4, 2, 1).load_state_dict(tensors, meta)

@@ -11,7 +11,6 @@ from ilflow_hub.lazy import lazy_exports
 _EXPORTS = {
     "train_policy": "train",
     "evaluate_run": "evaluate",
-    "RewardShaping": "shaping",
 }
 
 __getattr__, __all__ = lazy_exports(__name__, _EXPORTS)

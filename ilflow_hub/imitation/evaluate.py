@@ -2,7 +2,7 @@
 
 Every evaluation runs the same episodes (reset seeds ``EVAL_SEED + i``), scores them with
 the env's reward and with the learned one (over the full horizon, with the termination
-rule of :mod:`ilflow_hub.imitation.shaping`), and records the mean h the agent chose.
+rule of :mod:`ilflow_hub.reward.shaping`), and records the mean h the agent chose.
 """
 
 from __future__ import annotations
@@ -30,13 +30,13 @@ class Trace:
     terminated: bool
 
 
-def learned_log_probs(model, trace: Trace, state_weight: float) -> np.ndarray:
-    """``log p̃(s'|s,h) + w·log p̃(s'|h)`` for each transition of ``trace``; ``(T,)``."""
+def learned_log_probs(model, trace: Trace, shaping) -> np.ndarray:
+    """``ℓ`` of ``shaping`` (:meth:`RewardShaping.log_prob`) for each transition of ``trace``; ``(T,)``."""
     s = torch.from_numpy(trace.states[:-1]).float()
     s_next = torch.from_numpy(trace.states[1:]).float()
     h = torch.from_numpy(trace.h).float()
     with torch.no_grad():
-        return model.reward(s, s_next, h, state_weight=state_weight).double().numpy()
+        return shaping.log_prob(model, s, s_next, h).double().numpy()
 
 
 def rollout(env, act: Act, seed: int, *, recorder=None, name: str | None = None, model=None, shaping=None) -> Trace:
@@ -60,8 +60,8 @@ def rollout(env, act: Act, seed: int, *, recorder=None, name: str | None = None,
             learned = None
             if model is not None:
                 with torch.no_grad():
-                    lp = model.reward(torch.from_numpy(states[-1][None]).float(), torch.from_numpy(state[None]).float(),
-                                      torch.tensor([h]), state_weight=shaping.state_weight)
+                    lp = shaping.log_prob(model, torch.from_numpy(states[-1][None]).float(),
+                                          torch.from_numpy(state[None]).float(), torch.tensor([h]))
                 learned = float(shaping(lp.double().numpy())[0])
             recorder.log_step(t, env, env_reward=float(r), learned_reward=learned, h=h)
         states.append(state)
@@ -78,7 +78,7 @@ def evaluate(make_env, act: Act, model, shaping, *, episodes: int = 10, seed: in
     finally:
         env.close()
     true = np.array([tr.env_rewards.sum() for tr in traces])
-    log_probs = [learned_log_probs(model, tr, shaping.state_weight) for tr in traces]
+    log_probs = [learned_log_probs(model, tr, shaping) for tr in traces]
     learned = np.array([shaping.episode_return(lp, horizon=0) for lp in log_probs])
     return {
         "episodes": episodes,

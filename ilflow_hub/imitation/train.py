@@ -34,7 +34,7 @@ from ilflow_hub import __version__
 from ilflow_hub.atomic import atomic_write_text
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, random_return, rollout
-from ilflow_hub.imitation.shaping import RewardShaping
+from ilflow_hub.reward.shaping import RewardShaping
 from ilflow_hub.runlog import read_metrics, trim_metrics
 
 RECORD_EPISODES = 2
@@ -168,7 +168,33 @@ def load_run(files: RunFiles) -> RunSetup:
     if run.get("format") != RUN_FORMAT:
         raise IlflowError(f"{files.run_json}: not an ilflow imitation run")
     model, _ = load_reward(run["reward"]["ref"])
-    return RunSetup(files, run, model, RewardShaping(**run["shaping"]))
+    return RunSetup(files, run, model, RewardShaping.from_dict(run["shaping"]))
+
+
+def _refuse_conflicts(root: Path, run: dict, **given) -> None:
+    """A resume continues the run as it was started: refuse options that would change it."""
+    shaping = RewardShaping.from_dict(run["shaping"])
+    recorded = {
+        "env_id": ("--env", run["env_id"]),
+        "seed": ("--seed", run.get("seed")),
+        "preset": ("--preset", run.get("preset")),
+        "state_weight": ("--state-weight", shaping.state_weight),
+        "form": ("--form", shaping.form),
+    }
+    for key, (option, value) in recorded.items():
+        if given.get(key) is not None and given[key] != value:
+            raise IlflowError(f"{root}: {option} {given[key]} conflicts with the run's {value}; a resume continues "
+                              "the run as started (leave the option out, or start a new --out)")
+    reward = given.get("reward")
+    same_path = reward is not None and Path(reward).exists() and Path(run["reward"]["ref"]).exists() and \
+        Path(reward).resolve() == Path(run["reward"]["ref"]).resolve()
+    if reward is not None and not same_path and reward not in (run["reward"]["ref"], run["reward"].get("repo_id")):
+        raise IlflowError(f"{root}: --reward {reward} is not the run's reward ({run['reward']['ref']}); a resume "
+                          "keeps its pinned reward (leave --reward out, or start a new --out)")
+    if given.get("shaping") is not None and given["shaping"] != shaping:
+        raise IlflowError(f"{root}: the given shaping differs from the run's ({shaping}); start a new --out")
+    if given.get("config") is not None:
+        raise IlflowError(f"{root}: a resume keeps the run's SAC config; do not pass config")
 
 
 def train_policy(
@@ -177,14 +203,17 @@ def train_policy(
     steps: int,
     out: str | Path,
     *,
-    seed: int = 0,
-    preset: str = "cpu",
+    seed: int | None = None,
+    preset: str | None = None,
     resume: bool = False,
     eval_every: int | None = None,
     record_every: int | None = None,
     eval_episodes: int = 10,
-    state_weight: float = 0.0,
+    state_weight: float | None = None,
+    form: str | None = None,
+    shaping: RewardShaping | None = None,
     learning_starts: int | None = None,
+    buffer_size: int | None = None,
     config=None,
     progress: Callable[[dict], None] | None = None,
 ) -> dict:
@@ -196,16 +225,21 @@ def train_policy(
         env_id: the gymnasium env; must match the reward's.
         steps: total env steps (a resumed run continues to this total).
         out: the run directory.
-        seed: run seed (networks, resets, warm-up).
-        preset: SAC preset, ``cpu`` or ``paper`` (finite-horizon either way).
+        seed: run seed (networks, resets, warm-up); default 0.
+        preset: SAC preset, ``cpu`` (default) or ``paper`` (finite-horizon either way).
         resume: continue the run in ``out`` from its last checkpoint.
         eval_every: env steps between evaluations (default ``steps // 10``; a resumed run
             keeps the one it started with, recorded in run.json).
         record_every: env steps between recorded snapshots (default ``steps // 5``; kept
             on resume likewise).
         eval_episodes: deterministic evaluation episodes (fixed seeds).
-        state_weight: w of the optional state-density term (0: the paper's reward).
+        state_weight: w of the state-density term (None: the form's).
+        form: the reward form (:data:`~ilflow_hub.reward.shaping.FORMS`; None: the default).
+        shaping: a full :class:`~ilflow_hub.reward.shaping.RewardShaping` instead of
+            ``form`` and ``state_weight``.
         learning_starts: uniform-random warm-up steps (default: 10% of ``steps``, ≤ 5000).
+        buffer_size: replay capacity in transitions (default: ``steps``, at most the
+            preset's 1M), recorded in run.json; a resume may grow it.
         config: a full :class:`~ilflow_hub.sac.SACConfig` instead of the preset.
         progress: called with each event dict (episodes and evaluations).
     """
@@ -221,21 +255,21 @@ def train_policy(
         if not files.checkpoint.is_dir():
             raise IlflowError(f"{files.root}: nothing to resume (no checkpoint/); start it without --resume")
         run = json.loads(files.run_json.read_text())
-        if env_id is not None and env_id != run["env_id"]:
-            raise IlflowError(f"{files.root}: this run trains on {run['env_id']}, not {env_id}")
+        _refuse_conflicts(files.root, run, env_id=env_id, reward=reward, seed=seed, preset=preset,
+                          state_weight=state_weight, form=form, shaping=shaping, config=config)
         run["steps"] = steps
+        if buffer_size is not None:
+            if buffer_size < run.get("buffer_size", 0):
+                raise IlflowError(f"--buffer-size {buffer_size}: a resumed run can grow its replay buffer, not "
+                                  f"shrink it (it holds {run['buffer_size']})")
+            run["buffer_size"] = buffer_size
         atomic_write_text(files.run_json, json.dumps(run, indent=2) + "\n")
     else:
         if files.root.exists() and any(files.root.iterdir()):
             raise IlflowError(f"{files.root}: run directory exists; pass --resume to continue it or choose another --out")
         if reward is None or env_id is None:
             raise IlflowError("--reward and --env are required for a new run")
-        if state_weight < 0:
-            raise IlflowError(f"--state-weight must be >= 0, got {state_weight}")
         model, pin = load_reward(reward)
-        if state_weight and not model.has_state_flow:
-            raise IlflowError(f"{reward}: this reward has no state-density flow; --state-weight needs one "
-                              "(train it with --state-flow)")
         from ilflow_hub.envs.registry import make_env
 
         probe = make_env(env_id)
@@ -243,7 +277,8 @@ def train_policy(
             check_compatible(model, env_id, probe)
         finally:
             probe.close()
-        shaping = RewardShaping.for_model(model, state_weight)
+        if shaping is None:
+            shaping = RewardShaping.for_model(model, state_weight, form=form)
         files.root.mkdir(parents=True, exist_ok=True)
         run = {
             "format": RUN_FORMAT,
@@ -251,10 +286,10 @@ def train_policy(
             "tool": f"ilflow-hub {__version__}",
             "env_id": env_id,
             "reward": pin,
-            "h_max": float(model.config["h_max"]),
+            "h_max": float(model.config["h_max"]) if shaping.h_action else None,
             "shaping": shaping.to_dict(),
-            "preset": preset if config is None else "custom",
-            "seed": seed,
+            "preset": (preset or "cpu") if config is None else "custom",
+            "seed": seed or 0,
             "steps": steps,
             "eval_episodes": eval_episodes,
             "eval_seed": EVAL_SEED,
@@ -263,6 +298,10 @@ def train_policy(
             "expert_return": model.config.get("dataset", {}).get("return_mean"),
         }
         run["record_every"] = record_every or max(steps // 5, run["eval_every"])
+        if buffer_size is not None and buffer_size < 1:
+            raise IlflowError(f"--buffer-size must be at least 1, got {buffer_size}")
+        base_size = (config if config is not None else sac_preset(preset or "cpu")).buffer_size
+        run["buffer_size"] = int(buffer_size or min(base_size, steps))
         setup_env = RunSetup(files, run, model, shaping)
         run["random"] = random_return(setup_env.make_env, episodes=eval_episodes)
         atomic_write_text(files.run_json, json.dumps(run, indent=2) + "\n")
@@ -271,21 +310,22 @@ def train_policy(
     model, shaping = setup.model, setup.shaping
     probe = setup.make_env()
     reward_fn = imitation_reward_fn(
-        probe, lambda s, h, s_next: model.reward(s, s_next, h, state_weight=shaping.state_weight),
+        probe, lambda s, h, s_next: shaping.log_prob(model, s, s_next, h),
         floor=shaping.floor, scale=shaping.scale,
     )
     probe.close()
     if resume:
-        trainer = Trainer.resume(files.checkpoint, setup.make_env, reward_fn=reward_fn)
+        trainer = Trainer.resume(files.checkpoint, setup.make_env, reward_fn=reward_fn,
+                                 buffer_size=setup.run.get("buffer_size"))
     else:
         base = config if config is not None else sac_preset(preset)
         if not base.finite_horizon:
             raise IlflowError("policy training is finite-horizon SAC; the given SAC config is in classic mode")
         base = base.replace(
             learning_starts=min(5_000, max(steps // 10, 256)) if learning_starts is None else learning_starts,
-            buffer_size=min(base.buffer_size, steps),
+            buffer_size=setup.run["buffer_size"],
         )
-        trainer = Trainer(setup.make_env, base, seed=seed, reward_fn=reward_fn, eval_seed=EVAL_SEED)
+        trainer = Trainer(setup.make_env, base, seed=setup.run["seed"], reward_fn=reward_fn, eval_seed=EVAL_SEED)
 
     # run.json holds the cadence a run started with (runs from before it did: the old defaults)
     eval_every = eval_every or setup.run.get("eval_every") or max(steps // 10, 1)
@@ -370,6 +410,7 @@ def train_policy(
         "reward": setup.run["reward"],
         "steps": trainer.env_steps,
         "state_weight": shaping.state_weight,
+        "shaping": shaping.to_dict(),
         "return_mean": final["return_mean"],
         "return_std": final["return_std"],
         "learned_return_mean": final["learned_return_mean"],

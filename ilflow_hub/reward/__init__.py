@@ -14,6 +14,7 @@ _EXPORTS = {
     "FlowReward": "ilflow_hub.reward.wrapper",
     "train_reward": "ilflow_hub.reward.fit",
     "score_episodes": "ilflow_hub.reward.score",
+    "RewardShaping": "ilflow_hub.reward.shaping",
 }
 
 __getattr__, __all__ = lazy_exports(__name__, _EXPORTS)

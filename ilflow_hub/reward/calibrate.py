@@ -66,7 +66,7 @@ def draw(model, sets: dict, out: str | Path, *, state_weight: float = 0.0, title
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ilflow_hub.imitation.shaping import RewardShaping
+    from ilflow_hub.reward.shaping import RewardShaping
 
     shaping = RewardShaping.for_model(model, state_weight)
     fig, (ax_traj, ax_step) = plt.subplots(1, 2, figsize=(11, 4.4))

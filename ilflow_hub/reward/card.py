@@ -72,6 +72,23 @@ def card_text(model) -> str:
         f"{_fmt(cal.get('random', {}).get('conditional_hmax'))} (log p(s'|s,h), nats per transition).",
         "",
     ]
+    audit = cfg.get("audit")
+    if audit and audit.get("forms"):
+        from ilflow_hub.reward.audit import SMALL_MARGIN, audit_table
+
+        lines += ["## Trap audit: can this reward be gamed by doing little?", "",
+                  "Full-horizon learned return (the rule policy training uses; a fall scores the zero level for "
+                  "every step it did not live) of fixed behaviours, per reward form (`ilflow policy train --form`). "
+                  "Trap margin = (expert − best do-little behaviour) / (expert − random): 1 means doing little "
+                  "earns what random flailing does, 0 or less that an agent can collect an expert's return "
+                  "without imitating.", "", audit_table(audit), ""]
+        for name, f in audit["forms"].items():
+            m = f.get("trap_margin")
+            if m is not None and m < SMALL_MARGIN:
+                lines += [f"**Warning**: under `{name}` the trap margin is {m:.2f}: `{f['worst_do_little']}` "
+                          f"earns {f['learned_return'][f['worst_do_little']]:.0f} against the expert's "
+                          f"{f['learned_return'].get('expert (held out)', float('nan')):.0f}; a policy trained "
+                          "with this form may learn to do little.", ""]
     for key, label in (("conditional", "log p(s'|s,h)"), ("with_state_term", "log p(s'|s,h) + log p(s'|h)")):
         numbers = fig.get(key)
         if not numbers:

@@ -22,6 +22,8 @@ from ilflow_hub.errors import IlflowError
 
 RANDOM_SEED = 90_000  # reset seeds of the random rollouts used for the floor
 RANDOM_EPISODES = 10
+ZERO_ACTION_SEED = 91_000  # reset seeds of the zero-action rollouts (the "zero-action" zero level)
+ZERO_ACTION_EPISODES = 10
 
 
 def validation_split(episodes: int) -> tuple[list[int], list[int]]:
@@ -40,21 +42,35 @@ def _medians(model, s: np.ndarray, s_next: np.ndarray, h: float) -> dict:
 
 
 def shaping_numbers(model, s_expert: np.ndarray, s_next_expert: np.ndarray, env_id: str) -> dict:
-    """The numbers :class:`~ilflow_hub.imitation.shaping.RewardShaping` reads from the config."""
-    from ilflow_hub.demos.collect import ResolvedPolicy, collect_episodes
+    """The numbers :class:`~ilflow_hub.reward.shaping.RewardShaping` reads from the config."""
+    from ilflow_hub.demos.collect import collect_episodes
+    from ilflow_hub.reward.audit import random_policy, zero_policy
 
     h_max = float(model.config["h_max"])
     expert = _medians(model, s_expert, s_next_expert, 0.0)
-    random_eps = collect_episodes(env_id, RANDOM_EPISODES, ResolvedPolicy(None, "random"), seed=RANDOM_SEED)
-    s_r = np.concatenate([ep.states[:-1] for ep in random_eps])
-    s_next_r = np.concatenate([ep.states[1:] for ep in random_eps])
-    random = _medians(model, s_r, s_next_r, h_max)
+    random_eps = collect_episodes(env_id, RANDOM_EPISODES, random_policy(), seed=RANDOM_SEED)
+    random = _medians(model, *_transitions(random_eps), h_max)
+    from ilflow_hub.envs.registry import make_env
+
+    env = make_env(env_id)
+    try:
+        zero_eps = collect_episodes(env_id, ZERO_ACTION_EPISODES, zero_policy(int(np.prod(env.action_space.shape))),
+                                    seed=ZERO_ACTION_SEED, env=env)
+    finally:
+        env.close()
+    zero = _medians(model, *_transitions(zero_eps), 0.0)
     return {
         "expert": {"conditional_h0": expert["conditional"], "state_h0": expert.get("state"),
                    "transitions": int(len(s_expert))},
         "random": {"conditional_hmax": random["conditional"], "state_hmax": random.get("state"),
                    "episodes": RANDOM_EPISODES, "seed": RANDOM_SEED},
+        "zero_action": {"conditional_h0": zero["conditional"], "state_h0": zero.get("state"),
+                        "episodes": ZERO_ACTION_EPISODES, "seed": ZERO_ACTION_SEED},
     }
+
+
+def _transitions(episodes) -> tuple[np.ndarray, np.ndarray]:
+    return (np.concatenate([ep.states[:-1] for ep in episodes]), np.concatenate([ep.states[1:] for ep in episodes]))
 
 
 def train_reward(
@@ -70,6 +86,7 @@ def train_reward(
     calibrate_expert: str | None = "builtin",
     overwrite: bool = False,
     progress: Callable[[int, float, float | None], None] | None = None,
+    stage: Callable[[str], None] | None = None,
 ) -> dict:
     """Fit a flow reward to ``dataset`` and write the artifact to ``out``; returns a summary dict."""
     from ilflow_hub.demos import load_demos
@@ -113,10 +130,16 @@ def train_reward(
                                       "library_version": __version__})
     s_cal, s_next_cal = val if val is not None else (s, s_next)
     model.config["calibration"] = shaping_numbers(model, s_cal, s_next_cal, demos.env_id)
+    from ilflow_hub.reward.audit import run_audit
+
+    model.config["audit"] = run_audit(model, expert_episodes=[eps[i] for i in val_idx] or eps[-1:],
+                                      expert=calibrate_expert, progress=stage)
 
     figure_numbers = None
     with atomic_dir(out, overwrite=overwrite, what="reward model") as tmp:
         if calibrate_expert and calibrate_expert != "none":
+            if stage is not None:
+                stage("calibration figure: rolling out expert, noisy and random episodes")
             figure_numbers = _calibrate_into(model, tmp, calibrate_expert)
             model.config["calibration"]["figure"] = figure_numbers
         model.save_pretrained(tmp)
@@ -130,6 +153,7 @@ def train_reward(
         "train_ll": history["train_ll"][-1],
         "val_ll": history["val_ll"][-1] if history["val_ll"] else None,
         "calibration": model.config["calibration"],
+        "trap_margin": {name: f["trap_margin"] for name, f in model.config["audit"]["forms"].items()},
     }
     if figure_numbers:
         sp = figure_numbers["conditional"].get("noisy_spearman", {})

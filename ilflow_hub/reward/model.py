@@ -82,15 +82,20 @@ class FlowRewardModel:
         with torch.no_grad():
             return self.flow.state_log_prob(s_next, h)
 
-    def reward(self, s, s_next, h, state_weight: float = 0.0) -> Tensor:
-        """``log p̃(s'|s,h) + w · log p̃(s'|h)`` in one pass over both flows; shape ``(N,)``."""
+    def reward(self, s, s_next, h, state_weight: float = 0.0, conditional_weight: float = 1.0) -> Tensor:
+        """``c · log p̃(s'|s,h) + w · log p̃(s'|h)`` in one pass over both flows; shape ``(N,)``.
+
+        ``c = 1, w = 0`` is the paper's reward; ``c = 0`` keeps the state term alone.
+        """
         if not state_weight:  # the paper's reward: skip the state flow's half of the work
-            return self.log_prob(s, s_next, h)
+            return conditional_weight * self.log_prob(s, s_next, h)
         if not self.has_state_flow:
             raise IlflowError("this reward has no state-density flow; use state_weight=0 or retrain with --state-flow")
         with torch.no_grad():
+            if not conditional_weight:
+                return state_weight * self.flow.log_probs(s, s_next, h, slice(1, 2))[0]
             lp = self.flow.log_probs(s, s_next, h)
-        return lp[0] + state_weight * lp[1]
+        return conditional_weight * lp[0] + state_weight * lp[1]
 
     # ── artifact ───────────────────────────────────────────────────────
 

@@ -1,7 +1,7 @@
 """Score episodes with a learned reward, beside the env's return: ``ilflow reward score``.
 
 The learned return of an episode is defined over the full horizon with the same
-termination rule that policy training uses (:mod:`ilflow_hub.imitation.shaping`): each
+termination rule that policy training uses (:mod:`ilflow_hub.reward.shaping`): each
 transition earns ``(max(ℓ, floor) − floor)/scale`` and the steps after a termination
 earn 0 — the floor in log-prob units. A plain sum of log-probs instead favours episodes
 that end early (short episodes pile up less negative mass); it is reported too, with the
@@ -42,7 +42,7 @@ def score_episodes(model, episodes, *, h: float = 0.0, state_weight: float = 0.0
         h: the noise level to score at (0: the sharpest fit).
         state_weight: w of the state-density term.
     """
-    from ilflow_hub.imitation.shaping import RewardShaping
+    from ilflow_hub.reward.shaping import RewardShaping
 
     shaping = RewardShaping.for_model(model, state_weight)
     rows = []

@@ -45,12 +45,13 @@ class ReplayBuffer:
         self.rewards = torch.zeros(self.capacity)
         self.next_obs = torch.zeros(self.capacity, obs_dim)
         self.bootstrap = torch.zeros(self.capacity)
-        self.added = 0  # rows ever written; the ring position is added % capacity
+        self.added = 0  # rows ever written; row g (in write order) sits at g % capacity
+        self.oldest = 0  # write index of the oldest row still held
         self.unlabeled = 0  # the newest rows that still need a reward
 
     @property
     def size(self) -> int:
-        return min(self.added, self.capacity)
+        return self.added - self.oldest
 
     @property
     def labeled(self) -> int:
@@ -77,6 +78,7 @@ class ReplayBuffer:
         else:
             self.rewards[rows] = torch.from_numpy(np.asarray(rewards, dtype=np.float32))
         self.added += n
+        self.oldest = max(self.oldest, self.added - self.capacity)
 
     @torch.no_grad()
     def label(self, reward_fn: RewardFn, chunk: int = 16_384) -> int:
@@ -98,28 +100,38 @@ class ReplayBuffer:
         if n <= 0:
             raise ValueError("ReplayBuffer.sample: no labeled transitions yet")
         j = torch.randint(0, n, (batch_size,), generator=generator)
-        if self.added > self.capacity:  # the ring is full: the oldest row sits at the write position
-            j = (j + self.added) % self.capacity
+        if self.oldest:  # row i of the held ones, oldest first, was written as oldest + i
+            j = (j + self.oldest) % self.capacity
         return Batch(self.obs[j], self.actions[j], self.rewards[j], self.next_obs[j], self.bootstrap[j])
 
     def rows_of(self, first: int, count: int, stride: int = 1) -> Tensor:
         """Ring indices of rows ``first, first+stride, …`` (``count`` of them) by write order."""
         idx = first + stride * torch.arange(count)
-        if count and (idx[0] < self.added - self.capacity or idx[-1] >= self.added):
+        if count and (idx[0] < self.oldest or idx[-1] >= self.added):
             raise IndexError("ReplayBuffer: rows were overwritten or never written")
         return idx % self.capacity
 
     def state_dict(self) -> tuple[dict[str, Tensor], dict]:
-        """Tensors (only the filled rows) and scalars for a checkpoint."""
-        n = self.size
+        """Tensors (ring positions up to the last one ever filled) and scalars for a checkpoint."""
+        n = min(self.added, self.capacity)
         tensors = {f"buffer.{k}": getattr(self, k)[:n].contiguous() for k in self.FIELDS}
-        return tensors, {"capacity": self.capacity, "added": self.added, "unlabeled": self.unlabeled}
+        return tensors, {"capacity": self.capacity, "added": self.added, "oldest": self.oldest,
+                         "unlabeled": self.unlabeled}
 
     def load_state_dict(self, tensors: dict[str, Tensor], meta: dict) -> None:
-        """Restore what :meth:`state_dict` wrote."""
-        if meta["capacity"] != self.capacity:
-            raise ValueError(f"ReplayBuffer: checkpoint capacity {meta['capacity']} != {self.capacity}")
+        """Restore what :meth:`state_dict` wrote, into a buffer of the same or a larger capacity.
+
+        Row ``g`` (the g-th ever written) sits at ``g % capacity``; growing the buffer moves
+        each kept row to its place in the larger ring, so nothing is lost and later writes
+        and :meth:`rows_of` work as if the buffer had always been this large.
+        """
+        old = int(meta["capacity"])
+        if old > self.capacity:
+            raise ValueError(f"ReplayBuffer: checkpoint capacity {old} > {self.capacity}; a buffer can grow, not shrink")
+        added = int(meta["added"])
+        oldest = int(meta.get("oldest", max(0, added - old)))
+        written = torch.arange(oldest, added)  # the write order of the kept rows
+        src, dst = written % old, written % self.capacity
         for k in self.FIELDS:
-            t = tensors[f"buffer.{k}"]
-            getattr(self, k)[: len(t)] = t
-        self.added, self.unlabeled = int(meta["added"]), int(meta["unlabeled"])
+            getattr(self, k)[dst] = tensors[f"buffer.{k}"][src]
+        self.added, self.oldest, self.unlabeled = added, oldest, int(meta["unlabeled"])

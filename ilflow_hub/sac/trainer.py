@@ -318,10 +318,20 @@ class Trainer:
         make_env: Callable[[], gym.Env],
         *,
         reward_fn: RewardFn | None = None,
+        buffer_size: int | None = None,
     ) -> Trainer:
-        """Rebuild a trainer from :meth:`save_checkpoint`'s ``directory`` and replay unfinished episodes."""
+        """Rebuild a trainer from :meth:`save_checkpoint`'s ``directory`` and replay unfinished episodes.
+
+        ``buffer_size`` larger than the checkpoint's grows the replay buffer (every stored
+        transition is kept); the run then continues as if it had started with that size.
+        """
         directory = Path(directory)
         meta, tensors = read_checkpoint(directory)
+        if buffer_size is not None and buffer_size != meta["config"]["buffer_size"]:
+            if buffer_size < meta["config"]["buffer_size"]:
+                raise IlflowError(f"checkpoint {directory}: buffer size {buffer_size} is below the run's "
+                                  f"{meta['config']['buffer_size']}; a resume can only grow it")
+            meta["config"] = dict(meta["config"], buffer_size=int(buffer_size))
         if (meta["reward"] == "env") != (reward_fn is None):
             raise IlflowError(
                 f"checkpoint {directory}: it was trained with reward={meta['reward']}; pass the same kind of reward to resume"

@@ -1,0 +1,162 @@
+"""From log-probabilities to the training reward: the reward's form and its termination rule.
+
+A policy is trained on
+
+    r = (max(ℓ, floor) − floor) / scale,   ℓ = c · log p̃(s'|s,h) + w · log p̃(s'|h)
+
+and 0 after a termination (the absorbing state of :mod:`ilflow_hub.envs.absorbing`).
+Summed over the horizon this is the absorbing-state return (``floor`` per step left
+after a fall) up to a positive affine map, so falling never beats surviving.
+
+What is chosen here, and recorded in every run (``run.json``'s ``shaping``):
+
+- the weights ``c`` (conditional flow) and ``w`` (state flow); the paper is c = 1, w = 0;
+- the **zero level** (``floor``): the log-prob that is worth exactly as much as being
+  dead. ``random-hmax`` (the first release's rule) puts it at uniformly random behaviour
+  scored at ``h_max``, far below anything an agent does while alive, so every surviving
+  step pays like an alive bonus: on Hopper-v5 standing still then earns 60–100% of an
+  expert step. ``zero-action`` puts it at what doing nothing (zero actions) scores at
+  h = 0, so doing nothing is worth no more than falling and only expert-like steps pay;
+- whether the agent picks the noise level h as an extra action (the paper) or the
+  reward is scored at h = 0.
+
+``floor`` and ``scale`` come from the reward model's own calibration numbers, recorded in
+its config at training time (``calibration`` in config.json), so every run of a reward
+is scored on the same scale. :data:`FORMS` names the forms this project measured
+(``docs/locomotion.md`` has the numbers).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+ZERO_LEVELS = ("random-hmax", "zero-action")
+
+FORMS: dict[str, dict] = {
+    # IL-flOw as published: log p(s'|s,h), the agent chooses h, an alive-bonus floor.
+    "paper": {"conditional_weight": 1.0, "state_weight": 0.0, "zero_level": "random-hmax", "h_action": True},
+    # The state density alone at h = 0, zero level at doing nothing.
+    "state": {"conditional_weight": 0.0, "state_weight": 1.0, "zero_level": "zero-action", "h_action": False},
+}
+DEFAULT_FORM = "paper"
+
+
+@dataclass(frozen=True)
+class RewardShaping:
+    """How a flow reward is turned into the training reward: weights, zero level, h-action.
+
+    Args:
+        floor: the zero level in log-prob units (an absorbing step is worth this).
+        scale: positive divisor: an expert step is worth about 1.
+        state_weight: w, the weight of ``log p̃(s'|h)``.
+        conditional_weight: c, the weight of ``log p̃(s'|s,h)``.
+        zero_level: which calibration number set ``floor`` (one of :data:`ZERO_LEVELS`).
+        h_action: whether the agent chooses h (otherwise h = 0).
+        form: the name of the form in :data:`FORMS`, or ``custom``.
+    """
+
+    floor: float
+    scale: float
+    state_weight: float = 0.0
+    conditional_weight: float = 1.0
+    zero_level: str = "random-hmax"
+    h_action: bool = True
+    form: str = "custom"
+
+    def __post_init__(self) -> None:
+        from ilflow_hub.errors import IlflowError
+
+        for name in ("floor", "scale", "state_weight", "conditional_weight"):
+            if not math.isfinite(getattr(self, name)):
+                raise IlflowError(f"reward shaping: {name} must be a finite number, got {getattr(self, name)}")
+        if self.scale <= 0:
+            raise IlflowError(f"reward shaping: scale must be positive, got {self.scale}")
+        if self.state_weight < 0 or self.conditional_weight < 0:
+            raise IlflowError(f"reward shaping: weights must be >= 0, got c={self.conditional_weight}, "
+                              f"w={self.state_weight}")
+        if self.zero_level not in ZERO_LEVELS:
+            raise IlflowError(f"reward shaping: zero level {self.zero_level!r} is not one of {', '.join(ZERO_LEVELS)}")
+
+    def log_prob(self, model, s, s_next, h):
+        """``ℓ = c · log p̃(s'|s,h) + w · log p̃(s'|h)`` of ``model`` for transitions (N, d); (N,)."""
+        return model.reward(s, s_next, h, state_weight=self.state_weight, conditional_weight=self.conditional_weight)
+
+    def __call__(self, log_prob):
+        """``(max(ℓ, floor) − floor) / scale`` for numpy arrays or torch tensors."""
+        from ilflow_hub.envs.absorbing import absorbing_reward
+
+        return absorbing_reward(log_prob, self.floor, self.scale)
+
+    def episode_return(self, log_probs: np.ndarray, horizon: int) -> float:
+        """Learned return of one episode over the full horizon (absorbing after the end).
+
+        A shorter-than-horizon episode earns 0 per missing step in shaped units, which is
+        ``floor`` per missing step in log-prob units.
+        """
+        del horizon  # the absorbing steps contribute exactly 0 after the shift
+        return float(np.sum(self(np.asarray(log_probs, dtype=np.float64))))
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> RewardShaping:
+        """Inverse of :meth:`to_dict`; runs written before a field existed get its old default."""
+        from ilflow_hub.errors import IlflowError
+
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise IlflowError(f"reward shaping: unknown fields {unknown}; written by a newer ilflow-hub?")
+        return cls(**d)
+
+    @classmethod
+    def for_model(cls, model, state_weight: float | None = None, *, form: str | None = None,
+                  conditional_weight: float | None = None, zero_level: str | None = None,
+                  h_action: bool | None = None) -> RewardShaping:
+        """The shaping of ``model`` for a named ``form`` (default :data:`DEFAULT_FORM`), with overrides.
+
+        ``calibration`` in the model's config holds medians per component: ``expert``
+        (held-out expert transitions at h = 0: ``conditional_h0``, ``state_h0``), ``random``
+        (uniform-random rollouts at h = h_max: ``conditional_hmax``, ``state_hmax``) and
+        ``zero_action`` (zero-action rollouts at h = 0: ``conditional_h0``, ``state_h0``).
+        The floor is ``c · conditional + w · state`` of the zero level's set, the expert
+        level the same of the expert set, and the scale their difference.
+        """
+        from ilflow_hub.errors import IlflowError
+
+        name = form or DEFAULT_FORM
+        if name not in FORMS:
+            raise IlflowError(f"reward form {name!r}: unknown; choose one of {', '.join(FORMS)}")
+        spec = dict(FORMS[name])
+        overrides = {"state_weight": state_weight, "conditional_weight": conditional_weight,
+                     "zero_level": zero_level, "h_action": h_action}
+        changed = {k: v for k, v in overrides.items() if v is not None and v != spec[k]}
+        spec.update(changed)
+        c, w = float(spec["conditional_weight"]), float(spec["state_weight"])
+        for label, v in (("--state-weight", w), ("conditional weight", c)):
+            if not (math.isfinite(v) and v >= 0):
+                raise IlflowError(f"{label} must be a finite number >= 0, got {v}")
+        if c == 0 and w == 0:
+            raise IlflowError("reward form: both weights are 0; the reward would be constant")
+        if w and not model.has_state_flow:
+            raise IlflowError(f"reward {model.source or ''}: has no state-density flow; a state weight needs one "
+                              "(train it with --state-flow)")
+        cal = model.config.get("calibration") or {}
+        zero_key = {"random-hmax": ("random", "conditional_hmax", "state_hmax"),
+                    "zero-action": ("zero_action", "conditional_h0", "state_h0")}[spec["zero_level"]]
+        try:
+            expert, zero = cal["expert"], cal[zero_key[0]]
+            floor = c * float(zero[zero_key[1]]) + (w * float(zero[zero_key[2]]) if w else 0.0)
+            level = c * float(expert["conditional_h0"]) + (w * float(expert["state_h0"]) if w else 0.0)
+        except (KeyError, TypeError) as e:
+            raise IlflowError(
+                f"reward {model.config.get('source', '') or model.source or ''}: config.json lacks the calibration "
+                f"numbers of zero level {spec['zero_level']!r} ({e}); retrain it with `ilflow reward train`"
+            ) from e
+        scale = max(level - floor, 1e-3)
+        return cls(floor=floor, scale=scale, state_weight=w, conditional_weight=c, zero_level=spec["zero_level"],
+                   h_action=bool(spec["h_action"]), form=name if not changed else "custom")
