@@ -12,12 +12,15 @@ import typer
 
 from ilflow_hub.cli import demos, expert, policy, reward
 
+CONTEXT = {"help_option_names": ["-h", "--help"]}  # inherited by every subcommand's context
+
 app = typer.Typer(
     name="ilflow",
     help="Imitation learning from observation with IL-flOw: demos, flow rewards, policies.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    context_settings=CONTEXT,
 )
 app.add_typer(demos.app, name="demos")
 
@@ -25,6 +28,36 @@ app.add_typer(demos.app, name="demos")
 app.add_typer(reward.app, name="reward")
 app.add_typer(policy.app, name="policy")
 app.add_typer(expert.app, name="expert")
+
+
+def versions() -> dict[str, str | None]:
+    """Versions of ilflow-hub and the libraries whose APIs it relies on."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    from ilflow_hub import __version__
+
+    out: dict[str, str | None] = {"ilflow-hub": __version__}
+    for name in ("torch", "lerobot", "rerun-sdk", "gymnasium", "huggingface-hub", "typer"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _version(value: bool) -> None:
+    if value:
+        print("  ".join(f"{k} {v or 'not installed'}" for k, v in versions().items()))
+        raise typer.Exit(0)
+
+
+@app.callback()
+def root(
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="Print the versions of ilflow-hub, torch, lerobot, rerun, gymnasium "
+                                               "and exit.")] = False,
+) -> None:
+    """Imitation learning from observation with IL-flOw: demos, flow rewards, policies."""
 
 
 @app.command("view")
@@ -79,17 +112,52 @@ def main() -> None:
     except SystemExit:
         raise
     except Exception as e:  # click usage errors and the like
-        import click
-
-        if isinstance(e, click.exceptions.ClickException):
-            e.show()
-            sys.exit(e.exit_code)
-        if isinstance(e, click.exceptions.Abort):
-            sys.exit(1)
-        if isinstance(e, click.exceptions.Exit):
-            sys.exit(e.exit_code)
-        raise
+        code = _click_exit(e)
+        if code is None:
+            raise
+        sys.exit(code)
     sys.exit(rc if isinstance(rc, int) else 0)
+
+
+def _click_exception_classes() -> dict[str, tuple[type, ...]]:
+    """Click's exception classes from click itself and from typer's vendored copy (typer >= 0.29)."""
+    modules = []
+    try:
+        import click.exceptions
+
+        modules.append(click.exceptions)
+    except ImportError:
+        pass
+    try:
+        from typer._click import exceptions as vendored  # typer 0.29 raises these, not click's
+
+        modules.append(vendored)
+    except ImportError:
+        pass
+    return {name: tuple(getattr(m, name) for m in modules if hasattr(m, name))
+            for name in ("NoArgsIsHelpError", "UsageError", "ClickException", "Abort", "Exit")}
+
+
+def _click_exit(e: Exception) -> int | None:
+    """Show a click/typer exception the project's way and return its exit code (None: not one)."""
+    kinds = _click_exception_classes()
+    if kinds["NoArgsIsHelpError"] and isinstance(e, kinds["NoArgsIsHelpError"]):
+        print(e.ctx.get_help() if e.ctx is not None else str(e), file=sys.stderr)
+        return 2
+    if kinds["UsageError"] and isinstance(e, kinds["UsageError"]):
+        where = e.ctx.command_path if e.ctx is not None else "ilflow"
+        message = " ".join(e.format_message().split())
+        print(f"error: {message} (see `{where} --help`)", file=sys.stderr)
+        return 2
+    if kinds["ClickException"] and isinstance(e, kinds["ClickException"]):
+        print(f"error: {' '.join(e.format_message().split())}", file=sys.stderr)
+        return e.exit_code
+    if kinds["Abort"] and isinstance(e, kinds["Abort"]):
+        print("aborted", file=sys.stderr)
+        return 1
+    if kinds["Exit"] and isinstance(e, kinds["Exit"]):
+        return e.exit_code
+    return None
 
 
 if __name__ == "__main__":

@@ -1,0 +1,52 @@
+"""CLI conventions: usage errors are one line and exit 2, -h is --help, --version lists the stack."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+
+def ilflow(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", *args], capture_output=True, text=True,
+                          timeout=120)
+
+
+@pytest.mark.parametrize("args, culprit", [
+    (("reward", "pull", "--bogus"), "--bogus"),
+    (("reward", "pull", "user/x", "--out", "d"), "--out"),
+    (("policy", "train", "--steps", "abc", "--out", "r"), "--steps"),
+    (("bogus",), "bogus"),
+    (("demos", "collect", "--env", "Pendulum-v1"), "--episodes"),
+])
+def test_usage_errors_are_one_line_exit_2_and_name_the_culprit(args, culprit):
+    proc = ilflow(*args)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and culprit in lines[0], proc.stderr
+    assert "--help" in lines[0]  # the hint
+
+
+@pytest.mark.parametrize("args", [("-h",), ("--help",), ("reward", "-h"), ("policy", "train", "-h")])
+def test_short_help_works_like_long_help(args):
+    proc = ilflow(*args)
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr
+    assert "Usage" in proc.stdout and "--help" in proc.stdout
+
+
+def test_no_arguments_shows_help_without_a_traceback():
+    proc = ilflow()
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr + proc.stdout
+    assert "Usage" in proc.stderr + proc.stdout
+
+
+def test_version_lists_the_stack():
+    from importlib.metadata import version
+
+    proc = ilflow("--version")
+    assert proc.returncode == 0, proc.stderr
+    for name in ("ilflow-hub", "torch", "lerobot", "rerun-sdk", "gymnasium"):
+        assert name in proc.stdout
+    assert f"torch {version('torch')}" in proc.stdout and f"typer {version('typer')}" in proc.stdout
