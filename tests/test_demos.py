@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 import warnings
@@ -374,3 +375,40 @@ def test_shipped_spec_example_conforms_and_loads():
     demos = read_local(root)
     assert demos.env_id == "Pendulum-v1" and [ep.transitions for ep in demos.episodes] == [200, 200]
     np.testing.assert_array_equal(lerobot_states(root), np.concatenate([ep.states for ep in demos.episodes]))
+
+
+def _damage(root: Path, how: str) -> str:
+    """Damage a copy of a demo set; returns the file the error must name."""
+    if how == "no episode index":
+        shutil.rmtree(root / "meta" / "episodes")
+        return "meta/episodes"
+    if how == "truncated episode index":
+        f = next((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+        f.write_bytes(f.read_bytes()[:100])
+        return "meta/episodes/chunk-000/file-000.parquet"
+    stats = json.loads((root / "meta" / "stats.json").read_text())
+    stats["observation.state"]["mean"] = stats["observation.state"]["mean"][:2]
+    (root / "meta" / "stats.json").write_text(json.dumps(stats))
+    return "meta/stats.json"
+
+
+@pytest.mark.parametrize("how", ["no episode index", "truncated episode index", "stats of the wrong shape"])
+def test_damaged_local_dataset_is_an_error_and_never_a_hub_request(small_dataset, tmp_path, hub_server, hub_env, how):
+    root = tmp_path / "demos"
+    shutil.copytree(small_dataset, root)
+    culprit = _damage(root, how)
+    before = {p.relative_to(root): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+    mark = len(hub_server.requests)
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", *args], capture_output=True, text=True,
+                              env=hub_env, cwd=tmp_path, timeout=300)
+
+    proc = cli("demos", "validate", "demos")
+    assert proc.returncode == 1 and culprit in proc.stdout + proc.stderr and "Traceback" not in proc.stderr
+    for args in (("demos", "info", "demos"), ("reward", "train", "--dataset", "demos", "--out", "r", "--epochs", "1")):
+        assert_one_line_error(cli(*args), culprit)
+    assert not (tmp_path / "r").exists()
+    assert hub_server.requests_since(mark) == [], [r.path for r in hub_server.requests_since(mark)]
+    after = {p.relative_to(root): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+    assert after == before  # nothing fetched into it, nothing replaced

@@ -428,3 +428,20 @@ def test_round_trips_in_a_loopback_only_network_namespace(hub_env, tmp_path):
     assert result["rc"] == 0, result["stderr"]
     model_commit, data_commit, pushed_commit = json.loads(result["stdout"].strip().splitlines()[-1])
     assert data_commit == pushed_commit and len(model_commit) == 40
+
+
+@pytest.mark.parametrize("ref", ["u/n@../../../../outside", "u/n@/etc", "u/n@a//b", "u/n@.git", "u/n@a/", "u/n@",
+                                 "u/n@a/../b", "../n", "u/n@x y"])
+def test_hub_refs_that_could_leave_the_cache_are_refused_before_any_request(ref):
+    from ilflow_hub.hub import parse_ref
+
+    with pytest.raises(IlflowError, match="no such file or Hub id"):
+        parse_ref(ref)
+
+
+@pytest.mark.parametrize("ref", ["u/n@main", "u/n@refs/pr/1", "u/n@v1.0.2", "u/n@" + "a" * 40, "name"])
+def test_ordinary_hub_refs_parse(ref):
+    from ilflow_hub.hub import parse_ref
+
+    parsed = parse_ref(ref)
+    assert parsed.repo_id and not parsed.is_local

@@ -277,15 +277,22 @@ def read_local(root: str | Path, *, check: bool = True) -> DemoSet:
 
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    from ilflow_hub.hub.client import offline
+
     try:
-        ds = LeRobotDataset(f"local/{root.name}", root=root, video_backend="pyav")
+        # A local read stays local: LeRobot downloads what it cannot find under `root` from
+        # the Hub repo named by its first argument, into `root` (observed: it replaced our
+        # meta files with a stranger's). Offline, such a fallback fails instead.
+        with offline():
+            ds = LeRobotDataset(f"local/{root.name}", root=root, video_backend="pyav")
         columns = ["observation.state", "episode_index", "next.reward"]
         has_actions = "action" in info["features"]
         if has_actions:
             columns.append("action")
         table = ds.hf_dataset.with_format("numpy", columns=columns)[:]
     except Exception as e:
-        raise IlflowError(f"{root}: LeRobot could not load the dataset: {e}") from e
+        reason = " ".join(str(e).split())[:300]
+        raise IlflowError(f"{root}: LeRobot could not load the dataset from its local files ({reason})") from e
     states = np.asarray(table["observation.state"], dtype=np.float32)
     ep_index = np.asarray(table["episode_index"])
     rewards = np.asarray(table["next.reward"], dtype=np.float32).reshape(-1)

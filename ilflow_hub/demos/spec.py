@@ -12,6 +12,8 @@ import json
 from functools import cache
 from pathlib import Path
 
+import numpy as np
+
 from ilflow_hub.errors import SpecError
 
 SPEC_NAME = "ilflow-state-only-demos"
@@ -204,6 +206,8 @@ def _data_violations(root: Path, info: dict, meta: dict | None, state_dim: int |
     except (pa.ArrowException, OSError) as e:
         v.append(f"meta/tasks.parquet is not readable: {str(e).splitlines()[0]}")
         tasks = None
+    v.extend(_episodes_violations(root, len(episodes)))
+    v.extend(_stats_violations(root, state_dim))
     if meta is not None:
         env_id = meta["env"]["id"]
         if tasks is not None:
@@ -220,4 +224,49 @@ def _data_violations(root: Path, info: dict, meta: dict | None, state_dim: int |
                         f"episode {m['index']}: {META_FILE} says {m['transitions']} transitions, "
                         f"the data holds {c} frames (expected transitions + 1)"
                     )
+    return v
+
+
+def _episodes_violations(root: Path, n_episodes: int) -> list[str]:
+    """LeRobot's per-episode index ``meta/episodes/chunk-*/file-*.parquet``: present, readable, complete."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+    if not files:
+        return ["meta/episodes/: missing (LeRobot's episode index, meta/episodes/chunk-*/file-*.parquet)"]
+    v, indices = [], []
+    for f in files:
+        rel = f.relative_to(root)
+        try:
+            table = pq.read_table(f, columns=["episode_index"])
+        except (pa.ArrowException, OSError, KeyError) as e:
+            v.append(f"{rel} is not a readable episode index (corrupt or truncated): {str(e).splitlines()[0]}")
+            continue
+        indices.extend(table.column("episode_index").to_pylist())
+    if not v and sorted(indices) != list(range(n_episodes)):
+        v.append(f"meta/episodes/: indexes episodes {sorted(indices)[:5]}… ({len(indices)}), the data holds "
+                 f"{n_episodes} (0…{n_episodes - 1})")
+    return v
+
+
+def _stats_violations(root: Path, state_dim: int | None) -> list[str]:
+    """``meta/stats.json``: present, JSON, and observation.state's statistics of shape ``[d]``."""
+    path = root / "meta" / "stats.json"
+    if not path.is_file():
+        return ["meta/stats.json: missing"]
+    try:
+        stats = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        return [f"meta/stats.json: not valid JSON ({e})"]
+    state = stats.get("observation.state") if isinstance(stats, dict) else None
+    if not isinstance(state, dict):
+        return ["meta/stats.json: no statistics for observation.state"]
+    v = []
+    for key in ("mean", "std", "min", "max"):
+        value = np.asarray(state.get(key), dtype=object)
+        if state.get(key) is None:
+            v.append(f"meta/stats.json: observation.state has no {key!r}")
+        elif state_dim is not None and value.shape != (state_dim,):
+            v.append(f"meta/stats.json: observation.state {key} has shape {list(value.shape)}, expected [{state_dim}]")
     return v

@@ -48,7 +48,13 @@ def pull_model(ref: str | os.PathLike, *, allow_patterns=DEFAULT_ALLOW_PATTERNS)
             except httpx.TransportError:
                 info = None  # unreachable: the cache may still have it
             if info is not None:
-                pickles = _pickle_files(s.rfilename for s in info.siblings or [])
+                names = [s.rfilename for s in info.siblings or []]
+                unsafe = [n for n in names if n.startswith("/") or "\\" in n or ":" in n
+                          or any(part in ("", ".", "..") for part in n.split("/"))]
+                if unsafe:
+                    raise IlflowError(f"Hub model {repo_id}: refusing a repo whose file names leave its folder "
+                                      f"({', '.join(map(repr, unsafe[:3]))})")
+                pickles = _pickle_files(names)
                 if pickles:
                     raise IlflowError(
                         f"Hub model {repo_id}: refusing a repo with pickle-capable files ({', '.join(pickles)}); "

@@ -16,7 +16,11 @@ from ilflow_hub.errors import IlflowError
 # The Hub's own rule for each part of a repo id: letters, digits, '-', '_', '.', at most
 # 96 characters, no '--' or '..', not starting or ending with '-' or '.'.
 _NAME = r"(?![^/@]*(?:--|\.\.))[A-Za-z0-9_](?:[A-Za-z0-9_.\-]{0,94}[A-Za-z0-9_])?"
-_HUB_ID = re.compile(rf"(?P<repo_id>(?:{_NAME}/)?{_NAME})(?:@(?P<revision>[^\s@]+))?")
+# A revision is a branch, tag or commit id: git ref characters only, and no part that could
+# leave the cache once huggingface_hub writes it as a path (refs/<revision>): no '..', no
+# empty or leading/trailing '/', no '.' at the start of a part.
+_REVISION = r"(?!.*\.\.)(?!.*//)(?!/)(?!.*/$)(?!\.)(?!.*/\.)[A-Za-z0-9_.\-/]{1,255}"
+_HUB_ID = re.compile(rf"(?P<repo_id>(?:{_NAME}/)?{_NAME})(?:@(?P<revision>{_REVISION}))?")
 
 
 @dataclass(frozen=True)
