@@ -47,8 +47,8 @@ def train(
     record_every: Annotated[int | None, typer.Option("--record-every",
                                                      help="Env steps between recorded rollouts.")] = None,
     form: Annotated[str | None, typer.Option("--form", help="Reward form: paper (log p(s'|s,h), h-action, "
-                                             "alive-bonus floor) or state (log p(s'), h = 0, zero level at doing "
-                                             "nothing); see the README.")] = None,
+                                             "alive-bonus floor), state (log p(s') at h = 0) or strict (both at "
+                                             "h = 0, zero level at doing nothing); see the README.")] = None,
     state_weight: Annotated[float | None, typer.Option("--state-weight",
                                                        help="Weight w of the state-density term "
                                                             "(default: the form's).")] = None,

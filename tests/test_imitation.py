@@ -181,11 +181,14 @@ def test_reward_forms_record_their_rule_in_the_run(reward_dir, tmp_path):
     model = FlowRewardModel.from_pretrained(reward_dir)
     paper = RewardShaping.for_model(model, form="paper")
     state = RewardShaping.for_model(model, form="state")
+    strict = RewardShaping.for_model(model, form="strict")
     cal = model.config["calibration"]
     assert paper.floor == pytest.approx(cal["random"]["conditional_hmax"]) and paper.h_action
     assert state.conditional_weight == 0 and not state.h_action
-    assert state.floor == pytest.approx(cal["zero_action"]["state_h0"])
-    assert state.scale == pytest.approx(cal["expert"]["state_h0"] - cal["zero_action"]["state_h0"])
+    assert state.floor == pytest.approx(cal["random"]["state_hmax"])
+    zero = cal["zero_action"]["conditional_h0"] + cal["zero_action"]["state_h0"]
+    assert strict.floor == pytest.approx(zero) and not strict.h_action
+    assert strict.scale == pytest.approx(cal["expert"]["conditional_h0"] + cal["expert"]["state_h0"] - zero)
     with pytest.raises(IlflowError, match="unknown; choose one of"):
         RewardShaping.for_model(model, form="bogus")
     with pytest.raises(IlflowError, match="finite number"):

@@ -38,8 +38,11 @@ ZERO_LEVELS = ("random-hmax", "zero-action")
 FORMS: dict[str, dict] = {
     # IL-flOw as published: log p(s'|s,h), the agent chooses h, an alive-bonus floor.
     "paper": {"conditional_weight": 1.0, "state_weight": 0.0, "zero_level": "random-hmax", "h_action": True},
-    # The state density alone at h = 0, zero level at doing nothing.
-    "state": {"conditional_weight": 0.0, "state_weight": 1.0, "zero_level": "zero-action", "h_action": False},
+    # The state density alone, scored at h = 0; the paper's floor (a graded reward down to
+    # random behaviour, still an alive bonus, but standing still scores 0.12 of an expert).
+    "state": {"conditional_weight": 0.0, "state_weight": 1.0, "zero_level": "random-hmax", "h_action": False},
+    # Both densities at h = 0, zero level at doing nothing: only expert-like steps pay.
+    "strict": {"conditional_weight": 1.0, "state_weight": 1.0, "zero_level": "zero-action", "h_action": False},
 }
 DEFAULT_FORM = "paper"
 

@@ -1,0 +1,158 @@
+"""Locomotion from 10 demos: IL-flOw per reward form against SAC on the env reward, same budget.
+
+Per env, through the CLI (each step skipped when its output exists, resumed when interrupted):
+
+    ilflow demos collect --env ENV --episodes 10 --expert builtin --seed 0 --out WORK/ENV/demos
+    ilflow reward train  --dataset WORK/ENV/demos --out WORK/ENV/reward            (runs the trap audit)
+    ilflow policy train  --reward WORK/ENV/reward --env ENV --form F --seed S --steps N --out WORK/ENV/il_F_sS
+    ilflow expert train  --env ENV --steps N --seed S --out WORK/ENV/sac_env_sS    (the env-reward peer)
+
+and writes ``benchmarks/results/locomotion.json``::
+
+    {"envs": {"Hopper-v5": {"ilflow": [{"seed", "steps", "design", "normalized_best", "normalized_last",
+                                         "curve": [[step, normalized], …]}, …],
+                            "sac_env_reward": [...], "trap_margin": {form: margin}}}, …}
+
+``normalized_best`` is the evaluation that ``best/`` holds (selected by the learned return,
+never the env's); the normalization is ``(agent − random) / (expert − random)`` with the
+expert's return from the demos and random measured by the run. Runs of about 300k steps
+take 65–75 min each on one core of the project's 2-core machines; run two at a time
+(``--envs`` / ``--forms`` / ``--seeds`` pick a slice, ``--collect-only`` just rewrites the JSON
+from whatever runs exist).
+
+    python benchmarks/locomotion.py --envs Hopper-v5 --forms state --seeds 0,1 --steps 300000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+RESULTS = Path(__file__).parent / "results" / "locomotion.json"
+ILFLOW = [sys.executable, "-m", "ilflow_hub.cli.main"]
+ENVS = ("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5")
+EVAL_EVERY = 15_000
+
+
+def run(*args: str) -> None:
+    print("+ ilflow", " ".join(args), flush=True)
+    subprocess.run([*ILFLOW, *args], check=True)
+
+
+def evals(run_dir: Path) -> list[dict]:
+    path = run_dir / "metrics.jsonl"
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            e = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # a line cut by a kill
+        if e.get("kind") == "eval":
+            out.append(e)
+    return out
+
+
+def ilflow_row(run_dir: Path, expert: float) -> dict | None:
+    ev = evals(run_dir)
+    if not ev:
+        return None
+    meta = json.loads((run_dir / "run.json").read_text())
+    random = meta["random"]["return_mean"]
+
+    def norm(r):
+        return (r - random) / (expert - random)
+
+    best = max(ev, key=lambda e: e["learned_return_mean"])
+    shaping = meta["shaping"]
+    return {"seed": meta["seed"], "steps": ev[-1]["step"], "planned_steps": meta["steps"],
+            "design": shaping.get("form", "custom"), "shaping": shaping,
+            "normalized_best": norm(best["return_mean"]), "best_step": best["step"],
+            "normalized_last": norm(ev[-1]["return_mean"]), "return_best": best["return_mean"],
+            "return_last": ev[-1]["return_mean"], "random_return": random, "expert_return": expert,
+            "curve": [[e["step"], round(norm(e["return_mean"]), 4), round(e["learned_return_mean"], 2)] for e in ev],
+            "complete": (run_dir / "summary.json").is_file()}
+
+
+def sac_row(run_dir: Path, expert: float, random: float | None, seed: int) -> dict | None:
+    ev = evals(run_dir)
+    if not ev or random is None:
+        return None
+
+    def norm(r):
+        return (r - random) / (expert - random)
+
+    return {"seed": seed, "steps": ev[-1]["step"], "design": "SAC on the env reward (cpu preset, gamma 0.99)",
+            "normalized_last": norm(ev[-1]["return_mean"]),
+            "normalized_max": norm(max(e["return_mean"] for e in ev)),  # selected with the env reward: a peer only
+            "curve": [[e["step"], round(norm(e["return_mean"]), 4)] for e in ev]}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--work", type=Path, default=Path("runs/locomotion"))
+    parser.add_argument("--envs", default=",".join(ENVS))
+    parser.add_argument("--forms", default="state")
+    parser.add_argument("--seeds", default="0")
+    parser.add_argument("--steps", type=int, default=300_000)
+    parser.add_argument("--peer", action="store_true", help="also train SAC on the env reward (same steps, seeds)")
+    parser.add_argument("--collect-only", action="store_true", help="only rewrite the results from existing runs")
+    args = parser.parse_args()
+    envs, forms = args.envs.split(","), args.forms.split(",")
+    seeds = [int(s) for s in args.seeds.split(",")]
+
+    if not args.collect_only:
+        for env in envs:
+            w = args.work / env
+            w.mkdir(parents=True, exist_ok=True)
+            if not (w / "demos").is_dir():
+                run("demos", "collect", "--env", env, "--episodes", "10", "--expert", "builtin", "--seed", "0",
+                    "--out", str(w / "demos"))
+            if not (w / "reward").is_dir():
+                run("reward", "train", "--dataset", str(w / "demos"), "--out", str(w / "reward"), "--seed", "0")
+            for form in forms:
+                for seed in seeds:
+                    out = w / f"il_{form}_s{seed}"
+                    if (out / "summary.json").is_file():
+                        continue
+                    if (out / "checkpoint").is_dir():
+                        run("policy", "train", "--out", str(out), "--steps", str(args.steps), "--resume")
+                    else:
+                        run("policy", "train", "--reward", str(w / "reward"), "--env", env, "--form", form,
+                            "--seed", str(seed), "--steps", str(args.steps), "--eval-every", str(EVAL_EVERY),
+                            "--out", str(out))
+            if args.peer:
+                for seed in seeds:
+                    run("expert", "train", "--env", env, "--steps", str(args.steps), "--seed", str(seed),
+                        "--eval-every", str(EVAL_EVERY), "--out", str(w / f"sac_env_s{seed}"))
+
+    results = json.loads(RESULTS.read_text()) if RESULTS.is_file() else {"envs": {}}
+    for env in ENVS:
+        w = args.work / env
+        if not (w / "reward" / "config.json").is_file():
+            continue
+        reward_cfg = json.loads((w / "reward" / "config.json").read_text())
+        expert = reward_cfg["dataset"]["return_mean"]
+        entry = results["envs"].setdefault(env, {})
+        entry["trap_margin"] = {k: f["trap_margin"] for k, f in reward_cfg.get("audit", {}).get("forms", {}).items()}
+        rows = [r for d in sorted(w.glob("il_*")) if (r := ilflow_row(d, expert)) is not None]
+        random = rows[0]["random_return"] if rows else None
+        peers = [r for d in sorted(w.glob("sac_env_s*"))
+                 if (r := sac_row(d, expert, random, int(d.name.removeprefix("sac_env_s")))) is not None]
+        entry["ilflow"], entry["sac_env_reward"] = rows, peers
+        for r in rows:
+            print(f"{env:15s} {r['design']:8s} seed {r['seed']}  {r['steps']:>7} steps  "
+                  f"best {r['normalized_best']:5.2f} (step {r['best_step']})  last {r['normalized_last']:5.2f}")
+        for r in peers:
+            print(f"{env:15s} SAC env   seed {r['seed']}  {r['steps']:>7} steps  last {r['normalized_last']:5.2f}")
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(results, indent=1) + "\n")
+    print(f"wrote {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()
