@@ -125,14 +125,13 @@ def calibrate(
 
     Example: ilflow reward calibrate --reward rewards/pendulum --out pendulum-calibration.png
     """
-    from ilflow_hub.errors import IlflowError
     from ilflow_hub.imitation.train import load_reward
     from ilflow_hub.reward.calibrate import calibration_numbers, collect_sets, draw
 
     model, pin = load_reward(reward)
     env_id = env or model.config["env_id"]
     if env_id != model.config["env_id"]:
-        raise IlflowError(f"{reward}: reward was trained on {model.config['env_id']}, not {env_id}")
+        model.check_env(env_id, int(model.config["state_dim"]))  # names both envs, one line
     sets = collect_sets(env_id, expert=expert)
     numbers = calibration_numbers(model, sets, state_weight=state_weight)
     draw(model, sets, out, state_weight=state_weight)

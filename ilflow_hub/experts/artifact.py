@@ -25,12 +25,12 @@ from safetensors.torch import load_file, save_file
 import ilflow_hub
 from ilflow_hub.atomic import atomic_dir
 from ilflow_hub.errors import IlflowError
+from ilflow_hub.pickles import is_pickle_capable
 from ilflow_hub.sac.networks import LOG_STD_MAX, LOG_STD_MIN, Actor
 
 FORMAT = "ilflow-policy"
 FORMAT_VERSION = 1
 MODEL_FILE, CONFIG_FILE = "model.safetensors", "config.json"
-_PICKLE_SUFFIXES = (".pt", ".pth", ".pkl", ".pickle", ".bin", ".ckpt", ".zip")
 
 
 def space_to_json(space: gym.spaces.Box) -> dict:
@@ -175,7 +175,7 @@ def load_policy(path: str | Path, env: gym.Env | None = None) -> Policy:
         raise IlflowError(f"{path}: no such policy directory")
     model = path / MODEL_FILE
     if not model.is_file():
-        pickles = sorted(p.name for p in path.iterdir() if p.suffix in _PICKLE_SUFFIXES)
+        pickles = sorted(p.name for p in path.iterdir() if is_pickle_capable(p.name))
         hint = f"; found {', '.join(pickles)}: pickle files are refused, convert to safetensors" if pickles else ""
         raise IlflowError(f"{path}: missing {MODEL_FILE}{hint}")
     _refuse_pickle(model)

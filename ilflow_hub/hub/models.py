@@ -12,9 +12,8 @@ from pathlib import Path
 from ilflow_hub.errors import HubError, IlflowError
 from ilflow_hub.hub.client import hub_errors, is_offline
 from ilflow_hub.hub.ref import Pulled, Pushed, parse_ref, require_hub_id
+from ilflow_hub.pickles import PICKLE_SUFFIXES  # file kinds torch/pickle can run code from (one list)
 
-#: File kinds that torch/pickle can execute code from on load.
-PICKLE_SUFFIXES = (".bin", ".pt", ".pth", ".pkl", ".ckpt", ".pickle")
 DEFAULT_ALLOW_PATTERNS = ("*.safetensors", "*.json", "*.md", "*.png")
 
 

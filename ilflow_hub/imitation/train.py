@@ -95,17 +95,6 @@ def load_reward(ref: str):
                    "revision": pulled.revision, "commit": pulled.commit}
 
 
-def check_compatible(model, env_id: str, env) -> None:
-    """Refuse a reward whose env or state layout does not match ``env``."""
-    cfg = model.config
-    where = cfg.get("source") or "reward"
-    if cfg.get("env_id") and cfg["env_id"] != env_id:
-        raise IlflowError(f"{where}: reward was trained on {cfg['env_id']} demos, not {env_id}; pass --env {cfg['env_id']}")
-    d = int(np.prod(env.observation_space.shape))
-    if int(cfg["state_dim"]) != d:
-        raise IlflowError(f"{where}: reward models {cfg['state_dim']}-dim states, {env_id} observations have {d}")
-
-
 @dataclass
 class RunSetup:
     """Everything rebuilt from ``run.json``: the reward, its shaping, the env factory."""
@@ -274,7 +263,7 @@ def train_policy(
 
         probe = make_env(env_id)
         try:
-            check_compatible(model, env_id, probe)
+            model.check_env(env_id, int(np.prod(probe.observation_space.shape)))
         finally:
             probe.close()
         if shaping is None:

@@ -19,13 +19,13 @@ from torch import Tensor
 from ilflow_hub import __version__
 from ilflow_hub.atomic import atomic_write_bytes, atomic_write_text
 from ilflow_hub.errors import IlflowError
+from ilflow_hub.pickles import is_pickle_capable
 
 FORMAT = "ilflow-flow-reward"
 FORMAT_VERSION = 1
 MODEL_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
 NORMALIZATION_KEYS = ("state_mean", "state_std")
-PICKLE_SUFFIXES = (".bin", ".pt", ".pth", ".pkl", ".pickle", ".ckpt")
 
 
 class FlowRewardModel:
@@ -124,7 +124,7 @@ class FlowRewardModel:
         directory = Path(directory)
         if not directory.is_dir():
             raise IlflowError(f"{directory}: no such reward model directory")
-        pickles = sorted(p.name for p in directory.iterdir() if p.suffix.lower() in PICKLE_SUFFIXES)
+        pickles = sorted(p.name for p in directory.iterdir() if is_pickle_capable(p.name))
         if pickles:
             raise IlflowError(f"{directory}: holds {', '.join(pickles)}; pickle-capable files are refused "
                               "(a reward model is model.safetensors + config.json)")
@@ -186,7 +186,8 @@ class FlowRewardModel:
     def check_env(self, env_id: str, state_dim: int) -> None:
         """Refuse an env whose id or state dimension is not this reward's."""
         if self.config.get("env_id") and self.config["env_id"] != env_id:
-            raise IlflowError(f"{self.source}: reward was trained on {self.config['env_id']}, not {env_id}")
+            raise IlflowError(f"{self.source}: reward was trained on {self.config['env_id']} demos, not {env_id}; "
+                              f"pass --env {self.config['env_id']}")
         if int(self.config["state_dim"]) != int(state_dim):
             raise IlflowError(f"{self.source}: reward models {self.config['state_dim']}-dim states, "
                               f"{env_id} has {state_dim}")
