@@ -48,7 +48,7 @@ def card_text(model) -> str:
         "import gymnasium as gym",
         "from ilflow_hub.reward import FlowRewardModel, FlowReward",
         "model = FlowRewardModel.from_pretrained('<local dir>')  # safetensors + JSON only, never unpickled",
-        f"env = FlowReward(gym.make('{env_id}'), model, h=0.0)  # reward = log p(s'|s,h)",
+        f"env = FlowReward(gym.make('{env_id}'), model)  # shaped like `ilflow policy train`: falling never pays",
         "```",
         "",
         "## Training data",

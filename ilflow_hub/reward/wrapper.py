@@ -6,10 +6,16 @@ For any gymnasium RL library (Stable-Baselines3, CleanRL, TorchRL)::
     from ilflow_hub.reward import FlowReward, FlowRewardModel
 
     model = FlowRewardModel.from_pretrained("rewards/pendulum")
-    env = FlowReward(gym.make("Pendulum-v1"), model, h=0.0)
+    env = FlowReward(gym.make("Pendulum-v1"), model)            # the reward's default form
     obs, _ = env.reset(seed=0)
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
-    info["env_reward"]  # the env's own reward, kept for evaluation
+    info["env_reward"], info["log_prob"]  # the env's own reward; the unshaped log-probability
+
+By default the reward is shaped exactly as ``ilflow policy train`` shapes it
+(:class:`~ilflow_hub.reward.shaping.RewardShaping`): ``(max(ℓ, floor) − floor)/scale``,
+never negative, so ending an episode early (Hopper, Walker2d fall over) can never raise
+the return, which raw log-probabilities, mostly negative off the data, reward. ``raw=True``
+gives ``ℓ`` itself (then add your own termination rule).
 
 This computes the flow once per step (batch of one: simple, not fast); ilflow's own
 policy training labels transitions in batches instead (``ilflow policy train``).
@@ -25,17 +31,24 @@ from ilflow_hub.errors import IlflowError
 
 
 class FlowReward(gym.Wrapper):
-    """Reward ``log p̃(s'|s,h) + w · log p̃(s'|h)`` in place of the env's.
+    """The shaped flow reward ``(max(ℓ, floor) − floor)/scale`` in place of the env's.
 
     Args:
         env: an env whose observations are the states the reward models.
         model: a :class:`~ilflow_hub.reward.FlowRewardModel`.
+        form: the reward form (:data:`~ilflow_hub.reward.shaping.FORMS`; None: the default).
+        state_weight: w of the state-density term (None: the form's).
         h: the noise level, a number, or ``"info"`` to read it from ``info["h"]`` (as set
             by :class:`~ilflow_hub.envs.NoiseLevelAction` when the agent chooses it).
-        state_weight: w of the state-density term (0: the paper's reward).
+        shaping: a full :class:`~ilflow_hub.reward.shaping.RewardShaping` instead of
+            ``form`` and ``state_weight``.
+        raw: return ``ℓ = c · log p̃(s'|s,h) + w · log p̃(s'|h)`` unshaped (no termination rule).
     """
 
-    def __init__(self, env: gym.Env, model, *, h: float | str = 0.0, state_weight: float = 0.0):
+    def __init__(self, env: gym.Env, model, *, form: str | None = None, state_weight: float | None = None,
+                 h: float | str = 0.0, shaping=None, raw: bool = False):
+        from ilflow_hub.reward.shaping import RewardShaping
+
         super().__init__(env)
         shape = env.observation_space.shape
         if shape is None or len(shape) != 1 or shape[0] != int(model.config["state_dim"]):
@@ -43,8 +56,13 @@ class FlowReward(gym.Wrapper):
                               f"{model.config['state_dim']}-dim states ({model.config.get('env_id')})")
         if not (h == "info" or isinstance(h, int | float)):
             raise IlflowError(f"FlowReward: h must be a number or 'info', got {h!r}")
-        self.model, self.h, self.state_weight = model, h, float(state_weight)
+        self.model, self.h, self.raw = model, h, bool(raw)
+        self.shaping = shaping if shaping is not None else RewardShaping.for_model(model, state_weight, form=form)
         self._last: np.ndarray | None = None
+
+    @property
+    def state_weight(self) -> float:
+        return self.shaping.state_weight
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
@@ -56,6 +74,8 @@ class FlowReward(gym.Wrapper):
         h = info.get("h", 0.0) if self.h == "info" else self.h
         s = torch.from_numpy(self._last[None])
         s_next = torch.from_numpy(np.asarray(obs, np.float32)[None])
-        reward = float(self.model.reward(s, s_next, float(h), state_weight=self.state_weight)[0])
+        log_prob = float(self.shaping.log_prob(self.model, s, s_next, float(h))[0])
         self._last = np.asarray(obs, np.float32)
-        return obs, reward, terminated, truncated, dict(info, env_reward=env_reward, flow_h=float(h))
+        reward = log_prob if self.raw else float(self.shaping(log_prob))
+        return obs, reward, terminated, truncated, dict(info, env_reward=env_reward, log_prob=log_prob,
+                                                        flow_h=float(h))
