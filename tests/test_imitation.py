@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -201,3 +202,21 @@ def test_reward_forms_record_their_rule_in_the_run(reward_dir, tmp_path):
     from ilflow_hub.imitation.train import RunFiles, load_run
 
     assert load_run(RunFiles(run)).make_env().action_space.shape == (1,)  # Pendulum's torque only
+
+
+def test_runs_that_die_before_their_first_checkpoint_do_not_dead_end(reward_dir, tmp_path):
+    from ilflow_hub.imitation import train_policy
+
+    run = tmp_path / "run"
+    with pytest.raises(IlflowError, match="preset 'gpu': unknown"):
+        train_policy(str(reward_dir), ENV, 200, run, preset="gpu")
+    assert not run.exists()  # nothing written before the options were checked
+    train_policy(str(reward_dir), ENV, 200, run, eval_every=200, eval_episodes=2, config=small_config(),
+                 learning_starts=100, seed=2)
+    shutil.rmtree(run / "checkpoint")  # as if killed between run.json and the first checkpoint
+    summary = train_policy(None, None, 200, run, resume=True, eval_every=200, eval_episodes=2)
+    assert summary["steps"] == 200 and json.loads((run / "run.json").read_text())["seed"] == 2
+    shutil.rmtree(run / "checkpoint")
+    summary = train_policy(str(reward_dir), ENV, 200, run, eval_every=200, eval_episodes=2, config=small_config(),
+                           learning_starts=100)  # a plain re-run starts it over
+    assert summary["steps"] == 200

@@ -160,6 +160,16 @@ def load_run(files: RunFiles) -> RunSetup:
     return RunSetup(files, run, model, RewardShaping.from_dict(run["shaping"]))
 
 
+def _read_run_json(files: RunFiles) -> dict:
+    try:
+        run = json.loads(files.run_json.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise IlflowError(f"{files.run_json}: unreadable run file ({e})") from e
+    if not isinstance(run, dict) or run.get("format") != RUN_FORMAT:
+        raise IlflowError(f"{files.run_json}: not an ilflow imitation run")
+    return run
+
+
 def _refuse_conflicts(root: Path, run: dict, **given) -> None:
     """A resume continues the run as it was started: refuse options that would change it."""
     shaping = RewardShaping.from_dict(run["shaping"])
@@ -240,10 +250,29 @@ def train_policy(
     files = RunFiles(Path(out))
     if steps < 1:
         raise IlflowError(f"--steps must be at least 1, got {steps}")
+    if preset is not None and config is None:
+        sac_preset(preset)  # an unknown preset fails here, before anything is written
+    started = files.checkpoint.is_dir()
+    if resume and not started and files.run_json.is_file() and reward is None:
+        # died before its first checkpoint: start it again with the settings it was created with
+        old = _read_run_json(files)
+        reward, env_id = old["reward"]["ref"], env_id or old["env_id"]
+        seed = old.get("seed") if seed is None else seed
+        preset = old.get("preset") if preset is None and old.get("preset") != "custom" else preset
+        if shaping is None and form is None and state_weight is None:
+            shaping = RewardShaping.from_dict(old["shaping"])
+        eval_every, record_every = eval_every or old.get("eval_every"), record_every or old.get("record_every")
+        buffer_size = buffer_size or old.get("buffer_size")
+    if not started and files.run_json.is_file():
+        # Nothing was trained yet (run.json is written before the first checkpoint), e.g. a
+        # kill or a full disk in that window: start over instead of dead-ending.
+        _read_run_json(files)  # only ever remove a directory that is one of our runs
+        shutil.rmtree(files.root)
+        resume = False
     if resume:
-        if not files.checkpoint.is_dir():
+        if not started:
             raise IlflowError(f"{files.root}: nothing to resume (no checkpoint/); start it without --resume")
-        run = json.loads(files.run_json.read_text())
+        run = _read_run_json(files)
         _refuse_conflicts(files.root, run, env_id=env_id, reward=reward, seed=seed, preset=preset,
                           state_weight=state_weight, form=form, shaping=shaping, config=config)
         run["steps"] = steps
@@ -307,7 +336,7 @@ def train_policy(
         trainer = Trainer.resume(files.checkpoint, setup.make_env, reward_fn=reward_fn,
                                  buffer_size=setup.run.get("buffer_size"))
     else:
-        base = config if config is not None else sac_preset(preset)
+        base = config if config is not None else sac_preset(setup.run["preset"])
         if not base.finite_horizon:
             raise IlflowError("policy training is finite-horizon SAC; the given SAC config is in classic mode")
         base = base.replace(
