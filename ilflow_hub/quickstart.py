@@ -23,6 +23,7 @@ class QuickstartConfig:
     demos: int = 10
     reward_epochs: int = 300
     state_flow: bool = True
+    form: str = "paper"
     state_weight: float = 1.0
     policy_steps: int = 20_000
     sac_hidden: tuple[int, ...] = (64, 64)
@@ -63,6 +64,8 @@ def run(out: str | Path = "quickstart", config: QuickstartConfig = QuickstartCon
         return json.loads((policy / "summary.json").read_text())
     resume = (policy / "checkpoint").is_dir()
     note(f"[3/3] policy: {'resuming' if resume else 'training'} finite-horizon SAC for {config.policy_steps} steps "
-         f"(state weight {config.state_weight})")
-    return train_policy(str(reward), config.env_id, config.policy_steps, policy, seed=config.seed, resume=resume,
-                        state_weight=config.state_weight, config=config.sac_config())
+         f"(reward form {config.form}, state weight {config.state_weight})")
+    if resume:  # the run keeps the reward form and SAC config it was started with
+        return train_policy(None, None, config.policy_steps, policy, resume=True)
+    return train_policy(str(reward), config.env_id, config.policy_steps, policy, seed=config.seed,
+                        form=config.form, state_weight=config.state_weight, config=config.sac_config())
