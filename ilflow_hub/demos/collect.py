@@ -64,8 +64,12 @@ def collect_episodes(
 
     if episodes < 1:
         raise IlflowError(f"--episodes must be at least 1, got {episodes}")
-    if action_noise is not None and action_noise < 0:
-        raise IlflowError(f"--action-noise must be >= 0, got {action_noise}")
+    from ilflow_hub.checks import finite
+
+    finite("--action-noise", action_noise, 0.0)
+    if noise_range is not None:
+        finite("--noise-range LO", noise_range[0], 0.0)
+        finite("--noise-range HI", noise_range[1], 0.0)
     if noise_range is not None and not (0 <= noise_range[0] <= noise_range[1]):
         raise IlflowError(f"--noise-range must be LO,HI with 0 <= LO <= HI, got {noise_range}")
     own_env = env is None

@@ -62,6 +62,12 @@ def train_expert(
         buffer_size: replay capacity (default: the preset's, capped at ``steps``).
         num_envs: envs stepped together.
     """
+    from ilflow_hub.checks import at_least
+
+    for name, value in (("--steps", steps), ("--eval-every", eval_every), ("eval_episodes", eval_episodes),
+                        ("checkpoint_every", checkpoint_every), ("buffer_size", buffer_size), ("num_envs", num_envs)):
+        at_least(name, value)
+    at_least("learning_starts", learning_starts, 0)
     out = Path(out)
     make_env(env_id).close()  # fail fast, with a one-line error, on an unknown id
     ckpt, policy_dir, metrics = out / "checkpoint", out / "policy", out / "metrics.jsonl"

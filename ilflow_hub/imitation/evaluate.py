@@ -127,6 +127,9 @@ def evaluate_run(run: str | Path, *, episodes: int = 10, record: bool = False, s
     """Evaluate a finished (or checkpointed) run's policy; optionally (re)build its recording."""
     from ilflow_hub.imitation.train import RunFiles, load_run
 
+    from ilflow_hub.checks import at_least
+
+    at_least("--episodes", episodes)
     files = RunFiles(Path(run))
     setup = load_run(files)
     policy = setup.load_policy()

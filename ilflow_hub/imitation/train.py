@@ -153,9 +153,7 @@ def load_run(files: RunFiles) -> RunSetup:
     """Rebuild a run's setup from its ``run.json`` (the reward is loaded at its pinned commit)."""
     if not files.run_json.is_file():
         raise IlflowError(f"{files.root}: not a run directory (no run.json)")
-    run = json.loads(files.run_json.read_text())
-    if run.get("format") != RUN_FORMAT:
-        raise IlflowError(f"{files.run_json}: not an ilflow imitation run")
+    run = _read_run_json(files)
     model, _ = load_reward(run["reward"]["ref"])
     return RunSetup(files, run, model, RewardShaping.from_dict(run["shaping"]))
 
@@ -247,9 +245,16 @@ def train_policy(
     from ilflow_hub.sac.config import preset as sac_preset
     from ilflow_hub.sac.trainer import Trainer
 
+    from ilflow_hub.checks import at_least, finite
+
     files = RunFiles(Path(out))
-    if steps < 1:
-        raise IlflowError(f"--steps must be at least 1, got {steps}")
+    at_least("--steps", steps)
+    at_least("--eval-every", eval_every)
+    at_least("--record-every", record_every)
+    at_least("--eval-episodes", eval_episodes)
+    at_least("--buffer-size", buffer_size)
+    at_least("learning_starts", learning_starts, 0)
+    finite("--state-weight", state_weight, 0.0)
     if preset is not None and config is None:
         sac_preset(preset)  # an unknown preset fails here, before anything is written
     started = files.checkpoint.is_dir()

@@ -42,8 +42,11 @@ def score_episodes(model, episodes, *, h: float = 0.0, state_weight: float = 0.0
         h: the noise level to score at (0: the sharpest fit).
         state_weight: w of the state-density term.
     """
+    from ilflow_hub.checks import finite
     from ilflow_hub.reward.shaping import RewardShaping
 
+    finite("--h", h, 0.0, model.h_max)
+    finite("--state-weight", state_weight, 0.0)
     shaping = RewardShaping.for_model(model, state_weight)
     rows = []
     all_lp = []

@@ -1,0 +1,82 @@
+"""A catalog of bad inputs across commands: each is one line naming the culprit, a non-zero exit,
+no traceback, and nothing left behind (issue 11). Cases needing a dataset or reward share
+small ones built once."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory) -> Path:
+    from ilflow_hub.demos.collect import collect
+    from ilflow_hub.reward.fit import train_reward
+
+    w = tmp_path_factory.mktemp("bad")
+    collect("Pendulum-v1", 3, w / "demos", seed=0)
+    train_reward(str(w / "demos"), w / "reward", epochs=2, calibrate_expert="none")
+    (w / "run").mkdir()
+    (w / "run" / "run.json").write_text("{not json")
+    (w / "run" / "checkpoint").mkdir()
+    return w
+
+
+CASES = [
+    # (args, culprit in the message, output path that must not appear)
+    (("policy", "train", "--reward", "reward", "--env", "Pendulum-v1", "--steps", "100", "--eval-every", "-1",
+      "--out", "o"), "--eval-every", "o"),
+    (("policy", "train", "--reward", "reward", "--env", "Pendulum-v1", "--steps", "0", "--out", "o"), "--steps", "o"),
+    (("policy", "train", "--reward", "reward", "--env", "Pendulum-v1", "--steps", "100", "--state-weight", "nan",
+      "--out", "o"), "--state-weight", "o"),
+    (("policy", "train", "--reward", "reward", "--env", "Pendulum-v1", "--steps", "100", "--state-weight", "inf",
+      "--out", "o"), "--state-weight", "o"),
+    (("policy", "train", "--reward", "reward", "--env", "Pendulum-v1", "--steps", "100", "--state-weight", "-1",
+      "--out", "o"), "--state-weight", "o"),
+    (("policy", "train", "--reward", "reward", "--env", "Pendulum-v1", "--steps", "100", "--preset", "gpu",
+      "--out", "o"), "gpu", "o"),
+    (("policy", "train", "--reward", "reward", "--env", "Pendulum-v1", "--steps", "100", "--form", "bogus",
+      "--out", "o"), "bogus", "o"),
+    (("policy", "train", "--reward", "reward", "--env", "Pendulum-v1", "--steps", "100", "--buffer-size", "0",
+      "--out", "o"), "--buffer-size", "o"),
+    (("policy", "train", "--reward", "nowhere/none@../x", "--env", "Pendulum-v1", "--steps", "100", "--out", "o"),
+     "nowhere/none@../x", "o"),
+    (("policy", "train", "--reward", "reward", "--env", "Hopper-v5", "--steps", "100", "--out", "o"),
+     "Pendulum-v1", "o"),
+    (("policy", "train", "--reward", "reward", "--env", "NoSuchEnv-v0", "--steps", "100", "--out", "o"),
+     "NoSuchEnv-v0", "o"),
+    (("policy", "train", "--out", "run", "--steps", "100", "--resume"), "run.json", None),
+    (("policy", "eval", "run"), "run.json", None),
+    (("policy", "eval", "demos", "--episodes", "0"), "--episodes", None),
+    (("demos", "collect", "--env", "Pendulum-v1", "--episodes", "2", "--action-noise", "nan", "--out", "o"),
+     "--action-noise", "o"),
+    (("demos", "collect", "--env", "Pendulum-v1", "--episodes", "2", "--action-noise", "-0.5", "--out", "o"),
+     "--action-noise", "o"),
+    (("demos", "collect", "--env", "Pendulum-v1", "--episodes", "0", "--out", "o"), "--episodes", "o"),
+    (("reward", "score", "--reward", "reward", "--dataset", "demos", "--h", "-5"), "--h", None),
+    (("reward", "score", "--reward", "reward", "--dataset", "demos", "--h", "nan"), "--h", None),
+    (("reward", "score", "--reward", "reward", "--dataset", "demos", "--state-weight", "nan"), "--state-weight", None),
+    (("reward", "pull", "user/name@../../../../outside"), "user/name@../../../../outside", None),
+    (("reward", "info", "demos"), "config.json", None),
+    (("expert", "train", "--env", "Pendulum-v1", "--steps", "100", "--eval-every", "-1", "--out", "o"),
+     "--eval-every", "o"),
+    (("expert", "train", "--env", "Pendulum-v1", "--steps", "-3", "--out", "o"), "--steps", "o"),
+]
+
+
+@pytest.mark.parametrize("args, culprit, output", CASES, ids=[" ".join(c[0][:2]) + f" {i}" for i, c in enumerate(CASES)])
+def test_bad_input_is_one_line_naming_the_culprit(work, args, culprit, output):
+    proc = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", *args], capture_output=True, text=True,
+                          cwd=work, timeout=300)
+    assert proc.returncode != 0, proc.stdout
+    assert "Traceback" not in proc.stderr, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    assert culprit in lines[0], lines[0]
+    if output is not None:
+        assert not (work / output).exists()
+    assert json.loads((work / "demos" / "meta" / "info.json").read_text())  # inputs untouched
