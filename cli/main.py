@@ -82,10 +82,10 @@ def quickstart(
     """
     from ilflow_hub import quickstart as qs
     from ilflow_hub.cli.output import emit, note
-    from ilflow_hub.cli.policy import _summary
+    from ilflow_hub.cli.policy import summary_text
 
     summary = qs.run(out, note=note)
-    emit(summary, _summary(summary), as_json=as_json)
+    emit(summary, summary_text(summary), as_json=as_json)
 
 
 def main() -> None:

@@ -14,7 +14,7 @@ app = typer.Typer(help="Train a policy against a pulled flow reward (finite-hori
                   no_args_is_help=True)
 
 
-def _summary(s: dict) -> str:
+def summary_text(s: dict) -> str:
     norm = s.get("normalized_return")
     lines = [
         f"run        {s['run']}",
@@ -76,7 +76,7 @@ def train(
         summary = train_policy(reward, env, steps, out, seed=seed, preset=preset, resume=resume,
                                eval_every=eval_every, record_every=record_every, state_weight=state_weight,
                                form=form, buffer_size=buffer_size, progress=on_event)
-    emit(summary, _summary(summary), as_json=as_json)
+    emit(summary, summary_text(summary), as_json=as_json)
 
 
 @app.command("eval")

@@ -87,7 +87,7 @@ def score(
     Example: ilflow reward score --reward rewards/pendulum --dataset pendulum-noisy
     """
     from ilflow_hub.demos import load_demos
-    from ilflow_hub.imitation.train import load_reward
+    from ilflow_hub.reward.model import load_reward
     from ilflow_hub.reward.score import score_episodes
 
     model, pin = load_reward(reward)
@@ -125,7 +125,7 @@ def calibrate(
 
     Example: ilflow reward calibrate --reward rewards/pendulum --out pendulum-calibration.png
     """
-    from ilflow_hub.imitation.train import load_reward
+    from ilflow_hub.reward.model import load_reward
     from ilflow_hub.reward.calibrate import calibration_numbers, collect_sets, draw
 
     model, pin = load_reward(reward)
@@ -152,7 +152,7 @@ def calibrate(
 @app.command()
 def info(ref: RefArg, as_json: JsonOpt = False) -> None:
     """What a reward model is: env, state layout, h range, training data, calibration."""
-    from ilflow_hub.imitation.train import load_reward
+    from ilflow_hub.reward.model import load_reward
 
     model, pin = load_reward(ref)
     cfg = model.config

@@ -199,7 +199,7 @@ def test_reward_forms_record_their_rule_in_the_run(reward_dir, tmp_path):
                  config=small_config(), learning_starts=100)
     meta = json.loads((run / "run.json").read_text())
     assert meta["shaping"]["form"] == "state" and meta["h_max"] is None  # no h-action: h = 0
-    from ilflow_hub.imitation.train import RunFiles, load_run
+    from ilflow_hub.imitation.run import RunFiles, load_run
 
     assert load_run(RunFiles(run)).make_env().action_space.shape == (1,)  # Pendulum's torque only
 

@@ -10,7 +10,7 @@ from ilflow_hub.lazy import lazy_exports
 
 _EXPORTS = {
     "train_policy": "train",
-    "evaluate_run": "evaluate",
+    "evaluate_run": "run",
 }
 
 __getattr__, __all__ = lazy_exports(__name__, _EXPORTS)

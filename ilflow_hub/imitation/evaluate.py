@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -121,22 +120,3 @@ def normalized(agent: float, random: float, expert: float | None) -> float | Non
     if expert is None or expert == random:
         return None
     return float((agent - random) / (expert - random))
-
-
-def evaluate_run(run: str | Path, *, episodes: int = 10, record: bool = False, seed: int = EVAL_SEED) -> dict:
-    """Evaluate a finished (or checkpointed) run's policy; optionally (re)build its recording."""
-    from ilflow_hub.imitation.train import RunFiles, load_run
-
-    from ilflow_hub.checks import at_least
-
-    at_least("--episodes", episodes)
-    files = RunFiles(Path(run))
-    setup = load_run(files)
-    policy = setup.load_policy()
-    result = evaluate(setup.make_env, lambda obs: policy.act(obs), setup.model, setup.shaping, episodes=episodes,
-                      seed=seed)
-    result["normalized_return"] = normalized(result["return_mean"], setup.run["random"]["return_mean"],
-                                             setup.run.get("expert_return"))
-    if record:
-        result["recording"] = str(setup.build_recording())
-    return result

@@ -1,20 +1,9 @@
 """``ilflow policy train``: finite-horizon SAC against a pulled flow reward, in a run directory.
 
-A run directory holds::
-
-    run.json          what was asked and what was resolved: env, reward (pinned commit),
-                      shaping (floor, scale, state weight), random and expert returns
-    checkpoint/       the trainer's state (safetensors + JSON), replaced atomically
-    policy/           the latest policy artifact (safetensors + config.json)
-    best/             the policy of the evaluation with the highest learned return (model
-                      selection without the env reward; SAC's evaluations swing a lot)
-    snapshots/        policy artifacts at the recording points, for rollouts.rrd
-    metrics.jsonl     episodes and evaluations, one JSON object a line
-    rollouts.rrd      the Rerun recording (rebuilt from snapshots + metrics at the end)
-    summary.json      the final evaluation and normalized return
-
-A run is never overwritten: an existing directory is continued with ``resume=True``
-(from its last checkpoint, as if uninterrupted) or refused.
+The directory's layout is :mod:`ilflow_hub.imitation.run`'s. A run is never overwritten:
+an existing directory is continued with ``resume=True`` (from its last checkpoint, as if
+uninterrupted, refusing options that would change it) or refused; one that died before
+its first checkpoint is started over.
 """
 
 from __future__ import annotations
@@ -24,7 +13,6 @@ import math
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -33,140 +21,11 @@ import torch
 from ilflow_hub import __version__
 from ilflow_hub.atomic import atomic_write_text
 from ilflow_hub.errors import IlflowError
-from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, random_return, rollout
+from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, random_return
+from ilflow_hub.imitation.run import RUN_FORMAT, RunFiles, RunSetup, load_run, read_run_json
+from ilflow_hub.reward.model import load_reward
 from ilflow_hub.reward.shaping import RewardShaping
 from ilflow_hub.runlog import read_metrics, trim_metrics
-
-RECORD_EPISODES = 2
-RUN_FORMAT = "ilflow-imitation-run"
-
-
-@dataclass(frozen=True)
-class RunFiles:
-    """The paths inside a run directory."""
-
-    root: Path
-
-    @property
-    def run_json(self) -> Path:
-        return self.root / "run.json"
-
-    @property
-    def checkpoint(self) -> Path:
-        return self.root / "checkpoint"
-
-    @property
-    def policy(self) -> Path:
-        return self.root / "policy"
-
-    @property
-    def best(self) -> Path:
-        """The policy of the evaluation with the highest *learned* return (no env reward used)."""
-        return self.root / "best"
-
-    @property
-    def snapshots(self) -> Path:
-        return self.root / "snapshots"
-
-    @property
-    def metrics(self) -> Path:
-        return self.root / "metrics.jsonl"
-
-    @property
-    def recording(self) -> Path:
-        return self.root / "rollouts.rrd"
-
-    @property
-    def summary(self) -> Path:
-        return self.root / "summary.json"
-
-
-def load_reward(ref: str):
-    """Resolve ``ref`` (path or ``user/name[@rev]``) to a loaded reward model and its pin."""
-    from ilflow_hub.hub import parse_ref, pull_model
-    from ilflow_hub.reward import FlowRewardModel
-
-    parsed = parse_ref(ref)
-    if parsed.local_path is not None:
-        return FlowRewardModel.from_pretrained(parsed.local_path), {"ref": str(parsed.local_path), "commit": None}
-    pulled = pull_model(ref)
-    model = FlowRewardModel.from_pretrained(pulled.path)
-    return model, {"ref": f"{pulled.repo_id}@{pulled.commit}", "repo_id": pulled.repo_id,
-                   "revision": pulled.revision, "commit": pulled.commit}
-
-
-@dataclass
-class RunSetup:
-    """Everything rebuilt from ``run.json``: the reward, its shaping, the env factory."""
-
-    files: RunFiles
-    run: dict
-    model: object
-    shaping: RewardShaping
-
-    @property
-    def env_id(self) -> str:
-        return self.run["env_id"]
-
-    def make_env(self):
-        from ilflow_hub.envs.imitation import make_imitation_env
-
-        return make_imitation_env(self.env_id, h_max=self.run["h_max"])
-
-    def load_policy(self, path: Path | None = None):
-        from ilflow_hub.experts import load_policy
-
-        path = path or self.files.policy
-        if not (path / "config.json").is_file():
-            raise IlflowError(f"{self.files.root}: no policy yet (the run has not reached its first evaluation)")
-        env = self.make_env()
-        try:
-            return load_policy(path, env)
-        finally:
-            env.close()
-
-    def build_recording(self) -> Path:
-        """Write ``rollouts.rrd`` from the snapshots (2 episodes each) and the learning curves."""
-        from ilflow_hub.viz import RolloutRecorder
-
-        snapshots = sorted(self.files.snapshots.glob("step_*")) if self.files.snapshots.is_dir() else []
-        env = self.make_env()
-        try:
-            with RolloutRecorder(self.files.recording, self.env_id, overwrite=True) as rec:
-                for snap in snapshots:
-                    policy = self.load_policy(snap)
-                    for k in range(RECORD_EPISODES):
-                        rollout(env, lambda obs, p=policy: p.act(obs), EVAL_SEED + k, recorder=rec,
-                                name=f"eval_{snap.name.removeprefix('step_')}/ep_{k}", model=self.model,
-                                shaping=self.shaping)
-                for m in read_metrics(self.files.metrics):
-                    if m.get("kind") == "eval":
-                        rec.log_learning_curve(m["step"], true_return=m["return_mean"],
-                                               learned_return=m["learned_return_mean"],
-                                               normalized_return=m.get("normalized_return"), mean_h=m["h_mean"])
-        finally:
-            env.close()
-        return self.files.recording
-
-
-def load_run(files: RunFiles) -> RunSetup:
-    """Rebuild a run's setup from its ``run.json`` (the reward is loaded at its pinned commit)."""
-    if not files.run_json.is_file():
-        raise IlflowError(f"{files.root}: not a run directory (no run.json)")
-    run = _read_run_json(files)
-    model, _ = load_reward(run["reward"]["ref"])
-    return RunSetup(files, run, model, RewardShaping.from_dict(run["shaping"]))
-
-
-def _read_run_json(files: RunFiles) -> dict:
-    try:
-        run = json.loads(files.run_json.read_text())
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise IlflowError(f"{files.run_json}: unreadable run file ({e})") from e
-    if not isinstance(run, dict) or run.get("format") != RUN_FORMAT:
-        raise IlflowError(f"{files.run_json}: not an ilflow imitation run")
-    return run
-
 
 def _refuse_conflicts(root: Path, run: dict, **given) -> None:
     """A resume continues the run as it was started: refuse options that would change it."""
@@ -260,7 +119,7 @@ def train_policy(
     started = files.checkpoint.is_dir()
     if resume and not started and files.run_json.is_file() and reward is None:
         # died before its first checkpoint: start it again with the settings it was created with
-        old = _read_run_json(files)
+        old = read_run_json(files)
         reward, env_id = old["reward"]["ref"], env_id or old["env_id"]
         seed = old.get("seed") if seed is None else seed
         preset = old.get("preset") if preset is None and old.get("preset") != "custom" else preset
@@ -271,13 +130,13 @@ def train_policy(
     if not started and files.run_json.is_file():
         # Nothing was trained yet (run.json is written before the first checkpoint), e.g. a
         # kill or a full disk in that window: start over instead of dead-ending.
-        _read_run_json(files)  # only ever remove a directory that is one of our runs
+        read_run_json(files)  # only ever remove a directory that is one of our runs
         shutil.rmtree(files.root)
         resume = False
     if resume:
         if not started:
             raise IlflowError(f"{files.root}: nothing to resume (no checkpoint/); start it without --resume")
-        run = _read_run_json(files)
+        run = read_run_json(files)
         _refuse_conflicts(files.root, run, env_id=env_id, reward=reward, seed=seed, preset=preset,
                           state_weight=state_weight, form=form, shaping=shaping, config=config)
         run["steps"] = steps

@@ -193,6 +193,20 @@ class FlowRewardModel:
                               f"{env_id} has {state_dim}")
 
 
+def load_reward(ref: str):
+    """Resolve ``ref`` (path or ``user/name[@rev]``) to a loaded reward model and its pin."""
+    from ilflow_hub.hub import parse_ref, pull_model
+    from ilflow_hub.reward import FlowRewardModel
+
+    parsed = parse_ref(ref)
+    if parsed.local_path is not None:
+        return FlowRewardModel.from_pretrained(parsed.local_path), {"ref": str(parsed.local_path), "commit": None}
+    pulled = pull_model(ref)
+    model = FlowRewardModel.from_pretrained(pulled.path)
+    return model, {"ref": f"{pulled.repo_id}@{pulled.commit}", "repo_id": pulled.repo_id,
+                   "revision": pulled.revision, "commit": pulled.commit}
+
+
 def _json_default(v):
     if isinstance(v, np.generic):
         return v.item()

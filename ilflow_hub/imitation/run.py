@@ -1,0 +1,164 @@
+"""An IL-flOw run directory: its files, its setup rebuilt from ``run.json``, its evaluation.
+
+A run directory holds::
+
+    run.json          what was asked and what was resolved: env, reward (pinned commit),
+                      shaping (the reward form and its floor and scale), random and expert
+                      returns, the replay-buffer size
+    checkpoint/       the trainer's state (safetensors + JSON), replaced atomically
+    policy/           the latest policy artifact (safetensors + config.json)
+    best/             the policy of the evaluation with the highest learned return (model
+                      selection without the env reward; SAC's evaluations swing a lot)
+    snapshots/        policy artifacts at the recording points, for rollouts.rrd
+    metrics.jsonl     episodes and evaluations, one JSON object a line
+    rollouts.rrd      the Rerun recording (rebuilt from snapshots + metrics at the end)
+    summary.json      the final evaluation and normalized return
+
+:mod:`ilflow_hub.imitation.train` creates and continues runs; this module only reads them.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from ilflow_hub.errors import IlflowError
+from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, rollout
+from ilflow_hub.reward.model import load_reward
+from ilflow_hub.reward.shaping import RewardShaping
+from ilflow_hub.runlog import read_metrics
+
+RECORD_EPISODES = 2
+RUN_FORMAT = "ilflow-imitation-run"
+
+
+@dataclass(frozen=True)
+class RunFiles:
+    """The paths inside a run directory."""
+
+    root: Path
+
+    @property
+    def run_json(self) -> Path:
+        return self.root / "run.json"
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.root / "checkpoint"
+
+    @property
+    def policy(self) -> Path:
+        return self.root / "policy"
+
+    @property
+    def best(self) -> Path:
+        """The policy of the evaluation with the highest *learned* return (no env reward used)."""
+        return self.root / "best"
+
+    @property
+    def snapshots(self) -> Path:
+        return self.root / "snapshots"
+
+    @property
+    def metrics(self) -> Path:
+        return self.root / "metrics.jsonl"
+
+    @property
+    def recording(self) -> Path:
+        return self.root / "rollouts.rrd"
+
+    @property
+    def summary(self) -> Path:
+        return self.root / "summary.json"
+
+
+@dataclass
+class RunSetup:
+    """Everything rebuilt from ``run.json``: the reward, its shaping, the env factory."""
+
+    files: RunFiles
+    run: dict
+    model: object
+    shaping: RewardShaping
+
+    @property
+    def env_id(self) -> str:
+        return self.run["env_id"]
+
+    def make_env(self):
+        from ilflow_hub.envs.imitation import make_imitation_env
+
+        return make_imitation_env(self.env_id, h_max=self.run["h_max"])
+
+    def load_policy(self, path: Path | None = None):
+        from ilflow_hub.experts import load_policy
+
+        path = path or self.files.policy
+        if not (path / "config.json").is_file():
+            raise IlflowError(f"{self.files.root}: no policy yet (the run has not reached its first evaluation)")
+        env = self.make_env()
+        try:
+            return load_policy(path, env)
+        finally:
+            env.close()
+
+    def build_recording(self) -> Path:
+        """Write ``rollouts.rrd`` from the snapshots (2 episodes each) and the learning curves."""
+        from ilflow_hub.viz import RolloutRecorder
+
+        snapshots = sorted(self.files.snapshots.glob("step_*")) if self.files.snapshots.is_dir() else []
+        env = self.make_env()
+        try:
+            with RolloutRecorder(self.files.recording, self.env_id, overwrite=True) as rec:
+                for snap in snapshots:
+                    policy = self.load_policy(snap)
+                    for k in range(RECORD_EPISODES):
+                        rollout(env, lambda obs, p=policy: p.act(obs), EVAL_SEED + k, recorder=rec,
+                                name=f"eval_{snap.name.removeprefix('step_')}/ep_{k}", model=self.model,
+                                shaping=self.shaping)
+                for m in read_metrics(self.files.metrics):
+                    if m.get("kind") == "eval":
+                        rec.log_learning_curve(m["step"], true_return=m["return_mean"],
+                                               learned_return=m["learned_return_mean"],
+                                               normalized_return=m.get("normalized_return"), mean_h=m["h_mean"])
+        finally:
+            env.close()
+        return self.files.recording
+
+
+def load_run(files: RunFiles) -> RunSetup:
+    """Rebuild a run's setup from its ``run.json`` (the reward is loaded at its pinned commit)."""
+    if not files.run_json.is_file():
+        raise IlflowError(f"{files.root}: not a run directory (no run.json)")
+    run = read_run_json(files)
+    model, _ = load_reward(run["reward"]["ref"])
+    return RunSetup(files, run, model, RewardShaping.from_dict(run["shaping"]))
+
+
+def read_run_json(files: RunFiles) -> dict:
+    """``run.json`` of a run directory, checked to be one; an unreadable file is a one-line error."""
+    try:
+        run = json.loads(files.run_json.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise IlflowError(f"{files.run_json}: unreadable run file ({e})") from e
+    if not isinstance(run, dict) or run.get("format") != RUN_FORMAT:
+        raise IlflowError(f"{files.run_json}: not an ilflow imitation run")
+    return run
+
+
+def evaluate_run(run: str | Path, *, episodes: int = 10, record: bool = False, seed: int = EVAL_SEED) -> dict:
+    """Evaluate a finished (or checkpointed) run's policy; optionally (re)build its recording."""
+    from ilflow_hub.checks import at_least
+
+    at_least("--episodes", episodes)
+    files = RunFiles(Path(run))
+    setup = load_run(files)
+    policy = setup.load_policy()
+    result = evaluate(setup.make_env, lambda obs: policy.act(obs), setup.model, setup.shaping, episodes=episodes,
+                      seed=seed)
+    result["normalized_return"] = normalized(result["return_mean"], setup.run["random"]["return_mean"],
+                                             setup.run.get("expert_return"))
+    if record:
+        result["recording"] = str(setup.build_recording())
+    return result
