@@ -109,6 +109,12 @@ def main() -> None:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         sys.exit(130)
+    except OSError as e:  # read-only or full disk, a file where a directory should be, permissions
+        if os.environ.get("ILFLOW_DEBUG"):
+            raise
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"error: {where}{e.strerror or e}", file=sys.stderr)
+        sys.exit(1)
     except SystemExit:
         raise
     except Exception as e:  # click usage errors and the like

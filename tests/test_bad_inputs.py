@@ -23,6 +23,7 @@ def work(tmp_path_factory) -> Path:
     (w / "run").mkdir()
     (w / "run" / "run.json").write_text("{not json")
     (w / "run" / "checkpoint").mkdir()
+    (w / "afile").write_text("not a directory")
     return w
 
 
@@ -65,6 +66,10 @@ CASES = [
     (("expert", "train", "--env", "Pendulum-v1", "--steps", "100", "--eval-every", "-1", "--out", "o"),
      "--eval-every", "o"),
     (("expert", "train", "--env", "Pendulum-v1", "--steps", "-3", "--out", "o"), "--steps", "o"),
+    (("policy", "train", "--reward", "reward", "--env", "Pendulum-v1", "--steps", "100", "--out", "afile"),
+     "afile", None),
+    (("expert", "train", "--env", "Pendulum-v1", "--steps", "100", "--out", "afile"), "afile", None),
+    (("reward", "train", "--dataset", "demos", "--out", "afile", "--epochs", "1"), "afile", None),
 ]
 
 

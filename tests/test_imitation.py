@@ -220,3 +220,30 @@ def test_runs_that_die_before_their_first_checkpoint_do_not_dead_end(reward_dir,
     summary = train_policy(str(reward_dir), ENV, 200, run, eval_every=200, eval_episodes=2, config=small_config(),
                            learning_starts=100)  # a plain re-run starts it over
     assert summary["steps"] == 200
+
+
+def test_a_second_training_in_the_same_run_directory_is_refused(reward_dir, tmp_path):
+    from ilflow_hub.imitation import train_policy
+    from ilflow_hub.runlog import RunLock
+
+    run = tmp_path / "run"
+    train_policy(str(reward_dir), ENV, 100, run, eval_every=100, eval_episodes=2, config=small_config(),
+                 learning_starts=50)
+    holder = RunLock(run).acquire()  # another process training here (flock is per open file)
+    try:
+        with pytest.raises(IlflowError, match="another process is training in this directory"):
+            train_policy(None, None, 200, run, resume=True)
+    finally:
+        holder.release()
+    assert train_policy(None, None, 200, run, resume=True)["steps"] == 200
+
+
+def test_truncated_last_metrics_line_is_dropped_on_resume(reward_dir, tmp_path):
+    from ilflow_hub.imitation import train_policy
+
+    run = tmp_path / "run"
+    train_policy(str(reward_dir), ENV, 100, run, eval_every=100, eval_episodes=2, config=small_config(),
+                 learning_starts=50)
+    with open(run / "metrics.jsonl", "a") as f:
+        f.write('{"kind": "episode", "st')  # killed mid-write
+    assert train_policy(None, None, 200, run, resume=True)["steps"] == 200

@@ -17,7 +17,7 @@ from pathlib import Path
 from ilflow_hub.envs.registry import make_env
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.experts.artifact import evaluate_policy, load_policy, policy_config, save_policy
-from ilflow_hub.runlog import trim_metrics
+from ilflow_hub.runlog import LOCK_NAME, RunLock, trim_metrics
 from ilflow_hub.sac.config import SACConfig
 from ilflow_hub.sac.config import preset as sac_preset
 from ilflow_hub.sac.trainer import Trainer
@@ -70,13 +70,28 @@ def train_expert(
     at_least("learning_starts", learning_starts, 0)
     out = Path(out)
     make_env(env_id).close()  # fail fast, with a one-line error, on an unknown id
+    if preset is not None and config is None:
+        sac_preset(preset)  # an unknown preset fails before anything is written
+    lock = RunLock(out)
+    if out.is_dir():
+        lock.acquire()
+    try:
+        return _train_expert(out, lock, env_id, steps, seed=seed, preset=preset, config=config, progress=progress,
+                             eval_every=eval_every, eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
+                             learning_starts=learning_starts, buffer_size=buffer_size, num_envs=num_envs)
+    finally:
+        lock.release()
+
+
+def _train_expert(out: Path, lock: RunLock, env_id, steps, *, seed, preset, config, progress, eval_every,
+                  eval_episodes, checkpoint_every, learning_starts, buffer_size, num_envs) -> Path:
     ckpt, policy_dir, metrics = out / "checkpoint", out / "policy", out / "metrics.jsonl"
     make = lambda: make_env(env_id)  # noqa: E731
     if ckpt.is_dir():
         trainer = Trainer.resume(ckpt, make)
         trim_metrics(metrics, trainer.env_steps)  # what came after the checkpoint is redone
     else:
-        if out.exists() and any(out.iterdir()):
+        if out.exists() and any(p.name != LOCK_NAME for p in out.iterdir()):
             raise IlflowError(f"{out}: exists and holds no checkpoint to resume; choose an empty or new directory")
         base = (config if config is not None else sac_preset(preset)).classic(
             gamma=config.gamma if config is not None and not config.finite_horizon else 0.99
@@ -87,6 +102,7 @@ def train_expert(
         )
         trainer = Trainer(make, base, seed=seed, num_envs=num_envs, eval_seed=SELECTION_SEED)
     out.mkdir(parents=True, exist_ok=True)
+    lock.acquire()
 
     best = -math.inf
     if (policy_dir / "config.json").is_file():

@@ -25,7 +25,7 @@ from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, rando
 from ilflow_hub.imitation.run import RUN_FORMAT, RunFiles, RunSetup, load_run, read_run_json
 from ilflow_hub.reward.model import load_reward
 from ilflow_hub.reward.shaping import RewardShaping
-from ilflow_hub.runlog import read_metrics, trim_metrics
+from ilflow_hub.runlog import LOCK_NAME, RunLock, read_metrics, trim_metrics
 
 def _refuse_conflicts(root: Path, run: dict, **given) -> None:
     """A resume continues the run as it was started: refuse options that would change it."""
@@ -99,10 +99,7 @@ def train_policy(
         config: a full :class:`~ilflow_hub.sac.SACConfig` instead of the preset.
         progress: called with each event dict (episodes and evaluations).
     """
-    from ilflow_hub.envs.imitation import imitation_reward_fn
-    from ilflow_hub.experts import policy_config, save_policy
     from ilflow_hub.sac.config import preset as sac_preset
-    from ilflow_hub.sac.trainer import Trainer
 
     from ilflow_hub.checks import at_least, finite
 
@@ -116,6 +113,26 @@ def train_policy(
     finite("--state-weight", state_weight, 0.0)
     if preset is not None and config is None:
         sac_preset(preset)  # an unknown preset fails here, before anything is written
+    lock = RunLock(files.root)
+    if files.root.is_dir():
+        lock.acquire()  # before anything in it is read or changed
+    try:
+        return _train_policy(files, lock, reward, env_id, steps, seed=seed, preset=preset, resume=resume,
+                             eval_every=eval_every, record_every=record_every, eval_episodes=eval_episodes,
+                             state_weight=state_weight, form=form, shaping=shaping, learning_starts=learning_starts,
+                             buffer_size=buffer_size, config=config, progress=progress)
+    finally:
+        lock.release()
+
+
+def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed, preset, resume, eval_every,
+                  record_every, eval_episodes, state_weight, form, shaping, learning_starts, buffer_size, config,
+                  progress) -> dict:
+    from ilflow_hub.envs.imitation import imitation_reward_fn
+    from ilflow_hub.experts import policy_config, save_policy
+    from ilflow_hub.sac.config import preset as sac_preset
+    from ilflow_hub.sac.trainer import Trainer
+
     started = files.checkpoint.is_dir()
     if resume and not started and files.run_json.is_file() and reward is None:
         # died before its first checkpoint: start it again with the settings it was created with
@@ -130,8 +147,10 @@ def train_policy(
     if not started and files.run_json.is_file():
         # Nothing was trained yet (run.json is written before the first checkpoint), e.g. a
         # kill or a full disk in that window: start over instead of dead-ending.
-        read_run_json(files)  # only ever remove a directory that is one of our runs
-        shutil.rmtree(files.root)
+        read_run_json(files)  # only ever clear a directory that is one of our runs
+        for p in files.root.iterdir():
+            if p.name != LOCK_NAME:
+                shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
         resume = False
     if resume:
         if not started:
@@ -147,7 +166,7 @@ def train_policy(
             run["buffer_size"] = buffer_size
         atomic_write_text(files.run_json, json.dumps(run, indent=2) + "\n")
     else:
-        if files.root.exists() and any(files.root.iterdir()):
+        if files.root.exists() and any(p.name != LOCK_NAME for p in files.root.iterdir()):
             raise IlflowError(f"{files.root}: run directory exists; pass --resume to continue it or choose another --out")
         if reward is None or env_id is None:
             raise IlflowError("--reward and --env are required for a new run")
@@ -162,6 +181,7 @@ def train_policy(
         if shaping is None:
             shaping = RewardShaping.for_model(model, state_weight, form=form)
         files.root.mkdir(parents=True, exist_ok=True)
+        lock.acquire()
         run = {
             "format": RUN_FORMAT,
             "format_version": 1,
