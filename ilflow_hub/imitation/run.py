@@ -91,6 +91,12 @@ class RunSetup:
 
         return make_imitation_env(self.env_id, h_max=self.run["h_max"])
 
+    def make_train_env(self):
+        """The training env: :meth:`make_env`, without early termination for fixed-horizon forms."""
+        from ilflow_hub.envs.imitation import make_imitation_env
+
+        return make_imitation_env(self.env_id, h_max=self.run["h_max"], fixed_horizon=self.shaping.fixed_horizon)
+
     def load_policy(self, path: Path | None = None):
         from ilflow_hub.experts import load_policy
 

@@ -217,7 +217,7 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
     )
     probe.close()
     if resume:
-        trainer = Trainer.resume(files.checkpoint, setup.make_env, reward_fn=reward_fn,
+        trainer = Trainer.resume(files.checkpoint, setup.make_train_env, reward_fn=reward_fn,
                                  buffer_size=setup.run.get("buffer_size"))
     else:
         base = config if config is not None else sac_preset(setup.run["preset"])
@@ -227,7 +227,7 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
             learning_starts=min(5_000, max(steps // 10, 256)) if learning_starts is None else learning_starts,
             buffer_size=setup.run["buffer_size"],
         )
-        trainer = Trainer(setup.make_env, base, seed=setup.run["seed"], reward_fn=reward_fn, eval_seed=EVAL_SEED)
+        trainer = Trainer(setup.make_train_env, base, seed=setup.run["seed"], reward_fn=reward_fn, eval_seed=EVAL_SEED)
 
     # run.json holds the cadence a run started with (runs from before it did: the old defaults)
     eval_every = eval_every or setup.run.get("eval_every") or max(steps // 10, 1)

@@ -41,6 +41,10 @@ FORMS: dict[str, dict] = {
     # The state density alone, scored at h = 0; the paper's floor (a graded reward down to
     # random behaviour, still an alive bonus, but standing still scores 0.12 of an expert).
     "state": {"conditional_weight": 0.0, "state_weight": 1.0, "zero_level": "random-hmax", "h_action": False},
+    # The state density at h = 0 over a fixed horizon: no early termination in training, so
+    # no step is paid for surviving; a fallen body scores what the density says.
+    "fixed": {"conditional_weight": 0.0, "state_weight": 1.0, "zero_level": "random-hmax", "h_action": False,
+              "fixed_horizon": True},
     # Both densities at h = 0, zero level at doing nothing: only expert-like steps pay.
     "strict": {"conditional_weight": 1.0, "state_weight": 1.0, "zero_level": "zero-action", "h_action": False},
 }
@@ -58,6 +62,9 @@ class RewardShaping:
         conditional_weight: c, the weight of ``log p̃(s'|s,h)``.
         zero_level: which calibration number set ``floor`` (one of :data:`ZERO_LEVELS`).
         h_action: whether the agent chooses h (otherwise h = 0).
+        fixed_horizon: train without the env's early termination (Hopper, Walker2d): every
+            step of the horizon is scored by the reward, so the zero level cannot act as
+            an alive bonus (it only bounds the reward below). Evaluation keeps the env's rule.
         form: the name of the form in :data:`FORMS`, or ``custom``.
     """
 
@@ -67,6 +74,7 @@ class RewardShaping:
     conditional_weight: float = 1.0
     zero_level: str = "random-hmax"
     h_action: bool = True
+    fixed_horizon: bool = False
     form: str = "custom"
 
     def __post_init__(self) -> None:
@@ -135,6 +143,7 @@ class RewardShaping:
         if name not in FORMS:
             raise IlflowError(f"reward form {name!r}: unknown; choose one of {', '.join(FORMS)}")
         spec = dict(FORMS[name])
+        spec.setdefault("fixed_horizon", False)
         overrides = {"state_weight": state_weight, "conditional_weight": conditional_weight,
                      "zero_level": zero_level, "h_action": h_action}
         changed = {k: v for k, v in overrides.items() if v is not None and v != spec[k]}
@@ -162,4 +171,5 @@ class RewardShaping:
             ) from e
         scale = max(level - floor, 1e-3)
         return cls(floor=floor, scale=scale, state_weight=w, conditional_weight=c, zero_level=spec["zero_level"],
-                   h_action=bool(spec["h_action"]), form=name if not changed else "custom")
+                   h_action=bool(spec["h_action"]), fixed_horizon=bool(spec["fixed_horizon"]),
+                   form=name if not changed else "custom")
