@@ -25,6 +25,9 @@ def train(
     episodes: Annotated[int | None, typer.Option("--episodes", help="Use the first K episodes only.")] = None,
     state_flow: Annotated[bool, typer.Option("--state-flow/--no-state-flow",
                                              help="Also fit the state-density flow p(s'|h).")] = True,
+    reference: Annotated[bool, typer.Option("--reference/--no-reference",
+                                            help="Also fit the reference flow p_ref(s'|s) of uniform-random actions "
+                                                 "(the density-ratio form).")] = True,
     seed: Annotated[int, typer.Option("--seed")] = 0,
     calibrate_with: Annotated[str, typer.Option("--calibrate-expert",
                                                 help="Expert for the calibration figure: builtin, a path, a Hub id, "
@@ -50,7 +53,7 @@ def train(
             bar(epoch, **fields)
 
         result = train_reward(dataset, out, epochs=epochs, h_max=h_max, noise=noise, episodes=episodes,
-                              state_flow=state_flow, seed=seed, calibrate_expert=calibrate_with,
+                              state_flow=state_flow, reference=reference, seed=seed, calibrate_expert=calibrate_with,
                               overwrite=overwrite, progress=on_epoch,
                               stage=None if as_json else lambda msg: print(msg, file=sys.stderr, flush=True))
     if push:

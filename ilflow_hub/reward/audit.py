@@ -115,13 +115,20 @@ def audit_behaviours(env_id: str, *, expert_episodes=None, expert=None, seed: in
 
 
 def _log_prob_grid(model, episodes, hs) -> list[np.ndarray]:
-    """Per episode ``(H, F, T)``: both flows' log-probs at every h of the grid."""
+    """Per episode ``(H, 3, T)``: conditional, state and reference log-probs at every h (0 where absent)."""
     out = []
     for ep in episodes:
         s = torch.from_numpy(np.ascontiguousarray(ep.states[:-1], np.float32))
         s_next = torch.from_numpy(np.ascontiguousarray(ep.states[1:], np.float32))
+        rows = []
         with torch.no_grad():
-            out.append(np.stack([model.flow.log_probs(s, s_next, float(h)).double().numpy() for h in hs]))
+            for h in hs:
+                lp = model.flow.log_probs(s, s_next, float(h)).double().numpy()
+                state = lp[1] if len(lp) > 1 else np.zeros_like(lp[0])
+                ref = model.reference_log_prob(s, s_next, float(h)).double().numpy() if model.has_reference \
+                    else np.zeros_like(lp[0])
+                rows.append(np.stack([lp[0], state, ref]))
+        out.append(np.stack(rows))
     return out
 
 
@@ -140,7 +147,7 @@ def trap_audit(model, forms: dict, sets: dict, *, h_grid=H_GRID) -> dict:
                   for name, eps in sets.items()}
     result = {"h_grid": hs, "behaviours": behaviours, "forms": {}}
     for form_name, shaping in forms.items():
-        weights = np.array([shaping.conditional_weight, shaping.state_weight])[: model.flow.flows.flows]
+        weights = np.array([shaping.conditional_weight, shaping.state_weight, -shaping.reference_weight])
         per_h, best_h, learned = {}, {}, {}
         for name, grid in grids.items():
             shaped = [shaping(np.tensordot(weights, g, axes=([0], [1]))) for g in grid]  # (H, T) each
@@ -186,14 +193,13 @@ SMALL_MARGIN = 0.5  # below this the card warns that doing little pays
 
 def standard_forms(model) -> dict:
     """The forms every reward is audited under: the paper's, the paper's with the state term, and ours."""
-    from ilflow_hub.reward.shaping import FORMS, RewardShaping
+    from ilflow_hub.reward.shaping import RewardShaping, usable_forms
 
     forms = {"paper": RewardShaping.for_model(model, form="paper")}
     if model.has_state_flow:
         forms["paper, w=1"] = RewardShaping.for_model(model, 1.0, form="paper")
-        for name, spec in FORMS.items():
-            if name != "paper" and (spec["state_weight"] == 0 or model.has_state_flow):
-                forms[name] = RewardShaping.for_model(model, form=name)
+    for name in usable_forms(model):
+        forms[name] = RewardShaping.for_model(model, form=name)
     return forms
 
 

@@ -48,6 +48,11 @@ def shaping_numbers(model, s_expert: np.ndarray, s_next_expert: np.ndarray, env_
 
     h_max = float(model.config["h_max"])
     expert = _medians(model, s_expert, s_next_expert, 0.0)
+    if model.has_reference:
+        with torch.no_grad():
+            ratio = (model.flow.log_prob(torch.from_numpy(s_expert), torch.from_numpy(s_next_expert), 0.0)
+                     - model.reference_log_prob(torch.from_numpy(s_expert), torch.from_numpy(s_next_expert), 0.0))
+        expert["ratio"] = float(np.median(ratio.double().numpy()))
     random_eps = collect_episodes(env_id, RANDOM_EPISODES, random_policy(), seed=RANDOM_SEED)
     random = _medians(model, *_transitions(random_eps), h_max)
     from ilflow_hub.envs.registry import make_env
@@ -61,7 +66,7 @@ def shaping_numbers(model, s_expert: np.ndarray, s_next_expert: np.ndarray, env_
     zero = _medians(model, *_transitions(zero_eps), 0.0)
     return {
         "expert": {"conditional_h0": expert["conditional"], "state_h0": expert.get("state"),
-                   "transitions": int(len(s_expert))},
+                   "ratio_h0": expert.get("ratio"), "transitions": int(len(s_expert))},
         "random": {"conditional_hmax": random["conditional"], "state_hmax": random.get("state"),
                    "episodes": RANDOM_EPISODES, "seed": RANDOM_SEED},
         "zero_action": {"conditional_h0": zero["conditional"], "state_h0": zero.get("state"),
@@ -82,6 +87,7 @@ def train_reward(
     noise: str = "normal",
     episodes: int | None = None,
     state_flow: bool = True,
+    reference: bool = True,
     seed: int = 0,
     calibrate_expert: str | None = "builtin",
     overwrite: bool = False,
@@ -107,6 +113,18 @@ def train_reward(
     val = demos.transitions(val_idx) if val_idx else None
     config = FlowConfig(epochs=epochs, h_max=h_max, noise=noise, state_flow=state_flow)
     flow, history = train_flow(s, s_next, config, val=val, seed=seed, progress=progress)
+    reference_flow, reference_info = None, None
+    if reference:
+        from ilflow_hub.reward.reference import reference_transitions
+
+        if stage is not None:
+            stage("reference flow: uniform-random actions from the demo states and from resets")
+        s_ref, s_next_ref, reference_info = reference_transitions(demos.env_id, s)
+        ref_config = FlowConfig(epochs=epochs, h_max=h_max, noise=noise, state_flow=False)
+        reference_flow, ref_history = train_flow(s_ref, s_next_ref, ref_config, seed=seed + 1)
+        reference_info = {"data": {**reference_info, "transitions": int(len(s_ref))},
+                          "training": {"epochs_run": ref_history["epochs_run"], "seconds": ref_history["seconds"],
+                                       "final_train_ll": ref_history["train_ll"][-1]}}
 
     returns = [ep.env_return for ep in eps if ep.env_return is not None]
     dataset_info = {
@@ -127,15 +145,15 @@ def train_reward(
                                       "stopped_early": history["stopped_early"], "best_epoch": history["best_epoch"],
                                       "seconds": history["seconds"], "final_train_ll": history["train_ll"][-1],
                                       "val_ll": history["val_ll"][-1] if history["val_ll"] else None,
-                                      "library_version": __version__})
+                                      "library_version": __version__},
+                            reference=reference_flow, reference_info=reference_info)
     s_cal, s_next_cal = val if val is not None else (s, s_next)
     model.config["calibration"] = shaping_numbers(model, s_cal, s_next_cal, demos.env_id)
     from ilflow_hub.reward.audit import run_audit
-    from ilflow_hub.reward.shaping import FORMS, RewardShaping
+    from ilflow_hub.reward.shaping import RewardShaping, usable_forms
 
     # The shaping of every named form, under stable keys, for readers that do not run our code.
-    model.config["shaping"] = {name: RewardShaping.for_model(model, form=name).to_dict() for name, spec in FORMS.items()
-                               if spec["state_weight"] == 0 or model.has_state_flow}
+    model.config["shaping"] = {name: RewardShaping.for_model(model, form=name).to_dict() for name in usable_forms(model)}
 
     model.config["audit"] = run_audit(model, expert_episodes=[eps[i] for i in val_idx] or eps[-1:],
                                       expert=calibrate_expert, progress=stage)

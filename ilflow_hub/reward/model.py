@@ -26,6 +26,7 @@ FORMAT_VERSION = 1
 MODEL_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
 NORMALIZATION_KEYS = ("state_mean", "state_std")
+REFERENCE_PREFIX = "reference."  # tensors of the optional reference flow in model.safetensors
 
 
 class FlowRewardModel:
@@ -41,9 +42,11 @@ class FlowRewardModel:
     """
 
     def __init__(self, flow, *, env_id: str, state_names: list[str], dataset: dict | None = None,
-                 training: dict | None = None, calibration: dict | None = None, source: str | None = None):
+                 training: dict | None = None, calibration: dict | None = None, source: str | None = None,
+                 reference=None, reference_info: dict | None = None):
         self.flow = flow.eval()
         self.flow.requires_grad_(False)
+        self.reference = reference.eval().requires_grad_(False) if reference is not None else None
         self.config = {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
@@ -62,6 +65,8 @@ class FlowRewardModel:
             "training": training or {},
             "calibration": calibration or {},
         }
+        if reference is not None:
+            self.config["reference"] = {"flow": reference.config.to_dict(), **(reference_info or {})}
         self.source = source
 
     @property
@@ -82,11 +87,29 @@ class FlowRewardModel:
         with torch.no_grad():
             return self.flow.state_log_prob(s_next, h)
 
-    def reward(self, s, s_next, h, state_weight: float = 0.0, conditional_weight: float = 1.0) -> Tensor:
-        """``c · log p̃(s'|s,h) + w · log p̃(s'|h)`` in one pass over both flows; shape ``(N,)``.
+    @property
+    def has_reference(self) -> bool:
+        return self.reference is not None
 
-        ``c = 1, w = 0`` is the paper's reward; ``c = 0`` keeps the state term alone.
+    def reference_log_prob(self, s, s_next, h) -> Tensor:
+        """``log p̃_ref(s'|s,h)`` of the reference flow (non-expert behaviour), shape ``(N,)``."""
+        if self.reference is None:
+            raise IlflowError(f"reward {self.source or ''}: has no reference flow; retrain it with --reference")
+        with torch.no_grad():
+            return self.reference.log_prob(s, s_next, h)
+
+    def reward(self, s, s_next, h, state_weight: float = 0.0, conditional_weight: float = 1.0,
+               reference_weight: float = 0.0) -> Tensor:
+        """``c · log p̃(s'|s,h) + w · log p̃(s'|h) − r · log p̃_ref(s'|s,h)``; shape ``(N,)``.
+
+        ``c = 1, w = 0, r = 0`` is the paper's reward; ``c = 0`` keeps the state term alone;
+        ``c = r = 1`` is the log density ratio of expert to reference transitions, in which
+        what the dynamics allow from ``s`` cancels and what the expert chooses remains.
         """
+        if reference_weight:
+            base = self.reward(s, s_next, h, state_weight, conditional_weight) if (state_weight or conditional_weight) \
+                else 0.0
+            return base - reference_weight * self.reference_log_prob(s, s_next, h)
         if not state_weight:  # the paper's reward: skip the state flow's half of the work
             return conditional_weight * self.log_prob(s, s_next, h)
         if not self.has_state_flow:
@@ -106,6 +129,9 @@ class FlowRewardModel:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         tensors = {k: v.detach().contiguous().clone() for k, v in self.flow.state_dict().items()}
+        if self.reference is not None:
+            tensors.update({REFERENCE_PREFIX + k: v.detach().contiguous().clone()
+                            for k, v in self.reference.state_dict().items()})
         # The standardization statistics live in the weights; config.json repeats them so a
         # reader can check compatibility without torch (from_pretrained checks they agree).
         self.config["normalization"] = {k: tensors[k].double().tolist() for k in NORMALIZATION_KEYS}
@@ -159,7 +185,15 @@ class FlowRewardModel:
         placeholder = {"state_mean": np.zeros(dim), "state_std": np.ones(dim), "target_mean": np.zeros(dim),
                        "target_var": np.ones(dim), "state_target_mean": np.zeros(dim), "state_target_var": np.ones(dim)}
         flow = NoiseConditionedFlow(flow_config, dim, placeholder)
+        reference = None
+        if cfg.get("reference") is not None:
+            try:
+                reference = NoiseConditionedFlow(FlowConfig.from_dict(cfg["reference"]["flow"]), dim, placeholder)
+            except (KeyError, TypeError, ValueError, IlflowError) as e:
+                raise IlflowError(f"{directory / CONFIG_FILE}: bad reference flow config ({e})") from e
         expected = {k: tuple(v.shape) for k, v in flow.state_dict().items()}
+        if reference is not None:
+            expected.update({REFERENCE_PREFIX + k: tuple(v.shape) for k, v in reference.state_dict().items()})
         found = {k: tuple(v.shape) for k, v in tensors.items()}
         if found != expected:
             missing = sorted(set(expected) - set(found))
@@ -174,9 +208,14 @@ class FlowRewardModel:
             if key in tensors and not np.allclose(np.asarray(values, np.float64), tensors[key].double().numpy(),
                                                   rtol=1e-6, atol=1e-9):
                 raise IlflowError(f"{directory / CONFIG_FILE}: normalization {key} disagrees with {MODEL_FILE}")
-        flow.load_state_dict(tensors)
+        flow.load_state_dict({k: v for k, v in tensors.items() if not k.startswith(REFERENCE_PREFIX)})
+        if reference is not None:
+            reference.load_state_dict({k.removeprefix(REFERENCE_PREFIX): v for k, v in tensors.items()
+                                       if k.startswith(REFERENCE_PREFIX)})
+            reference = reference.eval().requires_grad_(False)
         model = cls.__new__(cls)
         model.flow = flow.eval().requires_grad_(False)
+        model.reference = reference
         model.config = cfg
         model.source = str(directory)
         if bool(cfg.get("has_state_flow", flow.has_state_flow)) != flow.has_state_flow:

@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-ZERO_LEVELS = ("random-hmax", "zero-action")
+ZERO_LEVELS = ("random-hmax", "zero-action", "reference")
 
 FORMS: dict[str, dict] = {
     # IL-flOw as published: log p(s'|s,h), the agent chooses h, an alive-bonus floor.
@@ -45,10 +45,22 @@ FORMS: dict[str, dict] = {
     # no step is paid for surviving; a fallen body scores what the density says.
     "fixed": {"conditional_weight": 0.0, "state_weight": 1.0, "zero_level": "random-hmax", "h_action": False,
               "fixed_horizon": True},
+    # The log density ratio of expert to reference transitions, log p(s'|s) − log p_ref(s'|s),
+    # at h = 0: what the dynamics allow from s cancels, what the expert does remains. Zero
+    # level 0 (as likely under non-expert behaviour), capped at the expert's median.
+    "ratio": {"conditional_weight": 1.0, "state_weight": 0.0, "reference_weight": 1.0, "zero_level": "reference",
+              "h_action": False},
     # Both densities at h = 0, zero level at doing nothing: only expert-like steps pay.
     "strict": {"conditional_weight": 1.0, "state_weight": 1.0, "zero_level": "zero-action", "h_action": False},
 }
 DEFAULT_FORM = "paper"
+
+
+def usable_forms(model) -> list[str]:
+    """The names of :data:`FORMS` that ``model`` has the flows for."""
+    return [name for name, spec in FORMS.items()
+            if (not spec["state_weight"] or model.has_state_flow)
+            and (not spec.get("reference_weight") or model.has_reference)]
 
 
 @dataclass(frozen=True)
@@ -60,6 +72,8 @@ class RewardShaping:
         scale: positive divisor: an expert step is worth about 1.
         state_weight: w, the weight of ``log p̃(s'|h)``.
         conditional_weight: c, the weight of ``log p̃(s'|s,h)``.
+        reference_weight: r, the weight of ``−log p̃_ref(s'|s,h)`` (the reference flow).
+        cap: ``ℓ`` is clipped above at this value (None: not at all).
         zero_level: which calibration number set ``floor`` (one of :data:`ZERO_LEVELS`).
         h_action: whether the agent chooses h (otherwise h = 0).
         fixed_horizon: train without the env's early termination (Hopper, Walker2d): every
@@ -72,6 +86,8 @@ class RewardShaping:
     scale: float
     state_weight: float = 0.0
     conditional_weight: float = 1.0
+    reference_weight: float = 0.0
+    cap: float | None = None
     zero_level: str = "random-hmax"
     h_action: bool = True
     fixed_horizon: bool = False
@@ -80,12 +96,14 @@ class RewardShaping:
     def __post_init__(self) -> None:
         from ilflow_hub.errors import IlflowError
 
-        for name in ("floor", "scale", "state_weight", "conditional_weight"):
+        for name in ("floor", "scale", "state_weight", "conditional_weight", "reference_weight"):
             if not math.isfinite(getattr(self, name)):
                 raise IlflowError(f"reward shaping: {name} must be a finite number, got {getattr(self, name)}")
         if self.scale <= 0:
             raise IlflowError(f"reward shaping: scale must be positive, got {self.scale}")
-        if self.state_weight < 0 or self.conditional_weight < 0:
+        if self.cap is not None and not (math.isfinite(self.cap) and self.cap > self.floor):
+            raise IlflowError(f"reward shaping: cap must be a finite number above the floor, got {self.cap}")
+        if self.state_weight < 0 or self.conditional_weight < 0 or self.reference_weight < 0:
             raise IlflowError(f"reward shaping: weights must be >= 0, got c={self.conditional_weight}, "
                               f"w={self.state_weight}")
         if self.zero_level not in ZERO_LEVELS:
@@ -93,12 +111,15 @@ class RewardShaping:
 
     def log_prob(self, model, s, s_next, h):
         """``ℓ = c · log p̃(s'|s,h) + w · log p̃(s'|h)`` of ``model`` for transitions (N, d); (N,)."""
-        return model.reward(s, s_next, h, state_weight=self.state_weight, conditional_weight=self.conditional_weight)
+        return model.reward(s, s_next, h, state_weight=self.state_weight, conditional_weight=self.conditional_weight,
+                            reference_weight=self.reference_weight)
 
     def __call__(self, log_prob):
         """``(max(ℓ, floor) − floor) / scale`` for numpy arrays or torch tensors."""
         from ilflow_hub.envs.absorbing import absorbing_reward
 
+        if self.cap is not None:
+            log_prob = log_prob.clamp(max=self.cap) if hasattr(log_prob, "clamp") else np.minimum(log_prob, self.cap)
         return absorbing_reward(log_prob, self.floor, self.scale)
 
     def episode_return(self, log_probs: np.ndarray, horizon: int) -> float:
@@ -144,11 +165,29 @@ class RewardShaping:
             raise IlflowError(f"reward form {name!r}: unknown; choose one of {', '.join(FORMS)}")
         spec = dict(FORMS[name])
         spec.setdefault("fixed_horizon", False)
+        spec.setdefault("reference_weight", 0.0)
         overrides = {"state_weight": state_weight, "conditional_weight": conditional_weight,
                      "zero_level": zero_level, "h_action": h_action}
         changed = {k: v for k, v in overrides.items() if v is not None and v != spec[k]}
         spec.update(changed)
-        c, w = float(spec["conditional_weight"]), float(spec["state_weight"])
+        c, w, r = float(spec["conditional_weight"]), float(spec["state_weight"]), float(spec["reference_weight"])
+        if r and not model.has_reference:
+            raise IlflowError(f"reward {model.source or ''}: form {name!r} needs a reference flow, which this reward "
+                              "lacks; retrain it with `ilflow reward train --reference`")
+        if spec["zero_level"] == "reference":
+            if not (r and c == r and w == 0):
+                raise IlflowError("reward form: the 'reference' zero level is for the log density ratio (c = r, w = 0)")
+            try:
+                level = c * float((model.config.get("calibration") or {})["expert"]["ratio_h0"])
+            except (KeyError, TypeError) as e:
+                raise IlflowError(f"reward {model.source or ''}: config.json lacks the expert's density-ratio "
+                                  "calibration; retrain it with `ilflow reward train --reference`") from e
+            if not level > 0:
+                raise IlflowError(f"reward {model.source or ''}: held-out expert transitions are not more likely "
+                                  f"under the expert flow than the reference (median log ratio {level:.2f})")
+            return cls(floor=0.0, scale=level, state_weight=w, conditional_weight=c, reference_weight=r, cap=level,
+                       zero_level="reference", h_action=bool(spec["h_action"]),
+                       fixed_horizon=bool(spec["fixed_horizon"]), form=name if not changed else "custom")
         for label, v in (("--state-weight", w), ("conditional weight", c)):
             if not (math.isfinite(v) and v >= 0):
                 raise IlflowError(f"{label} must be a finite number >= 0, got {v}")
