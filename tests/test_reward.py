@@ -207,3 +207,51 @@ print("ok", min(rewards), np.mean(raw))
                           timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.startswith("ok")
+
+
+def _reward_with_reference() -> FlowRewardModel:
+    model = _reward()
+    rng = np.random.default_rng(5)
+    s = rng.normal(size=(100, DIM))
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(3)
+        ref = NoiseConditionedFlow(FlowConfig(state_flow=False), DIM,
+                                   dataset_statistics(s, s + rng.normal(size=s.shape), increment=True))
+        with torch.no_grad():
+            for p in [*ref.flows.out_weights, *ref.flows.out_biases]:
+                p.normal_(0, 0.05)
+    return FlowRewardModel(model.flow, env_id="Pendulum-v1", state_names=["cos", "sin", "omega"], reference=ref,
+                           reference_info={"data": {"behaviour": "uniform-random actions"}})
+
+
+def test_reference_flow_round_trips_and_the_ratio_is_expert_minus_reference(tmp_path):
+    model = _reward_with_reference()
+    model.save_pretrained(tmp_path / "r")
+    loaded = FlowRewardModel.from_pretrained(tmp_path / "r")
+    assert loaded.has_reference and loaded.config["reference"]["data"]["behaviour"] == "uniform-random actions"
+    s, s_next = _states(16)
+    h = torch.zeros(16)
+    ratio = loaded.reward(s, s_next, h, reference_weight=1.0)
+    assert torch.equal(ratio, model.reward(s, s_next, h, reference_weight=1.0))
+    assert torch.allclose(ratio, loaded.log_prob(s, s_next, h) - loaded.reference_log_prob(s, s_next, h))
+    # a reference tensor missing or of the wrong shape is refused like any other
+    tensors = load_file(str(tmp_path / "r" / MODEL_FILE))
+    key = next(k for k in tensors if k.startswith("reference."))
+    save_file({k: v for k, v in tensors.items() if k != key}, str(tmp_path / "r" / MODEL_FILE))
+    assert "weights do not match" in _load_error(tmp_path / "r")
+
+
+def test_ratio_form_needs_a_reference_and_its_calibration():
+    from ilflow_hub.reward.shaping import RewardShaping, usable_forms
+
+    plain = _reward()
+    assert "ratio" not in usable_forms(plain)
+    with pytest.raises(IlflowError, match="needs a reference flow"):
+        RewardShaping.for_model(plain, form="ratio")
+    model = _reward_with_reference()
+    with pytest.raises(IlflowError, match="density-ratio calibration"):
+        RewardShaping.for_model(model, form="ratio")
+    model.config["calibration"] = {"expert": {"conditional_h0": 1.0, "state_h0": 0.0, "ratio_h0": 2.5}}
+    shaping = RewardShaping.for_model(model, form="ratio")
+    assert (shaping.floor, shaping.scale, shaping.cap) == (0.0, 2.5, 2.5) and not shaping.h_action
+    assert shaping(np.array([-3.0, 1.25, 9.0])).tolist() == [0.0, 0.5, 1.0]  # clipped to [0, expert median]
