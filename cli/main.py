@@ -61,14 +61,29 @@ def root(
 
 
 @app.command("view")
-def view(run: Annotated[Path, typer.Argument(help="A run directory or an .rrd file.")]) -> None:
-    """Open a run's rollouts.rrd in the Rerun viewer.
+def view(
+    run: Annotated[Path, typer.Argument(help="A run directory or an .rrd file.")],
+    web: Annotated[bool, typer.Option("--web", help="Serve the web viewer (no display needed; for remote "
+                                                    "machines) instead of opening a window.")] = False,
+    port: Annotated[int, typer.Option("--port", help="With --web: the HTTP port of the viewer page.")] = 9090,
+    bind: Annotated[str, typer.Option("--bind", help="With --web: the address to listen on.")] = "0.0.0.0",
+) -> None:
+    """Open a run's rollouts.rrd in the Rerun viewer, or serve it to a browser (--web).
 
-    Example: ilflow view runs/pendulum
+    Examples:
+      ilflow view runs/pendulum
+      ilflow view runs/hopper --web --port 9090      (then open http://<host>:9090)
     """
-    from ilflow_hub.viz import open_viewer
+    from ilflow_hub.viz.viewer import open_viewer, serve_web
 
-    open_viewer(run)
+    if web:
+        import socket
+
+        print(f"serving {run} at http://{socket.gethostname()}:{port} (the viewer page; the recording streams "
+              "over gRPC on port 9876); Ctrl-C stops", file=sys.stderr, flush=True)
+        serve_web(run, port=port, bind=bind)
+    else:
+        open_viewer(run)
 
 
 @app.command("quickstart")

@@ -241,3 +241,34 @@ def test_reader_and_viewer_errors_are_one_line(tmp_path, monkeypatch):
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     with pytest.raises(IlflowError, match="no display"):
         open_viewer(bad)
+
+
+def test_view_web_serves_the_viewer_page_without_a_display(recordings):
+    """`ilflow view --web` on a headless machine: the bundled rerun serves its web viewer over HTTP."""
+    import socket
+    import subprocess
+    import time
+    import urllib.request
+
+    def free_port() -> int:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+
+    path, _ = recordings["Pendulum-v1"]
+    port, grpc = free_port(), free_port()
+    from ilflow_hub.viz.viewer import serve_web
+
+    server = serve_web(path, port=port, bind="127.0.0.1", wait=False, grpc_port=grpc)
+    try:
+        deadline, page = time.monotonic() + 60, None
+        while time.monotonic() < deadline and page is None:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2) as r:
+                    page = r.read().decode("utf-8", "replace")
+            except OSError:
+                time.sleep(0.5)
+        assert page is not None and "Rerun" in page and server.poll() is None
+    finally:
+        server.terminate()
+        server.wait(timeout=30)

@@ -50,7 +50,7 @@ def open_viewer(path: str | os.PathLike, *, wait: bool = True) -> subprocess.Pop
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise IlflowError(
             f"cannot open the Rerun viewer on {rrd}: no display (DISPLAY and WAYLAND_DISPLAY are unset); "
-            "copy the file to a machine with a screen and run `rerun <file>` there"
+            "serve it to a browser instead: `ilflow view RUN --web` (then open http://<this host>:9090)"
         )
     binary = rerun_binary()
     if binary is None:
@@ -62,6 +62,34 @@ def open_viewer(path: str | os.PathLike, *, wait: bool = True) -> subprocess.Pop
     if wait:
         viewer.wait()
     return viewer
+
+
+def serve_web(path: str | os.PathLike, *, port: int = 9090, bind: str = "0.0.0.0", wait: bool = True,
+              grpc_port: int | None = None) -> subprocess.Popen:
+    """Serve a recording to web browsers with the Rerun web viewer (no display needed).
+
+    Runs the bundled ``rerun --serve-web`` on the recording: the viewer page at
+    ``http://<host>:port`` and the recording over gRPC (``grpc_port``, Rerun's default
+    9876) on ``bind``. For a machine where RL runs and nobody sits (a cluster node, a
+    cloud box): forward the two ports over ssh, or bind to a reachable address.
+    """
+    from ilflow_hub.checks import at_least
+
+    at_least("--port", port, 1)
+    rrd = recording_path(path)
+    binary = rerun_binary()
+    if binary is None:
+        raise IlflowError(f"cannot serve {rrd}: the `rerun` viewer binary was not found; reinstall rerun-sdk")
+    cmd = [str(binary), "--serve-web", "--web-viewer-port", str(port), "--bind", bind]
+    if grpc_port is not None:
+        cmd += ["--port", str(grpc_port)]
+    try:
+        server = subprocess.Popen([*cmd, str(rrd)])
+    except OSError as e:
+        raise IlflowError(f"cannot start the Rerun web viewer {binary}: {e}") from e
+    if wait:
+        server.wait()
+    return server
 
 
 def read_recording(path: str | os.PathLike) -> set[str]:
