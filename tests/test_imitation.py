@@ -58,6 +58,7 @@ def test_train_run_files_recording_and_resume(reward_dir, tmp_path):
     summary = train_policy(str(reward_dir), ENV, 400, run, state_weight=1.0, eval_every=200, eval_episodes=10,
                            config=small_config(), learning_starts=100)
     assert summary["steps"] == 400 and summary["normalized_return"] is not None
+    assert (run / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and summary["curves"] == str(run / "curves.png")
     meta = json.loads((run / "run.json").read_text())
     assert meta["reward"]["ref"] == str(reward_dir) and meta["shaping"]["state_weight"] == 1.0
     assert meta["random"]["episodes"] == 10

@@ -255,3 +255,29 @@ def test_ratio_form_needs_a_reference_and_its_calibration():
     shaping = RewardShaping.for_model(model, form="ratio")
     assert (shaping.floor, shaping.scale, shaping.cap) == (0.0, 2.5, 2.5) and not shaping.h_action
     assert shaping(np.array([-3.0, 1.25, 9.0])).tolist() == [0.0, 0.5, 1.0]  # clipped to [0, expert median]
+
+
+def test_trained_reward_carries_the_trap_audit_in_config_and_card(tmp_path):
+    """`reward train` audits the reward; the card's model-index is what huggingface_hub reads as results."""
+    from huggingface_hub import ModelCard
+
+    from ilflow_hub.demos.collect import collect
+    from ilflow_hub.reward.audit import DO_LITTLE
+    from ilflow_hub.reward.fit import train_reward
+
+    collect("Pendulum-v1", 3, tmp_path / "demos", seed=0)
+    summary = train_reward(str(tmp_path / "demos"), tmp_path / "reward", epochs=2, calibrate_expert="none")
+    config = json.loads((tmp_path / "reward" / "config.json").read_text())
+    audit = config["audit"]
+    assert {"expert (held out)", "random", "zero action", "small random (0.1)"} <= set(audit["behaviours"])
+    assert {"paper", "paper, w=1", "state", "ratio", "strict"} <= set(audit["forms"])
+    for name, form in audit["forms"].items():
+        learned = form["learned_return"]
+        worst = max(learned[k] for k in DO_LITTLE if k in learned)
+        expected = (learned["expert (held out)"] - worst) / (learned["expert (held out)"] - learned["random"])
+        assert form["trap_margin"] == pytest.approx(expected) and summary["trap_margin"][name] == form["trap_margin"]
+        assert len(form["per_step_median_by_h"]["random"]) == len(audit["h_grid"])
+    card = ModelCard.load(tmp_path / "reward" / "README.md")
+    results = {r.metric_name: r.metric_value for r in card.data.eval_results}
+    assert results["Trap margin, form paper"] == pytest.approx(audit["forms"]["paper"]["trap_margin"], abs=1e-4)
+    assert "## Trap audit" in card.text

@@ -150,4 +150,7 @@ def _train_expert(out: Path, lock: RunLock, env_id, steps, *, seed, preset, conf
     env.close()
     save_policy(policy_dir, policy.actor, dict(policy.config, evaluation=final), overwrite=True)
     on_event({"kind": "final", "step": trainer.env_steps, **final})
+    from ilflow_hub.viz.curves import write_curves
+
+    write_curves(metrics, out / "curves.png", title=f"SAC on the env reward, {env_id}")
     return policy_dir

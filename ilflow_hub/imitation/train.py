@@ -327,5 +327,10 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
         "time_shares": {k: v / max(timers["wall_s"], 1e-9) for k, v in timers.items() if k != "wall_s"},
         "recording": str(recording),
     }
+    from ilflow_hub.viz.curves import write_curves
+
+    curves = write_curves(files.metrics, files.root / "curves.png", random=random_mean, expert=expert_mean,
+                          title=f"IL-flOw on {setup.env_id} (form {shaping.form})")
+    summary["curves"] = str(curves) if curves else None
     atomic_write_text(files.summary, json.dumps(summary, indent=2) + "\n")
     return summary

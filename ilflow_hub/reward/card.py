@@ -24,6 +24,21 @@ def card_text(model) -> str:
     meta = {"library_name": "ilflow-hub", "tags": [t for t in tags if t], "license": "apache-2.0"}
     if ds.get("repo_id"):
         meta["datasets"] = [ds["repo_id"]]
+    metrics = []
+    audit = cfg.get("audit") or {}
+    for name, form in (audit.get("forms") or {}).items():
+        if form.get("trap_margin") is not None:
+            metrics.append({"type": "trap_margin", "name": f"Trap margin, form {name}",
+                            "value": round(float(form["trap_margin"]), 4)})
+    sp = (((cfg.get("calibration") or {}).get("figure") or {}).get("conditional") or {}).get("noisy_spearman") or {}
+    if sp.get("learned_return") is not None:
+        metrics.append({"type": "spearmanr", "name": "Spearman(env return, learned return), noisy-expert set",
+                        "value": round(float(sp["learned_return"]), 4)})
+    if metrics:  # the Hub's structured results block (model-index)
+        meta["model-index"] = [{"name": f"ilflow-reward-{env_id}", "results": [{
+            "task": {"type": "reinforcement-learning", "name": "Imitation learning from observation"},
+            "dataset": {"type": ds.get("repo_id") or "local", "name": f"{env_id} state-only demos"},
+            "metrics": metrics}]}]
     front = "---\n" + "\n".join(f"{k}: {json.dumps(v)}" for k, v in meta.items()) + "\n---\n"
     cal = cfg.get("calibration") or {}
     fig = cal.get("figure") or {}
