@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from ilflow_hub.cli.options import JsonOpt
+from ilflow_hub.cli.options import JsonOpt, PrivateOpt, RepoIdArg
 from ilflow_hub.cli.output import emit
 
 app = typer.Typer(help="Train a policy against a pulled flow reward (finite-horizon SAC); evaluate it.",
@@ -77,6 +77,56 @@ def train(
                                eval_every=eval_every, record_every=record_every, state_weight=state_weight,
                                form=form, buffer_size=buffer_size, progress=on_event)
     emit(summary, summary_text(summary), as_json=as_json)
+
+
+def _policy_dir(path: Path) -> Path:
+    """A policy artifact directory, or a run directory's best/ (else policy/)."""
+    from ilflow_hub.errors import IlflowError
+
+    for candidate in (path, path / "best", path / "policy"):
+        if (candidate / "model.safetensors").is_file() and (candidate / "config.json").is_file():
+            return candidate
+    raise IlflowError(f"{path}: neither a policy artifact nor a run directory with best/ or policy/")
+
+
+@app.command()
+def push(
+    path: Annotated[Path, typer.Argument(help="A policy directory, or a run directory (its best/ is pushed).")],
+    repo_id: RepoIdArg,
+    private: PrivateOpt = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Upload a policy (safetensors, config.json, model card) to the Hub.
+
+    Example: ilflow policy push runs/hopper user/hopper-ilflow
+    """
+    from ilflow_hub.experts import load_policy
+    from ilflow_hub.hub import push_model
+
+    folder = _policy_dir(path)
+    load_policy(folder)  # refuse to publish a broken artifact
+    pushed = push_model(folder, repo_id, private=private)
+    emit({"repo_id": pushed.repo_id, "commit": pushed.commit, "url": pushed.url, "path": str(folder)},
+         f"pushed {folder} to {pushed.repo_id} at {pushed.commit}", as_json=as_json)
+
+
+@app.command()
+def pull(
+    ref: Annotated[str, typer.Argument(help="Hub repo id `user/name[@revision]`.")],
+    as_json: JsonOpt = False,
+) -> None:
+    """Download a policy (safetensors and JSON only) and record the commit it resolved.
+
+    Example: ilflow policy pull user/hopper-expert@main
+    """
+    from ilflow_hub.experts import load_policy
+    from ilflow_hub.hub import pull_model
+
+    pulled = pull_model(ref)
+    policy = load_policy(pulled.path)
+    emit({"path": str(pulled.path), "repo_id": pulled.repo_id, "revision": pulled.revision, "commit": pulled.commit,
+          "env_id": policy.env_id},
+         f"pulled {pulled.repo_id}@{pulled.commit} ({policy.env_id}) to {pulled.path}", as_json=as_json)
 
 
 @app.command("eval")

@@ -126,3 +126,36 @@ def test_builtin_experts_match_the_manifest():
         policy = load_policy(builtin_expert(env_id), env)
         assert policy.config["evaluation"]["episodes"] >= 10
         assert entry["return_mean"] == pytest.approx(policy.config["evaluation"]["return_mean"])
+
+
+def test_policy_push_pull_and_collect_from_a_shared_policy(tmp_path, hub_server, hub_env):
+    """A policy goes to the Hub with its card; someone else collects demos with it by its id."""
+    import subprocess
+    import sys
+
+    from huggingface_hub import ModelCard
+
+    policy = load_policy(builtin_expert("Pendulum-v1"))
+    save_policy(tmp_path / "expert", policy.actor, policy.config)  # writes the card too
+    card = ModelCard.load(tmp_path / "expert" / "README.md")
+    result = card.data.eval_results[0]
+    assert result.metric_type == "mean_reward" and result.metric_value.startswith(
+        f"{policy.config['evaluation']['return_mean']:.2f} +/- ")
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", *args], capture_output=True, text=True,
+                              env=hub_env, cwd=tmp_path, timeout=300)
+
+    proc = cli("policy", "push", "expert", "alice/pendulum-expert", "--json")
+    assert proc.returncode == 0, proc.stderr
+    commit = json.loads(proc.stdout)["commit"]
+    proc = cli("policy", "pull", "alice/pendulum-expert", "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["commit"] == commit and json.loads(proc.stdout)["env_id"] == "Pendulum-v1"
+    proc = cli("demos", "collect", "--env", "Pendulum-v1", "--episodes", "2", "--expert", "alice/pendulum-expert",
+               "--out", "demos", "--json")
+    assert proc.returncode == 0, proc.stderr
+    meta = json.loads((tmp_path / "demos" / "meta" / "ilflow.json").read_text())
+    assert commit in json.dumps(meta["collection"])  # provenance pins the shared policy's commit
+    proc = cli("policy", "push", "demos", "alice/not-a-policy")
+    assert proc.returncode == 1 and "neither a policy artifact" in proc.stderr and "Traceback" not in proc.stderr

@@ -155,6 +155,9 @@ def save_policy(out: str | Path, actor: Actor, config: dict, *, overwrite: bool 
     with atomic_dir(out, overwrite=overwrite, what="policy") as tmp:
         save_file(tensors, str(tmp / MODEL_FILE), metadata={"format": FORMAT})
         (tmp / CONFIG_FILE).write_text(json.dumps(config, indent=2) + "\n")
+        from ilflow_hub.experts.card import policy_card_text
+
+        (tmp / "README.md").write_text(policy_card_text(config))
     return Path(out)
 
 
