@@ -137,6 +137,8 @@ def main() -> None:
         if code is None:
             raise
         sys.exit(code)
+    if rc == 130:  # typer turns Ctrl-C into Exit(130), which click returns here
+        print("interrupted", file=sys.stderr)
     sys.exit(rc if isinstance(rc, int) else 0)
 
 
@@ -177,6 +179,8 @@ def _click_exit(e: Exception) -> int | None:
         print("aborted", file=sys.stderr)
         return 1
     if kinds["Exit"] and isinstance(e, kinds["Exit"]):
+        if e.exit_code == 130:  # typer turns Ctrl-C into Exit(130) (from KeyboardInterrupt)
+            print("interrupted", file=sys.stderr)
         return e.exit_code
     return None
 

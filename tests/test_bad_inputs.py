@@ -85,3 +85,20 @@ def test_bad_input_is_one_line_naming_the_culprit(work, args, culprit, output):
     if output is not None:
         assert not (work / output).exists()
     assert json.loads((work / "demos" / "meta" / "info.json").read_text())  # inputs untouched
+
+
+def test_ctrl_c_in_reward_train_says_interrupted_and_leaves_nothing(work):
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "ilflow_hub.cli.main", "reward", "train", "--dataset", "demos",
+                             "--out", "interrupted", "--epochs", "20000"], cwd=work, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    line = ""
+    while time.monotonic() < deadline and "fitting flow" not in line:  # plain progress lines: not a terminal
+        line = proc.stderr.readline()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    assert err.strip().splitlines()[-1] == "interrupted" and "Traceback" not in err
+    assert not (work / "interrupted").exists()
