@@ -54,6 +54,8 @@ def train(
                                                             "(default: the form's).")] = None,
     buffer_size: Annotated[int | None, typer.Option("--buffer-size", help="Replay capacity in transitions "
                                                     "(default: --steps, at most 1M); a resume may grow it.")] = None,
+    gamma: Annotated[float | None, typer.Option("--gamma", help="Discount inside the horizon (default 1: the "
+                                                "paper's undiscounted objective).")] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Train a policy with IL-flOw against a reward model; true returns reported beside learned ones.
@@ -75,7 +77,7 @@ def train(
 
         summary = train_policy(reward, env, steps, out, seed=seed, preset=preset, resume=resume,
                                eval_every=eval_every, record_every=record_every, state_weight=state_weight,
-                               form=form, buffer_size=buffer_size, progress=on_event)
+                               form=form, buffer_size=buffer_size, gamma=gamma, progress=on_event)
     emit(summary, summary_text(summary), as_json=as_json)
 
 

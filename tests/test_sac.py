@@ -42,9 +42,11 @@ def test_paper_preset_is_the_paper_table():
     assert preset("CPU") is CPU and CPU.actor_hidden == (256, 256)
 
 
-def test_config_rejects_discounted_finite_horizon_and_unknown_preset():
-    with pytest.raises(IlflowError, match="gamma"):
-        SACConfig(gamma=0.99)
+def test_config_rejects_bad_gamma_and_unknown_preset():
+    for bad in (0.0, 1.5):
+        with pytest.raises(IlflowError, match="gamma"):
+            SACConfig(gamma=bad)
+    assert SACConfig(gamma=0.99).finite_horizon  # discounted inside the horizon: still no bootstrap past T
     with pytest.raises(IlflowError, match="unknown"):
         preset("fast")
     assert SACConfig.from_dict(CPU.classic().to_dict()) == CPU.classic()

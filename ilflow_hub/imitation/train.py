@@ -34,6 +34,7 @@ def _refuse_conflicts(root: Path, run: dict, **given) -> None:
         "env_id": ("--env", run["env_id"]),
         "seed": ("--seed", run.get("seed")),
         "preset": ("--preset", run.get("preset")),
+        "gamma": ("--gamma", run.get("gamma", 1.0)),
         "state_weight": ("--state-weight", shaping.state_weight),
         "form": ("--form", shaping.form),
     }
@@ -70,6 +71,7 @@ def train_policy(
     shaping: RewardShaping | None = None,
     learning_starts: int | None = None,
     buffer_size: int | None = None,
+    gamma: float | None = None,
     config=None,
     progress: Callable[[dict], None] | None = None,
 ) -> dict:
@@ -96,6 +98,8 @@ def train_policy(
         learning_starts: uniform-random warm-up steps (default: 10% of ``steps``, ≤ 5000).
         buffer_size: replay capacity in transitions (default: ``steps``, at most the
             preset's 1M), recorded in run.json; a resume may grow it.
+        gamma: discount inside the horizon (default 1: the paper's undiscounted objective;
+            the horizon still ends every bootstrap).
         config: a full :class:`~ilflow_hub.sac.SACConfig` instead of the preset.
         progress: called with each event dict (episodes and evaluations).
     """
@@ -111,6 +115,8 @@ def train_policy(
     at_least("--buffer-size", buffer_size)
     at_least("learning_starts", learning_starts, 0)
     finite("--state-weight", state_weight, 0.0)
+    if gamma is not None and not (finite("--gamma", gamma) > 0 and gamma <= 1):
+        raise IlflowError(f"--gamma must be in (0, 1], got {gamma}")
     if preset is not None and config is None:
         sac_preset(preset)  # an unknown preset fails here, before anything is written
     lock = RunLock(files.root)
@@ -120,14 +126,14 @@ def train_policy(
         return _train_policy(files, lock, reward, env_id, steps, seed=seed, preset=preset, resume=resume,
                              eval_every=eval_every, record_every=record_every, eval_episodes=eval_episodes,
                              state_weight=state_weight, form=form, shaping=shaping, learning_starts=learning_starts,
-                             buffer_size=buffer_size, config=config, progress=progress)
+                             buffer_size=buffer_size, gamma=gamma, config=config, progress=progress)
     finally:
         lock.release()
 
 
 def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed, preset, resume, eval_every,
-                  record_every, eval_episodes, state_weight, form, shaping, learning_starts, buffer_size, config,
-                  progress) -> dict:
+                  record_every, eval_episodes, state_weight, form, shaping, learning_starts, buffer_size, gamma,
+                  config, progress) -> dict:
     from ilflow_hub.envs.imitation import imitation_reward_fn
     from ilflow_hub.experts import policy_config, save_policy
     from ilflow_hub.sac.config import preset as sac_preset
@@ -157,7 +163,7 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
             raise IlflowError(f"{files.root}: nothing to resume (no checkpoint/); start it without --resume")
         run = read_run_json(files)
         _refuse_conflicts(files.root, run, env_id=env_id, reward=reward, seed=seed, preset=preset,
-                          state_weight=state_weight, form=form, shaping=shaping, config=config)
+                          state_weight=state_weight, form=form, shaping=shaping, config=config, gamma=gamma)
         run["steps"] = steps
         if buffer_size is not None:
             if buffer_size < run.get("buffer_size", 0):
@@ -204,6 +210,7 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
             raise IlflowError(f"--buffer-size must be at least 1, got {buffer_size}")
         base_size = (config if config is not None else sac_preset(preset or "cpu")).buffer_size
         run["buffer_size"] = int(buffer_size or min(base_size, steps))
+        run["gamma"] = float(gamma if gamma is not None else (config.gamma if config is not None else 1.0))
         setup_env = RunSetup(files, run, model, shaping)
         run["random"] = random_return(setup_env.make_env, episodes=eval_episodes)
         atomic_write_text(files.run_json, json.dumps(run, indent=2) + "\n")
@@ -226,6 +233,7 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
         base = base.replace(
             learning_starts=min(5_000, max(steps // 10, 256)) if learning_starts is None else learning_starts,
             buffer_size=setup.run["buffer_size"],
+            gamma=setup.run.get("gamma", 1.0),
         )
         trainer = Trainer(setup.make_train_env, base, seed=setup.run["seed"], reward_fn=reward_fn, eval_seed=EVAL_SEED)
 

@@ -30,9 +30,11 @@ class SACConfig:
         alpha: entropy coefficient (the initial one when ``autotune_alpha``).
         autotune_alpha: learn α towards ``target_entropy`` (default ``-action_dim``).
         tau: Polyak rate of the target critics.
-        finite_horizon: undiscounted finite-horizon mode (IL-flOw): truncation by the
-            horizon is a terminal; the env must end every episode at its horizon T.
-        gamma: discount; 1.0 in finite-horizon mode.
+        finite_horizon: finite-horizon mode (IL-flOw): truncation by the horizon is a
+            terminal; the env must end every episode at its horizon T.
+        gamma: discount. The paper's finite-horizon SAC is undiscounted (1.0); a discount
+            below 1 inside the horizon (time feature kept, no bootstrap past T) is an
+            option of policy training, not the paper.
         batch_size: transitions per gradient step.
         buffer_size: replay capacity in transitions.
         learning_starts: env steps of uniform-random actions before the first update.
@@ -70,8 +72,6 @@ class SACConfig:
                 raise IlflowError(f"SACConfig.{name}: {getattr(self, name)!r} is not one of {', '.join(ACTIVATIONS)}")
         if not 0.0 < self.gamma <= 1.0:
             raise IlflowError(f"SACConfig.gamma: {self.gamma} is outside (0, 1]")
-        if self.finite_horizon and self.gamma != 1.0:
-            raise IlflowError(f"SACConfig.gamma: finite-horizon mode is undiscounted, got gamma={self.gamma}; use 1.0 or classic()")
         if not 0.0 < self.tau <= 1.0:
             raise IlflowError(f"SACConfig.tau: {self.tau} is outside (0, 1]")
         for name in ("batch_size", "buffer_size", "updates_per_step", "label_every", "num_threads"):
