@@ -17,3 +17,23 @@ def emit(result: dict, summary: str, *, as_json: bool) -> None:
 def note(message: str) -> None:
     """A progress or status message for humans (stderr, so stdout stays data)."""
     sys.stderr.write(message.rstrip("\n") + "\n")
+
+
+def push_and_report(folder, repo_id: str, *, private: bool, check, as_json: bool) -> None:
+    """Check a local artifact with ``check(folder)`` (refuse to publish a broken one), push it, print the commit."""
+    from ilflow_hub.hub import push_model
+
+    check(folder)
+    pushed = push_model(folder, repo_id, private=private)
+    emit({"repo_id": pushed.repo_id, "commit": pushed.commit, "url": pushed.url, "path": str(folder)},
+         f"pushed {folder} to {pushed.repo_id} at {pushed.commit}", as_json=as_json)
+
+
+def pull_and_report(ref: str, *, load, as_json: bool) -> None:
+    """Pull ``ref`` (safetensors and JSON only), check it with ``load(path)``, print the pinned commit."""
+    from ilflow_hub.hub import pull_model
+
+    pulled = pull_model(ref)
+    extra = load(pulled.path) or {}
+    emit({"path": str(pulled.path), "repo_id": pulled.repo_id, "revision": pulled.revision, "commit": pulled.commit,
+          **extra}, f"pulled {pulled.repo_id}@{pulled.commit} to {pulled.path}", as_json=as_json)

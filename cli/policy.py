@@ -102,14 +102,10 @@ def push(
 
     Example: ilflow policy push runs/hopper user/hopper-ilflow
     """
+    from ilflow_hub.cli.output import push_and_report
     from ilflow_hub.experts import load_policy
-    from ilflow_hub.hub import push_model
 
-    folder = _policy_dir(path)
-    load_policy(folder)  # refuse to publish a broken artifact
-    pushed = push_model(folder, repo_id, private=private)
-    emit({"repo_id": pushed.repo_id, "commit": pushed.commit, "url": pushed.url, "path": str(folder)},
-         f"pushed {folder} to {pushed.repo_id} at {pushed.commit}", as_json=as_json)
+    push_and_report(_policy_dir(path), repo_id, private=private, check=load_policy, as_json=as_json)
 
 
 @app.command()
@@ -121,14 +117,10 @@ def pull(
 
     Example: ilflow policy pull user/hopper-expert@main
     """
+    from ilflow_hub.cli.output import pull_and_report
     from ilflow_hub.experts import load_policy
-    from ilflow_hub.hub import pull_model
 
-    pulled = pull_model(ref)
-    policy = load_policy(pulled.path)
-    emit({"path": str(pulled.path), "repo_id": pulled.repo_id, "revision": pulled.revision, "commit": pulled.commit,
-          "env_id": policy.env_id},
-         f"pulled {pulled.repo_id}@{pulled.commit} ({policy.env_id}) to {pulled.path}", as_json=as_json)
+    pull_and_report(ref, load=lambda path: {"env_id": load_policy(path).env_id}, as_json=as_json)
 
 
 @app.command("eval")

@@ -183,13 +183,10 @@ def push(
 
     Example: ilflow reward push rewards/pendulum user/pendulum-flow
     """
-    from ilflow_hub.hub import push_model
+    from ilflow_hub.cli.output import push_and_report
     from ilflow_hub.reward import FlowRewardModel
 
-    FlowRewardModel.from_pretrained(path)  # refuse to publish a broken artifact
-    pushed = push_model(path, repo_id, private=private)
-    emit({"repo_id": pushed.repo_id, "commit": pushed.commit, "url": pushed.url},
-         f"pushed {path} to {pushed.repo_id} at {pushed.commit}", as_json=as_json)
+    push_and_report(path, repo_id, private=private, check=FlowRewardModel.from_pretrained, as_json=as_json)
 
 
 @app.command()
@@ -201,10 +198,10 @@ def pull(
 
     Example: ilflow reward pull user/pendulum-flow@main
     """
-    from ilflow_hub.hub import pull_model
+    from ilflow_hub.cli.output import pull_and_report
     from ilflow_hub.reward import FlowRewardModel
 
-    pulled = pull_model(ref)
-    FlowRewardModel.from_pretrained(pulled.path)
-    emit({"path": str(pulled.path), "repo_id": pulled.repo_id, "revision": pulled.revision, "commit": pulled.commit},
-         f"pulled {pulled.repo_id}@{pulled.commit} to {pulled.path}", as_json=as_json)
+    def check(path) -> None:
+        FlowRewardModel.from_pretrained(path)  # safetensors + JSON, validated
+
+    pull_and_report(ref, load=check, as_json=as_json)
