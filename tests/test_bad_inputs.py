@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 
@@ -24,6 +25,16 @@ def work(tmp_path_factory) -> Path:
     (w / "run" / "run.json").write_text("{not json")
     (w / "run" / "checkpoint").mkdir()
     (w / "afile").write_text("not a directory")
+    import io
+    import zipfile
+
+    header = io.BytesIO()  # a 300-byte archive whose array header claims 112 GiB
+    np.lib.format.write_array_header_1_0(header, {"descr": "<f8", "fortran_order": False, "shape": (120000, 125000)})
+    with zipfile.ZipFile(w / "bomb.npz", "w") as z:
+        z.writestr("observations.npy", header.getvalue() + b"\0" * 16)
+    (w / "garbage.npz").write_bytes(b"PK\x03\x04 not really a zip")
+    (w / "badrun").mkdir()
+    (w / "badrun" / "checkpoint").mkdir()
     return w
 
 
@@ -70,6 +81,21 @@ CASES = [
      "afile", None),
     (("expert", "train", "--env", "Pendulum-v1", "--steps", "100", "--out", "afile"), "afile", None),
     (("reward", "train", "--dataset", "demos", "--out", "afile", "--epochs", "1"), "afile", None),
+    (("demos", "convert", "bomb.npz", "--from", "npz", "--env", "Pendulum-v1", "--out", "o"), "GiB", "o"),
+    (("demos", "convert", "garbage.npz", "--from", "npz", "--env", "Pendulum-v1", "--out", "o"), "garbage.npz", "o"),
+    (("demos", "convert", "nothere.npz", "--from", "npz", "--env", "Pendulum-v1", "--out", "o"), "nothere.npz", "o"),
+    (("demos", "convert", "bomb.npz", "--from", "bogus", "--env", "Pendulum-v1", "--out", "o"), "bogus", "o"),
+    (("demos", "info", "nowhere"), "nowhere", None),
+    (("demos", "info", "afile"), "afile", None),
+    (("reward", "train", "--dataset", "demos", "--out", "o", "--epochs", "0"), "--epochs", "o"),
+    (("reward", "train", "--dataset", "demos", "--out", "o", "--noise", "uniform"), "uniform", "o"),
+    (("reward", "calibrate", "--reward", "reward", "--env", "Hopper-v5"), "Pendulum-v1", None),
+    (("policy", "train", "--out", "badrun", "--steps", "100", "--resume"), "badrun", None),
+    (("policy", "train", "--reward", "reward", "--env", "Pendulum-v1", "--steps", "100", "--gamma", "1.5",
+      "--out", "o"), "--gamma", "o"),
+    (("view", "nowhere.rrd"), "nowhere.rrd", None),
+    (("policy", "pull", "u/n@../x"), "u/n@../x", None),
+    (("policy", "push", "demos", "alice/x"), "neither a policy artifact", None),
 ]
 
 

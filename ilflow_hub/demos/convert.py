@@ -87,8 +87,32 @@ def _finite(src, name: str, a: np.ndarray) -> None:
         raise IlflowError(f"{src}: {name!r} is {a[idx]} (not finite) at index {idx}")
 
 
+def _check_npz_sizes(src: Path) -> None:
+    """Refuse members whose header declares more data than the member holds, before allocating any.
+
+    A 322-byte archive can declare a 112 GiB array; numpy would try to allocate it.
+    """
+    try:
+        with zipfile.ZipFile(src) as archive:
+            for info in archive.infolist():
+                if not info.filename.endswith(".npy"):
+                    continue
+                with archive.open(info) as f:
+                    version = np.lib.format.read_magic(f)
+                    shape, _, dtype = (np.lib.format.read_array_header_1_0(f) if version == (1, 0)
+                                       else np.lib.format.read_array_header_2_0(f))
+                    declared = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize if dtype.itemsize else 0
+                if declared > info.file_size:
+                    raise IlflowError(f"{src}: member {info.filename!r} declares {shape} {dtype} "
+                                      f"({declared / 2**30:.1f} GiB) but holds {info.file_size} bytes; corrupt or "
+                                      "hostile archive")
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:
+        raise IlflowError(f"{src}: not a readable .npz archive (corrupt or truncated): {e}") from e
+
+
 def read_npz(src: Path) -> list[Episode]:
     """Episodes from a NumPy ``.npz`` archive (layout in the module docstring)."""
+    _check_npz_sizes(src)
     try:
         with np.load(src, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}

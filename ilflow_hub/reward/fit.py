@@ -100,6 +100,11 @@ def train_reward(
     from ilflow_hub.reward import FlowRewardModel
     from ilflow_hub.reward.card import write_card
 
+    from ilflow_hub.checks import at_least, finite
+
+    at_least("--epochs", epochs)
+    finite("--h-max", h_max, 0.0)
+    at_least("--episodes", episodes)
     out = check_free(out, overwrite=overwrite, what="reward model")
     demos = load_demos(dataset)
     eps = demos.episodes
