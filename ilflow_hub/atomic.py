@@ -27,6 +27,41 @@ def _published_mode(directory: bool) -> int:
     return (0o777 if directory else 0o666) & ~_umask()
 
 
+def _temp_prefix(path: Path) -> str:
+    """Temporary siblings carry the writer's pid, so a later writer can tell a dead one's leftovers."""
+    return f".{path.name}.{os.getpid()}."
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def clean_stale_temps(path: Path) -> int:
+    """Remove the temporary siblings of ``path`` left by writers that died (``kill -9``); returns how many."""
+    removed = 0
+    if not path.parent.is_dir():
+        return 0
+    for p in path.parent.glob(f".{glob_escape(path.name)}.*.tmp"):
+        parts = p.name[len(path.name) + 2:].split(".")
+        if not parts or not parts[0].isdigit() or _alive(int(parts[0])):
+            continue  # not ours, or its writer is still at work
+        shutil.rmtree(p, ignore_errors=True) if p.is_dir() and not p.is_symlink() else p.unlink(missing_ok=True)
+        removed += 1
+    return removed
+
+
+def glob_escape(name: str) -> str:
+    import glob
+
+    return glob.escape(name)
+
+
 def check_free(path: str | os.PathLike, *, overwrite: bool = False, what: str = "output") -> Path:
     """Return ``path`` as a Path, refusing an existing one unless ``overwrite``."""
     path = Path(path)
@@ -47,7 +82,8 @@ def atomic_dir(
     """
     path = check_free(path, overwrite=overwrite, what=what)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    clean_stale_temps(path)
+    tmp = Path(tempfile.mkdtemp(prefix=_temp_prefix(path), suffix=".tmp", dir=path.parent))
     if not create:
         tmp.rmdir()
     else:
@@ -70,7 +106,8 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file in the same directory."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    clean_stale_temps(path)
+    fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(path), suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)

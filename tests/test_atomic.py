@@ -29,3 +29,21 @@ def test_a_failed_block_leaves_nothing(tmp_path):
             (d / "half.bin").write_bytes(b"x")
             raise RuntimeError("boom")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_temporaries_of_a_killed_writer_are_cleaned_by_the_next_one(tmp_path):
+    import subprocess
+    import sys
+
+    from ilflow_hub.atomic import atomic_dir, atomic_write_text
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    pid = int(dead.stdout)  # a process that has exited
+    (tmp_path / f".out.{pid}.abc123.tmp").mkdir()  # what kill -9 mid-write leaves
+    (tmp_path / f".f.json.{pid}.xyz.tmp").write_text("half")
+    alive = tmp_path / f".out.{os.getpid()}.live.tmp"
+    alive.mkdir()  # a writer still at work: left alone
+    with atomic_dir(tmp_path / "out") as d:
+        (d / "x").write_text("1")
+    atomic_write_text(tmp_path / "f.json", "{}")
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["out", "f.json", alive.name])

@@ -1,0 +1,164 @@
+"""Chaos: ``kill -9`` at random moments, then resume or re-run, and compare with an uninterrupted run.
+
+For each command (small Pendulum-v1 jobs through the CLI):
+
+    demos collect   (re-run after a kill: outputs are published atomically, so none may be half-written)
+    reward train    (re-run)
+    policy train    (--resume from the checkpoint, or a plain re-run when none was written yet)
+    expert train    (resumes from its checkpoint by itself)
+
+N times: start the job, SIGKILL it after a random delay within its uninterrupted wall time, finish it,
+and compare the final artifact with the uninterrupted one (every array: demo states, flow weights,
+policy weights; plus each evaluation's returns for the training runs). Prints kills survived and
+artifacts identical per command, and writes ``benchmarks/results/chaos.json``.
+
+    python benchmarks/chaos.py [--kills 10] [--work runs/chaos]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(__file__).parent / "results" / "chaos.json"
+ILFLOW = [sys.executable, "-m", "ilflow_hub.cli.main"]
+ENV = "Pendulum-v1"
+
+
+def cli(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    proc = subprocess.run([*ILFLOW, *args], capture_output=True, text=True)
+    if check and proc.returncode != 0:
+        raise RuntimeError(f"ilflow {' '.join(args)} failed: {proc.stderr[-2000:]}")
+    return proc
+
+
+def killed_after(args: list[str], delay: float) -> bool:
+    """Run ``ilflow args`` and SIGKILL it after ``delay`` s; True if it was killed (not finished first)."""
+    proc = subprocess.Popen([*ILFLOW, *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        proc.wait(timeout=delay)
+        return False
+    except subprocess.TimeoutExpired:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        return True
+
+
+def tensors(path: Path) -> dict[str, np.ndarray]:
+    from safetensors.numpy import load_file
+
+    return load_file(str(path))
+
+
+def same_tensors(a: Path, b: Path) -> bool:
+    ta, tb = tensors(a), tensors(b)
+    return ta.keys() == tb.keys() and all(np.array_equal(ta[k], tb[k]) for k in ta)
+
+
+def eval_returns(run: Path) -> list:
+    out = []
+    for line in (run / "metrics.jsonl").read_text().splitlines():
+        e = json.loads(line)
+        if e.get("kind") == "eval":
+            out.append((e["step"], e["returns"]))
+    return out
+
+
+JOBS = {
+    "demos collect": {
+        "args": lambda out: ["demos", "collect", "--env", ENV, "--episodes", "5", "--seed", "0", "--out", str(out)],
+        "finish": lambda out, args: None if out.exists() else cli(*args),  # published whole, or not at all
+        "same": lambda a, b: np.array_equal(_states(a), _states(b)),
+    },
+    "reward train": {
+        "args": lambda out: ["reward", "train", "--dataset", "DEMOS", "--out", str(out), "--epochs", "60",
+                             "--calibrate-expert", "none", "--seed", "0"],
+        "finish": lambda out, args: None if out.exists() else cli(*args),
+        "same": lambda a, b: same_tensors(a / "model.safetensors", b / "model.safetensors"),
+    },
+    "policy train": {
+        "args": lambda out: ["policy", "train", "--reward", "REWARD", "--env", ENV, "--steps", "1500",
+                             "--eval-every", "500", "--form", "paper", "--state-weight", "1", "--out", str(out)],
+        "finish": lambda out, args: cli("policy", "train", "--out", str(out), "--steps", "1500", "--resume")
+        if (out / "checkpoint").is_dir() else cli(*args),
+        "same": lambda a, b: same_tensors(a / "policy" / "model.safetensors", b / "policy" / "model.safetensors")
+        and eval_returns(a) == eval_returns(b),
+    },
+    "expert train": {
+        "args": lambda out: ["expert", "train", "--env", ENV, "--steps", "1500", "--eval-every", "500",
+                             "--out", str(out)],
+        "finish": lambda out, args: cli(*args),
+        "same": lambda a, b: same_tensors(a / "policy" / "model.safetensors", b / "policy" / "model.safetensors"),
+    },
+}
+
+
+def _states(root: Path) -> np.ndarray:
+    from ilflow_hub.demos.dataset import read_local
+
+    return np.concatenate([ep.states for ep in read_local(root).episodes])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--kills", type=int, default=10)
+    parser.add_argument("--work", type=Path, default=Path("runs/chaos"))
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    rng = random.Random(args.seed)
+    work = args.work
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    demos, reward = work / "demos", work / "reward"
+    cli("demos", "collect", "--env", ENV, "--episodes", "5", "--seed", "0", "--out", str(demos))
+    cli("reward", "train", "--dataset", str(demos), "--out", str(reward), "--epochs", "60",
+        "--calibrate-expert", "none", "--seed", "0")
+
+    def resolve(a: list[str]) -> list[str]:
+        return [str(demos) if x == "DEMOS" else str(reward) if x == "REWARD" else x for x in a]
+
+    results = {}
+    for name, job in JOBS.items():
+        ref = work / f"{name.replace(' ', '_')}_reference"
+        started = time.perf_counter()
+        cli(*resolve(job["args"](ref)))
+        wall = time.perf_counter() - started
+        killed = identical = 0
+        for k in range(args.kills):
+            out = work / f"{name.replace(' ', '_')}_{k}"
+            a = resolve(job["args"](out))
+            # a random moment of the run (start-up included), a second kill sometimes in the resumed run
+            was_killed = killed_after(a, rng.uniform(0.3, wall))
+            if was_killed and rng.random() < 0.5 and name in ("policy train", "expert train"):
+                resume = (["policy", "train", "--out", str(out), "--steps", "1500", "--resume"]
+                          if name == "policy train" and (out / "checkpoint").is_dir() else a)
+                killed_after(resume, rng.uniform(0.3, wall))
+            job["finish"](out, a)
+            killed += was_killed
+            leftovers = [p.name for p in out.parent.glob(f".{out.name}.*.tmp")]
+            ok = bool(job["same"](out, ref)) and not leftovers
+            identical += ok
+            print(f"{name:14s} run {k}: {'killed' if was_killed else 'finished before the kill'}, "
+                  f"{'identical' if ok else 'DIFFERENT'}", flush=True)
+        results[name] = {"runs": args.kills, "killed": killed, "identical": identical, "uninterrupted_wall_s": wall}
+    print()
+    for name, r in results.items():
+        print(f"{name:14s} kills survived {r['killed']}/{r['runs']}  artifacts identical {r['identical']}/{r['runs']}")
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(results, indent=1) + "\n")
+    print(f"wrote {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()
