@@ -70,7 +70,9 @@ def ilflow_row(run_dir: Path, expert: float) -> dict | None:
     best = max(ev, key=lambda e: e["learned_return_mean"])
     shaping = meta["shaping"]
     return {"seed": meta["seed"], "steps": ev[-1]["step"], "planned_steps": meta["steps"],
-            "design": shaping.get("form", "custom"), "shaping": shaping,
+            "design": (shaping.get("form", "custom") if shaping.get("form") != "custom" or shaping.get("state_weight") != 1
+                       else "paper, w=1") + (f", gamma {meta['gamma']:g}" if meta.get("gamma", 1.0) != 1.0 else ""),
+            "shaping": shaping, "gamma": meta.get("gamma", 1.0),
             "normalized_best": norm(best["return_mean"]), "best_step": best["step"],
             "normalized_last": norm(ev[-1]["return_mean"]), "return_best": best["return_mean"],
             "return_last": ev[-1]["return_mean"], "random_return": random, "expert_return": expert,
