@@ -103,9 +103,8 @@ def train_policy(
         config: a full :class:`~ilflow_hub.sac.SACConfig` instead of the preset.
         progress: called with each event dict (episodes and evaluations).
     """
-    from ilflow_hub.sac.config import preset as sac_preset
-
     from ilflow_hub.checks import at_least, finite
+    from ilflow_hub.sac.config import preset as sac_preset
 
     files = RunFiles(Path(out))
     at_least("--steps", steps)
@@ -150,6 +149,7 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
             shaping = RewardShaping.from_dict(old["shaping"])
         eval_every, record_every = eval_every or old.get("eval_every"), record_every or old.get("record_every")
         buffer_size = buffer_size or old.get("buffer_size")
+        gamma = old.get("gamma") if gamma is None else gamma
     if not started and files.run_json.is_file():
         # Nothing was trained yet (run.json is written before the first checkpoint), e.g. a
         # kill or a full disk in that window: start over instead of dead-ending.
@@ -206,8 +206,6 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
             "expert_return": model.config.get("dataset", {}).get("return_mean"),
         }
         run["record_every"] = record_every or max(steps // 5, run["eval_every"])
-        if buffer_size is not None and buffer_size < 1:
-            raise IlflowError(f"--buffer-size must be at least 1, got {buffer_size}")
         base_size = (config if config is not None else sac_preset(preset or "cpu")).buffer_size
         run["buffer_size"] = int(buffer_size or min(base_size, steps))
         run["gamma"] = float(gamma if gamma is not None else (config.gamma if config is not None else 1.0))
