@@ -66,12 +66,9 @@ def same_tensors(a: Path, b: Path) -> bool:
 
 
 def eval_returns(run: Path) -> list:
-    out = []
-    for line in (run / "metrics.jsonl").read_text().splitlines():
-        e = json.loads(line)
-        if e.get("kind") == "eval":
-            out.append((e["step"], e["returns"]))
-    return out
+    from ilflow_hub.runlog import read_metrics
+
+    return [(e["step"], e["returns"]) for e in read_metrics(run / "metrics.jsonl") if e.get("kind") == "eval"]
 
 
 JOBS = {

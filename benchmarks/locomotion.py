@@ -43,18 +43,9 @@ def run(*args: str) -> None:
 
 
 def evals(run_dir: Path) -> list[dict]:
-    path = run_dir / "metrics.jsonl"
-    if not path.is_file():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        try:
-            e = json.loads(line)
-        except json.JSONDecodeError:
-            continue  # a line cut by a kill
-        if e.get("kind") == "eval":
-            out.append(e)
-    return out
+    from ilflow_hub.runlog import read_metrics  # drops a last line cut by a kill
+
+    return [e for e in read_metrics(run_dir / "metrics.jsonl") if e.get("kind") == "eval"]
 
 
 def ilflow_row(run_dir: Path, expert: float) -> dict | None:
