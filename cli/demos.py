@@ -195,9 +195,9 @@ def pull(
     Example: ilflow demos pull user/hopper-demos --out hopper-demos
     """
     from ilflow_hub.demos.spec import check_dataset
-    from ilflow_hub.hub import pull_dataset
+    from ilflow_hub.hub import resolve
 
-    pulled = pull_dataset(ref, root=out)
+    pulled = resolve(ref, kind="dataset", root=out)
     check_dataset(pulled.path)
     data = {"path": str(pulled.path), "repo_id": pulled.repo_id, "revision": pulled.revision, "commit": pulled.commit}
     emit(data, f"pulled {pulled.repo_id}@{pulled.commit} to {pulled.path}", as_json=as_json)

@@ -31,9 +31,9 @@ def push_and_report(folder, repo_id: str, *, private: bool, check, as_json: bool
 
 def pull_and_report(ref: str, *, load, as_json: bool) -> None:
     """Pull ``ref`` (safetensors and JSON only), check it with ``load(path)``, print the pinned commit."""
-    from ilflow_hub.hub import pull_model
+    from ilflow_hub.hub import resolve
 
-    pulled = pull_model(ref)
+    pulled = resolve(ref, kind="model")
     extra = load(pulled.path) or {}
     emit({"path": str(pulled.path), "repo_id": pulled.repo_id, "revision": pulled.revision, "commit": pulled.commit,
           **extra}, f"pulled {pulled.repo_id}@{pulled.commit} to {pulled.path}", as_json=as_json)

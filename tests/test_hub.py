@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from ilflow_hub.errors import HubError, IlflowError
-from ilflow_hub.hub import parse_ref, pull_model, push_dataset, push_model
+from ilflow_hub.hub import parse_ref, pull_model, push_dataset, push_model, resolve
 
 TESTS = Path(__file__).resolve().parent
 
@@ -90,6 +90,8 @@ def test_local_paths_never_touch_the_hub(tmp_path):
     folder = make_model(tmp_path / "model")
     pulled = pull_model(str(folder))
     assert (pulled.path, pulled.repo_id, pulled.commit) == (folder, None, None)
+    resolved = resolve(folder, kind="model")
+    assert resolved == pulled and resolved.pin() == {"ref": str(folder), "commit": None}
 
 
 # ── offline, in-process (conftest sets HF_HUB_OFFLINE=1 and an empty HF_HOME) ──
@@ -125,18 +127,20 @@ def test_model_round_trip_is_byte_identical_and_pinned(mode, hub_server, hub_env
     with hub_server.forced_upload_mode(mode):
         out = run_client(
             """
-            from ilflow_hub.hub import pull_model, push_model
+            from ilflow_hub.hub import pull_model, push_model, resolve
             folder, repo = sys.argv[1:]
             first = push_model(folder, repo)
             again = push_model(folder, repo)  # nothing changed
             pulled = pull_model(repo)
-            print(json.dumps(dict(first=first.commit, again=again.commit, url=first.url,
+            assert resolve(repo, kind="model") == pulled
+            print(json.dumps(dict(first=first.commit, again=again.commit, url=first.url, pin=pulled.pin(),
                                   path=str(pulled.path), commit=pulled.commit, revision=pulled.revision)))
             """,
             hub_env, tmp_path, str(folder), repo,
         )
     head = hub_server.head(repo)
     assert out["first"] == out["again"] == out["commit"] == head
+    assert out["pin"] == {"ref": f"{repo}@{head}", "repo_id": repo, "revision": None, "commit": head}
     assert out["url"] == f"{hub_server.url}/{repo}"
     assert len(hub_server.repo(repo).commits) == 2, "the no-op re-upload made a commit"
     assert_same_files(Path(out["path"]), folder)

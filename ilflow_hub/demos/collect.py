@@ -28,13 +28,11 @@ def resolve_expert(expert: str, env_id: str, env, *, deterministic: bool = True)
     commit = None
     if expert == "builtin":
         path, name = builtin_expert(env_id), f"builtin:{env_id}"
-    elif Path(expert).exists():
-        path, name = Path(expert), str(expert)
     else:
-        from ilflow_hub.hub import pull_model
+        from ilflow_hub.hub import resolve
 
-        pulled = pull_model(expert)
-        path, name, commit = pulled.path, f"{pulled.repo_id}@{pulled.commit}", pulled.commit
+        pulled = resolve(expert, kind="model")
+        path, name, commit = pulled.path, pulled.label if pulled.repo_id else str(expert), pulled.commit
     policy = load_policy(path, env=env)
     if policy.env_id != env_id:
         raise IlflowError(f"expert {name} was trained on {policy.env_id}, not {env_id}")

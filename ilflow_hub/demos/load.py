@@ -7,6 +7,7 @@ from pathlib import Path
 
 from ilflow_hub.demos import spec
 from ilflow_hub.demos.dataset import DemoSet, read_local
+from ilflow_hub.hub.resolve import resolve
 
 
 @dataclass
@@ -23,28 +24,17 @@ class Validation:
         return not self.violations
 
 
-def _local_root(ref: str | Path) -> tuple[Path, str | None, str | None, str | None]:
-    if Path(ref).exists():  # a local path always wins and never touches the network
-        return Path(ref), None, None, None
-    from ilflow_hub.hub import parse_ref, pull_dataset
-
-    parsed = parse_ref(str(ref))
-    if parsed.local_path is not None:
-        return Path(parsed.local_path), None, None, None
-    pulled = pull_dataset(str(ref))
-    return Path(pulled.path), pulled.repo_id, pulled.revision, pulled.commit
-
-
 def validate(ref: str | Path) -> Validation:
     """Check the dataset at ``ref`` (a path or ``user/name[@rev]``) against the spec."""
-    root, repo_id, _, commit = _local_root(ref)
-    return Validation(root=root, violations=spec.dataset_violations(root), repo_id=repo_id, commit=commit)
+    pulled = resolve(ref, kind="dataset")
+    return Validation(root=pulled.path, violations=spec.dataset_violations(pulled.path), repo_id=pulled.repo_id,
+                      commit=pulled.commit)
 
 
 def load_demos(ref: str | Path) -> DemoSet:
     """Load a spec-conforming demo set from a local path or a Hub id (pinned to its commit)."""
-    root, repo_id, revision, commit = _local_root(ref)
-    demos = read_local(root)
-    if repo_id is not None:
-        demos.source, demos.revision, demos.commit = repo_id, revision, commit
+    pulled = resolve(ref, kind="dataset")
+    demos = read_local(pulled.path)
+    if pulled.repo_id is not None:
+        demos.source, demos.revision, demos.commit = pulled.repo_id, pulled.revision, pulled.commit
     return demos

@@ -50,6 +50,18 @@ class Pulled:
     revision: str | None = None
     commit: str | None = None
 
+    @property
+    def label(self) -> str:
+        """How runs and datasets name the source: the local path, or ``user/name@commit``."""
+        return str(self.path) if self.repo_id is None else f"{self.repo_id}@{self.commit}"
+
+    def pin(self) -> dict:
+        """The source as recorded in ``run.json`` and JSON output: ``ref`` and ``commit``
+        (None for a local folder), plus ``repo_id`` and ``revision`` for a Hub pull."""
+        if self.repo_id is None:
+            return {"ref": self.label, "commit": None}
+        return {"ref": self.label, "repo_id": self.repo_id, "revision": self.revision, "commit": self.commit}
+
 
 @dataclass(frozen=True)
 class Pushed:

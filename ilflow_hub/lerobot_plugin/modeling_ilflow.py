@@ -74,7 +74,7 @@ class IlflowFlowRewardModel(PreTrainedRewardModel):
         LeRobot's other download options (``token``, ``cache_dir``, ...) are not used:
         the Hub is reached through ``huggingface_hub``'s environment, as everywhere in ilflow.
         """
-        from ilflow_hub.hub import pull_model
+        from ilflow_hub.hub import resolve
         from ilflow_hub.reward import FlowRewardModel
 
         ref = str(pretrained_name_or_path)
@@ -82,7 +82,7 @@ class IlflowFlowRewardModel(PreTrainedRewardModel):
             ref = f"{ref}@{revision}"
         if config is None:
             config = IlflowFlowConfig(pretrained_path=str(pretrained_name_or_path), pretrained_revision=revision)
-        model = cls(config, FlowRewardModel.from_pretrained(pull_model(ref).path), **kwargs)
+        model = cls(config, FlowRewardModel.from_pretrained(resolve(ref, kind="model").path), **kwargs)
         return model.to(config.device).eval()
 
     def _save_pretrained(self, save_directory: Path) -> None:

@@ -234,16 +234,11 @@ class FlowRewardModel:
 
 def load_reward(ref: str):
     """Resolve ``ref`` (path or ``user/name[@rev]``) to a loaded reward model and its pin."""
-    from ilflow_hub.hub import parse_ref, pull_model
+    from ilflow_hub.hub import resolve
     from ilflow_hub.reward import FlowRewardModel
 
-    parsed = parse_ref(ref)
-    if parsed.local_path is not None:
-        return FlowRewardModel.from_pretrained(parsed.local_path), {"ref": str(parsed.local_path), "commit": None}
-    pulled = pull_model(ref)
-    model = FlowRewardModel.from_pretrained(pulled.path)
-    return model, {"ref": f"{pulled.repo_id}@{pulled.commit}", "repo_id": pulled.repo_id,
-                   "revision": pulled.revision, "commit": pulled.commit}
+    pulled = resolve(ref, kind="model")
+    return FlowRewardModel.from_pretrained(pulled.path), pulled.pin()
 
 
 def _json_default(v):
