@@ -28,7 +28,8 @@ def train(
     Example: ilflow expert train --env Hopper-v5 --steps 300000 --out experts/hopper
     """
     from ilflow_hub.cli.progress import step_progress
-    from ilflow_hub.experts import load_policy, train_expert
+    from ilflow_hub.experts import train_expert
+    from ilflow_hub.policy import load_policy
 
     last: dict = {}
     with step_progress(steps, f"SAC on {env}", quiet=as_json) as bar:

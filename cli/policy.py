@@ -103,7 +103,7 @@ def push(
     Example: ilflow policy push runs/hopper user/hopper-ilflow
     """
     from ilflow_hub.cli.output import push_and_report
-    from ilflow_hub.experts import load_policy
+    from ilflow_hub.policy import load_policy
 
     push_and_report(_policy_dir(path), repo_id, private=private, check=load_policy, as_json=as_json)
 
@@ -118,7 +118,7 @@ def pull(
     Example: ilflow policy pull user/hopper-expert@main
     """
     from ilflow_hub.cli.output import pull_and_report
-    from ilflow_hub.experts import load_policy
+    from ilflow_hub.policy import load_policy
 
     pull_and_report(ref, load=lambda path: {"env_id": load_policy(path).env_id}, as_json=as_json)
 

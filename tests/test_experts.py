@@ -11,8 +11,8 @@ import torch
 
 from ilflow_hub.envs import make_env
 from ilflow_hub.errors import IlflowError
-from ilflow_hub.experts import builtin_expert, load_policy, manifest, policy_config, save_policy, train_expert
-from ilflow_hub.experts.artifact import evaluate_policy
+from ilflow_hub.experts import builtin_expert, manifest, train_expert
+from ilflow_hub.policy import evaluate_policy, load_policy, policy_config, save_policy
 from ilflow_hub.sac import CPU
 from ilflow_hub.sac.networks import Actor
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ilflow_hub.demos.dataset import Episode, write_demos
+from ilflow_hub.envs.rollout import rollout
 from ilflow_hub.errors import IlflowError
 
 
@@ -23,7 +24,8 @@ class ResolvedPolicy:
 
 def resolve_expert(expert: str, env_id: str, env, *, deterministic: bool = True) -> ResolvedPolicy:
     """``builtin``, a local policy artifact directory, or a Hub id ``user/name[@rev]``."""
-    from ilflow_hub.experts import builtin_expert, load_policy
+    from ilflow_hub.experts import builtin_expert
+    from ilflow_hub.policy import load_policy
 
     commit = None
     if expert == "builtin":
@@ -79,29 +81,17 @@ def collect_episodes(
     try:
         for i in range(episodes):
             level = float(rng.uniform(*noise_range)) if noise_range is not None else action_noise
-            obs, _ = env.reset(seed=seed + i)
-            states, rewards, actions = [np.asarray(obs, np.float32)], [], []
-            terminated = truncated = False
-            while not (terminated or truncated):
-                if policy.act is None:
-                    a = rng.uniform(low, high).astype(np.float32)
-                else:
-                    a = np.asarray(policy.act(obs, rng), np.float32)
+
+            def act(obs, level=level):
+                # Random actions and noise come from one generator, in this order, so a
+                # seed gives the same dataset release after release.
+                a = rng.uniform(low, high).astype(np.float32) if policy.act is None else \
+                    np.asarray(policy.act(obs, rng), np.float32)
                 if level:
                     a = np.clip(a + level * half * rng.standard_normal(a.shape).astype(np.float32), low, high)
-                obs, r, terminated, truncated, _ = env.step(a)
-                states.append(np.asarray(obs, np.float32))
-                rewards.append(float(r))
-                actions.append(a)
-            ep = Episode(
-                states=np.stack(states),
-                rewards=np.asarray(rewards, np.float32),
-                actions=np.stack(actions),
-                terminated=bool(terminated),
-                env_return=float(np.sum(rewards)),
-                action_noise=level,
-                seed=seed + i,
-            )
+                return a
+
+            ep = rollout(env, act, seed + i, action_noise=level)
             out.append(ep)
             if progress is not None:
                 progress(i + 1, ep.env_return)

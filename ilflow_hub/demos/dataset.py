@@ -20,35 +20,8 @@ import numpy as np
 from ilflow_hub import __version__
 from ilflow_hub.atomic import atomic_dir
 from ilflow_hub.demos import spec
+from ilflow_hub.envs.rollout import Episode  # the one episode type (re-exported here)
 from ilflow_hub.errors import IlflowError
-
-
-@dataclass
-class Episode:
-    """One state-only episode: T+1 states and, optionally, what the env said about it.
-
-    Args:
-        states: ``(T+1, d)`` float32 states s_0 … s_T.
-        rewards: ``(T,)`` env rewards, one per transition, or None.
-        actions: ``(T, a)`` actions, one per transition, or None (never used for learning).
-        terminated: whether the episode ended by termination (not the time limit).
-        env_return: the env return; defaults to ``rewards.sum()`` when rewards are given.
-        action_noise: the std of the Gaussian action noise it was collected with.
-        seed: the env reset seed.
-    """
-
-    states: np.ndarray
-    rewards: np.ndarray | None = None
-    actions: np.ndarray | None = None
-    terminated: bool | None = None
-    env_return: float | None = None
-    action_noise: float | None = None
-    seed: int | None = None
-
-    @property
-    def transitions(self) -> int:
-        """Number of transitions T (one less than the number of states)."""
-        return int(self.states.shape[0]) - 1
 
 
 @dataclass

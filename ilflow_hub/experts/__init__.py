@@ -1,8 +1,8 @@
-"""Expert policies: the artifact format, training with SAC, and the bundled experts.
+"""Expert policies: training with SAC on the env reward, and the bundled experts.
 
-``save_policy`` / ``load_policy`` / ``Policy.act`` (artifact), ``train_expert`` (classic
-SAC on the env reward), ``builtin_expert`` / ``manifest`` (what ships). Importing this
-package imports no torch; its names do.
+``train_expert`` (classic SAC on the env reward), ``builtin_expert`` / ``manifest`` (what
+ships). The artifact an expert is saved as lives in :mod:`ilflow_hub.policy` (its names
+are re-exported here). Importing this package imports no torch; its names do.
 """
 
 from __future__ import annotations
@@ -10,11 +10,11 @@ from __future__ import annotations
 from ilflow_hub.lazy import lazy_exports
 
 _EXPORTS = {
-    "Policy": "artifact",
-    "save_policy": "artifact",
-    "load_policy": "artifact",
-    "policy_config": "artifact",
-    "evaluate_policy": "artifact",
+    "Policy": "ilflow_hub.policy.artifact",
+    "save_policy": "ilflow_hub.policy.artifact",
+    "load_policy": "ilflow_hub.policy.artifact",
+    "policy_config": "ilflow_hub.policy.artifact",
+    "evaluate_policy": "ilflow_hub.policy.artifact",
     "train_expert": "train",
     "builtin_expert": "bundled",
     "manifest": "bundled",

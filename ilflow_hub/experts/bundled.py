@@ -39,7 +39,8 @@ def builtin_expert(env_id: str) -> Path:
 def add_to_bundle(policy_dir: str | Path, note: str | None = None) -> Path:
     """Copy a trained artifact into ``bundled/<env_id>/`` and record it in the manifest (maintainers)."""
     from ilflow_hub.atomic import atomic_dir, atomic_write_text
-    from ilflow_hub.experts.artifact import CONFIG_FILE, MODEL_FILE, load_policy
+    from ilflow_hub.policy.artifact import load_policy
+    from ilflow_hub.safeload import CONFIG_FILE, MODEL_FILE
 
     policy = load_policy(policy_dir)
     config, training, evaluation = policy.config, policy.config["training"], policy.config["evaluation"]
@@ -79,21 +80,11 @@ def add_to_bundle(policy_dir: str | Path, note: str | None = None) -> Path:
 
 
 def random_return(env_id: str, seeds: list[int]) -> float:
-    """Mean return of uniform-random actions from the given reset seeds (actions seeded too)."""
-    import numpy as np
-
+    """Mean return of uniform-random actions from the consecutive reset seeds ``seeds``
+    (:func:`ilflow_hub.envs.rollout.random_returns`, the baseline every run uses)."""
     from ilflow_hub.envs.registry import make_env
+    from ilflow_hub.envs.rollout import random_returns
 
-    env = make_env(env_id)
-    returns = []
-    for seed in seeds:
-        env.reset(seed=seed)
-        env.action_space.seed(seed)
-        total, done = 0.0, False
-        while not done:
-            _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
-            total += float(reward)
-            done = terminated or truncated
-        returns.append(total)
-    env.close()
-    return float(np.mean(returns))
+    if list(seeds) != list(range(seeds[0], seeds[0] + len(seeds))):
+        raise ValueError(f"random_return: seeds must be consecutive, got {seeds}")
+    return random_returns(lambda: make_env(env_id), episodes=len(seeds), seed=seeds[0])["return_mean"]

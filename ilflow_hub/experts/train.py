@@ -16,7 +16,7 @@ from pathlib import Path
 
 from ilflow_hub.envs.registry import make_env
 from ilflow_hub.errors import IlflowError
-from ilflow_hub.experts.artifact import evaluate_policy, load_policy, policy_config, save_policy
+from ilflow_hub.policy.artifact import evaluate_policy, load_policy, policy_config, save_policy
 from ilflow_hub.runlog import LOCK_NAME, RunLock, trim_metrics
 from ilflow_hub.sac.config import SACConfig
 from ilflow_hub.sac.config import preset as sac_preset

@@ -8,76 +8,67 @@ rule of :mod:`ilflow_hub.reward.shaping`), and records the mean h the agent chos
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from ilflow_hub.envs.rollout import EVAL_SEED, Episode, random_returns
+from ilflow_hub.envs.rollout import rollout as run_episode
 from ilflow_hub.envs.time_to_horizon import TimeToHorizon
 
-EVAL_SEED = 10_000
+__all__ = ["EVAL_SEED", "evaluate", "learned_log_probs", "normalized", "random_returns", "rollout"]
+
 Act = Callable[[np.ndarray], np.ndarray]
 
 
-@dataclass
-class Trace:
-    """One evaluation episode, raw env states (without the time feature)."""
-
-    states: np.ndarray  # (T+1, d)
-    h: np.ndarray  # (T,)
-    env_rewards: np.ndarray  # (T,)
-    terminated: bool
-
-
-def learned_log_probs(model, trace: Trace, shaping) -> np.ndarray:
-    """``ℓ`` of ``shaping`` (:meth:`RewardShaping.log_prob`) for each transition of ``trace``; ``(T,)``."""
-    s = torch.from_numpy(trace.states[:-1]).float()
-    s_next = torch.from_numpy(trace.states[1:]).float()
-    h = torch.from_numpy(trace.h).float()
+def learned_log_probs(model, episode: Episode, shaping) -> np.ndarray:
+    """``ℓ`` of ``shaping`` (:meth:`RewardShaping.log_prob`) for each transition of ``episode``; ``(T,)``."""
+    s = torch.from_numpy(episode.states[:-1]).float()
+    s_next = torch.from_numpy(episode.states[1:]).float()
+    h = torch.from_numpy(_h(episode)).float()
     with torch.no_grad():
         return shaping.log_prob(model, s, s_next, h).double().numpy()
 
 
-def rollout(env, act: Act, seed: int, *, recorder=None, name: str | None = None, model=None, shaping=None) -> Trace:
-    """Run one deterministic episode of ``env`` (an imitation env) from reset ``seed``.
+def _h(episode: Episode) -> np.ndarray:
+    """The h the agent chose per step; 0 where the env has no h-action."""
+    return episode.h if episode.h is not None else np.zeros(episode.transitions)
+
+
+def rollout(env, act: Act, seed: int, *, recorder=None, name: str | None = None, model=None, shaping=None) -> Episode:
+    """One deterministic episode of ``env`` (an imitation env) from reset ``seed``; raw states
+    (without the time feature).
 
     With a ``recorder``, each step is logged (learned reward computed per step, which
     only recording does).
     """
-    obs, _ = env.reset(seed=seed)
-    if recorder is not None:
-        recorder.begin_episode(env, name)
-    states, hs, rewards = [TimeToHorizon.split(obs)[0]], [], []
-    terminated = truncated = False
-    t = 0
-    while not (terminated or truncated):
-        obs, r, terminated, truncated, info = env.step(act(obs))
-        t += 1
-        state = TimeToHorizon.split(obs)[0]
+    state_of = lambda o: TimeToHorizon.split(o)[0]  # noqa: E731
+    if recorder is None:
+        return run_episode(env, act, seed, state_of=state_of)
+
+    def on_step(t, obs, _action, r, next_obs, info):
         h = float(info.get("h", 0.0))
-        if recorder is not None:
-            learned = None
-            if model is not None:
-                with torch.no_grad():
-                    lp = shaping.log_prob(model, torch.from_numpy(states[-1][None]).float(),
-                                          torch.from_numpy(state[None]).float(), torch.tensor([h]))
-                learned = float(shaping(lp.double().numpy())[0])
-            recorder.log_step(t, env, env_reward=float(r), learned_reward=learned, h=h)
-        states.append(state)
-        hs.append(h)
-        rewards.append(float(r))
-    return Trace(np.asarray(states, np.float32), np.asarray(hs), np.asarray(rewards), bool(terminated))
+        learned = None
+        if model is not None:
+            s, s_next = (torch.from_numpy(state_of(o)[None]).float() for o in (obs, next_obs))
+            with torch.no_grad():
+                lp = shaping.log_prob(model, s, s_next, torch.tensor([h]))
+            learned = float(shaping(lp.double().numpy())[0])
+        recorder.log_step(t, env, env_reward=r, learned_reward=learned, h=h)
+
+    return run_episode(env, act, seed, state_of=state_of, on_reset=lambda _obs: recorder.begin_episode(env, name),
+                       on_step=on_step)
 
 
 def evaluate(make_env, act: Act, model, shaping, *, episodes: int = 10, seed: int = EVAL_SEED) -> dict:
     """Deterministic episodes from seeds ``seed + i``: true and learned returns, mean h."""
     env = make_env()
     try:
-        traces = [rollout(env, act, seed + i) for i in range(episodes)]
+        runs = [rollout(env, act, seed + i) for i in range(episodes)]
     finally:
         env.close()
-    true = np.array([tr.env_rewards.sum() for tr in traces])
-    log_probs = [learned_log_probs(model, tr, shaping) for tr in traces]
+    true = np.array([ep.env_return for ep in runs])
+    log_probs = [learned_log_probs(model, ep, shaping) for ep in runs]
     learned = np.array([shaping.episode_return(lp, horizon=0) for lp in log_probs])
     return {
         "episodes": episodes,
@@ -88,31 +79,10 @@ def evaluate(make_env, act: Act, model, shaping, *, episodes: int = 10, seed: in
         "learned_return_mean": float(learned.mean()),
         "learned_returns": learned.tolist(),
         "logp_per_step_mean": float(np.mean(np.concatenate(log_probs))),
-        "h_mean": float(np.mean(np.concatenate([tr.h for tr in traces]))),
-        "lengths": [len(tr.h) for tr in traces],
-        "terminated": sum(tr.terminated for tr in traces),
+        "h_mean": float(np.mean(np.concatenate([_h(ep) for ep in runs]))),
+        "lengths": [ep.transitions for ep in runs],
+        "terminated": sum(ep.terminated for ep in runs),
     }
-
-
-def random_return(make_env, *, episodes: int = 10, seed: int = EVAL_SEED) -> dict:
-    """Uniform-random policy's true return on the same seeds as :func:`evaluate`."""
-    env = make_env()
-    rng = np.random.default_rng(seed)
-    low, high = env.action_space.low, env.action_space.high
-    returns = []
-    try:
-        for i in range(episodes):
-            env.reset(seed=seed + i)
-            total, done = 0.0, False
-            while not done:
-                _, r, terminated, truncated, _ = env.step(rng.uniform(low, high).astype(np.float32))
-                total += float(r)
-                done = terminated or truncated
-            returns.append(total)
-    finally:
-        env.close()
-    return {"episodes": episodes, "return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
-            "returns": returns}
 
 
 def normalized(agent: float, random: float, expert: float | None) -> float | None:

@@ -98,7 +98,7 @@ class RunSetup:
         return make_imitation_env(self.env_id, h_max=self.run["h_max"], fixed_horizon=self.shaping.fixed_horizon)
 
     def load_policy(self, path: Path | None = None):
-        from ilflow_hub.experts import load_policy
+        from ilflow_hub.policy import load_policy
 
         path = path or self.files.policy
         if not (path / "config.json").is_file():

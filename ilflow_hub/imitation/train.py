@@ -21,7 +21,7 @@ import torch
 from ilflow_hub import __version__
 from ilflow_hub.atomic import atomic_write_text
 from ilflow_hub.errors import IlflowError
-from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, random_return
+from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, random_returns
 from ilflow_hub.imitation.run import RUN_FORMAT, RunFiles, RunSetup, load_run, read_run_json
 from ilflow_hub.reward.model import load_reward
 from ilflow_hub.reward.shaping import RewardShaping
@@ -134,7 +134,7 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
                   record_every, eval_episodes, state_weight, form, shaping, learning_starts, buffer_size, gamma,
                   config, progress) -> dict:
     from ilflow_hub.envs.imitation import imitation_reward_fn
-    from ilflow_hub.experts import policy_config, save_policy
+    from ilflow_hub.policy import policy_config, save_policy
     from ilflow_hub.sac.config import preset as sac_preset
     from ilflow_hub.sac.trainer import Trainer
 
@@ -210,7 +210,7 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
         run["buffer_size"] = int(buffer_size or min(base_size, steps))
         run["gamma"] = float(gamma if gamma is not None else (config.gamma if config is not None else 1.0))
         setup_env = RunSetup(files, run, model, shaping)
-        run["random"] = random_return(setup_env.make_env, episodes=eval_episodes)
+        run["random"] = random_returns(setup_env.make_env, episodes=eval_episodes)
         atomic_write_text(files.run_json, json.dumps(run, indent=2) + "\n")
 
     setup = load_run(files)

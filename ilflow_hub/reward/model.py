@@ -19,7 +19,6 @@ from torch import Tensor
 from ilflow_hub import __version__
 from ilflow_hub.atomic import atomic_write_bytes, atomic_write_text
 from ilflow_hub.errors import IlflowError
-from ilflow_hub.pickles import is_pickle_capable
 
 FORMAT = "ilflow-flow-reward"
 FORMAT_VERSION = 1
@@ -142,38 +141,11 @@ class FlowRewardModel:
     @classmethod
     def from_pretrained(cls, directory: str | Path) -> FlowRewardModel:
         """Load and check an artifact directory; the model comes back in eval mode."""
-        from safetensors import SafetensorError
-        from safetensors.torch import load_file
-
         from ilflow_hub.flow import FlowConfig, NoiseConditionedFlow
+        from ilflow_hub.safeload import check_tensors, open_artifact
 
-        directory = Path(directory)
-        if not directory.is_dir():
-            raise IlflowError(f"{directory}: no such reward model directory")
-        pickles = sorted(p.name for p in directory.iterdir() if is_pickle_capable(p.name))
-        if pickles:
-            raise IlflowError(f"{directory}: holds {', '.join(pickles)}; pickle-capable files are refused "
-                              "(a reward model is model.safetensors + config.json)")
-        try:
-            cfg = json.loads((directory / CONFIG_FILE).read_text())
-        except FileNotFoundError as e:
-            raise IlflowError(f"{directory}: missing {CONFIG_FILE}") from e
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise IlflowError(f"{directory / CONFIG_FILE}: not valid JSON ({e})") from e
-        if not isinstance(cfg, dict) or cfg.get("format") != FORMAT:
-            raise IlflowError(f"{directory / CONFIG_FILE}: not an ilflow flow-reward config (format {cfg.get('format')!r})"
-                              if isinstance(cfg, dict) else f"{directory / CONFIG_FILE}: not a JSON object")
-        version = cfg.get("format_version")
-        if not isinstance(version, int) or version > FORMAT_VERSION:
-            raise IlflowError(f"{directory / CONFIG_FILE}: format_version {version} is newer than this ilflow-hub "
-                              f"reads ({FORMAT_VERSION}); upgrade ilflow-hub")
+        directory, cfg, tensors = open_artifact(directory, what="reward model", fmt=FORMAT, version=FORMAT_VERSION)
         model_file = directory / MODEL_FILE
-        if not model_file.is_file():
-            raise IlflowError(f"{directory}: missing {MODEL_FILE}")
-        try:
-            tensors = load_file(str(model_file))
-        except (SafetensorError, OSError, ValueError) as e:
-            raise IlflowError(f"{model_file}: corrupt safetensors file ({e})") from e
         try:
             flow_config = FlowConfig.from_dict(cfg["flow"])
             dim = int(cfg["state_dim"])
@@ -194,16 +166,7 @@ class FlowRewardModel:
         expected = {k: tuple(v.shape) for k, v in flow.state_dict().items()}
         if reference is not None:
             expected.update({REFERENCE_PREFIX + k: tuple(v.shape) for k, v in reference.state_dict().items()})
-        found = {k: tuple(v.shape) for k, v in tensors.items()}
-        if found != expected:
-            missing = sorted(set(expected) - set(found))
-            unexpected = sorted(set(found) - set(expected))
-            wrong = sorted(k for k in set(expected) & set(found) if expected[k] != found[k])
-            raise IlflowError(f"{model_file}: weights do not match {CONFIG_FILE} (missing {missing[:3]}, "
-                              f"unexpected {unexpected[:3]}, wrong shape {wrong[:3]})")
-        bad = sorted(k for k, v in tensors.items() if v.is_floating_point() and not torch.isfinite(v).all())
-        if bad:
-            raise IlflowError(f"{model_file}: tensors {bad[:3]} hold NaN or inf")
+        check_tensors(model_file, tensors, expected)
         for key, values in (cfg.get("normalization") or {}).items():
             if key in tensors and not np.allclose(np.asarray(values, np.float64), tensors[key].double().numpy(),
                                                   rtol=1e-6, atol=1e-9):

@@ -242,27 +242,32 @@ class Trainer:
         Scored with the env's reward and, when the trainer has a ``reward_fn``, with it too
         (one batched call per episode); ``info["h"]`` is averaged when the env reports it.
         """
+        from ilflow_hub.envs.rollout import rollout
+
         first = self.eval_seed if seed is None else seed
         env = self.make_env()
         returns, lengths, seeds, learned, hs = [], [], [], [], []
         try:
             for i in range(episodes):
-                obs, _ = env.reset(seed=first + i)
-                total, done, rows = 0.0, False, []
-                while not done:
+                rows = []  # (obs, agent action, next obs) on the agent's view, for reward_fn
+
+                def act(obs, rows=rows):
                     x = torch.from_numpy(np.asarray(obs)).float()[None]
                     action = self.agent.act(x, deterministic=True)
-                    obs, reward, terminated, truncated, info = env.step(self.to_env_action(action.numpy())[0])
-                    rows.append((x[0], action[0], torch.from_numpy(np.asarray(obs)).float()))
-                    if "h" in info:
-                        hs.append(float(info["h"]))
-                    total += float(reward)
-                    done = terminated or truncated
+                    rows.append([x[0], action[0]])
+                    return self.to_env_action(action.numpy())[0]
+
+                def on_step(_t, _obs, _action, _r, next_obs, _info, rows=rows):
+                    rows[-1].append(torch.from_numpy(np.asarray(next_obs)).float())
+
+                episode = rollout(env, act, first + i, on_step=on_step)
+                if episode.h is not None:
+                    hs.extend(episode.h.tolist())
                 if self.reward_fn is not None:
                     s, a, s_next = (torch.stack(column) for column in zip(*rows))
                     learned.append(float(self.reward_fn(s, a, s_next).sum()))
-                returns.append(total)
-                lengths.append(len(rows))
+                returns.append(episode.env_return)
+                lengths.append(episode.transitions)
                 seeds.append(first + i)
         finally:
             env.close()

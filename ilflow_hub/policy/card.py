@@ -44,7 +44,7 @@ def policy_card_text(config: dict) -> str:
         "```",
         "",
         "```python",
-        "from ilflow_hub.experts import load_policy",
+        "from ilflow_hub.policy import load_policy",
         "policy = load_policy('<local dir>')   # policy.act(obs) -> action",
         "```",
         "",

@@ -19,18 +19,16 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 
 import ilflow_hub
 from ilflow_hub.atomic import atomic_dir
 from ilflow_hub.errors import IlflowError
-from ilflow_hub.pickles import is_pickle_capable
+from ilflow_hub.safeload import CONFIG_FILE, MODEL_FILE, check_tensors, open_artifact
 from ilflow_hub.sac.networks import LOG_STD_MAX, LOG_STD_MIN, Actor
 
 FORMAT = "ilflow-policy"
 FORMAT_VERSION = 1
-MODEL_FILE, CONFIG_FILE = "model.safetensors", "config.json"
 
 
 def space_to_json(space: gym.spaces.Box) -> dict:
@@ -155,45 +153,16 @@ def save_policy(out: str | Path, actor: Actor, config: dict, *, overwrite: bool 
     with atomic_dir(out, overwrite=overwrite, what="policy") as tmp:
         save_file(tensors, str(tmp / MODEL_FILE), metadata={"format": FORMAT})
         (tmp / CONFIG_FILE).write_text(json.dumps(config, indent=2) + "\n")
-        from ilflow_hub.experts.card import policy_card_text
+        from ilflow_hub.policy.card import policy_card_text
 
         (tmp / "README.md").write_text(policy_card_text(config))
     return Path(out)
 
 
-def _refuse_pickle(path: Path) -> None:
-    with open(path, "rb") as f:
-        head = f.read(8)
-    if head[:1] == b"\x80" or head[:2] == b"PK":
-        raise IlflowError(f"{path}: is a pickle/torch file; ilflow never unpickles, convert it to safetensors")
-
-
 def load_policy(path: str | Path, env: gym.Env | None = None) -> Policy:
     """Load an artifact directory; with ``env``, also check that the spaces match it."""
-    path = Path(path)
-    if path.is_file():
-        _refuse_pickle(path)
-        raise IlflowError(f"{path}: a policy is a directory with {MODEL_FILE} and {CONFIG_FILE}, not a file")
-    if not path.is_dir():
-        raise IlflowError(f"{path}: no such policy directory")
+    path, config, tensors = open_artifact(path, what="policy", fmt=FORMAT, version=FORMAT_VERSION)
     model = path / MODEL_FILE
-    if not model.is_file():
-        pickles = sorted(p.name for p in path.iterdir() if is_pickle_capable(p.name))
-        hint = f"; found {', '.join(pickles)}: pickle files are refused, convert to safetensors" if pickles else ""
-        raise IlflowError(f"{path}: missing {MODEL_FILE}{hint}")
-    _refuse_pickle(model)
-    try:
-        config = json.loads((path / CONFIG_FILE).read_text())
-    except FileNotFoundError as e:
-        raise IlflowError(f"{path}: missing {CONFIG_FILE}") from e
-    except json.JSONDecodeError as e:
-        raise IlflowError(f"{path / CONFIG_FILE}: not valid JSON ({e})") from e
-    if config.get("format") != FORMAT or config.get("format_version") != FORMAT_VERSION:
-        raise IlflowError(f"{path / CONFIG_FILE}: not a version-{FORMAT_VERSION} {FORMAT} config")
-    try:
-        tensors = load_file(str(model))
-    except (SafetensorError, OSError, ValueError) as e:
-        raise IlflowError(f"{model}: corrupt safetensors file ({e})") from e
     try:
         net = config["network"]
         actor = Actor(int(net["obs_dim"]), int(net["act_dim"]), tuple(net["hidden"]), net["activation"])
@@ -203,12 +172,7 @@ def load_policy(path: str | Path, env: gym.Env | None = None) -> Policy:
     for i, (w, b) in enumerate(actor.layers(actor.flat.detach())):
         expected[f"actor.{i}.weight"] = tuple(w.shape)
         expected[f"actor.{i}.bias"] = tuple(b.shape)
-    found = {k: tuple(v.shape) for k, v in tensors.items()}
-    if found != expected:
-        missing = sorted(set(expected) - set(found))
-        wrong = sorted(k for k in expected if k in found and found[k] != expected[k])
-        extra = sorted(set(found) - set(expected))
-        raise IlflowError(f"{model}: weights do not match {CONFIG_FILE} (missing {missing}, wrong shape {wrong}, unexpected {extra})")
+    check_tensors(model, tensors, expected)
     with torch.no_grad():
         for i, (w, b) in enumerate(actor.layers(actor.flat.data)):
             w.copy_(tensors[f"actor.{i}.weight"])
@@ -227,16 +191,10 @@ def load_policy(path: str | Path, env: gym.Env | None = None) -> Policy:
 
 def evaluate_policy(policy: Policy, env: gym.Env, episodes: int = 10, seed: int = 0) -> dict:
     """Deterministic returns over ``episodes`` resets from seeds ``seed + i``."""
-    returns, lengths = [], []
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed + i)
-        total, length, done = 0.0, 0, False
-        while not done:
-            obs, reward, terminated, truncated, _ = env.step(policy.act(obs))
-            total += float(reward)
-            length += 1
-            done = terminated or truncated
-        returns.append(total)
-        lengths.append(length)
+    from ilflow_hub.envs.rollout import rollout
+
+    runs = [rollout(env, policy.act, seed + i) for i in range(episodes)]
+    returns = [ep.env_return for ep in runs]
     return {"episodes": episodes, "return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
-            "returns": returns, "lengths": lengths, "seeds": [seed + i for i in range(episodes)], "deterministic": True}
+            "returns": returns, "lengths": [ep.transitions for ep in runs], "seeds": [seed + i for i in range(episodes)],
+            "deterministic": True}
