@@ -5,7 +5,7 @@ For each command (small Pendulum-v1 jobs through the CLI):
     demos collect   (re-run after a kill: outputs are published atomically, so none may be half-written)
     reward train    (re-run)
     policy train    (--resume from the checkpoint, or a plain re-run when none was written yet)
-    expert train    (resumes from its checkpoint by itself)
+    expert train    (continued with --resume, like policy train)
 
 N times: start the job, SIGKILL it after a random delay within its uninterrupted wall time, finish it,
 and compare the final artifact with the uninterrupted one (every array: demo states, flow weights,
@@ -94,8 +94,9 @@ JOBS = {
     "expert train": {
         "args": lambda out: ["expert", "train", "--env", ENV, "--steps", "1500", "--eval-every", "500",
                              "--out", str(out)],
-        "finish": lambda out, args: cli(*args),
-        "same": lambda a, b: same_tensors(a / "policy" / "model.safetensors", b / "policy" / "model.safetensors"),
+        "finish": lambda out, args: cli(*args, "--resume") if (out / "run.json").is_file() else cli(*args),
+        "same": lambda a, b: same_tensors(a / "best" / "model.safetensors", b / "best" / "model.safetensors")
+        and same_tensors(a / "policy" / "model.safetensors", b / "policy" / "model.safetensors"),
     },
 }
 
@@ -111,6 +112,8 @@ def main() -> None:
     parser.add_argument("--kills", type=int, default=10)
     parser.add_argument("--work", type=Path, default=Path("runs/chaos"))
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--only", choices=list(JOBS), action="append",
+                        help="run only these commands (repeatable); the other rows of the results file are kept")
     args = parser.parse_args()
     rng = random.Random(args.seed)
     work = args.work
@@ -127,6 +130,8 @@ def main() -> None:
 
     results = {}
     for name, job in JOBS.items():
+        if args.only and name not in args.only:
+            continue
         ref = work / f"{name.replace(' ', '_')}_reference"
         started = time.perf_counter()
         cli(*resolve(job["args"](ref)))
@@ -136,11 +141,15 @@ def main() -> None:
             out = work / f"{name.replace(' ', '_')}_{k}"
             a = resolve(job["args"](out))
             # a random moment of the run (start-up included), a second kill sometimes in the resumed run
-            was_killed = killed_after(a, rng.uniform(0.3, wall))
+            # (before 85% of the uninterrupted wall time, so that on a busy machine the kill still lands)
+            was_killed = killed_after(a, rng.uniform(0.3, 0.85 * wall))
             if was_killed and rng.random() < 0.5 and name in ("policy train", "expert train"):
-                resume = (["policy", "train", "--out", str(out), "--steps", "1500", "--resume"]
-                          if name == "policy train" and (out / "checkpoint").is_dir() else a)
-                killed_after(resume, rng.uniform(0.3, wall))
+                if name == "policy train":
+                    resume = (["policy", "train", "--out", str(out), "--steps", "1500", "--resume"]
+                              if (out / "checkpoint").is_dir() else a)
+                else:
+                    resume = a + ["--resume"] if (out / "run.json").is_file() else a
+                killed_after(resume, rng.uniform(0.3, 0.85 * wall))
             job["finish"](out, a)
             killed += was_killed
             leftovers = [p.name for p in out.parent.glob(f".{out.name}.*.tmp")]
@@ -153,6 +162,8 @@ def main() -> None:
     for name, r in results.items():
         print(f"{name:14s} kills survived {r['killed']}/{r['runs']}  artifacts identical {r['identical']}/{r['runs']}")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    if args.only and RESULTS.is_file():
+        results = {**json.loads(RESULTS.read_text()), **results}
     RESULTS.write_text(json.dumps(results, indent=1) + "\n")
     print(f"wrote {RESULTS}")
 

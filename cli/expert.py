@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Annotated
-
 import typer
 
-from ilflow_hub.cli.options import EnvOpt, JsonOpt
+from ilflow_hub.cli.options import EnvOpt, EvalEveryOpt, JsonOpt, PresetOpt, ResumeOpt, RunOutOpt, RunSeedOpt, StepsOpt
 from ilflow_hub.cli.output import emit
 
 app = typer.Typer(help="Expert policies: SAC on the env reward (to make demos).", no_args_is_help=True)
@@ -16,16 +13,19 @@ app = typer.Typer(help="Expert policies: SAC on the env reward (to make demos)."
 @app.command()
 def train(
     env: EnvOpt,
-    steps: Annotated[int, typer.Option("--steps", help="Total env steps (a resumed run continues to this total).")],
-    out: Annotated[Path, typer.Option("--out", help="Run directory; resumed if it holds a checkpoint.")],
-    seed: Annotated[int, typer.Option("--seed")] = 0,
-    preset: Annotated[str, typer.Option("--preset", help="SAC preset: cpu or paper.")] = "cpu",
-    eval_every: Annotated[int | None, typer.Option("--eval-every", help="Env steps between evaluations.")] = None,
+    steps: StepsOpt,
+    out: RunOutOpt,
+    seed: RunSeedOpt = None,
+    preset: PresetOpt = None,
+    resume: ResumeOpt = False,
+    eval_every: EvalEveryOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
-    """Train (or resume) an expert; the artifact is OUT/policy.
+    """Train an expert with SAC on the env reward; the expert is OUT/best (OUT/policy: the latest).
 
-    Example: ilflow expert train --env Hopper-v5 --steps 300000 --out experts/hopper
+    Examples:
+    ilflow expert train --env Hopper-v5 --steps 300000 --out experts/hopper
+    ilflow expert train --env Hopper-v5 --steps 500000 --out experts/hopper --resume
     """
     from ilflow_hub.cli.progress import step_progress
     from ilflow_hub.experts import train_expert
@@ -39,7 +39,8 @@ def train(
             if event["kind"] in ("episode", "eval"):
                 bar(event["step"], **({"return": last["eval"]} if "eval" in last else {}))
 
-        path = train_expert(env, steps, out, seed=seed, preset=preset, progress=on_event, eval_every=eval_every)
+        path = train_expert(env, steps, out, seed=seed, preset=preset, resume=resume, progress=on_event,
+                             eval_every=eval_every)
     evaluation = load_policy(path).config["evaluation"]
     data = {"policy": str(path), "env_id": env, **{k: evaluation[k] for k in ("return_mean", "return_std", "episodes")}}
     emit(data, f"expert {path}: return {evaluation['return_mean']:.1f} ± {evaluation['return_std']:.1f} "

@@ -14,3 +14,17 @@ OutDirOpt = Annotated[Path, typer.Option("--out", help="Output directory (must n
 RefArg = Annotated[str, typer.Argument(help="A local directory, or a Hub repo id `user/name[@revision]`.")]
 RepoIdArg = Annotated[str, typer.Argument(help="Hub repo id `user/name`.")]
 PrivateOpt = Annotated[bool, typer.Option("--private", help="Create the Hub repo as private.")]
+
+# Training runs (`expert train`, `policy train`): one meaning per option.
+RunOutOpt = Annotated[Path, typer.Option("--out", help="Run directory (never overwritten; see --resume).")]
+StepsOpt = Annotated[int, typer.Option("--steps", help="Total env steps (a resumed run continues to this total).")]
+RunSeedOpt = Annotated[int | None, typer.Option("--seed", help="Run seed (default 0).")]
+PresetOpt = Annotated[str | None, typer.Option("--preset", help="SAC preset: cpu (default) or paper.")]
+ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its checkpoint; "
+                                                          "options that differ from its run.json are refused.")]
+EvalEveryOpt = Annotated[int | None, typer.Option("--eval-every", help="Env steps between evaluations "
+                                                                       "(kept by a resume).")]
+
+# Reward models: one meaning per option.
+RewardOpt = Annotated[str, typer.Option("--reward", help="Reward model: a path or user/name[@rev].")]
+StateWeightOpt = Annotated[float, typer.Option("--state-weight", help="Weight w of the state-density term.")]

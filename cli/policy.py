@@ -7,7 +7,17 @@ from typing import Annotated
 
 import typer
 
-from ilflow_hub.cli.options import JsonOpt, PrivateOpt, RepoIdArg
+from ilflow_hub.cli.options import (
+    EvalEveryOpt,
+    JsonOpt,
+    PresetOpt,
+    PrivateOpt,
+    RepoIdArg,
+    ResumeOpt,
+    RunOutOpt,
+    RunSeedOpt,
+    StepsOpt,
+)
 from ilflow_hub.cli.output import emit
 
 app = typer.Typer(help="Train a policy against a pulled flow reward (finite-horizon SAC); evaluate it.",
@@ -36,19 +46,22 @@ def summary_text(s: dict) -> str:
 
 @app.command()
 def train(
-    out: Annotated[Path, typer.Option("--out", help="Run directory (never overwritten; see --resume).")],
-    steps: Annotated[int, typer.Option("--steps", help="Total env steps.")],
-    reward: Annotated[str | None, typer.Option("--reward", help="Reward model: a path or user/name[@rev].")] = None,
+    out: RunOutOpt,
+    steps: StepsOpt,
+    reward: Annotated[str | None, typer.Option("--reward", help="Reward model: a path or user/name[@rev] "
+                                                                "(pinned in run.json).")] = None,
     env: Annotated[str | None, typer.Option("--env", help="Gymnasium env id (must match the reward's).")] = None,
-    seed: Annotated[int | None, typer.Option("--seed", help="Run seed (default 0).")] = None,
-    resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its checkpoint.")] = False,
-    preset: Annotated[str | None, typer.Option("--preset", help="SAC preset: cpu (default) or paper.")] = None,
-    eval_every: Annotated[int | None, typer.Option("--eval-every", help="Env steps between evaluations.")] = None,
+    seed: RunSeedOpt = None,
+    resume: ResumeOpt = False,
+    preset: PresetOpt = None,
+    eval_every: EvalEveryOpt = None,
     record_every: Annotated[int | None, typer.Option("--record-every",
                                                      help="Env steps between recorded rollouts.")] = None,
     form: Annotated[str | None, typer.Option("--form", help="Reward form: paper (log p(s'|s,h), h-action, "
-                                             "alive-bonus floor), state (log p(s') at h = 0) or strict (both at "
-                                             "h = 0, zero level at doing nothing); see the README.")] = None,
+                                             "alive-bonus floor; the default), state (log p(s') at h = 0), fixed "
+                                             "(state, no early termination), ratio (log p(s'|s) - log p_ref(s'|s)) "
+                                             "or strict (both at h = 0, zero level at doing nothing); see the "
+                                             "README.")] = None,
     state_weight: Annotated[float | None, typer.Option("--state-weight",
                                                        help="Weight w of the state-density term "
                                                             "(default: the form's).")] = None,

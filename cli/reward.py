@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from ilflow_hub.cli.options import JsonOpt, OverwriteOpt, PrivateOpt, RefArg, RepoIdArg
+from ilflow_hub.cli.options import JsonOpt, OverwriteOpt, PrivateOpt, RefArg, RepoIdArg, RewardOpt, StateWeightOpt
 from ilflow_hub.cli.output import emit
 
 app = typer.Typer(help="Flow reward models log p(s'|s,h): train, score, calibrate, info, push, pull.",
@@ -79,10 +79,10 @@ def train(
 
 @app.command()
 def score(
-    reward: Annotated[str, typer.Option("--reward", help="Reward model: a path or user/name[@rev].")],
+    reward: RewardOpt,
     dataset: Annotated[str, typer.Option("--dataset", help="Demo set to score.")],
     h: Annotated[float, typer.Option("--h", help="Noise level to score at.")] = 0.0,
-    state_weight: Annotated[float, typer.Option("--state-weight", help="Weight of the state term.")] = 0.0,
+    state_weight: StateWeightOpt = 0.0,
     as_json: JsonOpt = False,
 ) -> None:
     """Learned return per episode beside the env return, and their rank correlation.
@@ -117,11 +117,11 @@ def score(
 
 @app.command()
 def calibrate(
-    reward: Annotated[str, typer.Option("--reward", help="Reward model: a path or user/name[@rev].")],
+    reward: RewardOpt,
     env: Annotated[str | None, typer.Option("--env", help="Env id (default: the reward's).")] = None,
     out: Annotated[Path, typer.Option("--out", help="Figure path (.png).")] = Path("calibration.png"),
     expert: Annotated[str, typer.Option("--expert", help="Expert to roll out: builtin, a path or Hub id.")] = "builtin",
-    state_weight: Annotated[float, typer.Option("--state-weight")] = 0.0,
+    state_weight: StateWeightOpt = 0.0,
     as_json: JsonOpt = False,
 ) -> None:
     """The paper's Figure 2: learned vs env reward for expert, noisy-expert and random data.

@@ -1,4 +1,4 @@
-"""``metrics.jsonl``: the event log of a training run, one JSON object a line.
+"""Training run directories: the event log (``metrics.jsonl``), the lock, the layout (:class:`RunDir`).
 
 A run is checkpointed at some step S and may be killed later; what it logged after S is
 redone when it resumes, so a resume first cuts the log back to S (:func:`trim_metrics`).
@@ -9,6 +9,7 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import shutil
 from pathlib import Path
 
 from ilflow_hub.atomic import atomic_write_text
@@ -76,3 +77,146 @@ def trim_metrics(path: Path, step: int) -> list[dict]:
     if len(kept) != raw_lines:  # events past the checkpoint, or a line cut by a kill
         atomic_write_text(path, "".join(json.dumps(e) + "\n" for e in kept))
     return kept
+
+
+class RunDir:
+    """A training run's directory; one layout for expert runs and IL-flOw runs::
+
+        run.json          what was asked and resolved (``format`` names the kind of run)
+        checkpoint/       the trainer's state (safetensors + JSON), replaced atomically
+        policy/           slot ``latest``: the policy of the latest evaluation
+        best/             slot ``best``: the policy of the best evaluation by the run's
+                          selection rule (env return for experts, learned return for IL-flOw)
+        snapshots/step_N/ slot N: policies kept at recording points
+        metrics.jsonl     events (episodes, evaluations, checkpoints), one JSON object a line
+        summary.json, curves.png   written at the end
+
+    The rules every run follows: :meth:`create` refuses a directory that holds anything
+    (continuing one is explicit: :meth:`open`); the caller checks its inputs before
+    creating; a run that died before its first checkpoint is cleared and started again
+    (:meth:`clear_if_dead`); a resume cuts the log and the snapshots back to the
+    checkpoint (:meth:`resume_to`); options that conflict with ``run.json`` are refused
+    (:meth:`refuse_conflicts`); one process at a time (:attr:`lock`).
+    """
+
+    def __init__(self, root: str | Path, fmt: str, *, what: str = "run"):
+        self.root, self.fmt, self.what = Path(root), fmt, what
+        self.lock = RunLock(self.root)
+
+    # ── paths ──────────────────────────────────────────────────────────
+    @property
+    def run_json(self) -> Path:
+        return self.root / "run.json"
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.root / "checkpoint"
+
+    @property
+    def metrics(self) -> Path:
+        return self.root / "metrics.jsonl"
+
+    @property
+    def snapshots(self) -> Path:
+        return self.root / "snapshots"
+
+    @property
+    def summary(self) -> Path:
+        return self.root / "summary.json"
+
+    @property
+    def curves(self) -> Path:
+        return self.root / "curves.png"
+
+    @property
+    def policy(self) -> Path:
+        """Slot ``latest``."""
+        return self.slot("latest")
+
+    @property
+    def best(self) -> Path:
+        """Slot ``best``."""
+        return self.slot("best")
+
+    def slot(self, name: str | int) -> Path:
+        """Where a policy slot lives: ``latest``, ``best``, or a snapshot's env step."""
+        if name == "latest":
+            return self.root / "policy"
+        if name == "best":
+            return self.root / "best"
+        if isinstance(name, int) and not isinstance(name, bool) and name >= 0:
+            return self.snapshots / f"step_{name:09d}"
+        raise ValueError(f"policy slot must be 'latest', 'best' or an env step, got {name!r}")
+
+    # ── state ──────────────────────────────────────────────────────────
+    def holds_anything(self) -> bool:
+        return self.root.is_dir() and any(p.name != LOCK_NAME for p in self.root.iterdir())
+
+    @property
+    def started(self) -> bool:
+        """Whether training has checkpointed at least once (there is something to resume)."""
+        return self.checkpoint.is_dir()
+
+    def read(self) -> dict:
+        """``run.json``, checked to be this kind of run; a missing or unreadable file is one line."""
+        if not self.run_json.is_file():
+            raise IlflowError(f"{self.root}: not a run directory (no run.json)")
+        try:
+            run = json.loads(self.run_json.read_text())
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise IlflowError(f"{self.run_json}: unreadable run file ({e})") from e
+        if not isinstance(run, dict) or run.get("format") != self.fmt:
+            raise IlflowError(f"{self.run_json}: not an ilflow {self.what}")
+        return run
+
+    def write(self, run: dict) -> None:
+        """Replace ``run.json`` atomically."""
+        atomic_write_text(self.run_json, json.dumps(run, indent=2) + "\n")
+
+    def create(self, run: dict) -> None:
+        """Start a new run: refuse a directory that holds anything, lock it, write ``run.json``."""
+        if self.holds_anything():
+            raise IlflowError(f"{self.root}: run directory exists; pass --resume to continue it or choose "
+                              "another --out")
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.lock.acquire()
+        self.write(dict(run, format=self.fmt))
+
+    def clear_if_dead(self) -> bool:
+        """A run that wrote ``run.json`` but died before its first checkpoint is cleared (True)."""
+        if self.started or not self.run_json.is_file():
+            return False
+        self.read()  # only ever clear a directory that is one of our runs
+        for p in self.root.iterdir():
+            if p.name != LOCK_NAME:
+                shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+        return True
+
+    def resume_to(self, step: int) -> list[dict]:
+        """Cut the log and the snapshots back to env step ``step``; return the events kept."""
+        kept = trim_metrics(self.metrics, step)
+        if self.snapshots.is_dir():
+            for p in self.snapshots.glob("step_*"):
+                if int(p.name.removeprefix("step_")) > step:
+                    shutil.rmtree(p)
+        return kept
+
+    def snapshot_steps(self) -> list[int]:
+        return sorted(int(p.name.removeprefix("step_")) for p in self.snapshots.glob("step_*")) \
+            if self.snapshots.is_dir() else []
+
+    def log(self, event: dict) -> None:
+        """Append one event to ``metrics.jsonl``."""
+        with open(self.metrics, "a") as f:
+            f.write(json.dumps(event) + "\n")
+
+    def refuse_conflicts(self, checks: list[tuple[str, object, object]]) -> None:
+        """Refuse a resume option that differs from what the run recorded.
+
+        Args:
+            checks: ``(option, given, recorded)``; ``given`` None means "not given" (accepted).
+        """
+        for option, given, recorded in checks:
+            if given is not None and given != recorded:
+                raise IlflowError(f"{self.root}: {option} {given} conflicts with the run's {recorded}; a resume "
+                                  "continues the run as started (leave the option out, or start a new --out)")

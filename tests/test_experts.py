@@ -87,34 +87,58 @@ def test_train_expert_writes_an_evaluated_artifact_and_resumes(tmp_path):
     events = []
     out = tmp_path / "run"
     tiny = CPU.replace(actor_hidden=(16, 16), critic_hidden=(16, 16), batch_size=32)
-    kwargs = dict(seed=0, config=tiny, eval_every=100, eval_episodes=3, learning_starts=50, progress=events.append)
-    policy_dir = train_expert("Pendulum-v1", 200, out, **kwargs)
+    kwargs = dict(config=tiny, eval_every=100, eval_episodes=3, learning_starts=50, progress=events.append)
+    policy_dir = train_expert("Pendulum-v1", 200, out, seed=0, **kwargs)
+    assert policy_dir == out / "best"  # the same slots as an IL-flOw run: best/ and policy/ (latest)
     config = json.loads((policy_dir / "config.json").read_text())
     assert config["evaluation"]["episodes"] == 10 and config["evaluation"]["seeds"][0] == 20_000
     assert config["training"]["total_steps"] == 200 and config["training"]["selection"]["episodes"] == 3
     assert config["training"]["config"]["finite_horizon"] is False
+    latest = json.loads((out / "policy" / "config.json").read_text())
+    assert latest["training"]["steps"] == 200
     assert [e["step"] for e in events if e["kind"] == "eval"] == [100, 200]
     assert events[-1]["kind"] == "final"
     load_policy(policy_dir, make_env("Pendulum-v1"))
     assert len((out / "metrics.jsonl").read_text().splitlines()) == len(events)
+    run = json.loads((out / "run.json").read_text())
+    assert run["format"] == "ilflow-expert-run" and run["seed"] == 0 and run["eval_every"] == 100
 
-    train_expert("Pendulum-v1", 300, out, **kwargs)  # resumes from the checkpoint at 200
+    with pytest.raises(IlflowError, match="exists; pass --resume"):
+        train_expert("Pendulum-v1", 300, out, **kwargs)  # continuing is explicit
+    with pytest.raises(IlflowError, match="--seed 1 conflicts with the run's 0"):
+        train_expert("Pendulum-v1", 300, out, seed=1, resume=True, **kwargs)
+    train_expert("Pendulum-v1", 300, out, seed=0, resume=True, **kwargs)  # an unchanged option is accepted
     assert [e["step"] for e in events if e["kind"] == "eval"] == [100, 200, 300]
     # events logged after the last checkpoint (a kill) are dropped on resume, not duplicated
     with open(out / "metrics.jsonl", "a") as f:
         f.write(json.dumps({"kind": "episode", "step": 350, "env": 0, "return": 0.0, "length": 50}) + "\n")
-    train_expert("Pendulum-v1", 300, out, **kwargs)
+    train_expert("Pendulum-v1", 300, out, resume=True, **kwargs)
     logged = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert max(e["step"] for e in logged) == 300
     assert [e["step"] for e in logged if e["kind"] == "eval"] == [100, 200, 300]
     assert [e["step"] for e in logged if e["kind"] == "final"] == [200, 300, 300]  # one per session
-    with pytest.raises(IlflowError, match="no checkpoint"):
-        (tmp_path / "busy").mkdir()
-        (tmp_path / "busy" / "x").write_text("")
+    (tmp_path / "busy").mkdir()
+    (tmp_path / "busy" / "x").write_text("")
+    with pytest.raises(IlflowError, match="exists; pass --resume"):
         train_expert("Pendulum-v1", 100, tmp_path / "busy")
+    with pytest.raises(IlflowError, match="not a run directory"):
+        train_expert("Pendulum-v1", 100, tmp_path / "busy", resume=True)
     with pytest.raises(IlflowError, match="NoSuchEnv"):
         train_expert("NoSuchEnv-v0", 100, tmp_path / "new")
     assert not (tmp_path / "new").exists()
+
+
+def test_expert_run_that_died_before_its_first_checkpoint_starts_again(tmp_path):
+    out = tmp_path / "run"
+    tiny = CPU.replace(actor_hidden=(16, 16), critic_hidden=(16, 16), batch_size=32)
+    kwargs = dict(config=tiny, eval_every=100, eval_episodes=2, learning_starts=50, checkpoint_every=100)
+    out.mkdir()
+    (out / "run.json").write_text(json.dumps({"format": "ilflow-expert-run", "env_id": "Pendulum-v1", "seed": 0,
+                                              "preset": "custom", "eval_every": 100}))
+    (out / "metrics.jsonl").write_text('{"kind": "episode", "step": 10}\n')
+    path = train_expert("Pendulum-v1", 100, out, resume=True, **kwargs)
+    assert (path / "config.json").is_file()
+    assert [json.loads(x)["step"] for x in (out / "metrics.jsonl").read_text().splitlines()][0] != 10
 
 
 def test_builtin_experts_match_the_manifest():

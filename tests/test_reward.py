@@ -257,6 +257,42 @@ def test_ratio_form_needs_a_reference_and_its_calibration():
     assert shaping(np.array([-3.0, 1.25, 9.0])).tolist() == [0.0, 0.5, 1.0]  # clipped to [0, expert median]
 
 
+def test_guarded_form_is_the_ratio_inside_the_expert_states_and_falls_below_them(tmp_path):
+    from ilflow_hub.reward.shaping import RewardShaping
+
+    model = _reward_with_reference()
+    model.config["calibration"] = {"expert": {"conditional_h0": 1.0, "state_h0": 3.0, "ratio_h0": 0.25}}
+    guarded = RewardShaping.for_model(model, form="guarded")
+    ratio = RewardShaping.for_model(model, form="ratio")
+    assert guarded.state_hinge == 3.0 - 10.0 and guarded.cap == ratio.cap == 0.25
+    assert RewardShaping.from_dict(guarded.to_dict()) == guarded
+    s, s_next = _states(64)
+    h = torch.zeros(64)
+    state = model.state_log_prob(s_next, h)
+    lp_ratio, lp_guarded = ratio.log_prob(model, s, s_next, h), guarded.log_prob(model, s, s_next, h)
+    inside = state >= guarded.state_hinge
+    assert inside.any() and (~inside).any() and (lp_ratio > ratio.cap).any()  # every branch is exercised
+    assert torch.allclose(lp_guarded[inside], lp_ratio[inside])  # no penalty above the hinge
+    assert torch.allclose(lp_guarded[~inside], lp_ratio[~inside] + state[~inside] - guarded.state_hinge)
+    # the audit's combination of the three log-probs is the same number
+    cond, ref = model.log_prob(s, s_next, h), model.reference_log_prob(s, s_next, h)
+    assert torch.allclose(guarded.combine(cond, state, ref), lp_guarded, atol=1e-5)
+    # the training reward is capped and floored like every other use of the shaping
+    r = guarded.reward(model, s, s_next, h)
+    assert float(r.min()) >= 0.0 and float(r.max()) <= 1.0
+    # ... and policy training labels its replay buffer with exactly that reward (cap included)
+    from ilflow_hub.imitation.run import RunFiles, RunSetup
+
+    for shaping in (ratio, guarded):
+        setup = RunSetup(RunFiles(tmp_path), {"env_id": "Pendulum-v1", "h_max": None}, model, shaping)
+        env = setup.make_env()
+        reward_fn = setup.training_reward(env)
+        env.close()
+        t = torch.zeros(64, 1)  # the time-to-horizon feature the agent sees
+        labels = reward_fn(torch.cat([s, t], 1), torch.zeros(64, 1), torch.cat([s_next, t], 1))
+        assert torch.allclose(labels, shaping.reward(model, s, s_next, h)) and float(labels.max()) <= 1.0
+
+
 def test_trained_reward_carries_the_trap_audit_in_config_and_card(tmp_path):
     """`reward train` audits the reward; the card's model-index is what huggingface_hub reads as results."""
     from huggingface_hub import ModelCard

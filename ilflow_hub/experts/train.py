@@ -1,10 +1,12 @@
 """Train an expert: classic SAC on the env reward, periodic evaluation, checkpoint/resume.
 
-A run directory holds ``checkpoint/`` (replaced atomically, resumed automatically),
-``policy/`` (the artifact: the best evaluation so far, always usable while training
-runs) and ``metrics.jsonl`` (episodes, evaluations, checkpoints). At the end the chosen
-policy is re-evaluated on seeds it was not selected on, and those numbers go in its
-``config.json`` ``evaluation``; the selection numbers stay under ``training``.
+The run directory is :class:`~ilflow_hub.runlog.RunDir`'s layout, as for IL-flOw runs:
+``run.json`` (what was asked), ``checkpoint/`` (replaced atomically; continued only with
+``resume=True``), ``policy/`` (slot ``latest``: the latest evaluation's policy), ``best/``
+(slot ``best``: the best evaluation's policy by env return, always usable while training
+runs) and ``metrics.jsonl``. At the end the best policy is re-evaluated on seeds it was not
+selected on, and those numbers go in its ``config.json`` ``evaluation``; the selection
+numbers stay under ``training``. ``best/`` is the expert.
 """
 
 from __future__ import annotations
@@ -14,10 +16,12 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
+from ilflow_hub import __version__
 from ilflow_hub.envs.registry import make_env
+from ilflow_hub.envs.rollout import EVAL_SEED
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.policy.artifact import evaluate_policy, load_policy, policy_config, save_policy
-from ilflow_hub.runlog import LOCK_NAME, RunLock, trim_metrics
+from ilflow_hub.runlog import RunDir
 from ilflow_hub.sac.config import SACConfig
 from ilflow_hub.sac.config import preset as sac_preset
 from ilflow_hub.sac.trainer import Trainer
@@ -25,7 +29,14 @@ from ilflow_hub.sac.trainer import Trainer
 # Warm-up lengths that work per env family: short tasks start learning early.
 LEARNING_STARTS = {"Pendulum-v1": 1_000, "InvertedPendulum-v5": 1_000, "InvertedDoublePendulum-v5": 1_000}
 DEFAULT_LEARNING_STARTS = 10_000
-SELECTION_SEED, FINAL_SEED = 10_000, 20_000
+# Selection on the evaluation seeds every run uses; the final numbers on seeds never selected on.
+SELECTION_SEED, FINAL_SEED = EVAL_SEED, 2 * EVAL_SEED
+EXPERT_RUN_FORMAT = "ilflow-expert-run"
+
+
+def expert_run(out: str | Path) -> RunDir:
+    """The run directory of an expert run at ``out``."""
+    return RunDir(out, EXPERT_RUN_FORMAT, what="expert run")
 
 
 def train_expert(
@@ -33,8 +44,9 @@ def train_expert(
     steps: int,
     out: str | Path,
     *,
-    seed: int = 0,
-    preset: str = "cpu",
+    seed: int | None = None,
+    preset: str | None = None,
+    resume: bool = False,
     config: SACConfig | None = None,
     progress: Callable[[dict], None] | None = None,
     eval_every: int | None = None,
@@ -44,23 +56,29 @@ def train_expert(
     buffer_size: int | None = None,
     num_envs: int = 1,
 ) -> Path:
-    """Train (or resume) an expert for ``env_id`` up to ``steps`` env steps; return the artifact path.
+    """Train (or, with ``resume``, continue) an expert for ``env_id`` up to ``steps`` env steps.
 
     Args:
         env_id: gymnasium id, e.g. ``Hopper-v5``.
-        steps: total env steps (a resumed run continues to the same total).
-        out: run directory; if it holds a checkpoint, training resumes from it.
-        seed: run seed.
-        preset: SAC preset name (``cpu`` or ``paper``), used in classic mode.
+        steps: total env steps (a resumed run continues to this total).
+        out: run directory: new (or empty), or an expert run to continue with ``resume``.
+        seed: run seed (default 0).
+        preset: SAC preset name (``cpu``, the default, or ``paper``), used in classic mode.
+        resume: continue the run in ``out`` from its checkpoint; options that differ from
+            its ``run.json`` are refused.
         config: a full configuration instead of the preset (switched to classic mode).
         progress: called with every event dict (``kind`` = episode/eval/checkpoint/final,
             ``step``, ``total``, returns).
-        eval_every: env steps between evaluations (default ``steps // 20``).
+        eval_every: env steps between evaluations (default ``steps // 20``; kept on resume).
         eval_episodes: deterministic episodes per evaluation (≥ 10 recommended).
         checkpoint_every: env steps between checkpoints (default ``steps // 10``).
         learning_starts: uniform-random warm-up steps (default per env).
-        buffer_size: replay capacity (default: the preset's, capped at ``steps``).
+        buffer_size: replay capacity (default: the preset's, capped at ``steps``); a resume
+            may grow it.
         num_envs: envs stepped together.
+
+    Returns:
+        The expert: ``out/best``.
     """
     from ilflow_hub.checks import at_least
 
@@ -68,89 +86,119 @@ def train_expert(
                         ("checkpoint_every", checkpoint_every), ("buffer_size", buffer_size), ("num_envs", num_envs)):
         at_least(name, value)
     at_least("learning_starts", learning_starts, 0)
-    out = Path(out)
+    run_dir = expert_run(out)
     make_env(env_id).close()  # fail fast, with a one-line error, on an unknown id
     if preset is not None and config is None:
         sac_preset(preset)  # an unknown preset fails before anything is written
-    lock = RunLock(out)
-    if out.is_dir():
-        lock.acquire()
+    if run_dir.root.is_dir():
+        run_dir.lock.acquire()  # before anything in it is read or changed
     try:
-        return _train_expert(out, lock, env_id, steps, seed=seed, preset=preset, config=config, progress=progress,
-                             eval_every=eval_every, eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
-                             learning_starts=learning_starts, buffer_size=buffer_size, num_envs=num_envs)
+        return _train_expert(run_dir, env_id, steps, seed=seed, preset=preset, resume=resume, config=config,
+                             progress=progress, eval_every=eval_every, eval_episodes=eval_episodes,
+                             checkpoint_every=checkpoint_every, learning_starts=learning_starts,
+                             buffer_size=buffer_size, num_envs=num_envs)
     finally:
-        lock.release()
+        run_dir.lock.release()
 
 
-def _train_expert(out: Path, lock: RunLock, env_id, steps, *, seed, preset, config, progress, eval_every,
+def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, config, progress, eval_every,
                   eval_episodes, checkpoint_every, learning_starts, buffer_size, num_envs) -> Path:
-    ckpt, policy_dir, metrics = out / "checkpoint", out / "policy", out / "metrics.jsonl"
     make = lambda: make_env(env_id)  # noqa: E731
-    if ckpt.is_dir():
-        trainer = Trainer.resume(ckpt, make)
-        trim_metrics(metrics, trainer.env_steps)  # what came after the checkpoint is redone
+    if resume and not run_dir.started and run_dir.run_json.is_file():
+        # died before its first checkpoint: start again with the settings it was created with
+        old = run_dir.read()
+        run_dir.refuse_conflicts([("--env", env_id, old["env_id"])])
+        seed = old["seed"] if seed is None else seed
+        preset = old["preset"] if preset is None and old["preset"] != "custom" else preset
+        eval_every = eval_every or old["eval_every"]
+    if run_dir.clear_if_dead():
+        resume = False
+    if resume:
+        if not run_dir.started:
+            run_dir.read()  # names a directory that is not a run
+            raise IlflowError(f"{run_dir.root}: nothing to resume (no checkpoint/); start it without --resume")
+        run = run_dir.read()
+        run_dir.refuse_conflicts([("--env", env_id, run["env_id"]), ("--seed", seed, run["seed"]),
+                                  ("--preset", preset if config is None else "custom", run["preset"])])
+        if buffer_size is not None and buffer_size < run["buffer_size"]:
+            raise IlflowError(f"buffer_size {buffer_size}: a resumed run can grow its replay buffer, not shrink it "
+                              f"(it holds {run['buffer_size']})")
+        run.update(steps=steps, buffer_size=buffer_size or run["buffer_size"],
+                   eval_every=eval_every or run["eval_every"])
+        trainer = Trainer.resume(run_dir.checkpoint, make, buffer_size=run["buffer_size"])
+        run_dir.resume_to(trainer.env_steps)  # what came after the checkpoint is redone
+        run_dir.write(run)
     else:
-        if out.exists() and any(p.name != LOCK_NAME for p in out.iterdir()):
-            raise IlflowError(f"{out}: exists and holds no checkpoint to resume; choose an empty or new directory")
-        base = (config if config is not None else sac_preset(preset)).classic(
+        if run_dir.holds_anything():
+            raise IlflowError(f"{run_dir.root}: run directory exists; pass --resume to continue it or choose "
+                              "another --out")
+        base = (config if config is not None else sac_preset(preset or "cpu")).classic(
             gamma=config.gamma if config is not None and not config.finite_horizon else 0.99
         )
         base = base.replace(
             learning_starts=LEARNING_STARTS.get(env_id, DEFAULT_LEARNING_STARTS) if learning_starts is None else learning_starts,
             buffer_size=min(base.buffer_size, steps) if buffer_size is None else buffer_size,
         )
-        trainer = Trainer(make, base, seed=seed, num_envs=num_envs, eval_seed=SELECTION_SEED)
-    out.mkdir(parents=True, exist_ok=True)
-    lock.acquire()
+        run = {"format_version": 1, "tool": f"ilflow-hub {__version__}", "env_id": env_id, "seed": seed or 0,
+               "preset": (preset or "cpu") if config is None else "custom", "steps": steps,
+               "eval_every": eval_every or max(steps // 20, 1), "eval_episodes": eval_episodes,
+               "selection_seed": SELECTION_SEED, "final_seed": FINAL_SEED, "buffer_size": base.buffer_size,
+               "num_envs": num_envs}
+        trainer = Trainer(make, base, seed=seed or 0, num_envs=num_envs, eval_seed=SELECTION_SEED)
+        run_dir.create(run)
+    policy_dir, best_dir = run_dir.policy, run_dir.best
 
     best = -math.inf
-    if (policy_dir / "config.json").is_file():
-        best = json.loads((policy_dir / "config.json").read_text())["training"]["selection"]["return_mean"]
+    if (best_dir / "config.json").is_file():
+        best = json.loads((best_dir / "config.json").read_text())["training"]["selection"]["return_mean"]
 
     def training_info(selection: dict) -> dict:
         return {"algorithm": "SAC (ilflow_hub.sac, classic mode: discounted, env reward)",
-                "preset": preset if config is None else "custom",
-                "config": trainer.config.to_dict(), "seed": trainer.seed, "steps": trainer.env_steps,
-                "total_steps": steps, "wall_time_s": round(trainer.timers["wall_s"], 1),
+                "preset": run["preset"], "config": trainer.config.to_dict(), "seed": trainer.seed,
+                "steps": trainer.env_steps, "total_steps": steps, "wall_time_s": round(trainer.timers["wall_s"], 1),
                 "selection": selection}
 
-    def save_current(evaluation: dict) -> None:
+    def save_slots(evaluation: dict) -> bool:
+        """Save the latest policy; also as the best if it beats the best so far (True)."""
         nonlocal best
-        best = evaluation["return_mean"]
         artifact = policy_config(trainer.envs.envs[0], trainer.agent.actor, env_id=env_id,
                                  evaluation=evaluation, training=training_info(evaluation))
         save_policy(policy_dir, trainer.agent.actor, artifact, overwrite=True)
+        if evaluation["return_mean"] > best:
+            best = evaluation["return_mean"]
+            save_policy(best_dir, trainer.agent.actor, artifact, overwrite=True)
+            return True
+        return False
 
     def on_event(event: dict) -> None:
         event = dict(event, total=steps)
-        if event["kind"] == "eval" and event["return_mean"] > best:
-            save_current({k: event[k] for k in ("episodes", "return_mean", "return_std", "returns", "seeds")})
-            event["saved"] = True
-        with open(metrics, "a") as f:
-            f.write(json.dumps(event) + "\n")
+        if event["kind"] == "eval":
+            event["saved"] = save_slots({k: event[k] for k in ("episodes", "return_mean", "return_std", "returns",
+                                                               "seeds")})
+        run_dir.log(event)
         if progress is not None:
             progress(event)
 
     trainer.train(
         steps,
-        checkpoint_dir=ckpt,
+        checkpoint_dir=run_dir.checkpoint,
         checkpoint_every=checkpoint_every or max(steps // 10, 1),
-        eval_every=eval_every or max(steps // 20, 1),
+        eval_every=run["eval_every"],
         eval_episodes=eval_episodes,
         callback=on_event,
     )
+    # The policy as training ended (also after a resume that had nothing left to train);
+    # not logged, as it may repeat the last evaluation.
     last = trainer.evaluate(eval_episodes).to_dict()
-    if last["return_mean"] > best:
-        save_current({k: last[k] for k in ("episodes", "return_mean", "return_std", "returns", "seeds")})
+    save_slots({k: last[k] for k in ("episodes", "return_mean", "return_std", "returns", "seeds")})
 
     env = make_env(env_id)
-    policy = load_policy(policy_dir, env)
+    policy = load_policy(best_dir, env)
     final = evaluate_policy(policy, env, max(eval_episodes, 10), seed=FINAL_SEED)
     env.close()
-    save_policy(policy_dir, policy.actor, dict(policy.config, evaluation=final), overwrite=True)
+    save_policy(best_dir, policy.actor, dict(policy.config, evaluation=final), overwrite=True)
     on_event({"kind": "final", "step": trainer.env_steps, **final})
     from ilflow_hub.viz.curves import write_curves
 
-    write_curves(metrics, out / "curves.png", title=f"SAC on the env reward, {env_id}")
-    return policy_dir
+    write_curves(run_dir.metrics, run_dir.curves, title=f"SAC on the env reward, {env_id}")
+    return best_dir

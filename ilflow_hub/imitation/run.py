@@ -19,7 +19,6 @@ A run directory holds::
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,50 +26,21 @@ from ilflow_hub.errors import IlflowError
 from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, rollout
 from ilflow_hub.reward.model import load_reward
 from ilflow_hub.reward.shaping import RewardShaping
-from ilflow_hub.runlog import read_metrics
+from ilflow_hub.runlog import RunDir, read_metrics
 
 RECORD_EPISODES = 2
 RUN_FORMAT = "ilflow-imitation-run"
 
 
-@dataclass(frozen=True)
-class RunFiles:
-    """The paths inside a run directory."""
+class RunFiles(RunDir):
+    """An IL-flOw run directory (:class:`~ilflow_hub.runlog.RunDir`'s layout, plus the recording)."""
 
-    root: Path
-
-    @property
-    def run_json(self) -> Path:
-        return self.root / "run.json"
-
-    @property
-    def checkpoint(self) -> Path:
-        return self.root / "checkpoint"
-
-    @property
-    def policy(self) -> Path:
-        return self.root / "policy"
-
-    @property
-    def best(self) -> Path:
-        """The policy of the evaluation with the highest *learned* return (no env reward used)."""
-        return self.root / "best"
-
-    @property
-    def snapshots(self) -> Path:
-        return self.root / "snapshots"
-
-    @property
-    def metrics(self) -> Path:
-        return self.root / "metrics.jsonl"
+    def __init__(self, root: str | Path):
+        super().__init__(root, RUN_FORMAT, what="imitation run")
 
     @property
     def recording(self) -> Path:
         return self.root / "rollouts.rrd"
-
-    @property
-    def summary(self) -> Path:
-        return self.root / "summary.json"
 
 
 @dataclass
@@ -96,6 +66,14 @@ class RunSetup:
         from ilflow_hub.envs.imitation import make_imitation_env
 
         return make_imitation_env(self.env_id, h_max=self.run["h_max"], fixed_horizon=self.shaping.fixed_horizon)
+
+    def training_reward(self, env):
+        """The trainer's batched ``reward_fn(obs, action, next_obs)`` for ``env`` (built like
+        :meth:`make_env`): the shaped reward of :meth:`RewardShaping.reward`, cap included."""
+        from ilflow_hub.envs.imitation import imitation_reward_fn
+
+        model, shaping = self.model, self.shaping
+        return imitation_reward_fn(env, lambda s, h, s_next: shaping.reward(model, s, s_next, h))
 
     def load_policy(self, path: Path | None = None):
         from ilflow_hub.policy import load_policy
@@ -135,22 +113,9 @@ class RunSetup:
 
 def load_run(files: RunFiles) -> RunSetup:
     """Rebuild a run's setup from its ``run.json`` (the reward is loaded at its pinned commit)."""
-    if not files.run_json.is_file():
-        raise IlflowError(f"{files.root}: not a run directory (no run.json)")
-    run = read_run_json(files)
+    run = files.read()
     model, _ = load_reward(run["reward"]["ref"])
     return RunSetup(files, run, model, RewardShaping.from_dict(run["shaping"]))
-
-
-def read_run_json(files: RunFiles) -> dict:
-    """``run.json`` of a run directory, checked to be one; an unreadable file is a one-line error."""
-    try:
-        run = json.loads(files.run_json.read_text())
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise IlflowError(f"{files.run_json}: unreadable run file ({e})") from e
-    if not isinstance(run, dict) or run.get("format") != RUN_FORMAT:
-        raise IlflowError(f"{files.run_json}: not an ilflow imitation run")
-    return run
 
 
 def evaluate_run(run: str | Path, *, episodes: int = 10, record: bool = False, seed: int = EVAL_SEED) -> dict:

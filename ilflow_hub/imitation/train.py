@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -22,26 +21,23 @@ from ilflow_hub import __version__
 from ilflow_hub.atomic import atomic_write_text
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, random_returns
-from ilflow_hub.imitation.run import RUN_FORMAT, RunFiles, RunSetup, load_run, read_run_json
+from ilflow_hub.imitation.run import RUN_FORMAT, RunFiles, RunSetup, load_run
 from ilflow_hub.reward.model import load_reward
 from ilflow_hub.reward.shaping import RewardShaping
-from ilflow_hub.runlog import LOCK_NAME, RunLock, read_metrics, trim_metrics
+from ilflow_hub.runlog import RunLock, read_metrics
 
-def _refuse_conflicts(root: Path, run: dict, **given) -> None:
+def _refuse_conflicts(files: RunFiles, run: dict, **given) -> None:
     """A resume continues the run as it was started: refuse options that would change it."""
     shaping = RewardShaping.from_dict(run["shaping"])
-    recorded = {
-        "env_id": ("--env", run["env_id"]),
-        "seed": ("--seed", run.get("seed")),
-        "preset": ("--preset", run.get("preset")),
-        "gamma": ("--gamma", run.get("gamma", 1.0)),
-        "state_weight": ("--state-weight", shaping.state_weight),
-        "form": ("--form", shaping.form),
-    }
-    for key, (option, value) in recorded.items():
-        if given.get(key) is not None and given[key] != value:
-            raise IlflowError(f"{root}: {option} {given[key]} conflicts with the run's {value}; a resume continues "
-                              "the run as started (leave the option out, or start a new --out)")
+    files.refuse_conflicts([
+        ("--env", given.get("env_id"), run["env_id"]),
+        ("--seed", given.get("seed"), run.get("seed")),
+        ("--preset", given.get("preset"), run.get("preset")),
+        ("--gamma", given.get("gamma"), run.get("gamma", 1.0)),
+        ("--state-weight", given.get("state_weight"), shaping.state_weight),
+        ("--form", given.get("form"), shaping.form),
+    ])
+    root = files.root
     reward = given.get("reward")
     same_path = reward is not None and Path(reward).exists() and Path(run["reward"]["ref"]).exists() and \
         Path(reward).resolve() == Path(run["reward"]["ref"]).resolve()
@@ -118,7 +114,7 @@ def train_policy(
         raise IlflowError(f"--gamma must be in (0, 1], got {gamma}")
     if preset is not None and config is None:
         sac_preset(preset)  # an unknown preset fails here, before anything is written
-    lock = RunLock(files.root)
+    lock = files.lock
     if files.root.is_dir():
         lock.acquire()  # before anything in it is read or changed
     try:
@@ -133,7 +129,6 @@ def train_policy(
 def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed, preset, resume, eval_every,
                   record_every, eval_episodes, state_weight, form, shaping, learning_starts, buffer_size, gamma,
                   config, progress) -> dict:
-    from ilflow_hub.envs.imitation import imitation_reward_fn
     from ilflow_hub.policy import policy_config, save_policy
     from ilflow_hub.sac.config import preset as sac_preset
     from ilflow_hub.sac.trainer import Trainer
@@ -141,7 +136,7 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
     started = files.checkpoint.is_dir()
     if resume and not started and files.run_json.is_file() and reward is None:
         # died before its first checkpoint: start it again with the settings it was created with
-        old = read_run_json(files)
+        old = files.read()
         reward, env_id = old["reward"]["ref"], env_id or old["env_id"]
         seed = old.get("seed") if seed is None else seed
         preset = old.get("preset") if preset is None and old.get("preset") != "custom" else preset
@@ -150,19 +145,15 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
         eval_every, record_every = eval_every or old.get("eval_every"), record_every or old.get("record_every")
         buffer_size = buffer_size or old.get("buffer_size")
         gamma = old.get("gamma") if gamma is None else gamma
-    if not started and files.run_json.is_file():
+    if files.clear_if_dead():
         # Nothing was trained yet (run.json is written before the first checkpoint), e.g. a
         # kill or a full disk in that window: start over instead of dead-ending.
-        read_run_json(files)  # only ever clear a directory that is one of our runs
-        for p in files.root.iterdir():
-            if p.name != LOCK_NAME:
-                shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
         resume = False
     if resume:
         if not started:
             raise IlflowError(f"{files.root}: nothing to resume (no checkpoint/); start it without --resume")
-        run = read_run_json(files)
-        _refuse_conflicts(files.root, run, env_id=env_id, reward=reward, seed=seed, preset=preset,
+        run = files.read()
+        _refuse_conflicts(files, run, env_id=env_id, reward=reward, seed=seed, preset=preset,
                           state_weight=state_weight, form=form, shaping=shaping, config=config, gamma=gamma)
         run["steps"] = steps
         if buffer_size is not None:
@@ -170,9 +161,9 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
                 raise IlflowError(f"--buffer-size {buffer_size}: a resumed run can grow its replay buffer, not "
                                   f"shrink it (it holds {run['buffer_size']})")
             run["buffer_size"] = buffer_size
-        atomic_write_text(files.run_json, json.dumps(run, indent=2) + "\n")
+        files.write(run)
     else:
-        if files.root.exists() and any(p.name != LOCK_NAME for p in files.root.iterdir()):
+        if files.holds_anything():
             raise IlflowError(f"{files.root}: run directory exists; pass --resume to continue it or choose another --out")
         if reward is None or env_id is None:
             raise IlflowError("--reward and --env are required for a new run")
@@ -186,8 +177,6 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
             probe.close()
         if shaping is None:
             shaping = RewardShaping.for_model(model, state_weight, form=form)
-        files.root.mkdir(parents=True, exist_ok=True)
-        lock.acquire()
         run = {
             "format": RUN_FORMAT,
             "format_version": 1,
@@ -211,15 +200,12 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
         run["gamma"] = float(gamma if gamma is not None else (config.gamma if config is not None else 1.0))
         setup_env = RunSetup(files, run, model, shaping)
         run["random"] = random_returns(setup_env.make_env, episodes=eval_episodes)
-        atomic_write_text(files.run_json, json.dumps(run, indent=2) + "\n")
+        files.create(run)  # every input is checked by now
 
     setup = load_run(files)
     model, shaping = setup.model, setup.shaping
     probe = setup.make_env()
-    reward_fn = imitation_reward_fn(
-        probe, lambda s, h, s_next: shaping.log_prob(model, s, s_next, h),
-        floor=shaping.floor, scale=shaping.scale,
-    )
+    reward_fn = setup.training_reward(probe)
     probe.close()
     if resume:
         trainer = Trainer.resume(files.checkpoint, setup.make_train_env, reward_fn=reward_fn,
@@ -242,8 +228,7 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
     expert_mean = setup.run.get("expert_return")
 
     def log(event: dict) -> None:
-        with open(files.metrics, "a") as f:
-            f.write(json.dumps(event) + "\n")
+        files.log(event)
         if progress is not None:
             progress(event)
 
@@ -269,13 +254,8 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
 
     started = time.perf_counter()
     # What was logged after the checkpoint is redone below; snapshots past it are stale too.
-    logged = trim_metrics(files.metrics, trainer.env_steps)
-    if files.snapshots.is_dir():
-        for p in files.snapshots.glob("step_*"):
-            if int(p.name.removeprefix("step_")) > trainer.env_steps:
-                shutil.rmtree(p)
-    last_recorded = max((int(p.name.removeprefix("step_")) for p in files.snapshots.glob("step_*")), default=-1) \
-        if files.snapshots.is_dir() else -1
+    logged = files.resume_to(trainer.env_steps)
+    last_recorded = max(files.snapshot_steps(), default=-1)
 
     best_learned = max((e["learned_return_mean"] for e in logged if e.get("kind") == "eval"), default=-math.inf)
 
@@ -292,7 +272,7 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
             best_learned = result["learned_return_mean"]
             save_artifact(files.best, evaluation)
         if step >= steps or last_recorded < 0 or step - last_recorded >= record_every:
-            save_artifact(files.snapshots / f"step_{step:09d}", {"return_mean": result["return_mean"]})
+            save_artifact(files.slot(step), {"return_mean": result["return_mean"]})
             last_recorded = step
         timers = trainer.timers
         log({"kind": "eval", "step": step, "total": steps, **result,
@@ -335,7 +315,7 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
     }
     from ilflow_hub.viz.curves import write_curves
 
-    curves = write_curves(files.metrics, files.root / "curves.png", random=random_mean, expert=expert_mean,
+    curves = write_curves(files.metrics, files.curves, random=random_mean, expert=expert_mean,
                           title=f"IL-flOw on {setup.env_id} (form {shaping.form})")
     summary["curves"] = str(curves) if curves else None
     atomic_write_text(files.summary, json.dumps(summary, indent=2) + "\n")

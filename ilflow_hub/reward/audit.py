@@ -147,10 +147,9 @@ def trap_audit(model, forms: dict, sets: dict, *, h_grid=H_GRID) -> dict:
                   for name, eps in sets.items()}
     result = {"h_grid": hs, "behaviours": behaviours, "forms": {}}
     for form_name, shaping in forms.items():
-        weights = np.array([shaping.conditional_weight, shaping.state_weight, -shaping.reference_weight])
         per_h, best_h, learned = {}, {}, {}
         for name, grid in grids.items():
-            shaped = [shaping(np.tensordot(weights, g, axes=([0], [1]))) for g in grid]  # (H, T) each
+            shaped = [shaping(shaping.combine(g[:, 0], g[:, 1], g[:, 2])) for g in grid]  # (H, T) each
             pooled = np.concatenate(shaped, axis=1)
             per_h[name] = [float(np.median(row)) for row in pooled]
             best_h[name] = float(pooled.max(0).mean())

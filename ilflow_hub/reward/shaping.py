@@ -52,6 +52,12 @@ FORMS: dict[str, dict] = {
               "h_action": False},
     # Both densities at h = 0, zero level at doing nothing: only expert-like steps pay.
     "strict": {"conditional_weight": 1.0, "state_weight": 1.0, "zero_level": "zero-action", "h_action": False},
+    # The ratio, guarded by the state density: ℓ = ratio + w · min(log p(s') − T, 0), with T the
+    # held-out expert's median log p(s') minus HINGE_MARGIN nats. Inside the expert's states
+    # it is the ratio; off them (where two extrapolating densities can fool the ratio: the
+    # standing and lunging gaits RL found) it falls to the zero level, nat for nat.
+    "guarded": {"conditional_weight": 1.0, "state_weight": 1.0, "reference_weight": 1.0, "zero_level": "reference",
+                "h_action": False, "hinge_margin": 10.0},
 }
 DEFAULT_FORM = "paper"
 
@@ -61,6 +67,12 @@ def usable_forms(model) -> list[str]:
     return [name for name, spec in FORMS.items()
             if (not spec["state_weight"] or model.has_state_flow)
             and (not spec.get("reference_weight") or model.has_reference)]
+
+
+def _hinge(state, hinge):
+    """``min(state − hinge, 0)`` for numpy arrays or torch tensors."""
+    d = state - hinge
+    return d.clamp(max=0.0) if hasattr(d, "clamp") else np.minimum(d, 0.0)
 
 
 @dataclass(frozen=True)
@@ -80,6 +92,8 @@ class RewardShaping:
             step of the horizon is scored by the reward, so the zero level cannot act as
             an alive bonus (it only bounds the reward below). Evaluation keeps the env's rule.
         form: the name of the form in :data:`FORMS`, or ``custom``.
+        state_hinge: if set, the state term is ``w · min(log p̃(s'|h) − state_hinge, 0)``
+            (a penalty below this log-prob, nothing above) instead of ``w · log p̃(s'|h)``.
     """
 
     floor: float
@@ -92,6 +106,7 @@ class RewardShaping:
     h_action: bool = True
     fixed_horizon: bool = False
     form: str = "custom"
+    state_hinge: float | None = None
 
     def __post_init__(self) -> None:
         from ilflow_hub.errors import IlflowError
@@ -106,13 +121,32 @@ class RewardShaping:
         if self.state_weight < 0 or self.conditional_weight < 0 or self.reference_weight < 0:
             raise IlflowError(f"reward shaping: weights must be >= 0, got c={self.conditional_weight}, "
                               f"w={self.state_weight}")
+        if self.state_hinge is not None and not math.isfinite(self.state_hinge):
+            raise IlflowError(f"reward shaping: state_hinge must be a finite number, got {self.state_hinge}")
         if self.zero_level not in ZERO_LEVELS:
             raise IlflowError(f"reward shaping: zero level {self.zero_level!r} is not one of {', '.join(ZERO_LEVELS)}")
 
     def log_prob(self, model, s, s_next, h):
-        """``ℓ = c · log p̃(s'|s,h) + w · log p̃(s'|h)`` of ``model`` for transitions (N, d); (N,)."""
-        return model.reward(s, s_next, h, state_weight=self.state_weight, conditional_weight=self.conditional_weight,
+        """``ℓ`` (:meth:`combine`) of ``model`` for transitions (N, d); (N,)."""
+        if self.state_hinge is None:
+            return model.reward(s, s_next, h, state_weight=self.state_weight,
+                                conditional_weight=self.conditional_weight, reference_weight=self.reference_weight)
+        base = model.reward(s, s_next, h, conditional_weight=self.conditional_weight,
                             reference_weight=self.reference_weight)
+        return base + self.state_weight * _hinge(model.state_log_prob(s_next, h), self.state_hinge)
+
+    def reward(self, model, s, s_next, h):
+        """The training reward of ``model`` for transitions (N, d): :meth:`__call__` of
+        :meth:`log_prob` (cap, zero level and scale applied); ``(N,)``. Policy training,
+        evaluation, scoring and the gymnasium wrapper all go through this."""
+        return self(self.log_prob(model, s, s_next, h))
+
+    def combine(self, conditional, state, reference):
+        """``ℓ = c · conditional + w · state' − r · reference`` from the three log-probs (any
+        array type), with ``state' = min(state − state_hinge, 0)`` when the hinge is set."""
+        state_term = state if self.state_hinge is None else _hinge(state, self.state_hinge)
+        return (self.conditional_weight * conditional + self.state_weight * state_term
+                - self.reference_weight * reference)
 
     def __call__(self, log_prob):
         """``(max(ℓ, floor) − floor) / scale`` for numpy arrays or torch tensors."""
@@ -166,6 +200,7 @@ class RewardShaping:
         spec = dict(FORMS[name])
         spec.setdefault("fixed_horizon", False)
         spec.setdefault("reference_weight", 0.0)
+        margin = spec.pop("hinge_margin", None)
         overrides = {"state_weight": state_weight, "conditional_weight": conditional_weight,
                      "zero_level": zero_level, "h_action": h_action}
         changed = {k: v for k, v in overrides.items() if v is not None and v != spec[k]}
@@ -174,9 +209,19 @@ class RewardShaping:
         if r and not model.has_reference:
             raise IlflowError(f"reward {model.source or ''}: form {name!r} needs a reference flow, which this reward "
                               "lacks; retrain it with `ilflow reward train --reference`")
+        hinge = None
+        if margin is not None and w:
+            if not model.has_state_flow:
+                raise IlflowError(f"reward {model.source or ''}: form {name!r} needs a state-density flow")
+            try:
+                hinge = float((model.config.get("calibration") or {})["expert"]["state_h0"]) - float(margin)
+            except (KeyError, TypeError) as e:
+                raise IlflowError(f"reward {model.source or ''}: config.json lacks the expert's state-density "
+                                  "calibration; retrain it with `ilflow reward train`") from e
         if spec["zero_level"] == "reference":
-            if not (r and c == r and w == 0):
-                raise IlflowError("reward form: the 'reference' zero level is for the log density ratio (c = r, w = 0)")
+            if not (r and c == r and (w == 0 or hinge is not None)):
+                raise IlflowError("reward form: the 'reference' zero level is for the log density ratio (c = r, and "
+                                  "w = 0 unless the state term is a hinge)")
             try:
                 level = c * float((model.config.get("calibration") or {})["expert"]["ratio_h0"])
             except (KeyError, TypeError) as e:
@@ -187,7 +232,8 @@ class RewardShaping:
                                   f"under the expert flow than the reference (median log ratio {level:.2f})")
             return cls(floor=0.0, scale=level, state_weight=w, conditional_weight=c, reference_weight=r, cap=level,
                        zero_level="reference", h_action=bool(spec["h_action"]),
-                       fixed_horizon=bool(spec["fixed_horizon"]), form=name if not changed else "custom")
+                       fixed_horizon=bool(spec["fixed_horizon"]), form=name if not changed else "custom",
+                       state_hinge=hinge)
         for label, v in (("--state-weight", w), ("conditional weight", c)):
             if not (math.isfinite(v) and v >= 0):
                 raise IlflowError(f"{label} must be a finite number >= 0, got {v}")
