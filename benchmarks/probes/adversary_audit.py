@@ -11,10 +11,11 @@ Candidates (all at h = 0, floor 0 after the shift):
   ratio+hinge T ratio + w · min(log p(s') − T, 0), T = the expert's state median − M nats
   state         the `state` form (zero level random at h_max)
 
-    python benchmarks/probes/adversary_audit.py REWARD DEMOS RUN [RUN ...]
+    MARGINS=5,10 python benchmarks/probes/adversary_audit.py REWARD DEMOS RUN [RUN ...]
 """
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -31,6 +32,7 @@ from ilflow_hub.reward.audit import zero_policy
 from ilflow_hub.reward.shaping import RewardShaping
 
 torch.set_num_threads(1)
+MARGINS = tuple(float(m) for m in os.environ.get("MARGINS", "5,10").split(","))
 model = FlowRewardModel.from_pretrained(sys.argv[1])
 env_id = model.config["env_id"]
 env = make_env(env_id)
@@ -64,7 +66,7 @@ def parts(ep):
 def candidates(ratio, state0, state1):
     out = {"ratio": np.clip(ratio, 0, cap) / cap,
            "state": np.asarray(state_shaping(state0))}
-    for m in (5.0, 10.0):
+    for m in MARGINS:
         t = float(cal["state_h0"]) - m
         out[f"ratio+hinge M={m:g}"] = np.clip(ratio + np.minimum(state0 - t, 0), 0, cap) / cap
     return out
