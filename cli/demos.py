@@ -30,24 +30,6 @@ def _summary_lines(info: dict) -> str:
     return "\n".join(lines)
 
 
-def _info_dict(demos, path) -> dict:
-    from ilflow_hub.demos.dataset import _return_stats
-
-    return {
-        "path": str(path),
-        "env_id": demos.env_id,
-        "episodes": len(demos.episodes),
-        "frames": demos.num_frames,
-        "transitions": demos.num_frames - len(demos.episodes),
-        "state_dim": demos.state_dim,
-        "state_names": demos.state_names,
-        "method": demos.meta.get("collection", {}).get("method"),
-        "return_stats": _return_stats([ep.env_return for ep in demos.episodes]),
-        "repo_id": demos.source if demos.commit else None,
-        "commit": demos.commit,
-    }
-
-
 def _parse_range(text: str | None) -> tuple[float, float] | None:
     from ilflow_hub.errors import IlflowError
 
@@ -95,7 +77,7 @@ def collect(
         path = run(env, episodes, out, expert=expert, random_policy=policy == "random", seed=seed,
                    deterministic=deterministic, action_noise=action_noise, noise_range=_parse_range(noise_range),
                    overwrite=overwrite, progress=progress)
-    info = _info_dict(read_local(path, check=False), path)
+    info = read_local(path, check=False).describe(path)
     if push:
         from ilflow_hub.hub import push_dataset
 
@@ -121,7 +103,7 @@ def convert(
     from ilflow_hub.demos.dataset import read_local
 
     path = run(src, fmt, env, out, overwrite=overwrite)
-    info = _info_dict(read_local(path, check=False), path)
+    info = read_local(path, check=False).describe(path)
     emit(info, f"wrote {path}\n" + _summary_lines(info), as_json=as_json)
 
 
@@ -134,7 +116,7 @@ def info(ref: RefArg, as_json: JsonOpt = False) -> None:
     from ilflow_hub.demos import load_demos
 
     demos = load_demos(ref)
-    data = _info_dict(demos, ref)
+    data = demos.describe(ref)
     emit(data, _summary_lines(data), as_json=as_json)
 
 

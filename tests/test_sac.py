@@ -304,3 +304,24 @@ def test_buffer_grows_on_load_keeping_every_row_in_write_order():
             big.rows_of(kept[0] - 1, 1) if kept[0] else big.rows_of(added, 1)
         with pytest.raises(ValueError, match="can grow, not shrink"):
             ReplayBuffer(4, 2, 1).load_state_dict(tensors, meta)
+
+
+def test_trainer_leaves_the_callers_torch_state_alone(tmp_path):
+    """Constructors, training and resuming change neither torch's thread count nor its global RNG."""
+    tiny = CPU.replace(actor_hidden=(8, 8), critic_hidden=(8, 8), batch_size=16, learning_starts=20, num_threads=1)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        torch.manual_seed(123)
+        rng = torch.get_rng_state()
+        trainer = Trainer(lambda: gym.make("Pendulum-v1"), tiny, seed=0)
+        trainer.train(40, checkpoint_dir=tmp_path / "ckpt")
+        Trainer.resume(tmp_path / "ckpt", lambda: gym.make("Pendulum-v1"))
+        assert torch.get_num_threads() == 2
+        assert torch.equal(torch.get_rng_state(), rng)
+        # and the init is still a function of the seed alone
+        again = Trainer(lambda: gym.make("Pendulum-v1"), tiny, seed=0)
+        fresh = Trainer(lambda: gym.make("Pendulum-v1"), tiny, seed=0)
+        assert torch.equal(again.agent.actor.flat, fresh.agent.actor.flat)
+    finally:
+        torch.set_num_threads(threads)

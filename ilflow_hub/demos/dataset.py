@@ -44,6 +44,22 @@ class DemoSet:
     def num_frames(self) -> int:
         return sum(ep.states.shape[0] for ep in self.episodes)
 
+    def describe(self, path: str | Path) -> dict:
+        """What ``demos info`` reports: env, sizes, state layout, collection method, returns, pin."""
+        return {
+            "path": str(path),
+            "env_id": self.env_id,
+            "episodes": len(self.episodes),
+            "frames": self.num_frames,
+            "transitions": self.num_frames - len(self.episodes),
+            "state_dim": self.state_dim,
+            "state_names": self.state_names,
+            "method": self.meta.get("collection", {}).get("method"),
+            "return_stats": return_stats([ep.env_return for ep in self.episodes]),
+            "repo_id": self.source if self.commit else None,
+            "commit": self.commit,
+        }
+
     def transitions(self, indices: list[int] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Stack ``(s, s')`` pairs over the chosen episodes (all by default); each ``(N, d)``."""
         eps = self.episodes if indices is None else [self.episodes[i] for i in indices]
@@ -94,7 +110,8 @@ def _check_episodes(episodes: list[Episode], state_dim: int) -> None:
         raise IlflowError("actions are given for some episodes but not all; give them for every episode or none")
 
 
-def _return_stats(returns: list[float | None]) -> dict | None:
+def return_stats(returns: list[float | None]) -> dict | None:
+    """Mean, std, min, max and count of the known returns (None: no episode has one)."""
     known = np.array([r for r in returns if r is not None], dtype=np.float64)
     if known.size == 0:
         return None
@@ -143,7 +160,7 @@ def build_meta(
             }
             for i, (ep, r) in enumerate(zip(episodes, returns, strict=True))
         ],
-        "return_stats": _return_stats(returns),
+        "return_stats": return_stats(returns),
     }
 
 

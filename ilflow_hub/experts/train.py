@@ -25,6 +25,7 @@ from ilflow_hub.runlog import RunDir
 from ilflow_hub.sac.config import SACConfig
 from ilflow_hub.sac.config import preset as sac_preset
 from ilflow_hub.sac.trainer import Trainer
+from ilflow_hub.threads import torch_threads
 
 # Warm-up lengths that work per env family: short tasks start learning early.
 LEARNING_STARTS = {"Pendulum-v1": 1_000, "InvertedPendulum-v5": 1_000, "InvertedDoublePendulum-v5": 1_000}
@@ -194,7 +195,8 @@ def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, confi
 
     env = make_env(env_id)
     policy = load_policy(best_dir, env)
-    final = evaluate_policy(policy, env, max(eval_episodes, 10), seed=FINAL_SEED)
+    with torch_threads(trainer.config.num_threads):
+        final = evaluate_policy(policy, env, max(eval_episodes, 10), seed=FINAL_SEED)
     env.close()
     save_policy(best_dir, policy.actor, dict(policy.config, evaluation=final), overwrite=True)
     on_event({"kind": "final", "step": trainer.env_steps, **final})

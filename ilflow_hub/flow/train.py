@@ -76,14 +76,10 @@ def train_flow(
         ``val_epochs``/``val_ll``/``state_val_ll``, and ``best_epoch``, ``epochs_run``,
         ``stopped_early``, ``seconds``, ``n_train``, ``n_val``.
     """
-    if num_threads is None:
+    from ilflow_hub.threads import torch_threads
+
+    with torch_threads(num_threads):
         return _train_flow(s, s_next, config, val, seed, progress)
-    previous = torch.get_num_threads()
-    torch.set_num_threads(num_threads)
-    try:
-        return _train_flow(s, s_next, config, val, seed, progress)
-    finally:
-        torch.set_num_threads(previous)
 
 
 def _train_flow(s, s_next, config: FlowConfig, val, seed: int, progress: Progress | None):

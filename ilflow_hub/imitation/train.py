@@ -25,6 +25,7 @@ from ilflow_hub.imitation.run import RUN_FORMAT, RunFiles, RunSetup, load_run
 from ilflow_hub.reward.model import load_reward
 from ilflow_hub.reward.shaping import RewardShaping
 from ilflow_hub.runlog import RunLock, read_metrics
+from ilflow_hub.threads import torch_threads
 
 def _refuse_conflicts(files: RunFiles, run: dict, **given) -> None:
     """A resume continues the run as it was started: refuse options that would change it."""
@@ -261,7 +262,8 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
 
     def evaluate_and_log() -> None:
         nonlocal last_recorded, best_learned
-        result = evaluate(setup.make_env, act, model, shaping, episodes=run["eval_episodes"])
+        with torch_threads(trainer.config.num_threads):
+            result = evaluate(setup.make_env, act, model, shaping, episodes=run["eval_episodes"])
         result["normalized_return"] = normalized(result["return_mean"], random_mean, expert_mean)
         step = trainer.env_steps
         evaluation = {k: result[k] for k in ("episodes", "return_mean", "return_std", "returns", "seeds")}

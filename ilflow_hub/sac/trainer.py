@@ -32,6 +32,7 @@ from ilflow_hub.errors import IlflowError
 from ilflow_hub.sac.agent import SAC, bootstrap_mask
 from ilflow_hub.sac.buffer import ReplayBuffer, RewardFn
 from ilflow_hub.sac.config import CPU, SACConfig
+from ilflow_hub.threads import torch_threads
 
 CHECKPOINT_FORMAT = "ilflow-sac-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -109,7 +110,6 @@ class Trainer:
         reward_fn: RewardFn | None = None,
         eval_seed: int = 10_000,
     ):
-        torch.set_num_threads(config.num_threads)
         self.config, self.seed, self.num_envs = config, int(seed), int(num_envs)
         self.make_env, self.reward_fn, self.eval_seed = make_env, reward_fn, int(eval_seed)
         self.envs = gym.vector.SyncVectorEnv(
@@ -121,9 +121,10 @@ class Trainer:
         self.action_scale = (act_space.high - act_space.low).astype(np.float32) / 2
         self.env_id = self.envs.envs[0].spec.id if self.envs.envs[0].spec else None
 
-        torch.manual_seed(self.seed)
         self.generator = torch.Generator().manual_seed(self.seed)
-        self.agent = SAC(self.obs_dim, self.act_dim, config, self.generator)
+        with torch.random.fork_rng(devices=[]):  # the networks' init, without touching the caller's RNG
+            torch.manual_seed(self.seed)
+            self.agent = SAC(self.obs_dim, self.act_dim, config, self.generator)
         self.buffer = ReplayBuffer(config.buffer_size, self.obs_dim, self.act_dim)
 
         self.vec_steps = 0
@@ -206,8 +207,13 @@ class Trainer:
 
         Every ``eval_every`` transitions a deterministic evaluation is reported to
         ``callback`` (``kind="eval"``); every ``checkpoint_every`` the state is saved to
-        ``checkpoint_dir`` (replaced atomically), and once more at the end.
+        ``checkpoint_dir`` (replaced atomically), and once more at the end. Torch runs on
+        ``config.num_threads`` threads meanwhile (the caller's setting is restored after).
         """
+        with torch_threads(self.config.num_threads):
+            self._train(total_steps, checkpoint_dir, checkpoint_every, eval_every, eval_episodes, callback)
+
+    def _train(self, total_steps, checkpoint_dir, checkpoint_every, eval_every, eval_episodes, callback) -> None:
         last = time.perf_counter()
 
         def tick() -> None:  # keep timers["wall_s"] current for callbacks and checkpoints
@@ -242,9 +248,12 @@ class Trainer:
         Scored with the env's reward and, when the trainer has a ``reward_fn``, with it too
         (one batched call per episode); ``info["h"]`` is averaged when the env reports it.
         """
+        with torch_threads(self.config.num_threads):
+            return self._evaluate(episodes, self.eval_seed if seed is None else seed)
+
+    def _evaluate(self, episodes: int, first: int) -> EvalResult:
         from ilflow_hub.envs.rollout import rollout
 
-        first = self.eval_seed if seed is None else seed
         env = self.make_env()
         returns, lengths, seeds, learned, hs = [], [], [], [], []
         try:
@@ -285,7 +294,6 @@ class Trainer:
         buffer_tensors, buffer_meta = self.buffer.state_dict()
         tensors.update(buffer_tensors)
         tensors["rng.generator"] = self.generator.get_state()
-        tensors["rng.torch"] = torch.get_rng_state()
         np_state = np.random.get_state()
         meta = {
             "format": CHECKPOINT_FORMAT,
@@ -354,7 +362,6 @@ class Trainer:
         self.agent.load_state_dict(tensors, meta["agent"])
         self.buffer.load_state_dict(tensors, meta["buffer"])
         self.generator.set_state(tensors["rng.generator"])
-        torch.set_rng_state(tensors["rng.torch"])
         np_state = meta["rng"]["numpy"]
         np.random.set_state((np_state[0], np.array(np_state[1], dtype=np.uint32), *np_state[2:]))
         random.setstate(_python_rng_from_json(meta["rng"]["python"]))
