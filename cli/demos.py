@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from ilflow_hub.cli.options import EnvOpt, JsonOpt, OutDirOpt, OverwriteOpt, PrivateOpt, RefArg, RepoIdArg
+from ilflow_hub.cli.options import EnvOpt, JsonOpt, OutDirOpt, OverwriteOpt, PrivateOpt, RefArg, RepoIdArg, renamed
 from ilflow_hub.cli.output import emit
 
 app = typer.Typer(help="State-only demo sets (LeRobot v3.0 datasets): collect, convert, info, validate, push, pull.",
@@ -169,13 +169,17 @@ def push(
 @app.command()
 def pull(
     ref: Annotated[str, typer.Argument(help="Hub repo id `user/name[@revision]`.")],
-    out: Annotated[Path | None, typer.Option("--out", help="Copy into this directory (default: the cache).")] = None,
+    local_dir: Annotated[Path | None, typer.Option("--local-dir", help="Download into this directory, updated in "
+                                                                       "place by later pulls (default: the "
+                                                                       "cache).")] = None,
+    out_old: Annotated[Path | None, typer.Option("--out", hidden=True)] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Download a demo set with LeRobot's loader and record the commit it resolved.
 
-    Example: ilflow demos pull user/hopper-demos --out hopper-demos
+    Example: ilflow demos pull user/hopper-demos --local-dir hopper-demos
     """
+    out = renamed(local_dir, out_old, new="--local-dir", old="--out")
     from ilflow_hub.demos.spec import check_dataset
     from ilflow_hub.hub import resolve
 

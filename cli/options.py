@@ -28,3 +28,19 @@ EvalEveryOpt = Annotated[int | None, typer.Option("--eval-every", help="Env step
 # Reward models: one meaning per option.
 RewardOpt = Annotated[str, typer.Option("--reward", help="Reward model: a path or user/name[@rev].")]
 StateWeightOpt = Annotated[float, typer.Option("--state-weight", help="Weight w of the state-density term.")]
+
+
+def renamed(value, old_value, *, new: str, old: str):
+    """Merge an option renamed for one meaning per name with its old, hidden spelling.
+
+    The old spelling still works for one release (with a note on stderr); giving both is
+    a usage error.
+    """
+    import sys
+
+    if old_value is None:
+        return value
+    if value is not None:
+        raise typer.BadParameter(f"give {new} (the new name of {old}), not both")
+    print(f"note: {old} is now {new} here; the old name goes away in the next release", file=sys.stderr)
+    return old_value

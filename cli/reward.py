@@ -8,7 +8,16 @@ from typing import Annotated
 
 import typer
 
-from ilflow_hub.cli.options import JsonOpt, OverwriteOpt, PrivateOpt, RefArg, RepoIdArg, RewardOpt, StateWeightOpt
+from ilflow_hub.cli.options import (
+    JsonOpt,
+    OverwriteOpt,
+    PrivateOpt,
+    RefArg,
+    RepoIdArg,
+    RewardOpt,
+    StateWeightOpt,
+    renamed,
+)
 from ilflow_hub.cli.output import emit
 
 app = typer.Typer(help="Flow reward models log p(s'|s,h): train, score, calibrate, info, push, pull.",
@@ -22,7 +31,9 @@ def train(
     epochs: Annotated[int, typer.Option("--epochs", help="Passes over the transitions (paper: 1000).")] = 1000,
     h_max: Annotated[float, typer.Option("--h-max", help="Largest noise level, in state std units.")] = 4.5,
     noise: Annotated[str, typer.Option("--noise", help="normal or cauchy.")] = "normal",
-    episodes: Annotated[int | None, typer.Option("--episodes", help="Use the first K episodes only.")] = None,
+    first_episodes: Annotated[int | None, typer.Option("--first-episodes",
+                                                       help="Use the first K episodes only.")] = None,
+    episodes_old: Annotated[int | None, typer.Option("--episodes", hidden=True)] = None,
     state_flow: Annotated[bool, typer.Option("--state-flow/--no-state-flow",
                                              help="Also fit the state-density flow p(s'|h).")] = True,
     reference: Annotated[bool, typer.Option("--reference/--no-reference",
@@ -40,8 +51,9 @@ def train(
 
     Examples:
       ilflow reward train --dataset pendulum-demos --out rewards/pendulum
-      ilflow reward train --dataset user/hopper-demos --episodes 10 --out rewards/hopper --push user/hopper-flow
+      ilflow reward train --dataset user/hopper-demos --first-episodes 10 --out rewards/hopper --push user/hopper-flow
     """
+    episodes = renamed(first_episodes, episodes_old, new="--first-episodes", old="--episodes")
     from ilflow_hub.cli.progress import step_progress
     from ilflow_hub.reward.fit import train_reward
 
@@ -119,15 +131,18 @@ def score(
 def calibrate(
     reward: RewardOpt,
     env: Annotated[str | None, typer.Option("--env", help="Env id (default: the reward's).")] = None,
-    out: Annotated[Path, typer.Option("--out", help="Figure path (.png).")] = Path("calibration.png"),
+    figure: Annotated[Path | None, typer.Option("--figure", help="Figure path (.png; default "
+                                                                  "calibration.png).")] = None,
+    out_old: Annotated[Path | None, typer.Option("--out", hidden=True)] = None,
     expert: Annotated[str, typer.Option("--expert", help="Expert to roll out: builtin, a path or Hub id.")] = "builtin",
     state_weight: StateWeightOpt = 0.0,
     as_json: JsonOpt = False,
 ) -> None:
     """The paper's Figure 2: learned vs env reward for expert, noisy-expert and random data.
 
-    Example: ilflow reward calibrate --reward rewards/pendulum --out pendulum-calibration.png
+    Example: ilflow reward calibrate --reward rewards/pendulum --figure pendulum-calibration.png
     """
+    out = renamed(figure, out_old, new="--figure", old="--out") or Path("calibration.png")
     from ilflow_hub.reward.model import load_reward
     from ilflow_hub.reward.calibrate import calibration_numbers, collect_sets, draw
 

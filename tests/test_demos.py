@@ -348,9 +348,12 @@ def test_cli_push_pull_round_trip_is_byte_identical_and_pinned(hub_server, hub_e
     proc = cli("demos", "push", str(small_dataset), "alice/ip-demos", "--json")
     assert proc.returncode == 0, proc.stderr
     pushed = json.loads(proc.stdout)
-    proc = cli("demos", "pull", "alice/ip-demos", "--out", "pulled", "--json")
+    proc = cli("demos", "pull", "alice/ip-demos", "--local-dir", "pulled", "--json")
     assert proc.returncode == 0, proc.stderr
     pulled = json.loads(proc.stdout)
+    old_name = cli("demos", "pull", "alice/ip-demos", "--out", "pulled-old", "--json")  # the old spelling, one release
+    assert old_name.returncode == 0 and "--local-dir" in old_name.stderr, old_name.stderr
+    assert json.loads(old_name.stdout)["commit"] == pulled["commit"]
     assert pulled["commit"] == pushed["commit"] and len(pulled["commit"]) == 40
     for f in sorted(small_dataset.rglob("*")):
         if f.is_file():
