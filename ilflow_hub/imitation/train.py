@@ -130,12 +130,39 @@ def train_policy(
 def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed, preset, resume, eval_every,
                   record_every, eval_episodes, state_weight, form, shaping, learning_starts, buffer_size, gamma,
                   config, progress) -> dict:
-    from ilflow_hub.policy import policy_config, save_policy
-    from ilflow_hub.sac.config import preset as sac_preset
-    from ilflow_hub.sac.trainer import Trainer
+    """Create or resume the run, build the trainer, train with periodic evaluation, summarize."""
+    resume = _create_or_resume(files, reward, env_id, steps, seed=seed, preset=preset, resume=resume,
+                               eval_every=eval_every, record_every=record_every, eval_episodes=eval_episodes,
+                               state_weight=state_weight, form=form, shaping=shaping, buffer_size=buffer_size,
+                               gamma=gamma, config=config)
+    setup = load_run(files)
+    trainer = _build_trainer(setup, resume, steps, config=config, learning_starts=learning_starts)
+    # run.json holds the cadence a run started with (runs from before it did: the old defaults)
+    eval_every = eval_every or setup.run.get("eval_every") or max(steps // 10, 1)
+    record_every = record_every or setup.run.get("record_every") or max(steps // 5, eval_every)
+    started = time.perf_counter()
+    selection = _Selection(setup, trainer, steps, record_every, progress)
 
-    started = files.checkpoint.is_dir()
-    if resume and not started and files.run_json.is_file() and reward is None:
+    def on_trainer_event(event: dict) -> None:
+        if event["kind"] == "episode":
+            selection.log({**event, "total": steps})
+
+    if trainer.env_steps > 0 and not selection.evaluated_at(trainer.env_steps):
+        selection.evaluate()  # killed after the checkpoint, before its evaluation was logged
+    next_point = (trainer.env_steps // eval_every + 1) * eval_every
+    while trainer.env_steps < steps:
+        trainer.train(min(next_point, steps), checkpoint_dir=files.checkpoint, callback=on_trainer_event)
+        selection.evaluate()
+        next_point += eval_every
+    return _summarize(setup, trainer, time.perf_counter() - started)
+
+
+def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, resume, eval_every, record_every,
+                      eval_episodes, state_weight, form, shaping, buffer_size, gamma, config) -> bool:
+    """Write (or update) ``run.json``; whether the trainer resumes from the checkpoint."""
+    from ilflow_hub.sac.config import preset as sac_preset
+
+    if resume and not files.started and files.run_json.is_file() and reward is None:
         # died before its first checkpoint: start it again with the settings it was created with
         old = files.read()
         reward, env_id = old["reward"]["ref"], env_id or old["env_id"]
@@ -151,7 +178,7 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
         # kill or a full disk in that window: start over instead of dead-ending.
         resume = False
     if resume:
-        if not started:
+        if not files.started:
             raise IlflowError(f"{files.root}: nothing to resume (no checkpoint/); start it without --resume")
         run = files.read()
         _refuse_conflicts(files, run, env_id=env_id, reward=reward, seed=seed, preset=preset,
@@ -163,132 +190,140 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
                                   f"shrink it (it holds {run['buffer_size']})")
             run["buffer_size"] = buffer_size
         files.write(run)
-    else:
-        if files.holds_anything():
-            raise IlflowError(f"{files.root}: run directory exists; pass --resume to continue it or choose another --out")
-        if reward is None or env_id is None:
-            raise IlflowError("--reward and --env are required for a new run")
-        model, pin = load_reward(reward)
-        from ilflow_hub.envs.registry import make_env
+        return True
+    if files.holds_anything():
+        raise IlflowError(f"{files.root}: run directory exists; pass --resume to continue it or choose another --out")
+    if reward is None or env_id is None:
+        raise IlflowError("--reward and --env are required for a new run")
+    model, pin = load_reward(reward)
+    from ilflow_hub.envs.registry import make_env
 
-        probe = make_env(env_id)
-        try:
-            model.check_env(env_id, int(np.prod(probe.observation_space.shape)))
-        finally:
-            probe.close()
-        if shaping is None:
-            shaping = RewardShaping.for_model(model, state_weight, form=form)
-        run = {
-            "format": RUN_FORMAT,
-            "format_version": 1,
-            "tool": f"ilflow-hub {__version__}",
-            "env_id": env_id,
-            "reward": pin,
-            "h_max": float(model.config["h_max"]) if shaping.h_action else None,
-            "shaping": shaping.to_dict(),
-            "preset": (preset or "cpu") if config is None else "custom",
-            "seed": seed or 0,
-            "steps": steps,
-            "eval_episodes": eval_episodes,
-            "eval_seed": EVAL_SEED,
-            # the cadence, kept by a resume unless given again
-            "eval_every": eval_every or max(steps // 10, 1),
-            "expert_return": model.config.get("dataset", {}).get("return_mean"),
-        }
-        run["record_every"] = record_every or max(steps // 5, run["eval_every"])
-        base_size = (config if config is not None else sac_preset(preset or "cpu")).buffer_size
-        run["buffer_size"] = int(buffer_size or min(base_size, steps))
-        run["gamma"] = float(gamma if gamma is not None else (config.gamma if config is not None else 1.0))
-        setup_env = RunSetup(files, run, model, shaping)
-        run["random"] = random_returns(setup_env.make_env, episodes=eval_episodes)
-        files.create(run)  # every input is checked by now
+    probe = make_env(env_id)
+    try:
+        model.check_env(env_id, int(np.prod(probe.observation_space.shape)))
+    finally:
+        probe.close()
+    if shaping is None:
+        shaping = RewardShaping.for_model(model, state_weight, form=form)
+    run = {
+        "format": RUN_FORMAT,
+        "format_version": 1,
+        "tool": f"ilflow-hub {__version__}",
+        "env_id": env_id,
+        "reward": pin,
+        "h_max": float(model.config["h_max"]) if shaping.h_action else None,
+        "shaping": shaping.to_dict(),
+        "preset": (preset or "cpu") if config is None else "custom",
+        "seed": seed or 0,
+        "steps": steps,
+        "eval_episodes": eval_episodes,
+        "eval_seed": EVAL_SEED,
+        # the cadence, kept by a resume unless given again
+        "eval_every": eval_every or max(steps // 10, 1),
+        "expert_return": model.config.get("dataset", {}).get("return_mean"),
+    }
+    run["record_every"] = record_every or max(steps // 5, run["eval_every"])
+    base_size = (config if config is not None else sac_preset(preset or "cpu")).buffer_size
+    run["buffer_size"] = int(buffer_size or min(base_size, steps))
+    run["gamma"] = float(gamma if gamma is not None else (config.gamma if config is not None else 1.0))
+    run["random"] = random_returns(RunSetup(files, run, model, shaping).make_env, episodes=eval_episodes)
+    files.create(run)  # every input is checked by now
+    return False
 
-    setup = load_run(files)
-    model, shaping = setup.model, setup.shaping
+
+def _build_trainer(setup: RunSetup, resume: bool, steps: int, *, config, learning_starts):
+    """The SAC trainer of the run: resumed from its checkpoint, or new from the preset."""
+    from ilflow_hub.sac.config import preset as sac_preset
+    from ilflow_hub.sac.trainer import Trainer
+
     probe = setup.make_env()
     reward_fn = setup.training_reward(probe)
     probe.close()
     if resume:
-        trainer = Trainer.resume(files.checkpoint, setup.make_train_env, reward_fn=reward_fn,
-                                 buffer_size=setup.run.get("buffer_size"))
-    else:
-        base = config if config is not None else sac_preset(setup.run["preset"])
-        if not base.finite_horizon:
-            raise IlflowError("policy training is finite-horizon SAC; the given SAC config is in classic mode")
-        base = base.replace(
-            learning_starts=min(5_000, max(steps // 10, 256)) if learning_starts is None else learning_starts,
-            buffer_size=setup.run["buffer_size"],
-            gamma=setup.run.get("gamma", 1.0),
-        )
-        trainer = Trainer(setup.make_train_env, base, seed=setup.run["seed"], reward_fn=reward_fn, eval_seed=EVAL_SEED)
+        return Trainer.resume(setup.files.checkpoint, setup.make_train_env, reward_fn=reward_fn,
+                              buffer_size=setup.run.get("buffer_size"))
+    base = config if config is not None else sac_preset(setup.run["preset"])
+    if not base.finite_horizon:
+        raise IlflowError("policy training is finite-horizon SAC; the given SAC config is in classic mode")
+    base = base.replace(
+        learning_starts=min(5_000, max(steps // 10, 256)) if learning_starts is None else learning_starts,
+        buffer_size=setup.run["buffer_size"],
+        gamma=setup.run.get("gamma", 1.0),
+    )
+    return Trainer(setup.make_train_env, base, seed=setup.run["seed"], reward_fn=reward_fn, eval_seed=EVAL_SEED)
 
-    # run.json holds the cadence a run started with (runs from before it did: the old defaults)
-    eval_every = eval_every or setup.run.get("eval_every") or max(steps // 10, 1)
-    record_every = record_every or setup.run.get("record_every") or max(steps // 5, eval_every)
-    random_mean = setup.run["random"]["return_mean"]
-    expert_mean = setup.run.get("expert_return")
 
-    def log(event: dict) -> None:
-        files.log(event)
-        if progress is not None:
-            progress(event)
+class _Selection:
+    """Periodic evaluation, the policy slots it fills (latest, best by learned return,
+    snapshots at the recording points) and the log it writes."""
 
-    def on_trainer_event(event: dict) -> None:
-        if event["kind"] == "episode":
-            log({**event, "total": steps})
+    def __init__(self, setup: RunSetup, trainer, steps: int, record_every: int, progress):
+        self.setup, self.trainer, self.steps, self.record_every, self.progress = \
+            setup, trainer, steps, record_every, progress
+        files = setup.files
+        # What was logged after the checkpoint is redone; snapshots past it are stale too.
+        self.logged = files.resume_to(trainer.env_steps)
+        self.last_recorded = max(files.snapshot_steps(), default=-1)
+        self.best_learned = max((e["learned_return_mean"] for e in self.logged if e.get("kind") == "eval"),
+                                default=-math.inf)
 
-    def act(obs: np.ndarray) -> np.ndarray:
+    def log(self, event: dict) -> None:
+        self.setup.files.log(event)
+        if self.progress is not None:
+            self.progress(event)
+
+    def evaluated_at(self, step: int) -> bool:
+        return any(e.get("kind") == "eval" and e["step"] == step for e in self.logged)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        trainer = self.trainer
         with torch.no_grad():
             a = trainer.agent.act(torch.from_numpy(np.asarray(obs, np.float32))[None], deterministic=True)
         return trainer.to_env_action(a.numpy())[0]
 
-    def save_artifact(where: Path, evaluation: dict) -> None:
+    def save(self, where: Path, evaluation: dict) -> None:
+        from ilflow_hub.policy import policy_config, save_policy
+
+        setup, trainer = self.setup, self.trainer
         env = setup.make_env()
         try:
             cfg = policy_config(env, trainer.agent.actor, env_id=setup.env_id, evaluation=evaluation,
                                 training={"algorithm": "IL-flOw: finite-horizon SAC on a flow reward",
-                                          "reward": setup.run["reward"], "shaping": shaping.to_dict(),
+                                          "reward": setup.run["reward"], "shaping": setup.shaping.to_dict(),
                                           "steps": trainer.env_steps, "config": trainer.config.to_dict()})
         finally:
             env.close()
         save_policy(where, trainer.agent.actor, cfg, overwrite=True)
 
-    started = time.perf_counter()
-    # What was logged after the checkpoint is redone below; snapshots past it are stale too.
-    logged = files.resume_to(trainer.env_steps)
-    last_recorded = max(files.snapshot_steps(), default=-1)
-
-    best_learned = max((e["learned_return_mean"] for e in logged if e.get("kind") == "eval"), default=-math.inf)
-
-    def evaluate_and_log() -> None:
-        nonlocal last_recorded, best_learned
+    def evaluate(self) -> None:
+        setup, trainer, files = self.setup, self.trainer, self.setup.files
         with torch_threads(trainer.config.num_threads):
-            result = evaluate(setup.make_env, act, model, shaping, episodes=run["eval_episodes"])
-        result["normalized_return"] = normalized(result["return_mean"], random_mean, expert_mean)
+            result = evaluate(setup.make_env, self.act, setup.model, setup.shaping,
+                              episodes=setup.run["eval_episodes"])
+        result["normalized_return"] = normalized(result["return_mean"], setup.run["random"]["return_mean"],
+                                                 setup.run.get("expert_return"))
         step = trainer.env_steps
         evaluation = {k: result[k] for k in ("episodes", "return_mean", "return_std", "returns", "seeds")}
-        save_artifact(files.policy, evaluation)
+        self.save(files.policy, evaluation)
         # Model selection an imitation learner may do: by the learned return, never the env's.
-        result["best"] = result["learned_return_mean"] > best_learned
+        result["best"] = result["learned_return_mean"] > self.best_learned
         if result["best"]:
-            best_learned = result["learned_return_mean"]
-            save_artifact(files.best, evaluation)
-        if step >= steps or last_recorded < 0 or step - last_recorded >= record_every:
-            save_artifact(files.slot(step), {"return_mean": result["return_mean"]})
-            last_recorded = step
+            self.best_learned = result["learned_return_mean"]
+            self.save(files.best, evaluation)
+        if step >= self.steps or self.last_recorded < 0 or step - self.last_recorded >= self.record_every:
+            self.save(files.slot(step), {"return_mean": result["return_mean"]})
+            self.last_recorded = step
         timers = trainer.timers
-        log({"kind": "eval", "step": step, "total": steps, **result,
-             "reward_share": timers["reward_s"] / max(timers["wall_s"], 1e-9),
-             "wall_s": timers["wall_s"]})
+        self.log({"kind": "eval", "step": step, "total": self.steps, **result,
+                  "reward_share": timers["reward_s"] / max(timers["wall_s"], 1e-9), "wall_s": timers["wall_s"]})
 
-    if trainer.env_steps > 0 and not any(e.get("kind") == "eval" and e["step"] == trainer.env_steps for e in logged):
-        evaluate_and_log()  # killed after the checkpoint, before its evaluation was logged
-    next_point = (trainer.env_steps // eval_every + 1) * eval_every
-    while trainer.env_steps < steps:
-        trainer.train(min(next_point, steps), checkpoint_dir=files.checkpoint, callback=on_trainer_event)
-        evaluate_and_log()
-        next_point += eval_every
 
+def _summarize(setup: RunSetup, trainer, session_s: float) -> dict:
+    """Rebuild the recording, draw the curves, write ``summary.json``; return the summary."""
+    from ilflow_hub.viz.curves import write_curves
+
+    files, shaping = setup.files, setup.shaping
+    random_mean, expert_mean = setup.run["random"]["return_mean"], setup.run.get("expert_return")
     recording = setup.build_recording()
     evals = [m for m in read_metrics(files.metrics) if m.get("kind") == "eval"]
     final = evals[-1]
@@ -311,12 +346,10 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
         "best": {"policy": str(files.best), "step": best["step"], "learned_return_mean": best["learned_return_mean"],
                  "return_mean": best["return_mean"], "normalized_return": best["normalized_return"]},
         "wall_s": timers["wall_s"],
-        "this_session_s": time.perf_counter() - started,
+        "this_session_s": session_s,
         "time_shares": {k: v / max(timers["wall_s"], 1e-9) for k, v in timers.items() if k != "wall_s"},
         "recording": str(recording),
     }
-    from ilflow_hub.viz.curves import write_curves
-
     curves = write_curves(files.metrics, files.curves, random=random_mean, expert=expert_mean,
                           title=f"IL-flOw on {setup.env_id} (form {shaping.form})")
     summary["curves"] = str(curves) if curves else None
