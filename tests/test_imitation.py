@@ -153,7 +153,7 @@ def test_reward_push_pull_through_the_hub_gives_identical_log_probs(reward_dir, 
 
 def test_resume_refuses_conflicting_options_and_grows_the_replay_buffer(reward_dir, tmp_path):
     from ilflow_hub.imitation import train_policy
-    from ilflow_hub.sac.trainer import read_checkpoint
+    from ilflow_hub.sac.checkpoint import read_checkpoint
 
     run = tmp_path / "run"
     train_policy(str(reward_dir), ENV, 300, run, state_weight=1.0, eval_every=300, eval_episodes=2,

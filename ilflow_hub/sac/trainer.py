@@ -7,15 +7,13 @@ transitions in chunks; the agent cannot tell which.
 Determinism: every episode is reset with a seed derived from ``(seed, env index, episode
 number)``, every random draw of the trainer and the agent comes from one
 ``torch.Generator``, and a checkpoint stores that generator, the networks, the optimizers
-and the buffer. On resume, each env's unfinished episode is replayed from its seed with
+and the buffer (:mod:`ilflow_hub.sac.checkpoint`). On resume, each env's unfinished episode is replayed from its seed with
 the actions stored in the buffer, which puts a deterministic simulator back in exactly
 the state it had, so a resumed run continues bit-for-bit as if it had never stopped.
 """
 
 from __future__ import annotations
 
-import json
-import random
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -24,18 +22,13 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
 
-from ilflow_hub.atomic import atomic_dir
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.sac.agent import SAC, bootstrap_mask
 from ilflow_hub.sac.buffer import ReplayBuffer, RewardFn
 from ilflow_hub.sac.config import CPU, SACConfig
 from ilflow_hub.threads import torch_threads
 
-CHECKPOINT_FORMAT = "ilflow-sac-checkpoint"
-CHECKPOINT_VERSION = 1
 Callback = Callable[[dict], None]
 
 
@@ -283,46 +276,13 @@ class Trainer:
         return EvalResult(returns, lengths, seeds, learned if self.reward_fn is not None else None,
                           float(np.mean(hs)) if hs else None)
 
-    # -- checkpoints ------------------------------------------------------------------
+    # -- checkpoints (ilflow_hub.sac.checkpoint holds the format) ------------------------
 
     def save_checkpoint(self, directory: str | Path) -> Path:
-        """Write networks, optimizers, buffer, RNG states and counters to ``directory`` atomically.
+        """Write networks, optimizers, buffer, the generator's state and counters to ``directory`` atomically."""
+        from ilflow_hub.sac.checkpoint import save_checkpoint
 
-        ``state.safetensors`` holds every tensor; ``state.json`` every scalar. No pickle.
-        """
-        tensors, agent_meta = self.agent.state_dict()
-        buffer_tensors, buffer_meta = self.buffer.state_dict()
-        tensors.update(buffer_tensors)
-        tensors["rng.generator"] = self.generator.get_state()
-        np_state = np.random.get_state()
-        meta = {
-            "format": CHECKPOINT_FORMAT,
-            "format_version": CHECKPOINT_VERSION,
-            "env_id": self.env_id,
-            "config": self.config.to_dict(),
-            "seed": self.seed,
-            "num_envs": self.num_envs,
-            "eval_seed": self.eval_seed,
-            "reward": "env" if self.reward_fn is None else "reward_fn",
-            "vec_steps": self.vec_steps,
-            "env_steps": self.env_steps,
-            "updates": self.updates,
-            "episodes": self.episodes,
-            "ep_index": self.ep_index.tolist(),
-            "ep_start": self.ep_start.tolist(),
-            "ep_return": self.ep_return.tolist(),
-            "timers": self.timers,
-            "agent": agent_meta,
-            "buffer": buffer_meta,
-            "rng": {
-                "numpy": [np_state[0], np_state[1].tolist(), *np_state[2:]],
-                "python": _python_rng_to_json(random.getstate()),
-            },
-        }
-        with atomic_dir(directory, overwrite=True, what="checkpoint") as tmp:
-            save_file(tensors, str(tmp / "state.safetensors"))
-            (tmp / "state.json").write_text(json.dumps(meta))
-        return Path(directory)
+        return save_checkpoint(self, directory)
 
     @classmethod
     def resume(
@@ -338,81 +298,6 @@ class Trainer:
         ``buffer_size`` larger than the checkpoint's grows the replay buffer (every stored
         transition is kept); the run then continues as if it had started with that size.
         """
-        directory = Path(directory)
-        meta, tensors = read_checkpoint(directory)
-        if buffer_size is not None and buffer_size != meta["config"]["buffer_size"]:
-            if buffer_size < meta["config"]["buffer_size"]:
-                raise IlflowError(f"checkpoint {directory}: buffer size {buffer_size} is below the run's "
-                                  f"{meta['config']['buffer_size']}; a resume can only grow it")
-            meta["config"] = dict(meta["config"], buffer_size=int(buffer_size))
-        if (meta["reward"] == "env") != (reward_fn is None):
-            raise IlflowError(
-                f"checkpoint {directory}: it was trained with reward={meta['reward']}; pass the same kind of reward to resume"
-            )
-        self = cls(
-            make_env,
-            SACConfig.from_dict(meta["config"]),
-            seed=meta["seed"],
-            num_envs=meta["num_envs"],
-            reward_fn=reward_fn,
-            eval_seed=meta["eval_seed"],
-        )
-        if meta["env_id"] != self.env_id:
-            raise IlflowError(f"checkpoint {directory}: trained on {meta['env_id']}, resumed on {self.env_id}")
-        self.agent.load_state_dict(tensors, meta["agent"])
-        self.buffer.load_state_dict(tensors, meta["buffer"])
-        self.generator.set_state(tensors["rng.generator"])
-        np_state = meta["rng"]["numpy"]
-        np.random.set_state((np_state[0], np.array(np_state[1], dtype=np.uint32), *np_state[2:]))
-        random.setstate(_python_rng_from_json(meta["rng"]["python"]))
-        self.vec_steps, self.updates, self.episodes = meta["vec_steps"], meta["updates"], meta["episodes"]
-        self.ep_index = np.array(meta["ep_index"], dtype=np.int64)
-        self.ep_start = np.array(meta["ep_start"], dtype=np.int64)
-        self.ep_return = np.array(meta["ep_return"], dtype=np.float64)
-        self.timers = dict(meta["timers"])
-        self.obs = np.stack([self._replay_episode(j) for j in range(self.num_envs)]).astype(self.obs.dtype)
-        return self
+        from ilflow_hub.sac.checkpoint import resume_trainer
 
-    def _replay_episode(self, j: int) -> np.ndarray:
-        """Put env ``j`` back mid-episode: reset with its seed, re-apply the stored actions."""
-        env = self.envs.envs[j]
-        obs, _ = env.reset(seed=int(episode_seed(self.seed, j, self.ep_index[j])))
-        length = int(self.vec_steps - self.ep_start[j])
-        if length == 0:
-            return obs
-        try:
-            rows = self.buffer.rows_of(int(self.ep_start[j]) * self.num_envs + j, length, stride=self.num_envs)
-        except IndexError as e:
-            raise IlflowError("checkpoint: the unfinished episode is longer than the replay buffer; cannot resume it") from e
-        for action in self.to_env_action(self.buffer.actions[rows].numpy()):
-            obs, *_ = env.step(action)
-        if not np.array_equal(np.asarray(obs, dtype=np.float32), self.buffer.next_obs[rows[-1]].numpy()):
-            raise IlflowError(
-                f"checkpoint: env {self.env_id} did not reproduce its episode from seed and actions "
-                "(non-deterministic env); cannot resume mid-episode"
-            )
-        return obs
-
-
-def read_checkpoint(directory: Path) -> tuple[dict, dict[str, torch.Tensor]]:
-    """Load ``state.json`` and ``state.safetensors`` from a checkpoint directory, checked."""
-    try:
-        meta = json.loads((directory / "state.json").read_text())
-        tensors = load_file(str(directory / "state.safetensors"))
-    except FileNotFoundError as e:
-        raise IlflowError(f"checkpoint {directory}: missing {Path(e.filename).name}; is this a SAC checkpoint directory?") from e
-    except (SafetensorError, ValueError, OSError) as e:
-        raise IlflowError(f"checkpoint {directory}: unreadable ({e}); it may be corrupt") from e
-    if meta.get("format") != CHECKPOINT_FORMAT or meta.get("format_version") != CHECKPOINT_VERSION:
-        raise IlflowError(f"checkpoint {directory}: not a version-{CHECKPOINT_VERSION} {CHECKPOINT_FORMAT}")
-    return meta, tensors
-
-
-def _python_rng_to_json(state: tuple) -> list:
-    version, internal, gauss = state
-    return [version, list(internal), gauss]
-
-
-def _python_rng_from_json(state: list) -> tuple:
-    version, internal, gauss = state
-    return (version, tuple(internal), gauss)
+        return resume_trainer(cls, directory, make_env, reward_fn=reward_fn, buffer_size=buffer_size)

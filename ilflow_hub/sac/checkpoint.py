@@ -1,0 +1,127 @@
+"""The SAC trainer's checkpoint: everything a run needs to continue bit-for-bit.
+
+A checkpoint directory holds ``state.safetensors`` (networks, optimizer moments, the
+replay buffer, the ``torch.Generator`` every random draw comes from) and ``state.json``
+(the config, counters, per-env episode bookkeeping, timers). No pickle. On resume each
+env's unfinished episode is replayed from its reset seed with the actions stored in the
+buffer, which puts a deterministic simulator back in exactly the state it had.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from ilflow_hub.atomic import atomic_dir
+from ilflow_hub.errors import IlflowError
+from ilflow_hub.sac.buffer import RewardFn
+from ilflow_hub.sac.config import SACConfig
+
+CHECKPOINT_FORMAT = "ilflow-sac-checkpoint"
+CHECKPOINT_VERSION = 1
+
+
+def save_checkpoint(trainer, directory: str | Path) -> Path:
+    """Write ``trainer``'s state to ``directory`` (replaced atomically)."""
+    tensors, agent_meta = trainer.agent.state_dict()
+    buffer_tensors, buffer_meta = trainer.buffer.state_dict()
+    tensors.update(buffer_tensors)
+    tensors["rng.generator"] = trainer.generator.get_state()
+    meta = {
+        "format": CHECKPOINT_FORMAT,
+        "format_version": CHECKPOINT_VERSION,
+        "env_id": trainer.env_id,
+        "config": trainer.config.to_dict(),
+        "seed": trainer.seed,
+        "num_envs": trainer.num_envs,
+        "eval_seed": trainer.eval_seed,
+        "reward": "env" if trainer.reward_fn is None else "reward_fn",
+        "vec_steps": trainer.vec_steps,
+        "env_steps": trainer.env_steps,
+        "updates": trainer.updates,
+        "episodes": trainer.episodes,
+        "ep_index": trainer.ep_index.tolist(),
+        "ep_start": trainer.ep_start.tolist(),
+        "ep_return": trainer.ep_return.tolist(),
+        "timers": trainer.timers,
+        "agent": agent_meta,
+        "buffer": buffer_meta,
+    }
+    with atomic_dir(directory, overwrite=True, what="checkpoint") as tmp:
+        save_file(tensors, str(tmp / "state.safetensors"))
+        (tmp / "state.json").write_text(json.dumps(meta))
+    return Path(directory)
+
+
+def resume_trainer(cls, directory: str | Path, make_env: Callable[[], gym.Env], *, reward_fn: RewardFn | None = None,
+                   buffer_size: int | None = None):
+    """A ``cls`` (:class:`~ilflow_hub.sac.trainer.Trainer`) rebuilt from ``directory``."""
+    directory = Path(directory)
+    meta, tensors = read_checkpoint(directory)
+    if buffer_size is not None and buffer_size != meta["config"]["buffer_size"]:
+        if buffer_size < meta["config"]["buffer_size"]:
+            raise IlflowError(f"checkpoint {directory}: buffer size {buffer_size} is below the run's "
+                              f"{meta['config']['buffer_size']}; a resume can only grow it")
+        meta["config"] = dict(meta["config"], buffer_size=int(buffer_size))
+    if (meta["reward"] == "env") != (reward_fn is None):
+        raise IlflowError(
+            f"checkpoint {directory}: it was trained with reward={meta['reward']}; pass the same kind of reward to resume"
+        )
+    trainer = cls(make_env, SACConfig.from_dict(meta["config"]), seed=meta["seed"], num_envs=meta["num_envs"],
+                  reward_fn=reward_fn, eval_seed=meta["eval_seed"])
+    if meta["env_id"] != trainer.env_id:
+        raise IlflowError(f"checkpoint {directory}: trained on {meta['env_id']}, resumed on {trainer.env_id}")
+    trainer.agent.load_state_dict(tensors, meta["agent"])
+    trainer.buffer.load_state_dict(tensors, meta["buffer"])
+    trainer.generator.set_state(tensors["rng.generator"])
+    trainer.vec_steps, trainer.updates, trainer.episodes = meta["vec_steps"], meta["updates"], meta["episodes"]
+    trainer.ep_index = np.array(meta["ep_index"], dtype=np.int64)
+    trainer.ep_start = np.array(meta["ep_start"], dtype=np.int64)
+    trainer.ep_return = np.array(meta["ep_return"], dtype=np.float64)
+    trainer.timers = dict(meta["timers"])
+    trainer.obs = np.stack([_replay_episode(trainer, j) for j in range(trainer.num_envs)]).astype(trainer.obs.dtype)
+    return trainer
+
+
+def _replay_episode(trainer, j: int) -> np.ndarray:
+    """Put env ``j`` back mid-episode: reset with its seed, re-apply the stored actions."""
+    from ilflow_hub.sac.trainer import episode_seed
+
+    env = trainer.envs.envs[j]
+    obs, _ = env.reset(seed=int(episode_seed(trainer.seed, j, trainer.ep_index[j])))
+    length = int(trainer.vec_steps - trainer.ep_start[j])
+    if length == 0:
+        return obs
+    try:
+        rows = trainer.buffer.rows_of(int(trainer.ep_start[j]) * trainer.num_envs + j, length, stride=trainer.num_envs)
+    except IndexError as e:
+        raise IlflowError("checkpoint: the unfinished episode is longer than the replay buffer; cannot resume it") from e
+    for action in trainer.to_env_action(trainer.buffer.actions[rows].numpy()):
+        obs, *_ = env.step(action)
+    if not np.array_equal(np.asarray(obs, dtype=np.float32), trainer.buffer.next_obs[rows[-1]].numpy()):
+        raise IlflowError(
+            f"checkpoint: env {trainer.env_id} did not reproduce its episode from seed and actions "
+            "(non-deterministic env); cannot resume mid-episode"
+        )
+    return obs
+
+
+def read_checkpoint(directory: Path) -> tuple[dict, dict[str, torch.Tensor]]:
+    """Load ``state.json`` and ``state.safetensors`` from a checkpoint directory, checked."""
+    try:
+        meta = json.loads((directory / "state.json").read_text())
+        tensors = load_file(str(directory / "state.safetensors"))
+    except FileNotFoundError as e:
+        raise IlflowError(f"checkpoint {directory}: missing {Path(e.filename).name}; is this a SAC checkpoint directory?") from e
+    except (SafetensorError, ValueError, OSError) as e:
+        raise IlflowError(f"checkpoint {directory}: unreadable ({e}); it may be corrupt") from e
+    if meta.get("format") != CHECKPOINT_FORMAT or meta.get("format_version") != CHECKPOINT_VERSION:
+        raise IlflowError(f"checkpoint {directory}: not a version-{CHECKPOINT_VERSION} {CHECKPOINT_FORMAT}")
+    return meta, tensors
