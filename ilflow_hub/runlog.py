@@ -56,9 +56,14 @@ class RunLock:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
-            os.close(fd)
-            raise IlflowError(f"{self.root}: another process is training in this directory; wait for it to end "
-                              "or choose another --out") from None
+            try:
+                holder = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
+            finally:
+                os.close(fd)
+            raise IlflowError(f"{self.root}: another process (pid {holder}) is training in this directory; wait "
+                              "for it to end or choose another --out") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())  # who holds it, for the message above
         self._fd = fd
         return self
 
@@ -156,6 +161,16 @@ class RunDir:
     def started(self) -> bool:
         """Whether training has checkpointed at least once (there is something to resume)."""
         return self.checkpoint.is_dir()
+
+    def refuse_fewer_steps(self, steps: int) -> None:
+        """A resume continues to ``steps``: refuse a total below what the checkpoint has done."""
+        try:
+            done = int(json.loads((self.checkpoint / "state.json").read_text())["env_steps"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return  # an unreadable checkpoint is reported by the trainer's own load
+        if steps < done:
+            raise IlflowError(f"{self.root}: --steps {steps} is below the {done} steps this run has done; a resume "
+                              "continues to a larger total")
 
     def read(self) -> dict:
         """``run.json``, checked to be this kind of run; a missing or unreadable file is one line."""

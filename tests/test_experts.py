@@ -117,6 +117,8 @@ def test_train_expert_writes_an_evaluated_artifact_and_resumes(tmp_path):
     assert max(e["step"] for e in logged) == 300
     assert [e["step"] for e in logged if e["kind"] == "eval"] == [100, 200, 300]
     assert [e["step"] for e in logged if e["kind"] == "final"] == [200, 300, 300]  # one per session
+    with pytest.raises(IlflowError, match="--steps 250 is below the 300 steps"):
+        train_expert("Pendulum-v1", 250, out, resume=True, **kwargs)
     (tmp_path / "busy").mkdir()
     (tmp_path / "busy" / "x").write_text("")
     with pytest.raises(IlflowError, match="exists; pass --resume"):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -232,10 +233,12 @@ def test_a_second_training_in_the_same_run_directory_is_refused(reward_dir, tmp_
                  learning_starts=50)
     holder = RunLock(run).acquire()  # another process training here (flock is per open file)
     try:
-        with pytest.raises(IlflowError, match="another process is training in this directory"):
+        with pytest.raises(IlflowError, match=rf"another process \(pid {os.getpid()}\) is training in this directory"):
             train_policy(None, None, 200, run, resume=True)
     finally:
         holder.release()
+    with pytest.raises(IlflowError, match="--steps 50 is below the 100 steps this run has done"):
+        train_policy(None, None, 50, run, resume=True)
     assert train_policy(None, None, 200, run, resume=True)["steps"] == 200
 
 

@@ -119,6 +119,7 @@ def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, confi
             run_dir.read()  # names a directory that is not a run
             raise IlflowError(f"{run_dir.root}: nothing to resume (no checkpoint/); start it without --resume")
         run = run_dir.read()
+        run_dir.refuse_fewer_steps(steps)
         run_dir.refuse_conflicts([("--env", env_id, run["env_id"]), ("--seed", seed, run["seed"]),
                                   ("--preset", preset if config is None else "custom", run["preset"])])
         if buffer_size is not None and buffer_size < run["buffer_size"]:

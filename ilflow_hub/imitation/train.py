@@ -181,6 +181,7 @@ def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, r
         if not files.started:
             raise IlflowError(f"{files.root}: nothing to resume (no checkpoint/); start it without --resume")
         run = files.read()
+        files.refuse_fewer_steps(steps)
         _refuse_conflicts(files, run, env_id=env_id, reward=reward, seed=seed, preset=preset,
                           state_weight=state_weight, form=form, shaping=shaping, config=config, gamma=gamma)
         run["steps"] = steps
