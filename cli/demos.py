@@ -79,9 +79,9 @@ def collect(
                    overwrite=overwrite, progress=progress)
     info = read_local(path, check=False).describe(path)
     if push:
-        from ilflow_hub.hub import push_dataset
+        from ilflow_hub.demos.card import push_demos
 
-        pushed = push_dataset(path, push)
+        pushed = push_demos(path, push)
         info.update(repo_id=pushed.repo_id, commit=pushed.commit)
     emit(info, f"wrote {path}\n" + _summary_lines(info), as_json=as_json)
 
@@ -157,11 +157,11 @@ def push(
 
     Example: ilflow demos push hopper-demos user/hopper-demos
     """
+    from ilflow_hub.demos.card import push_demos
     from ilflow_hub.demos.spec import check_dataset
-    from ilflow_hub.hub import push_dataset
 
     check_dataset(path)
-    pushed = push_dataset(path, repo_id, private=private)
+    pushed = push_demos(path, repo_id, private=private)
     data = {"repo_id": pushed.repo_id, "commit": pushed.commit, "url": pushed.url}
     emit(data, f"pushed {path} to {pushed.repo_id} at {pushed.commit}", as_json=as_json)
 

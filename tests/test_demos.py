@@ -348,6 +348,17 @@ def test_cli_push_pull_round_trip_is_byte_identical_and_pinned(hub_server, hub_e
     proc = cli("demos", "push", str(small_dataset), "alice/ip-demos", "--json")
     assert proc.returncode == 0, proc.stderr
     pushed = json.loads(proc.stdout)
+    # the dataset card, read with huggingface_hub's own API: LeRobot's card, with our facts in it
+    code = ("import json; from huggingface_hub import DatasetCard; c = DatasetCard.load('alice/ip-demos'); "
+            "print(json.dumps({'tags': c.data.tags, 'text': c.text}))")
+    card = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=hub_env, cwd=tmp_path,
+                          timeout=120)
+    assert card.returncode == 0, card.stderr
+    card = json.loads(card.stdout)
+    assert {"LeRobot", "imitation-learning", "state-only", "InvertedPendulum-v5"} <= set(card["tags"])
+    description = card["text"].split("## Dataset Description")[1].split("## Dataset Structure")[0]
+    assert "InvertedPendulum-v5" in description and "Env return:" in description and "Episodes:" in description
+    assert "More Information Needed" not in description and "LeRobotDataset(\"alice/ip-demos\")" in description
     proc = cli("demos", "pull", "alice/ip-demos", "--local-dir", "pulled", "--json")
     assert proc.returncode == 0, proc.stderr
     pulled = json.loads(proc.stdout)

@@ -145,13 +145,15 @@ def _download_commit(root: Path) -> str | None:
     return commit.strip() or None
 
 
-def push_dataset(root: str | os.PathLike, repo_id: str, *, private: bool = False) -> Pushed:
+def push_dataset(root: str | os.PathLike, repo_id: str, *, private: bool = False, card: dict | None = None) -> Pushed:
     """Upload the LeRobot dataset at ``root`` with LeRobot's own ``push_to_hub``.
 
     Args:
         root: a finalized LeRobot v3.0 dataset folder.
         repo_id: ``user/name``; created if missing.
         private: create the repo private (an existing repo keeps its visibility).
+        card: ``tags`` and fields of LeRobot's dataset-card template (``dataset_description``,
+            ``paper``, ``citation_bibtex``...), e.g. :func:`ilflow_hub.demos.card.card_fields`.
 
     LeRobot uploads the folder and a dataset card to ``main`` and moves the ``v3.0`` tag
     there; the returned commit is the one the tag points to.
@@ -180,6 +182,7 @@ def push_dataset(root: str | os.PathLike, repo_id: str, *, private: bool = False
         raise IlflowError(f"{root}: LeRobot could not load the dataset ({type(e).__name__}: {first_line(e)})") from e
 
     with hub_errors(repo_id, kind="dataset", pushing=True), cards_validated_on_endpoint():
-        dataset.push_to_hub(private=private)
+        card = dict(card or {})
+        dataset.push_to_hub(private=private, tags=card.pop("tags", None), **card)
         commit = HfApi().dataset_info(repo_id, revision=CODEBASE_VERSION).sha
     return Pushed(repo_id=repo_id, commit=commit, url=f"{endpoint()}/datasets/{repo_id}")

@@ -1,0 +1,70 @@
+"""The dataset card of a demo set: LeRobot's own card (``push_to_hub``'s template), filled
+with what ``meta/ilflow.json`` records instead of "More Information Needed".
+
+:func:`card_fields` returns the tags and the template fields LeRobot's
+``create_lerobot_dataset_card`` fills (``dataset_description``, ``paper``,
+``citation_bibtex``, ``url``), so the card stays LeRobot's format and the Hub viewer keeps
+working.
+"""
+
+from __future__ import annotations
+
+PAPER = ("IL-flOw: Imitation Learning from Observation using Normalizing Flows (Chang, Gamboa Higuera, Fujimoto, "
+         "Meger, Dudek; NeurIPS 2021 Workshop on Robot Learning)")
+CITATION = """@inproceedings{chang2021ilflow,
+  title     = {IL-flOw: Imitation Learning from Observation using Normalizing Flows},
+  author    = {Chang, Wei-Di and Gamboa Higuera, Juan Camilo and Fujimoto, Scott and Meger, David and Dudek, Gregory},
+  booktitle = {NeurIPS 2021 Workshop on Robot Learning},
+  year      = {2021}
+}"""
+
+
+def card_fields(demos, repo_id: str) -> dict:
+    """``tags`` and LeRobot card-template fields for the demo set ``demos`` (a DemoSet)."""
+    meta = demos.meta
+    collection = meta.get("collection") or {}
+    stats = meta.get("return_stats")
+    noise = sorted({ep.action_noise for ep in demos.episodes if ep.action_noise})
+    method = collection.get("method") or "unknown"
+    lines = [
+        f"State-only demonstrations of **{demos.env_id}** for imitation learning from observation "
+        "(states only: actions and rewards are kept for evaluation, never for learning), written by "
+        "ilflow-hub.",
+        "",
+        f"- **Env:** `{demos.env_id}` (gymnasium {meta.get('env', {}).get('gymnasium_version', '?')}, "
+        f"time limit {meta.get('env', {}).get('max_episode_steps', '?')} steps)",
+        f"- **Collected by:** {method}" + (f", policy `{collection['policy']}`" if collection.get("policy") else "")
+        + (f" at commit `{collection['policy_commit']}`" if collection.get("policy_commit") else ""),
+        f"- **Episodes:** {len(demos.episodes)} ({demos.num_frames} frames, "
+        f"{demos.num_frames - len(demos.episodes)} transitions); reset seeds from {collection.get('seed', '?')}",
+        f"- **State ({demos.state_dim} dims):** {', '.join(demos.state_names)}",
+    ]
+    if stats:
+        lines.append(f"- **Env return:** {stats['mean']:.1f} ± {stats['std']:.1f} (min {stats['min']:.1f}, "
+                     f"max {stats['max']:.1f}, {stats['count']} episodes)")
+    if noise:
+        lines.append(f"- **Action noise L:** {noise[0]:.3g}–{noise[-1]:.3g} (Gaussian, normalized action units)")
+    lines += [
+        "",
+        "Load it with LeRobot, or train an IL-flOw reward on it:",
+        "",
+        "```python",
+        "from lerobot.datasets.lerobot_dataset import LeRobotDataset",
+        f'ds = LeRobotDataset("{repo_id}")',
+        "```",
+        "",
+        "```bash",
+        f"ilflow reward train --dataset {repo_id} --out reward",
+        "```",
+    ]
+    tags = ["imitation-learning", "state-only", "learning-from-observation", "ilflow-hub", demos.env_id]
+    return {"tags": tags, "dataset_description": "\n".join(lines), "paper": PAPER, "citation_bibtex": CITATION,
+            "url": "made with ilflow-hub (`ilflow demos info` prints these facts from `meta/ilflow.json`)"}
+
+
+def push_demos(root, repo_id: str, *, private: bool = False):
+    """Push the demo set at ``root`` with LeRobot's own push and a card filled from its metadata."""
+    from ilflow_hub.demos.dataset import read_local
+    from ilflow_hub.hub import push_dataset
+
+    return push_dataset(root, repo_id, private=private, card=card_fields(read_local(root, check=False), repo_id))
