@@ -63,11 +63,26 @@ def glob_escape(name: str) -> str:
 
 
 def check_free(path: str | os.PathLike, *, overwrite: bool = False, what: str = "output") -> Path:
-    """Return ``path`` as a Path, refusing an existing one unless ``overwrite``."""
+    """Return ``path`` as a Path, refusing an existing one unless ``overwrite``, and one that
+    cannot be written (its nearest existing ancestor is not a writable directory: a file,
+    a read-only filesystem, no permission), before any work is done."""
     path = Path(path)
     if path.exists() and not overwrite:
         raise IlflowError(f"{what} {path} already exists; choose another path or pass --overwrite")
+    check_writable(path, what=what)
     return path
+
+
+def check_writable(path: str | os.PathLike, *, what: str = "output") -> None:
+    """Refuse ``path`` if it cannot be created: checked on its nearest existing ancestor."""
+    path = Path(path)
+    ancestor = path.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise IlflowError(f"{what} {path}: {ancestor} is not a directory")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise IlflowError(f"{what} {path}: cannot write into {ancestor} (read-only filesystem or no permission)")
 
 
 @contextlib.contextmanager
@@ -90,6 +105,9 @@ def atomic_dir(
         tmp.chmod(_published_mode(directory=True))
     try:
         yield tmp
+    except OSError as e:  # a full disk or a vanished directory mid-write: say where, leave nothing
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise IlflowError(f"{what} {path}: could not be written ({e})") from e
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -128,3 +128,53 @@ def test_ctrl_c_in_reward_train_says_interrupted_and_leaves_nothing(work):
     assert proc.returncode == 130
     assert err.strip().splitlines()[-1] == "interrupted" and "Traceback" not in err
     assert not (work / "interrupted").exists()
+
+
+def _can_mount() -> bool:
+    """Whether this machine lets a process mount a tmpfs in its own mount namespace (root in
+    a container with CAP_SYS_ADMIN, as CI is); root ignores permissions, so a read-only or
+    full filesystem has to be a real mount."""
+    import shutil
+    import tempfile
+
+    if shutil.which("unshare") is None:
+        return False
+    with tempfile.TemporaryDirectory() as d:
+        return subprocess.run(["unshare", "-m", "sh", "-c", f"mount -t tmpfs -o size=4k tmpfs {d}"],
+                              capture_output=True).returncode == 0
+
+
+MOUNTS = pytest.mark.skipif(not _can_mount(), reason="needs unshare + mount (a private mount namespace)")
+FS_CASES = [
+    # (mount options, command after `ilflow`, output under the mount, stderr must not contain)
+    ("ro", ("demos", "collect", "--env", "Pendulum-v1", "--episodes", "2", "--out", "M/demos"), "collecting"),
+    ("size=4k", ("demos", "collect", "--env", "Pendulum-v1", "--episodes", "2", "--out", "M/demos"), None),
+    ("ro", ("reward", "train", "--dataset", "demos", "--epochs", "2", "--calibrate-expert", "none", "--out", "M/r"),
+     "fitting"),
+    ("ro", ("policy", "train", "--reward", "reward", "--env", "Pendulum-v1", "--steps", "100", "--out", "M/run"),
+     None),
+    ("ro", ("expert", "train", "--env", "Pendulum-v1", "--steps", "100", "--out", "M/run"), None),
+]
+
+
+@MOUNTS
+@pytest.mark.parametrize("options, args, not_started", FS_CASES, ids=[f"{c[0]} {c[1][0]} {c[1][1]}" for c in FS_CASES])
+def test_read_only_or_full_filesystem_is_one_line_naming_the_output(work, tmp_path, options, args, not_started):
+    """A read-only --out is refused before any work; a full disk mid-write is one line; nothing is left."""
+    import shlex
+
+    mount = tmp_path / "mnt"
+    mount.mkdir()
+    command = " ".join(shlex.quote(a.replace("M/", f"{mount}/")) for a in args)
+    script = (f"mount -t tmpfs -o {options} tmpfs {mount} && "
+              f"{shlex.quote(sys.executable)} -m ilflow_hub.cli.main {command}; rc=$?; "
+              f"ls -A {mount}; exit $rc")
+    proc = subprocess.run(["unshare", "-m", "sh", "-c", script], capture_output=True, text=True, cwd=work,
+                          timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and str(mount) in errors[0], proc.stderr
+    if not_started is not None:
+        assert not_started not in proc.stderr, "the work started before the output was checked"
+    assert proc.stdout.strip() == "", f"left behind: {proc.stdout}"
