@@ -4,7 +4,17 @@ from __future__ import annotations
 
 import typer
 
-from ilflow_hub.cli.options import EnvOpt, EvalEveryOpt, JsonOpt, PresetOpt, ResumeOpt, RunOutOpt, RunSeedOpt, StepsOpt
+from ilflow_hub.cli.options import (
+    EnvOpt,
+    EvalEveryOpt,
+    JsonOpt,
+    PresetOpt,
+    ResumeOpt,
+    RunOutOpt,
+    RunSeedOpt,
+    StepsOpt,
+    TensorboardOpt,
+)
 from ilflow_hub.cli.output import emit
 
 app = typer.Typer(help="Expert policies: SAC on the env reward (to make demos).", no_args_is_help=True)
@@ -19,6 +29,7 @@ def train(
     preset: PresetOpt = None,
     resume: ResumeOpt = False,
     eval_every: EvalEveryOpt = None,
+    tensorboard: TensorboardOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Train an expert with SAC on the env reward; the expert is OUT/best (OUT/policy: the latest).
@@ -40,7 +51,7 @@ def train(
                 bar(event["step"], **({"return": last["eval"]} if "eval" in last else {}))
 
         path = train_expert(env, steps, out, seed=seed, preset=preset, resume=resume, progress=on_event,
-                             eval_every=eval_every)
+                             eval_every=eval_every, tensorboard=tensorboard)
     evaluation = load_policy(path).config["evaluation"]
     data = {"policy": str(path), "env_id": env, **{k: evaluation[k] for k in ("return_mean", "return_std", "episodes")}}
     emit(data, f"expert {path}: return {evaluation['return_mean']:.1f} ± {evaluation['return_std']:.1f} "

@@ -22,6 +22,9 @@ RunSeedOpt = Annotated[int | None, typer.Option("--seed", help="Run seed (defaul
 PresetOpt = Annotated[str | None, typer.Option("--preset", help="SAC preset: cpu (default) or paper.")]
 ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its checkpoint; "
                                                           "options that differ from its run.json are refused.")]
+TensorboardOpt = Annotated[bool | None, typer.Option("--tensorboard/--no-tensorboard",
+                                                     help="Also write TensorBoard event files to RUN/tensorboard "
+                                                          "(default: when the tensorboard package is installed).")]
 EvalEveryOpt = Annotated[int | None, typer.Option("--eval-every", help="Env steps between evaluations "
                                                                        "(kept by a resume).")]
 

@@ -17,6 +17,7 @@ from ilflow_hub.cli.options import (
     RunOutOpt,
     RunSeedOpt,
     StepsOpt,
+    TensorboardOpt,
 )
 from ilflow_hub.cli.output import emit
 
@@ -69,6 +70,7 @@ def train(
                                                     "(default: --steps, at most 1M); a resume may grow it.")] = None,
     gamma: Annotated[float | None, typer.Option("--gamma", help="Discount inside the horizon (default 1: the "
                                                 "paper's undiscounted objective).")] = None,
+    tensorboard: TensorboardOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Train a policy with IL-flOw against a reward model; true returns reported beside learned ones.
@@ -90,7 +92,8 @@ def train(
 
         summary = train_policy(reward, env, steps, out, seed=seed, preset=preset, resume=resume,
                                eval_every=eval_every, record_every=record_every, state_weight=state_weight,
-                               form=form, buffer_size=buffer_size, gamma=gamma, progress=on_event)
+                               form=form, buffer_size=buffer_size, gamma=gamma, progress=on_event,
+                               tensorboard=tensorboard)
     emit(summary, summary_text(summary), as_json=as_json)
 
 

@@ -38,6 +38,22 @@ def read_metrics(path: Path) -> list[dict]:
     return events
 
 
+# metrics.jsonl event kind → {event key: TensorBoard tag}
+TENSORBOARD_SCALARS = {
+    "episode": {"return": "train/episode_return", "length": "train/episode_length"},
+    "eval": {"return_mean": "eval/return_mean", "learned_return_mean": "eval/learned_return_mean",
+             "normalized_return": "eval/normalized_return", "h_mean": "eval/h_mean"},
+    "final": {"return_mean": "final/return_mean"},
+}
+
+
+def tensorboard_available() -> bool:
+    """Whether TensorBoard's event writer can be imported (``pip install 'ilflow-hub[tensorboard]'``)."""
+    import importlib.util
+
+    return importlib.util.find_spec("tensorboard") is not None
+
+
 class RunLock:
     """An exclusive, non-blocking lock on a run directory (``DIR/.lock``, flock).
 
@@ -104,9 +120,12 @@ class RunDir:
     (:meth:`refuse_conflicts`); one process at a time (:attr:`lock`).
     """
 
-    def __init__(self, root: str | Path, fmt: str, *, what: str = "run"):
+    def __init__(self, root: str | Path, fmt: str, *, what: str = "run", tensorboard: bool | None = None):
         self.root, self.fmt, self.what = Path(root), fmt, what
         self.lock = RunLock(self.root)
+        self.tensorboard = tensorboard_available() if tensorboard is None else bool(tensorboard)
+        self._tb = None
+        self._tb_from = 0
 
     # ── paths ──────────────────────────────────────────────────────────
     @property
@@ -209,6 +228,7 @@ class RunDir:
 
     def resume_to(self, step: int) -> list[dict]:
         """Cut the log and the snapshots back to env step ``step``; return the events kept."""
+        self._tb_from = step + 1  # TensorBoard events past it are purged when the writer opens
         kept = trim_metrics(self.metrics, step)
         if self.snapshots.is_dir():
             for p in self.snapshots.glob("step_*"):
@@ -221,9 +241,31 @@ class RunDir:
             if self.snapshots.is_dir() else []
 
     def log(self, event: dict) -> None:
-        """Append one event to ``metrics.jsonl``."""
+        """Append one event to ``metrics.jsonl`` (and its scalars to ``tensorboard/`` when on)."""
         with open(self.metrics, "a") as f:
             f.write(json.dumps(event) + "\n")
+        if self.tensorboard:
+            self._log_tensorboard(event)
+
+    def _log_tensorboard(self, event: dict) -> None:
+        if self._tb is None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._tb = SummaryWriter(str(self.root / "tensorboard"), purge_step=self._tb_from or None)
+        step = int(event.get("step", 0))
+        keys = TENSORBOARD_SCALARS.get(event.get("kind"), {})
+        for key, tag in keys.items():
+            value = event.get(key)
+            if isinstance(value, (int, float)) and not isinstance(value, bool) and value == value:
+                self._tb.add_scalar(tag, float(value), step)
+        if event.get("kind") in ("eval", "final"):
+            self._tb.flush()
+
+    def close(self) -> None:
+        """Flush and close the TensorBoard writer (if one was opened)."""
+        if self._tb is not None:
+            self._tb.close()
+            self._tb = None
 
     def refuse_conflicts(self, checks: list[tuple[str, object, object]]) -> None:
         """Refuse a resume option that differs from what the run recorded.

@@ -240,6 +240,18 @@ def test_a_second_training_in_the_same_run_directory_is_refused(reward_dir, tmp_
     with pytest.raises(IlflowError, match="--steps 50 is below the 100 steps this run has done"):
         train_policy(None, None, 50, run, resume=True)
     assert train_policy(None, None, 200, run, resume=True)["steps"] == 200
+    # TensorBoard event files beside metrics.jsonl, read with TensorBoard's own reader: one
+    # evaluation per step across the resume, the same numbers as the log
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run / "tensorboard"))
+    events.Reload()
+    scalars = events.Scalars("eval/return_mean")
+    logged = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    evals = [e for e in logged if e["kind"] == "eval"]
+    assert [s.step for s in scalars] == [e["step"] for e in evals] == [100, 200]
+    assert [s.value for s in scalars] == pytest.approx([e["return_mean"] for e in evals])
+    assert "train/episode_return" in events.Tags()["scalars"]
 
 
 def test_truncated_last_metrics_line_is_dropped_on_resume(reward_dir, tmp_path):

@@ -35,9 +35,9 @@ SELECTION_SEED, FINAL_SEED = EVAL_SEED, 2 * EVAL_SEED
 EXPERT_RUN_FORMAT = "ilflow-expert-run"
 
 
-def expert_run(out: str | Path) -> RunDir:
+def expert_run(out: str | Path, *, tensorboard: bool | None = None) -> RunDir:
     """The run directory of an expert run at ``out``."""
-    return RunDir(out, EXPERT_RUN_FORMAT, what="expert run")
+    return RunDir(out, EXPERT_RUN_FORMAT, what="expert run", tensorboard=tensorboard)
 
 
 def train_expert(
@@ -56,6 +56,7 @@ def train_expert(
     learning_starts: int | None = None,
     buffer_size: int | None = None,
     num_envs: int = 1,
+    tensorboard: bool | None = None,
 ) -> Path:
     """Train (or, with ``resume``, continue) an expert for ``env_id`` up to ``steps`` env steps.
 
@@ -77,6 +78,8 @@ def train_expert(
         buffer_size: replay capacity (default: the preset's, capped at ``steps``); a resume
             may grow it.
         num_envs: envs stepped together.
+        tensorboard: also write TensorBoard event files to ``out/tensorboard`` (None: when
+            the ``tensorboard`` package is installed).
 
     Returns:
         The expert: ``out/best``.
@@ -87,7 +90,7 @@ def train_expert(
                         ("checkpoint_every", checkpoint_every), ("buffer_size", buffer_size), ("num_envs", num_envs)):
         at_least(name, value)
     at_least("learning_starts", learning_starts, 0)
-    run_dir = expert_run(out)
+    run_dir = expert_run(out, tensorboard=tensorboard)
     make_env(env_id).close()  # fail fast, with a one-line error, on an unknown id
     if preset is not None and config is None:
         sac_preset(preset)  # an unknown preset fails before anything is written
@@ -99,6 +102,7 @@ def train_expert(
                              checkpoint_every=checkpoint_every, learning_starts=learning_starts,
                              buffer_size=buffer_size, num_envs=num_envs)
     finally:
+        run_dir.close()
         run_dir.lock.release()
 
 

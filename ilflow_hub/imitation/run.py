@@ -35,8 +35,8 @@ RUN_FORMAT = "ilflow-imitation-run"
 class RunFiles(RunDir):
     """An IL-flOw run directory (:class:`~ilflow_hub.runlog.RunDir`'s layout, plus the recording)."""
 
-    def __init__(self, root: str | Path):
-        super().__init__(root, RUN_FORMAT, what="imitation run")
+    def __init__(self, root: str | Path, *, tensorboard: bool | None = None):
+        super().__init__(root, RUN_FORMAT, what="imitation run", tensorboard=tensorboard)
 
     @property
     def recording(self) -> Path:

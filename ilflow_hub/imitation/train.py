@@ -71,6 +71,7 @@ def train_policy(
     gamma: float | None = None,
     config=None,
     progress: Callable[[dict], None] | None = None,
+    tensorboard: bool | None = None,
 ) -> dict:
     """Train (or resume) an IL-flOw policy for ``steps`` env steps; return the summary.
 
@@ -99,11 +100,13 @@ def train_policy(
             the horizon still ends every bootstrap).
         config: a full :class:`~ilflow_hub.sac.SACConfig` instead of the preset.
         progress: called with each event dict (episodes and evaluations).
+        tensorboard: also write TensorBoard event files to ``out/tensorboard`` (None: when
+            the ``tensorboard`` package is installed).
     """
     from ilflow_hub.checks import at_least, finite
     from ilflow_hub.sac.config import preset as sac_preset
 
-    files = RunFiles(Path(out))
+    files = RunFiles(Path(out), tensorboard=tensorboard)
     at_least("--steps", steps)
     at_least("--eval-every", eval_every)
     at_least("--record-every", record_every)
@@ -124,6 +127,7 @@ def train_policy(
                              state_weight=state_weight, form=form, shaping=shaping, learning_starts=learning_starts,
                              buffer_size=buffer_size, gamma=gamma, config=config, progress=progress)
     finally:
+        files.close()
         lock.release()
 
 
