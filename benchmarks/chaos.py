@@ -141,8 +141,16 @@ def main() -> None:
             out = work / f"{name.replace(' ', '_')}_{k}"
             a = resolve(job["args"](out))
             # a random moment of the run (start-up included), a second kill sometimes in the resumed run
-            # (before 85% of the uninterrupted wall time, so that on a busy machine the kill still lands)
-            was_killed = killed_after(a, rng.uniform(0.3, 0.85 * wall))
+            # (before 85% of the uninterrupted wall time). A run that finished before its kill (a fast
+            # moment of a noisy machine) is started again with an earlier kill, up to 3 times, so
+            # that every run is killed at least once.
+            delay = rng.uniform(0.3, 0.85 * wall)
+            for _attempt in range(4):
+                was_killed = killed_after(a, delay)
+                if was_killed:
+                    break
+                shutil.rmtree(out, ignore_errors=True)
+                delay = max(0.3, delay / 2)
             if was_killed and rng.random() < 0.5 and name in ("policy train", "expert train"):
                 if name == "policy train":
                     resume = (["policy", "train", "--out", str(out), "--steps", "1500", "--resume"]
