@@ -60,9 +60,14 @@ def ilflow_row(run_dir: Path, expert: float) -> dict | None:
 
     best = max(ev, key=lambda e: e["learned_return_mean"])
     shaping = meta["shaping"]
+    # Until the fix (docs/locomotion.md, section 10) policy training ignored the shaping's cap;
+    # runs since record how the replay buffer was labelled.
+    uncapped = shaping.get("cap") is not None and (meta.get("training_reward") or {}).get("cap") is not True
     return {"seed": meta["seed"], "steps": ev[-1]["step"], "planned_steps": meta["steps"],
             "design": (shaping.get("form", "custom") if shaping.get("form") != "custom" or shaping.get("state_weight") != 1
-                       else "paper, w=1") + (f", gamma {meta['gamma']:g}" if meta.get("gamma", 1.0) != 1.0 else ""),
+                       else "paper, w=1") + (f", gamma {meta['gamma']:g}" if meta.get("gamma", 1.0) != 1.0 else "")
+            + (", trained uncapped (before the fix)" if uncapped else ""),
+            "trained_with_cap": None if shaping.get("cap") is None else not uncapped,
             "shaping": shaping, "gamma": meta.get("gamma", 1.0),
             "normalized_best": norm(best["return_mean"]), "best_step": best["step"],
             "normalized_last": norm(ev[-1]["return_mean"]), "return_best": best["return_mean"],

@@ -231,6 +231,8 @@ def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, r
     base_size = (config if config is not None else sac_preset(preset or "cpu")).buffer_size
     run["buffer_size"] = int(buffer_size or min(base_size, steps))
     run["gamma"] = float(gamma if gamma is not None else (config.gamma if config is not None else 1.0))
+    # how the replay buffer is labelled (runs before this key ignored the cap; see RewardShaping.reward)
+    run["training_reward"] = {"function": "RewardShaping.reward", "cap": True}
     run["random"] = random_returns(RunSetup(files, run, model, shaping).make_env, episodes=eval_episodes)
     files.create(run)  # every input is checked by now
     return False
