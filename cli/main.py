@@ -66,21 +66,26 @@ def view(
     web: Annotated[bool, typer.Option("--web", help="Serve the web viewer (no display needed; for remote "
                                                     "machines) instead of opening a window.")] = False,
     port: Annotated[int, typer.Option("--port", help="With --web: the HTTP port of the viewer page.")] = 9090,
-    bind: Annotated[str, typer.Option("--bind", help="With --web: the address to listen on.")] = "0.0.0.0",
+    bind: Annotated[str, typer.Option("--bind", help="With --web: the address to listen on (default: this "
+                                                     "machine only; 0.0.0.0 exposes it).")] = "127.0.0.1",
 ) -> None:
     """Open a run's rollouts.rrd in the Rerun viewer, or serve it to a browser (--web).
 
     Examples:
       ilflow view runs/pendulum
-      ilflow view runs/hopper --web --port 9090      (then open http://<host>:9090)
+      ilflow view runs/hopper --web --port 9090      (then open http://localhost:9090; from another
+                                                      machine: ssh -L 9090:localhost:9090 -L 9876:localhost:9876)
     """
     from ilflow_hub.viz.viewer import open_viewer, serve_web
 
     if web:
         import socket
 
-        print(f"serving {run} at http://{socket.gethostname()}:{port} (the viewer page; the recording streams "
-              "over gRPC on port 9876); Ctrl-C stops", file=sys.stderr, flush=True)
+        host = socket.gethostname() if bind in ("0.0.0.0", "::") else ("localhost" if bind == "127.0.0.1" else bind)
+        hint = "" if bind != "127.0.0.1" else (f"; this machine only: from elsewhere, ssh -L {port}:localhost:{port} "
+                                                "-L 9876:localhost:9876, or --bind 0.0.0.0")
+        print(f"serving {run} at http://{host}:{port} (the viewer page; the recording streams over gRPC on port "
+              f"9876){hint}; Ctrl-C stops", file=sys.stderr, flush=True)
         serve_web(run, port=port, bind=bind)
     else:
         open_viewer(run)

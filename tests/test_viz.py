@@ -259,7 +259,7 @@ def test_view_web_serves_the_viewer_page_without_a_display(recordings):
     port, grpc = free_port(), free_port()
     from ilflow_hub.viz.viewer import serve_web
 
-    server = serve_web(path, port=port, bind="127.0.0.1", wait=False, grpc_port=grpc)
+    server = serve_web(path, port=port, wait=False, grpc_port=grpc)  # the default: this machine only
     try:
         deadline, page = time.monotonic() + 60, None
         while time.monotonic() < deadline and page is None:
@@ -269,6 +269,11 @@ def test_view_web_serves_the_viewer_page_without_a_display(recordings):
             except OSError:
                 time.sleep(0.5)
         assert page is not None and "Rerun" in page and server.poll() is None
+        # bound to loopback only: another address of this machine does not answer
+        other = socket.gethostbyname(socket.gethostname())
+        if not other.startswith("127."):
+            with pytest.raises(OSError):
+                socket.create_connection((other, port), timeout=2).close()
     finally:
         server.terminate()
         server.wait(timeout=30)

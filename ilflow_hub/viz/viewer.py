@@ -64,14 +64,16 @@ def open_viewer(path: str | os.PathLike, *, wait: bool = True) -> subprocess.Pop
     return viewer
 
 
-def serve_web(path: str | os.PathLike, *, port: int = 9090, bind: str = "0.0.0.0", wait: bool = True,
+def serve_web(path: str | os.PathLike, *, port: int = 9090, bind: str = "127.0.0.1", wait: bool = True,
               grpc_port: int | None = None) -> subprocess.Popen:
     """Serve a recording to web browsers with the Rerun web viewer (no display needed).
 
     Runs the bundled ``rerun --serve-web`` on the recording: the viewer page at
     ``http://<host>:port`` and the recording over gRPC (``grpc_port``, Rerun's default
-    9876) on ``bind``. For a machine where RL runs and nobody sits (a cluster node, a
-    cloud box): forward the two ports over ssh, or bind to a reachable address.
+    9876) on ``bind`` — this machine only by default (a recording can hold what a run
+    should not publish). For a machine where RL runs and nobody sits (a cluster node, a
+    cloud box): forward the two ports over ssh (``ssh -L 9090:localhost:9090 -L
+    9876:localhost:9876``), or pass an explicit reachable ``bind`` address.
     """
     from ilflow_hub.checks import at_least
 
