@@ -7,6 +7,7 @@ sees a half-written file or directory.
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
 import shutil
 import tempfile
@@ -47,19 +48,13 @@ def clean_stale_temps(path: Path) -> int:
     removed = 0
     if not path.parent.is_dir():
         return 0
-    for p in path.parent.glob(f".{glob_escape(path.name)}.*.tmp"):
+    for p in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
         parts = p.name[len(path.name) + 2:].split(".")
         if not parts or not parts[0].isdigit() or _alive(int(parts[0])):
             continue  # not ours, or its writer is still at work
         shutil.rmtree(p, ignore_errors=True) if p.is_dir() and not p.is_symlink() else p.unlink(missing_ok=True)
         removed += 1
     return removed
-
-
-def glob_escape(name: str) -> str:
-    import glob
-
-    return glob.escape(name)
 
 
 def check_free(path: str | os.PathLike, *, overwrite: bool = False, what: str = "output") -> Path:

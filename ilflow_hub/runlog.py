@@ -113,7 +113,7 @@ class RunDir:
         summary.json, curves.png   written at the end
 
     The rules every run follows: :meth:`create` refuses a directory that holds anything
-    (continuing one is explicit: :meth:`open`); the caller checks its inputs before
+    (continuing one is explicit: :meth:`read` it and resume); the caller checks its inputs before
     creating; a run that died before its first checkpoint is cleared and started again
     (:meth:`clear_if_dead`); a resume cuts the log and the snapshots back to the
     checkpoint (:meth:`resume_to`); options that conflict with ``run.json`` are refused
@@ -207,11 +207,24 @@ class RunDir:
         """Replace ``run.json`` atomically."""
         atomic_write_text(self.run_json, json.dumps(run, indent=2) + "\n")
 
-    def create(self, run: dict) -> None:
-        """Start a new run: refuse a directory that holds anything, lock it, write ``run.json``."""
+    def refuse_existing(self) -> None:
+        """A new run needs a new (or empty) directory: continuing one is explicit."""
         if self.holds_anything():
             raise IlflowError(f"{self.root}: run directory exists; pass --resume to continue it or choose "
                               "another --out")
+
+    def grow_buffer(self, run: dict, size: int | None, option: str = "--buffer-size") -> None:
+        """Record a resume's replay capacity in ``run``: it may grow, never shrink (None: keep it)."""
+        if size is None:
+            return
+        if size < run.get("buffer_size", 0):
+            raise IlflowError(f"{option} {size}: a resumed run can grow its replay buffer, not shrink it "
+                              f"(it holds {run['buffer_size']})")
+        run["buffer_size"] = size
+
+    def create(self, run: dict) -> None:
+        """Start a new run: refuse a directory that holds anything, lock it, write ``run.json``."""
+        self.refuse_existing()
         self.root.mkdir(parents=True, exist_ok=True)
         self.lock.acquire()
         self.write(dict(run, format=self.fmt))

@@ -126,18 +126,13 @@ def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, confi
         run_dir.refuse_fewer_steps(steps)
         run_dir.refuse_conflicts([("--env", env_id, run["env_id"]), ("--seed", seed, run["seed"]),
                                   ("--preset", preset if config is None else "custom", run["preset"])])
-        if buffer_size is not None and buffer_size < run["buffer_size"]:
-            raise IlflowError(f"buffer_size {buffer_size}: a resumed run can grow its replay buffer, not shrink it "
-                              f"(it holds {run['buffer_size']})")
-        run.update(steps=steps, buffer_size=buffer_size or run["buffer_size"],
-                   eval_every=eval_every or run["eval_every"])
+        run_dir.grow_buffer(run, buffer_size, option="buffer_size")
+        run.update(steps=steps, eval_every=eval_every or run["eval_every"])
         trainer = Trainer.resume(run_dir.checkpoint, make, buffer_size=run["buffer_size"])
         run_dir.resume_to(trainer.env_steps)  # what came after the checkpoint is redone
         run_dir.write(run)
     else:
-        if run_dir.holds_anything():
-            raise IlflowError(f"{run_dir.root}: run directory exists; pass --resume to continue it or choose "
-                              "another --out")
+        run_dir.refuse_existing()
         base = (config if config is not None else sac_preset(preset or "cpu")).classic(
             gamma=config.gamma if config is not None and not config.finite_horizon else 0.99
         )

@@ -189,15 +189,10 @@ def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, r
         _refuse_conflicts(files, run, env_id=env_id, reward=reward, seed=seed, preset=preset,
                           state_weight=state_weight, form=form, shaping=shaping, config=config, gamma=gamma)
         run["steps"] = steps
-        if buffer_size is not None:
-            if buffer_size < run.get("buffer_size", 0):
-                raise IlflowError(f"--buffer-size {buffer_size}: a resumed run can grow its replay buffer, not "
-                                  f"shrink it (it holds {run['buffer_size']})")
-            run["buffer_size"] = buffer_size
+        files.grow_buffer(run, buffer_size)
         files.write(run)
         return True
-    if files.holds_anything():
-        raise IlflowError(f"{files.root}: run directory exists; pass --resume to continue it or choose another --out")
+    files.refuse_existing()  # before the reward is loaded
     if reward is None or env_id is None:
         raise IlflowError("--reward and --env are required for a new run")
     model, pin = load_reward(reward)

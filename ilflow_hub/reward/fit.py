@@ -104,7 +104,7 @@ def train_reward(
 
     at_least("--epochs", epochs)
     finite("--h-max", h_max, 0.0)
-    at_least("--episodes", episodes)
+    at_least("--first-episodes", episodes)
     out = check_free(out, overwrite=overwrite, what="reward model")
     demos = load_demos(dataset)
     eps = demos.episodes
