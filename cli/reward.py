@@ -194,7 +194,7 @@ def push(
     private: PrivateOpt = False,
     as_json: JsonOpt = False,
 ) -> None:
-    """Upload a reward model to the Hub (safetensors, config.json, model card, figures).
+    """Upload a reward model to the Hub (safetensors, ilflow_reward.json, LeRobot config.json, model card, figures).
 
     Example: ilflow reward push rewards/pendulum user/pendulum-flow
     """

@@ -28,14 +28,17 @@ def _refuse_pickle(path: Path) -> None:
         raise IlflowError(f"{path}: is a pickle/torch file; ilflow never unpickles, convert it to safetensors")
 
 
-def open_artifact(directory: str | Path, *, what: str, fmt: str, version: int) -> tuple[Path, dict, dict]:
+def open_artifact(directory: str | Path, *, what: str, fmt: str, version: int,
+                  config_name: str = CONFIG_FILE) -> tuple[Path, dict, dict]:
     """Read the artifact folder ``directory``: ``(directory, config, tensors)``.
 
     Args:
         directory: the folder.
         what: how errors name it ("policy", "reward model").
-        fmt: the ``format`` its ``config.json`` must declare.
+        fmt: the ``format`` its config file must declare.
         version: the newest ``format_version`` this release reads.
+        config_name: the JSON file holding ilflow's config (``config.json``; reward
+            artifacts from format 2 on keep theirs in ``ilflow_reward.json``).
     """
     from safetensors import SafetensorError
     from safetensors.torch import load_file
@@ -50,11 +53,11 @@ def open_artifact(directory: str | Path, *, what: str, fmt: str, version: int) -
     if pickles:
         raise IlflowError(f"{directory}: holds {', '.join(pickles)}: pickle files are refused (a {what} is "
                           f"{MODEL_FILE} + {CONFIG_FILE}; convert to safetensors)")
-    config_file, model_file = directory / CONFIG_FILE, directory / MODEL_FILE
+    config_file, model_file = directory / config_name, directory / MODEL_FILE
     try:
         config = json.loads(config_file.read_text())
     except FileNotFoundError as e:
-        raise IlflowError(f"{directory}: missing {CONFIG_FILE}") from e
+        raise IlflowError(f"{directory}: missing {config_name}") from e
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise IlflowError(f"{config_file}: not valid JSON ({e})") from e
     if not isinstance(config, dict):
@@ -77,7 +80,7 @@ def open_artifact(directory: str | Path, *, what: str, fmt: str, version: int) -
     return directory, config, tensors
 
 
-def check_tensors(model_file: Path, tensors: dict, expected: dict[str, tuple]) -> None:
+def check_tensors(model_file: Path, tensors: dict, expected: dict[str, tuple], config_name: str = CONFIG_FILE) -> None:
     """Refuse ``tensors`` unless their names and shapes are ``expected`` and all values are finite."""
     import torch
 
@@ -86,7 +89,7 @@ def check_tensors(model_file: Path, tensors: dict, expected: dict[str, tuple]) -
         missing = sorted(set(expected) - set(found))
         unexpected = sorted(set(found) - set(expected))
         wrong = sorted(k for k in set(expected) & set(found) if expected[k] != found[k])
-        raise IlflowError(f"{model_file}: weights do not match {CONFIG_FILE} (missing {missing[:3]}, "
+        raise IlflowError(f"{model_file}: weights do not match {config_name} (missing {missing[:3]}, "
                           f"unexpected {unexpected[:3]}, wrong shape {wrong[:3]})")
     bad = sorted(k for k, v in tensors.items() if v.is_floating_point() and not torch.isfinite(v).all())
     if bad:

@@ -50,3 +50,28 @@ def test_version_lists_the_stack():
     for name in ("ilflow-hub", "torch", "lerobot", "rerun-sdk", "gymnasium"):
         assert name in proc.stdout
     assert f"torch {version('torch')}" in proc.stdout and f"typer {version('typer')}" in proc.stdout
+
+
+def test_policy_train_help_names_every_reward_form():
+    from ilflow_hub.reward.shaping import FORMS
+
+    proc = ilflow("policy", "train", "-h")
+    assert proc.returncode == 0, proc.stderr
+    text = " ".join(proc.stdout.replace("│", " ").split())
+    missing = [name for name in FORMS if f"{name} (" not in text]
+    assert not missing, f"--form help lacks {missing}"
+
+
+def test_reward_train_reports_each_stage_after_the_fit(tmp_path):
+    """The bar covers the epochs; the reference, contrast, audit and calibration stages say what they do."""
+    from ilflow_hub.demos.collect import collect
+
+    collect("Pendulum-v1", 3, tmp_path / "demos", seed=0)
+    proc = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", "reward", "train", "--dataset",
+                           str(tmp_path / "demos"), "--out", str(tmp_path / "r"), "--epochs", "2",
+                           "--calibrate-expert", "none"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    stages = [line for line in proc.stderr.splitlines() if line.split(":")[0] in
+              ("reference flow", "contrast flow", "trap audit")]
+    assert [s.split(":")[0] for s in stages] == ["reference flow", "contrast flow", "trap audit", "trap audit"], \
+        proc.stderr[-2000:]

@@ -145,6 +145,41 @@ def test_minari_dataset_converts_bit_exact(tmp_path, monkeypatch):
     assert not (tmp_path / "out2").exists()
 
 
+def test_minari_data_collector_dataset_keeps_namespace_and_seeds(tmp_path, monkeypatch):
+    """The usual way to make a Minari dataset (DataCollector, hdf5): `[minari]` can create it, and the
+    conversion keeps the full dataset id and each episode's reset seed."""
+    minari = pytest.importorskip("minari")
+    import gymnasium as gym
+    from minari import DataCollector
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    env = DataCollector(gym.make(ENV))
+    env.action_space.seed(0)
+    seeds, states = [41, 7, 1234], []
+    for seed in seeds:
+        obs, _ = env.reset(seed=seed)
+        trajectory = [obs]
+        for _ in range(25):
+            obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
+            trajectory.append(obs)
+            if terminated or truncated:
+                break
+        states.append(np.asarray(trajectory, np.float32))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        env.create_dataset("lab-name/pendulum-random-v0", algorithm_name="random", author="test",
+                           author_email="test@example.com", code_permalink="none")
+    assert minari.load_dataset("lab-name/pendulum-random-v0").storage.metadata["data_format"] == "hdf5"
+    out = convert("lab-name/pendulum-random-v0", "minari", ENV, tmp_path / "out")
+    demos = read_local(out)
+    assert [ep.seed for ep in demos.episodes] == seeds
+    np.testing.assert_array_equal(lerobot_states(out), np.concatenate(states))
+    collection = demos.meta["collection"]
+    assert collection["source_format"] == "minari"
+    assert collection["source_dataset"]["id"] == "lab-name/pendulum-random-v0"
+    assert collection["source_dataset"]["env"] == ENV and collection["source_dataset"]["algorithm"] == "random"
+
+
 def test_cli_converts_40_episodes_of_1001_frames_bit_exact(tmp_path):
     rng = np.random.default_rng(2)
     obs = rng.standard_normal((40, 1001, 4)).astype(np.float32)

@@ -84,7 +84,10 @@ def test_lerobot_dataset_batch_through_lerobot_processors(trained):
     episodes = load_demos(demos).episodes
     rows = list(zip(batch["episode_index"].tolist(), batch["frame_index"].tolist(), strict=True))
     last = torch.tensor([k == len(episodes[e].states) - 1 for e, k in rows])  # no transition from there
-    assert last.sum() == 1 and torch.equal(got.isnan(), last)
+    assert last.sum() == 1 and torch.equal(batch["observation.state_is_pad"][:, 1], last)
+    assert torch.isfinite(got).all() and got[last].item() == 0.0  # pad_reward, 0 by default
+    padded = _lerobot_reward(reward_dir, h=0.3, pad_reward=-7.5).compute_reward(pre(batch))
+    assert padded[last].item() == -7.5 and torch.equal(padded[~last], got[~last])
     s = torch.from_numpy(np.stack([episodes[e].states[k] for e, k in rows if k < len(episodes[e].states) - 1]))
     s_next = torch.from_numpy(np.stack([episodes[e].states[k + 1] for e, k in rows
                                         if k < len(episodes[e].states) - 1]))
@@ -100,11 +103,62 @@ def test_save_pretrained_writes_an_ilflow_artifact(trained, tmp_path):
     batch = {"observation.state": torch.stack([s, s_next], dim=1)}
     model = _lerobot_reward(reward_dir, h=0.3)
     model.save_pretrained(tmp_path / "copy")
-    assert json.loads((tmp_path / "copy" / "config.json").read_text())["format"] == "ilflow-flow-reward"
+    assert json.loads((tmp_path / "copy" / "ilflow_reward.json").read_text())["format"] == "ilflow-flow-reward"
+    saved = json.loads((tmp_path / "copy" / "config.json").read_text())  # LeRobot's, with the knobs used
+    assert saved["type"] == "ilflow_flow" and saved["h"] == 0.3
     torch.testing.assert_close(FlowRewardModel.from_pretrained(tmp_path / "copy").reward(s, s_next, 0.3),
                                model.compute_reward(batch), rtol=0, atol=0)
     torch.testing.assert_close(_lerobot_reward(tmp_path / "copy", h=0.3).compute_reward(batch),
                                model.compute_reward(batch), rtol=0, atol=0)
+
+
+def test_lerobot_config_from_pretrained_reads_the_reward_directory(trained, tmp_path):
+    """LeRobot's own config path: RewardModelConfig.from_pretrained(dir), then make_reward_model."""
+    from lerobot.configs.rewards import RewardModelConfig
+    from lerobot.rewards import make_reward_model
+
+    from ilflow_hub.lerobot_plugin import IlflowFlowConfig, IlflowFlowRewardModel
+    from ilflow_hub.reward import FlowRewardModel
+
+    reward_dir, demos = trained
+    s, s_next = _transitions(demos)
+    batch = {"observation.state": torch.stack([s, s_next], dim=1)}
+    ours = FlowRewardModel.from_pretrained(reward_dir)
+    for loader in (RewardModelConfig, IlflowFlowConfig):
+        config = loader.from_pretrained(reward_dir)
+        assert isinstance(config, IlflowFlowConfig) and config.type == "ilflow_flow"
+        assert config.input_features["observation.state"].shape == (3,) and config.h == 0.0
+        config.pretrained_path = str(reward_dir)
+        torch.testing.assert_close(make_reward_model(config).compute_reward(batch), ours.log_prob(s, s_next, 0.0),
+                                   rtol=0, atol=0)
+    # a directory LeRobot saved keeps its knobs: the model's from_pretrained reads them back
+    _lerobot_reward(reward_dir, h=0.3, state_weight=1.0).save_pretrained(tmp_path / "knobs")
+    again = IlflowFlowRewardModel.from_pretrained(tmp_path / "knobs")
+    assert (again.config.h, again.state_weight) == (0.3, 1.0)
+    torch.testing.assert_close(again.compute_reward(batch), ours.reward(s, s_next, 0.3, state_weight=1.0),
+                               rtol=0, atol=0)
+
+
+def test_format_1_reward_directory_still_loads(trained, tmp_path):
+    """Rewards saved before the split (ilflow's config in config.json) load as before."""
+    import shutil
+
+    from ilflow_hub.reward import FlowRewardModel
+
+    reward_dir, demos = trained
+    old = tmp_path / "format1"
+    shutil.copytree(reward_dir, old)
+    config = json.loads((old / "ilflow_reward.json").read_text())
+    (old / "config.json").write_text(json.dumps({**config, "format_version": 1}))
+    (old / "ilflow_reward.json").unlink()
+    s, s_next = _transitions(demos)
+    torch.testing.assert_close(FlowRewardModel.from_pretrained(old).log_prob(s, s_next, 0.0),
+                               FlowRewardModel.from_pretrained(reward_dir).log_prob(s, s_next, 0.0), rtol=0, atol=0)
+    torch.testing.assert_close(_lerobot_reward(old).compute_reward({"observation.state": torch.stack([s, s_next], 1)}),
+                               FlowRewardModel.from_pretrained(reward_dir).log_prob(s, s_next, 0.0), rtol=0, atol=0)
+    (old / "config.json").write_text(json.dumps({**config, "format_version": 2}))
+    with pytest.raises(IlflowError, match="missing ilflow_reward.json"):
+        FlowRewardModel.from_pretrained(old)
 
 
 def test_bad_use_gives_one_line_errors(trained, tmp_path):

@@ -179,7 +179,7 @@ def test_readme_rl_library_snippet_runs_and_never_rewards_falling(tmp_path, hub_
 
     collect("Hopper-v5", 2, tmp_path / "demos", seed=0)
     train_reward(str(tmp_path / "demos"), tmp_path / "reward", epochs=3, calibrate_expert="none")
-    config = json.loads((tmp_path / "reward" / "config.json").read_text())
+    config = json.loads((tmp_path / "reward" / "ilflow_reward.json").read_text())
     assert {"floor", "scale", "state_weight", "zero_level", "h_action"} <= set(config["shaping"]["paper"])
     snippet = _readme_snippet()
     assert 'pull_model("user/hopper-flow")' in snippet and ".learn(300_000)" in snippet
@@ -303,7 +303,7 @@ def test_trained_reward_carries_the_trap_audit_in_config_and_card(tmp_path):
 
     collect("Pendulum-v1", 3, tmp_path / "demos", seed=0)
     summary = train_reward(str(tmp_path / "demos"), tmp_path / "reward", epochs=2, calibrate_expert="none")
-    config = json.loads((tmp_path / "reward" / "config.json").read_text())
+    config = json.loads((tmp_path / "reward" / "ilflow_reward.json").read_text())
     audit = config["audit"]
     assert {"expert (held out)", "random", "zero action", "small random (0.1)"} <= set(audit["behaviours"])
     assert {"paper", "paper, w=1", "state", "ratio", "strict"} <= set(audit["forms"])
@@ -317,3 +317,34 @@ def test_trained_reward_carries_the_trap_audit_in_config_and_card(tmp_path):
     results = {r.metric_name: r.metric_value for r in card.data.eval_results}
     assert results["Trap margin, form paper"] == pytest.approx(audit["forms"]["paper"]["trap_margin"], abs=1e-4)
     assert "## Trap audit" in card.text
+    _check_contrast_form(tmp_path / "reward", config)
+
+
+def _check_contrast_form(reward_dir, config):
+    """`reward train` fits the flow of degenerate behaviour; the `contrast` form is its log ratio, calibrated."""
+    from ilflow_hub.reward.shaping import RewardShaping
+
+    assert "contrast" in config["audit"]["forms"] and "contrast" in config["shaping"]
+    assert set(config["contrast"]["data"]["behaviour"]) == {"uniform random", "zero actions", "0.1 x uniform random"}
+    model = FlowRewardModel.from_pretrained(reward_dir)
+    assert model.has_contrast
+    shaping = RewardShaping.for_model(model, form="contrast")
+    cal = config["calibration"]
+    assert shaping.floor == cal["random"]["contrast_h0"] and shaping.cap == cal["expert"]["contrast_h0"]
+    assert shaping.scale == pytest.approx(shaping.cap - shaping.floor) and not shaping.h_action
+    assert RewardShaping.from_dict(config["shaping"]["contrast"]) == shaping
+    s, s_next = _states(64)
+    h = torch.zeros(64)
+    ratio = model.state_log_prob(s_next, h) - model.contrast_log_prob(s_next, h)
+    assert torch.allclose(shaping.log_prob(model, s, s_next, h), ratio)
+    expected = (ratio.clamp(shaping.floor, shaping.cap) - shaping.floor) / shaping.scale
+    assert torch.allclose(shaping.reward(model, s, s_next, h), expected)
+    with pytest.raises(IlflowError, match="overrides do not apply"):
+        RewardShaping.for_model(model, 2.0, form="contrast")
+    plain = _reward()
+    with pytest.raises(IlflowError, match="degenerate behaviour"):
+        RewardShaping.for_model(plain, form="contrast")
+    # a contrast tensor missing is refused like any other
+    tensors = load_file(str(reward_dir / MODEL_FILE))
+    save_file({k: v for k, v in tensors.items() if not k.startswith("contrast.")}, str(reward_dir / MODEL_FILE))
+    assert "weights do not match" in _load_error(reward_dir)

@@ -53,17 +53,14 @@ def convert(
         if not src.is_file():
             raise IlflowError(f"{src}: is a directory, expected a {fmt} file")
     env = env_info(env_id)
-    reader = {"npz": read_npz, "firl": read_firl, "minari": read_minari}[fmt]
-    episodes = reader(src)
+    provenance = {"method": "converted", "source_format": fmt}
+    if fmt == "minari":
+        episodes, provenance["source_dataset"] = _read_minari(str(src))
+    else:
+        episodes = {"npz": read_npz, "firl": read_firl}[fmt](src)
+        provenance["source_file"] = Path(str(src)).name
     _check_dim(src, episodes, env)
-    return write_demos(
-        out,
-        env_id,
-        episodes,
-        {"method": "converted", "source_format": fmt, "source_file": Path(str(src)).name},
-        env=env,
-        overwrite=overwrite,
-    )
+    return write_demos(out, env_id, episodes, provenance, env=env, overwrite=overwrite)
 
 
 def _check_dim(src, episodes: list[Episode], env) -> None:
@@ -233,7 +230,13 @@ def read_firl(src: Path) -> list[Episode]:
 
 
 def read_minari(dataset_id: str) -> list[Episode]:
-    """Episodes from a locally available Minari dataset (observations must be flat Boxes)."""
+    """Episodes from a locally available Minari dataset (observations must be flat Boxes),
+    with the reset seed Minari stored for each episode."""
+    return _read_minari(dataset_id)[0]
+
+
+def _read_minari(dataset_id: str) -> tuple[list[Episode], dict]:
+    """Episodes and the dataset's provenance: its full id (namespace included), env, algorithm."""
     try:
         import minari
     except ImportError as e:
@@ -242,6 +245,10 @@ def read_minari(dataset_id: str) -> list[Episode]:
         ds = minari.load_dataset(str(dataset_id), download=False)
     except Exception as e:
         raise IlflowError(f"Minari dataset {dataset_id!r} is not available locally: {e}") from e
+    try:
+        seeds = {int(m["id"]): m.get("seed") for m in ds.storage.get_episode_metadata(ds.episode_indices)}
+    except Exception:  # older layouts without per-episode metadata: no seeds
+        seeds = {}
     episodes = []
     for ep in ds.iterate_episodes():
         obs = np.asarray(ep.observations)
@@ -254,9 +261,14 @@ def read_minari(dataset_id: str) -> list[Episode]:
                 rewards=np.asarray(ep.rewards, np.float32),
                 actions=np.asarray(ep.actions, np.float32).reshape(len(ep.rewards), -1),
                 terminated=bool(np.asarray(ep.terminations)[-1]),
-                seed=None,
+                seed=None if seeds.get(int(ep.id)) is None else int(seeds[int(ep.id)]),
             )
         )
     if not episodes:
         raise IlflowError(f"Minari dataset {dataset_id!r} holds no episodes")
-    return episodes
+    meta = ds.storage.metadata
+    env_spec = getattr(ds.spec, "env_spec", None)
+    source = {"id": str(meta.get("dataset_id", dataset_id)), "env": getattr(env_spec, "id", None),
+              "algorithm": meta.get("algorithm_name"), "minari_version": meta.get("minari_version"),
+              "episodes_with_seeds": sum(ep.seed is not None for ep in episodes)}
+    return episodes, source

@@ -15,9 +15,11 @@ from ilflow_hub.errors import IlflowError
 class IlflowFlowConfig(RewardModelConfig):
     """How LeRobot scores transitions with an ilflow reward artifact.
 
-    The artifact itself (``model.safetensors`` + ilflow's ``config.json``) is named by
-    ``pretrained_path`` (a local folder or ``user/name``, with ``pretrained_revision``);
-    everything about the flow is read from it, so only the scoring knobs live here.
+    The artifact itself (``model.safetensors`` + ilflow's ``ilflow_reward.json``) is named
+    by ``pretrained_path`` (a local folder or ``user/name``, with ``pretrained_revision``);
+    everything about the flow is read from it, so only the scoring knobs live here. The
+    artifact's ``config.json`` is this config, so ``RewardModelConfig.from_pretrained(dir)``
+    returns it.
 
     Args:
         h: the noise level the reward is evaluated at, in ``[0, h_max]`` of the artifact
@@ -25,11 +27,15 @@ class IlflowFlowConfig(RewardModelConfig):
         state_weight: w of the state-density term ``w · log p̃(s'|h)``; ``None`` takes the
             artifact's ``default_state_weight`` (0 reproduces the paper).
         device: only ``"cpu"``: ilflow's flow evaluates on CPU tensors.
+        pad_reward: the reward of a padded frame (``observation.state_is_pad``: s' lies past
+            the episode's end, so there is no transition to score); 0 by default, so that
+            sums and means over a batch stay finite. Read the ``_is_pad`` mask to drop them.
     """
 
     device: str | None = "cpu"
     h: float = 0.0
     state_weight: float | None = None
+    pad_reward: float = 0.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -37,8 +43,20 @@ class IlflowFlowConfig(RewardModelConfig):
             raise IlflowError(f"ilflow_flow: device {self.device!r} is not supported; ilflow's flow runs on 'cpu'")
         if not (math.isfinite(self.h) and self.h >= 0):
             raise IlflowError(f"ilflow_flow: h = {self.h} must be a finite noise level >= 0")
+        if not math.isfinite(self.pad_reward):
+            raise IlflowError(f"ilflow_flow: pad_reward = {self.pad_reward} must be finite")
         if self.state_weight is not None and not math.isfinite(self.state_weight):
             raise IlflowError(f"ilflow_flow: state_weight = {self.state_weight} must be finite")
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, **kwargs) -> IlflowFlowConfig:
+        """LeRobot's loader, through the base class: the file carries the ``type`` key that a
+        subclass's draccus decoding would reject."""
+        config = RewardModelConfig.from_pretrained(pretrained_name_or_path, **kwargs)
+        if not isinstance(config, cls):
+            raise IlflowError(f"{pretrained_name_or_path}: config.json is a {config.type!r} reward config, "
+                              f"not {cls.__name__}")
+        return config
 
     @property
     def observation_delta_indices(self) -> list[int]:

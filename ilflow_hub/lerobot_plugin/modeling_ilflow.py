@@ -80,21 +80,27 @@ class IlflowFlowRewardModel(PreTrainedRewardModel):
         ref = str(pretrained_name_or_path)
         if revision and not Path(ref).expanduser().exists():
             ref = f"{ref}@{revision}"
+        path = resolve(ref, kind="model").path
+        flow_reward = FlowRewardModel.from_pretrained(path)
         if config is None:
-            config = IlflowFlowConfig(pretrained_path=str(pretrained_name_or_path), pretrained_revision=revision)
-        model = cls(config, FlowRewardModel.from_pretrained(resolve(ref, kind="model").path), **kwargs)
+            config = _saved_config(path) or IlflowFlowConfig()
+            config.pretrained_path, config.pretrained_revision = str(pretrained_name_or_path), revision
+        model = cls(config, flow_reward, **kwargs)
         return model.to(config.device).eval()
 
     def _save_pretrained(self, save_directory: Path) -> None:
-        # ilflow's artifact format, so ilflow and LeRobot both load what LeRobot saves.
+        # ilflow's artifact format (so ilflow and LeRobot both load what LeRobot saves),
+        # then LeRobot's config.json with this model's scoring knobs.
         self.flow_reward.save_pretrained(save_directory)
+        self.config._save_pretrained(save_directory)
 
     def compute_reward(self, batch: dict[str, Tensor]) -> Tensor:
         """Rewards ``(B,)`` of the transitions in ``batch[OBS_STATE]`` ``(B, 2, d)`` = ``(s, s')``.
 
         That is the layout a LeRobot dataset yields with this config's
         ``observation_delta_indices`` ``[0, 1]``. Where ``batch["observation.state_is_pad"]``
-        ``(B, 2)`` marks s' as padding (an episode's last frame: no transition) the reward is NaN.
+        ``(B, 2)`` marks s' as padding (an episode's last frame: no transition) the reward is
+        the config's ``pad_reward`` (0 unless set).
         """
         states = batch.get(OBS_STATE)
         if states is None:
@@ -108,5 +114,25 @@ class IlflowFlowRewardModel(PreTrainedRewardModel):
         reward = self.flow_reward.reward(states[:, 0], states[:, 1], self.config.h, state_weight=self.state_weight)
         pad = batch.get(OBS_STATE_IS_PAD)
         if pad is not None:
-            reward = reward.masked_fill(torch.as_tensor(pad, dtype=torch.bool)[:, 1].to(reward.device), float("nan"))
+            reward = reward.masked_fill(torch.as_tensor(pad, dtype=torch.bool)[:, 1].to(reward.device),
+                                        float(self.config.pad_reward))
         return reward
+
+
+def _saved_config(path: Path) -> IlflowFlowConfig | None:
+    """The LeRobot config a format-2 artifact carries in ``config.json`` (None for format 1)."""
+    import json
+
+    from ilflow_hub.reward.model import LEROBOT_CONFIG_FILE, LEROBOT_TYPE
+
+    try:
+        saved = json.loads((Path(path) / LEROBOT_CONFIG_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(saved, dict) or saved.get("type") != LEROBOT_TYPE:
+        return None
+    try:
+        config = IlflowFlowConfig.from_pretrained(path)
+    except Exception as e:  # draccus raises its own parsing errors: one line, naming the file
+        raise IlflowError(f"{Path(path) / LEROBOT_CONFIG_FILE}: not a valid {LEROBOT_TYPE} config ({e})") from e
+    return config

@@ -115,7 +115,7 @@ def audit_behaviours(env_id: str, *, expert_episodes=None, expert=None, seed: in
 
 
 def _log_prob_grid(model, episodes, hs) -> list[np.ndarray]:
-    """Per episode ``(H, 3, T)``: conditional, state and reference log-probs at every h (0 where absent)."""
+    """Per episode ``(H, 4, T)``: conditional, state, reference and contrast log-probs at every h (0 where absent)."""
     out = []
     for ep in episodes:
         s = torch.from_numpy(np.ascontiguousarray(ep.states[:-1], np.float32))
@@ -127,7 +127,9 @@ def _log_prob_grid(model, episodes, hs) -> list[np.ndarray]:
                 state = lp[1] if len(lp) > 1 else np.zeros_like(lp[0])
                 ref = model.reference_log_prob(s, s_next, float(h)).double().numpy() if model.has_reference \
                     else np.zeros_like(lp[0])
-                rows.append(np.stack([lp[0], state, ref]))
+                deg = model.contrast_log_prob(s_next, float(h)).double().numpy() \
+                    if getattr(model, "has_contrast", False) else np.zeros_like(lp[0])
+                rows.append(np.stack([lp[0], state, ref, deg]))
         out.append(np.stack(rows))
     return out
 
@@ -149,7 +151,7 @@ def trap_audit(model, forms: dict, sets: dict, *, h_grid=H_GRID) -> dict:
     for form_name, shaping in forms.items():
         per_h, best_h, learned = {}, {}, {}
         for name, grid in grids.items():
-            shaped = [shaping(shaping.combine(g[:, 0], g[:, 1], g[:, 2])) for g in grid]  # (H, T) each
+            shaped = [shaping(shaping.combine(g[:, 0], g[:, 1], g[:, 2], g[:, 3])) for g in grid]  # (H, T) each
             pooled = np.concatenate(shaped, axis=1)
             per_h[name] = [float(np.median(row)) for row in pooled]
             best_h[name] = float(pooled.max(0).mean())

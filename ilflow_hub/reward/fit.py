@@ -55,6 +55,9 @@ def shaping_numbers(model, s_expert: np.ndarray, s_next_expert: np.ndarray, env_
         expert["ratio"] = float(np.median(ratio.double().numpy()))
     random_eps = collect_episodes(env_id, RANDOM_EPISODES, random_policy(), seed=RANDOM_SEED)
     random = _medians(model, *_transitions(random_eps), h_max)
+    if model.has_contrast:
+        expert["contrast"] = _contrast_median(model, s_next_expert)
+        random["contrast"] = _contrast_median(model, _transitions(random_eps)[1])
     from ilflow_hub.envs.registry import make_env
 
     env = make_env(env_id)
@@ -66,12 +69,21 @@ def shaping_numbers(model, s_expert: np.ndarray, s_next_expert: np.ndarray, env_
     zero = _medians(model, *_transitions(zero_eps), 0.0)
     return {
         "expert": {"conditional_h0": expert["conditional"], "state_h0": expert.get("state"),
-                   "ratio_h0": expert.get("ratio"), "transitions": int(len(s_expert))},
+                   "ratio_h0": expert.get("ratio"), "contrast_h0": expert.get("contrast"),
+                   "transitions": int(len(s_expert))},
         "random": {"conditional_hmax": random["conditional"], "state_hmax": random.get("state"),
-                   "episodes": RANDOM_EPISODES, "seed": RANDOM_SEED},
+                   "contrast_h0": random.get("contrast"), "episodes": RANDOM_EPISODES, "seed": RANDOM_SEED},
         "zero_action": {"conditional_h0": zero["conditional"], "state_h0": zero.get("state"),
                         "episodes": ZERO_ACTION_EPISODES, "seed": ZERO_ACTION_SEED},
     }
+
+
+def _contrast_median(model, s_next: np.ndarray) -> float:
+    """Median of ``log p̃(s') − log p̃_D(s')`` at h = 0 (the `contrast` form's log ratio)."""
+    s_next = torch.from_numpy(np.ascontiguousarray(s_next, np.float32))
+    h0 = torch.zeros(len(s_next))
+    ratio = model.state_log_prob(s_next, h0) - model.contrast_log_prob(s_next, h0)
+    return float(np.median(ratio.double().numpy()))
 
 
 def _transitions(episodes) -> tuple[np.ndarray, np.ndarray]:
@@ -130,6 +142,18 @@ def train_reward(
         reference_info = {"data": {**reference_info, "transitions": int(len(s_ref))},
                           "training": {"epochs_run": ref_history["epochs_run"], "seconds": ref_history["seconds"],
                                        "final_train_ll": ref_history["train_ll"][-1]}}
+    contrast_flow, contrast_info = None, None
+    if reference and state_flow:
+        from ilflow_hub.reward.reference import degenerate_states
+
+        if stage is not None:
+            stage("contrast flow: states of uniform-random, zero and small actions from resets")
+        s_deg, s_next_deg, contrast_info = degenerate_states(demos.env_id)
+        contrast_config = FlowConfig(epochs=epochs, h_max=h_max, noise=noise, state_flow=True)
+        contrast_flow, deg_history = train_flow(s_deg, s_next_deg, contrast_config, seed=seed + 2)
+        contrast_info = {"data": contrast_info,
+                         "training": {"epochs_run": deg_history["epochs_run"], "seconds": deg_history["seconds"],
+                                      "final_train_ll": deg_history["train_ll"][-1]}}
 
     returns = [ep.env_return for ep in eps if ep.env_return is not None]
     dataset_info = {
@@ -151,7 +175,8 @@ def train_reward(
                                       "seconds": history["seconds"], "final_train_ll": history["train_ll"][-1],
                                       "val_ll": history["val_ll"][-1] if history["val_ll"] else None,
                                       "library_version": __version__},
-                            reference=reference_flow, reference_info=reference_info)
+                            reference=reference_flow, reference_info=reference_info,
+                            contrast=contrast_flow, contrast_info=contrast_info)
     s_cal, s_next_cal = val if val is not None else (s, s_next)
     model.config["calibration"] = shaping_numbers(model, s_cal, s_next_cal, demos.env_id)
     from ilflow_hub.reward.audit import run_audit

@@ -1,6 +1,11 @@
-"""The reward artifact: a noise-conditioned flow saved as ``model.safetensors`` + ``config.json``.
+"""The reward artifact: a noise-conditioned flow saved as ``model.safetensors`` + two JSON files.
 
 LeRobot's vocabulary: :meth:`FlowRewardModel.save_pretrained` / :meth:`from_pretrained`.
+From format 2 on, ``config.json`` is LeRobot's reward-model config (``"type":
+"ilflow_flow"`` and its scoring knobs), so ``RewardModelConfig.from_pretrained(dir)``
+reads it, and ilflow's own config (the flow, the data, the calibration, the audit)
+lives in ``ilflow_reward.json``. Format-1 artifacts (ilflow's config in ``config.json``)
+still load.
 Loading reads safetensors and JSON only (never a pickle) and checks everything before
 it builds anything: the format version, that no pickle-capable file sits beside the
 weights, that every tensor the config implies is there with its shape and finite.
@@ -21,11 +26,14 @@ from ilflow_hub.atomic import atomic_write_bytes, atomic_write_text
 from ilflow_hub.errors import IlflowError
 
 FORMAT = "ilflow-flow-reward"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 MODEL_FILE = "model.safetensors"
-CONFIG_FILE = "config.json"
+CONFIG_FILE = "ilflow_reward.json"  # ilflow's config (format 2 on)
+LEROBOT_CONFIG_FILE = "config.json"  # LeRobot's reward-model config (format 2 on); ilflow's in format 1
+LEROBOT_TYPE = "ilflow_flow"
 NORMALIZATION_KEYS = ("state_mean", "state_std")
 REFERENCE_PREFIX = "reference."  # tensors of the optional reference flow in model.safetensors
+CONTRAST_PREFIX = "contrast."  # tensors of the optional flow of degenerate behaviour (form `contrast`)
 
 
 class FlowRewardModel:
@@ -42,10 +50,11 @@ class FlowRewardModel:
 
     def __init__(self, flow, *, env_id: str, state_names: list[str], dataset: dict | None = None,
                  training: dict | None = None, calibration: dict | None = None, source: str | None = None,
-                 reference=None, reference_info: dict | None = None):
+                 reference=None, reference_info: dict | None = None, contrast=None, contrast_info: dict | None = None):
         self.flow = flow.eval()
         self.flow.requires_grad_(False)
         self.reference = reference.eval().requires_grad_(False) if reference is not None else None
+        self.contrast = contrast.eval().requires_grad_(False) if contrast is not None else None
         self.config = {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
@@ -66,6 +75,8 @@ class FlowRewardModel:
         }
         if reference is not None:
             self.config["reference"] = {"flow": reference.config.to_dict(), **(reference_info or {})}
+        if contrast is not None:
+            self.config["contrast"] = {"flow": contrast.config.to_dict(), **(contrast_info or {})}
         self.source = source
 
     @property
@@ -97,14 +108,32 @@ class FlowRewardModel:
         with torch.no_grad():
             return self.reference.log_prob(s, s_next, h)
 
+    @property
+    def has_contrast(self) -> bool:
+        return self.contrast is not None
+
+    def contrast_log_prob(self, s_next, h) -> Tensor:
+        """``log p̃_D(s'|h)``: the state density of degenerate behaviour (random, zero and
+        small actions from the resets), shape ``(N,)``."""
+        if self.contrast is None:
+            raise IlflowError(f"reward {self.source or ''}: has no flow of degenerate behaviour (form `contrast`); "
+                              "retrain it with `ilflow reward train` (--reference)")
+        with torch.no_grad():
+            return self.contrast.state_log_prob(s_next, h)
+
     def reward(self, s, s_next, h, state_weight: float = 0.0, conditional_weight: float = 1.0,
-               reference_weight: float = 0.0) -> Tensor:
-        """``c · log p̃(s'|s,h) + w · log p̃(s'|h) − r · log p̃_ref(s'|s,h)``; shape ``(N,)``.
+               reference_weight: float = 0.0, contrast_weight: float = 0.0) -> Tensor:
+        """``c · log p̃(s'|s,h) + w · log p̃(s'|h) − r · log p̃_ref(s'|s,h) − k · log p̃_D(s'|h)``; ``(N,)``.
 
         ``c = 1, w = 0, r = 0`` is the paper's reward; ``c = 0`` keeps the state term alone;
         ``c = r = 1`` is the log density ratio of expert to reference transitions, in which
-        what the dynamics allow from ``s`` cancels and what the expert chooses remains.
+        what the dynamics allow from ``s`` cancels and what the expert chooses remains;
+        ``c = 0, w = k = 1`` is the log density ratio of expert states to states of
+        degenerate behaviour (form ``contrast``).
         """
+        if contrast_weight:
+            base = self.reward(s, s_next, h, state_weight, conditional_weight, reference_weight)
+            return base - contrast_weight * self.contrast_log_prob(s_next, h)
         if reference_weight:
             base = self.reward(s, s_next, h, state_weight, conditional_weight) if (state_weight or conditional_weight) \
                 else 0.0
@@ -121,8 +150,22 @@ class FlowRewardModel:
 
     # ── artifact ───────────────────────────────────────────────────────
 
+    def lerobot_config(self) -> dict:
+        """LeRobot's ``config.json``: what ``RewardModelConfig.from_pretrained`` decodes
+        (the ``ilflow_flow`` type at its defaults, with this reward's feature shapes)."""
+        return {
+            "type": LEROBOT_TYPE,
+            "input_features": {"observation.state": {"type": "STATE", "shape": [int(self.config["state_dim"])]}},
+            "output_features": {"reward": {"type": "REWARD", "shape": [1]}},
+            "device": "cpu",
+            "h": 0.0,
+            "state_weight": None,
+            "pad_reward": 0.0,
+        }
+
     def save_pretrained(self, directory: str | Path) -> Path:
-        """Write ``model.safetensors`` and ``config.json`` into ``directory`` (each atomically)."""
+        """Write ``model.safetensors``, ``ilflow_reward.json`` and LeRobot's ``config.json``
+        into ``directory`` (each atomically)."""
         from safetensors.torch import save
 
         directory = Path(directory)
@@ -131,11 +174,16 @@ class FlowRewardModel:
         if self.reference is not None:
             tensors.update({REFERENCE_PREFIX + k: v.detach().contiguous().clone()
                             for k, v in self.reference.state_dict().items()})
+        if self.contrast is not None:
+            tensors.update({CONTRAST_PREFIX + k: v.detach().contiguous().clone()
+                            for k, v in self.contrast.state_dict().items()})
         # The standardization statistics live in the weights; config.json repeats them so a
         # reader can check compatibility without torch (from_pretrained checks they agree).
         self.config["normalization"] = {k: tensors[k].double().tolist() for k in NORMALIZATION_KEYS}
+        self.config["format_version"] = FORMAT_VERSION  # a format-1 model is saved in today's format
         atomic_write_bytes(directory / MODEL_FILE, save(tensors, metadata={"format": FORMAT}))
         atomic_write_text(directory / CONFIG_FILE, json.dumps(self.config, indent=2, default=_json_default) + "\n")
+        atomic_write_text(directory / LEROBOT_CONFIG_FILE, json.dumps(self.lerobot_config(), indent=2) + "\n")
         return directory
 
     @classmethod
@@ -144,16 +192,21 @@ class FlowRewardModel:
         from ilflow_hub.flow import FlowConfig, NoiseConditionedFlow
         from ilflow_hub.safeload import check_tensors, open_artifact
 
-        directory, cfg, tensors = open_artifact(directory, what="reward model", fmt=FORMAT, version=FORMAT_VERSION)
+        name = CONFIG_FILE if (Path(directory) / CONFIG_FILE).is_file() else LEROBOT_CONFIG_FILE  # format 1
+        directory, cfg, tensors = open_artifact(directory, what="reward model", fmt=FORMAT, version=FORMAT_VERSION,
+                                                config_name=name)
+        if name == LEROBOT_CONFIG_FILE and cfg.get("format_version") != 1:
+            raise IlflowError(f"{directory}: missing {CONFIG_FILE} (format {cfg.get('format_version')} keeps "
+                              f"ilflow's config there)")
         model_file = directory / MODEL_FILE
         try:
             flow_config = FlowConfig.from_dict(cfg["flow"])
             dim = int(cfg["state_dim"])
             names = list(cfg["state_names"])
         except (KeyError, TypeError, ValueError) as e:
-            raise IlflowError(f"{directory / CONFIG_FILE}: bad or missing field ({e})") from e
+            raise IlflowError(f"{directory / name}: bad or missing field ({e})") from e
         if len(names) != dim:
-            raise IlflowError(f"{directory / CONFIG_FILE}: {len(names)} state_names for state_dim {dim}")
+            raise IlflowError(f"{directory / name}: {len(names)} state_names for state_dim {dim}")
         placeholder = {"state_mean": np.zeros(dim), "state_std": np.ones(dim), "target_mean": np.zeros(dim),
                        "target_var": np.ones(dim), "state_target_mean": np.zeros(dim), "state_target_var": np.ones(dim)}
         flow = NoiseConditionedFlow(flow_config, dim, placeholder)
@@ -162,27 +215,43 @@ class FlowRewardModel:
             try:
                 reference = NoiseConditionedFlow(FlowConfig.from_dict(cfg["reference"]["flow"]), dim, placeholder)
             except (KeyError, TypeError, ValueError, IlflowError) as e:
-                raise IlflowError(f"{directory / CONFIG_FILE}: bad reference flow config ({e})") from e
+                raise IlflowError(f"{directory / name}: bad reference flow config ({e})") from e
+        contrast = None
+        if cfg.get("contrast") is not None:
+            try:
+                contrast = NoiseConditionedFlow(FlowConfig.from_dict(cfg["contrast"]["flow"]), dim, placeholder)
+            except (KeyError, TypeError, ValueError, IlflowError) as e:
+                raise IlflowError(f"{directory / name}: bad contrast flow config ({e})") from e
+            if not contrast.has_state_flow:
+                raise IlflowError(f"{directory / name}: the contrast flow has no state-density flow")
         expected = {k: tuple(v.shape) for k, v in flow.state_dict().items()}
         if reference is not None:
             expected.update({REFERENCE_PREFIX + k: tuple(v.shape) for k, v in reference.state_dict().items()})
-        check_tensors(model_file, tensors, expected)
+        if contrast is not None:
+            expected.update({CONTRAST_PREFIX + k: tuple(v.shape) for k, v in contrast.state_dict().items()})
+        check_tensors(model_file, tensors, expected, config_name=name)
         for key, values in (cfg.get("normalization") or {}).items():
             if key in tensors and not np.allclose(np.asarray(values, np.float64), tensors[key].double().numpy(),
                                                   rtol=1e-6, atol=1e-9):
-                raise IlflowError(f"{directory / CONFIG_FILE}: normalization {key} disagrees with {MODEL_FILE}")
-        flow.load_state_dict({k: v for k, v in tensors.items() if not k.startswith(REFERENCE_PREFIX)})
+                raise IlflowError(f"{directory / name}: normalization {key} disagrees with {MODEL_FILE}")
+        flow.load_state_dict({k: v for k, v in tensors.items()
+                              if not k.startswith((REFERENCE_PREFIX, CONTRAST_PREFIX))})
         if reference is not None:
             reference.load_state_dict({k.removeprefix(REFERENCE_PREFIX): v for k, v in tensors.items()
                                        if k.startswith(REFERENCE_PREFIX)})
             reference = reference.eval().requires_grad_(False)
+        if contrast is not None:
+            contrast.load_state_dict({k.removeprefix(CONTRAST_PREFIX): v for k, v in tensors.items()
+                                      if k.startswith(CONTRAST_PREFIX)})
+            contrast = contrast.eval().requires_grad_(False)
         model = cls.__new__(cls)
         model.flow = flow.eval().requires_grad_(False)
         model.reference = reference
+        model.contrast = contrast
         model.config = cfg
         model.source = str(directory)
         if bool(cfg.get("has_state_flow", flow.has_state_flow)) != flow.has_state_flow:
-            raise IlflowError(f"{directory / CONFIG_FILE}: has_state_flow disagrees with the flow config")
+            raise IlflowError(f"{directory / name}: has_state_flow disagrees with the flow config")
         return model
 
     def check_env(self, env_id: str, state_dim: int) -> None:

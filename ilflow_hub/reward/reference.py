@@ -90,3 +90,40 @@ def reference_transitions(env_id: str, demo_states: np.ndarray, *, seed: int = R
     info = {"behaviour": "uniform-random actions", "from_demo_states": int(from_demos),
             "from_resets": int(len(s_r)), "reset_episodes": reset_episodes, "seed": seed}
     return s_all[keep], s_next_all[keep], info
+
+
+CONTRAST_SEED = 93_000  # reset seeds and action draws of the degenerate behaviour (form `contrast`)
+CONTRAST_EPISODES = {"uniform random": 60, "zero actions": 10, "0.1 x uniform random": 20}
+
+
+def degenerate_states(env_id: str, *, seed: int = CONTRAST_SEED) -> tuple[np.ndarray, np.ndarray, dict]:
+    """States of degenerate behaviour from the env's resets: uniform-random, zero and small actions.
+
+    The `contrast` form divides the expert's state density by the density of these states,
+    so that what an agent reaches by doing little (standing, lying, falling slowly, flailing)
+    scores below what the expert reaches, while states near the expert's stay graded by how
+    much more expert-like than degenerate they are (``docs/locomotion.md``, section 16).
+
+    Returns:
+        ``s, s_next`` (float32, ``(M, d)``: the flow is fitted on transitions, its state
+        half models ``s_next``) and a description for the reward's config.
+    """
+    from ilflow_hub.demos.collect import ResolvedPolicy, collect_episodes
+    from ilflow_hub.envs.registry import make_env
+    from ilflow_hub.reward.audit import random_policy, small_random_policy, zero_policy
+
+    env = make_env(env_id)
+    try:
+        nu = int(np.prod(env.action_space.shape))
+        policies: dict[str, ResolvedPolicy] = {"uniform random": random_policy(), "zero actions": zero_policy(nu),
+                                               "0.1 x uniform random": small_random_policy(nu)}
+        episodes = []
+        for i, (name, count) in enumerate(CONTRAST_EPISODES.items()):
+            episodes += collect_episodes(env_id, count, policies[name], seed=seed + 1_000 * i, env=env)
+    finally:
+        env.close()
+    s = np.concatenate([ep.states[:-1] for ep in episodes]).astype(np.float32)
+    s_next = np.concatenate([ep.states[1:] for ep in episodes]).astype(np.float32)
+    keep = np.isfinite(s).all(1) & np.isfinite(s_next).all(1)
+    info = {"behaviour": dict(CONTRAST_EPISODES), "from_resets": int(keep.sum()), "seed": seed}
+    return s[keep], s_next[keep], info

@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-ZERO_LEVELS = ("random-hmax", "zero-action", "reference")
+ZERO_LEVELS = ("random-hmax", "zero-action", "reference", "random-contrast")
 
 FORMS: dict[str, dict] = {
     # IL-flOw as published: log p(s'|s,h), the agent chooses h, an alive-bonus floor.
@@ -58,6 +58,13 @@ FORMS: dict[str, dict] = {
     # standing and lunging gaits RL found) it falls to the zero level, nat for nat.
     "guarded": {"conditional_weight": 1.0, "state_weight": 1.0, "reference_weight": 1.0, "zero_level": "reference",
                 "h_action": False, "hinge_margin": 10.0},
+    # The log density ratio of expert states to states of degenerate behaviour (uniform
+    # random, zero and small actions from the resets), log p(s') − log p_D(s'), at h = 0.
+    # Doing little scores below the expert by construction, and near-expert states stay
+    # graded (a noisy hop above a stance). Zero level: uniform random's median; capped at
+    # the expert's median.
+    "contrast": {"conditional_weight": 0.0, "state_weight": 1.0, "contrast_weight": 1.0,
+                 "zero_level": "random-contrast", "h_action": False},
 }
 DEFAULT_FORM = "paper"
 
@@ -66,7 +73,8 @@ def usable_forms(model) -> list[str]:
     """The names of :data:`FORMS` that ``model`` has the flows for."""
     return [name for name, spec in FORMS.items()
             if (not spec["state_weight"] or model.has_state_flow)
-            and (not spec.get("reference_weight") or model.has_reference)]
+            and (not spec.get("reference_weight") or model.has_reference)
+            and (not spec.get("contrast_weight") or getattr(model, "has_contrast", False))]
 
 
 def _hinge(state, hinge):
@@ -85,6 +93,7 @@ class RewardShaping:
         state_weight: w, the weight of ``log p̃(s'|h)``.
         conditional_weight: c, the weight of ``log p̃(s'|s,h)``.
         reference_weight: r, the weight of ``−log p̃_ref(s'|s,h)`` (the reference flow).
+        contrast_weight: k, the weight of ``−log p̃_D(s'|h)`` (the flow of degenerate behaviour).
         cap: ``ℓ`` is clipped above at this value (None: not at all).
         zero_level: which calibration number set ``floor`` (one of :data:`ZERO_LEVELS`).
         h_action: whether the agent chooses h (otherwise h = 0).
@@ -107,18 +116,19 @@ class RewardShaping:
     fixed_horizon: bool = False
     form: str = "custom"
     state_hinge: float | None = None
+    contrast_weight: float = 0.0
 
     def __post_init__(self) -> None:
         from ilflow_hub.errors import IlflowError
 
-        for name in ("floor", "scale", "state_weight", "conditional_weight", "reference_weight"):
+        for name in ("floor", "scale", "state_weight", "conditional_weight", "reference_weight", "contrast_weight"):
             if not math.isfinite(getattr(self, name)):
                 raise IlflowError(f"reward shaping: {name} must be a finite number, got {getattr(self, name)}")
         if self.scale <= 0:
             raise IlflowError(f"reward shaping: scale must be positive, got {self.scale}")
         if self.cap is not None and not (math.isfinite(self.cap) and self.cap > self.floor):
             raise IlflowError(f"reward shaping: cap must be a finite number above the floor, got {self.cap}")
-        if self.state_weight < 0 or self.conditional_weight < 0 or self.reference_weight < 0:
+        if min(self.state_weight, self.conditional_weight, self.reference_weight, self.contrast_weight) < 0:
             raise IlflowError(f"reward shaping: weights must be >= 0, got c={self.conditional_weight}, "
                               f"w={self.state_weight}")
         if self.state_hinge is not None and not math.isfinite(self.state_hinge):
@@ -130,7 +140,8 @@ class RewardShaping:
         """``ℓ`` (:meth:`combine`) of ``model`` for transitions (N, d); (N,)."""
         if self.state_hinge is None:
             return model.reward(s, s_next, h, state_weight=self.state_weight,
-                                conditional_weight=self.conditional_weight, reference_weight=self.reference_weight)
+                                conditional_weight=self.conditional_weight, reference_weight=self.reference_weight,
+                                contrast_weight=self.contrast_weight)
         base = model.reward(s, s_next, h, conditional_weight=self.conditional_weight,
                             reference_weight=self.reference_weight)
         return base + self.state_weight * _hinge(model.state_log_prob(s_next, h), self.state_hinge)
@@ -141,12 +152,13 @@ class RewardShaping:
         evaluation, scoring and the gymnasium wrapper all go through this."""
         return self(self.log_prob(model, s, s_next, h))
 
-    def combine(self, conditional, state, reference):
-        """``ℓ = c · conditional + w · state' − r · reference`` from the three log-probs (any
-        array type), with ``state' = min(state − state_hinge, 0)`` when the hinge is set."""
+    def combine(self, conditional, state, reference, contrast=0.0):
+        """``ℓ = c · conditional + w · state' − r · reference − k · contrast`` from the four
+        log-probs (any array type), with ``state' = min(state − state_hinge, 0)`` when the
+        hinge is set."""
         state_term = state if self.state_hinge is None else _hinge(state, self.state_hinge)
         return (self.conditional_weight * conditional + self.state_weight * state_term
-                - self.reference_weight * reference)
+                - self.reference_weight * reference - self.contrast_weight * contrast)
 
     def __call__(self, log_prob):
         """``(max(ℓ, floor) − floor) / scale`` for numpy arrays or torch tensors."""
@@ -200,6 +212,7 @@ class RewardShaping:
         spec = dict(FORMS[name])
         spec.setdefault("fixed_horizon", False)
         spec.setdefault("reference_weight", 0.0)
+        spec.setdefault("contrast_weight", 0.0)
         margin = spec.pop("hinge_margin", None)
         overrides = {"state_weight": state_weight, "conditional_weight": conditional_weight,
                      "zero_level": zero_level, "h_action": h_action}
@@ -218,6 +231,8 @@ class RewardShaping:
             except (KeyError, TypeError) as e:
                 raise IlflowError(f"reward {model.source or ''}: config.json lacks the expert's state-density "
                                   "calibration; retrain it with `ilflow reward train`") from e
+        if spec["zero_level"] == "random-contrast" or spec["contrast_weight"]:
+            return cls._contrast(model, spec, name, changed)
         if spec["zero_level"] == "reference":
             if not (r and c == r and (w == 0 or hinge is not None)):
                 raise IlflowError("reward form: the 'reference' zero level is for the log density ratio (c = r, and "
@@ -258,3 +273,30 @@ class RewardShaping:
         return cls(floor=floor, scale=scale, state_weight=w, conditional_weight=c, zero_level=spec["zero_level"],
                    h_action=bool(spec["h_action"]), fixed_horizon=bool(spec["fixed_horizon"]),
                    form=name if not changed else "custom")
+
+    @classmethod
+    def _contrast(cls, model, spec: dict, name: str, changed: dict) -> RewardShaping:
+        """The `contrast` form: ``ℓ = log p̃(s') − log p̃_D(s')`` at h = 0, floor at uniform
+        random's median, capped (and scaled) at the held-out expert's median."""
+        from ilflow_hub.errors import IlflowError
+
+        if not (spec["zero_level"] == "random-contrast" and spec["contrast_weight"] == spec["state_weight"] == 1.0
+                and not spec["conditional_weight"] and not spec.get("reference_weight") and not spec["h_action"]):
+            raise IlflowError("reward form 'contrast': it is log p(s') − log p_D(s') at h = 0 with its own zero "
+                              "level; --state-weight and the other overrides do not apply")
+        if not getattr(model, "has_contrast", False) or not model.has_state_flow:
+            raise IlflowError(f"reward {model.source or ''}: form 'contrast' needs the state flow and the flow of "
+                              "degenerate behaviour, which this reward lacks; retrain it with `ilflow reward train`")
+        cal = model.config.get("calibration") or {}
+        try:
+            level = float(cal["expert"]["contrast_h0"])
+            floor = float(cal["random"]["contrast_h0"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise IlflowError(f"reward {model.source or ''}: ilflow_reward.json lacks the contrast calibration; "
+                              "retrain it with `ilflow reward train`") from e
+        if not level > floor:
+            raise IlflowError(f"reward {model.source or ''}: held-out expert states are not more expert-like than "
+                              f"uniform random ones under the contrast (medians {level:.2f} vs {floor:.2f})")
+        return cls(floor=floor, scale=level - floor, state_weight=1.0, conditional_weight=0.0, contrast_weight=1.0,
+                   cap=level, zero_level="random-contrast", h_action=False,
+                   fixed_horizon=bool(spec["fixed_horizon"]), form=name if not changed else "custom")

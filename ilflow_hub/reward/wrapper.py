@@ -19,6 +19,11 @@ gives ``ℓ`` itself (then add your own termination rule).
 
 This computes the flow once per step (batch of one: simple, not fast); ilflow's own
 policy training labels transitions in batches instead (``ilflow policy train``).
+
+It leaves torch's thread count alone: the RL library that drives the env owns that
+setting (ilflow's own training functions scope theirs to one thread, which is fastest for
+these small networks on a shared CPU; ``torch.set_num_threads(1)`` usually is for SB3's
+default MLPs as well).
 """
 
 from __future__ import annotations
