@@ -35,6 +35,9 @@ RESULTS = Path(__file__).parent / "results" / "locomotion.json"
 ILFLOW = [sys.executable, "-m", "ilflow_hub.cli.main"]
 ENVS = ("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5")
 EVAL_EVERY = 15_000
+# Started with the fixed trainer (the cap fix is in 8eb754e, 09:29) but before run.json
+# recorded how the buffer is labelled (b1dfe7b): capped, though run.json does not say so.
+STARTED_AFTER_THE_FIX = {"il_guarded_g99_s0"}
 
 
 def run(*args: str) -> None:
@@ -46,6 +49,17 @@ def evals(run_dir: Path) -> list[dict]:
     from ilflow_hub.runlog import read_metrics  # drops a last line cut by a kill
 
     return [e for e in read_metrics(run_dir / "metrics.jsonl") if e.get("kind") == "eval"]
+
+
+def reward_config(reward_dir: Path) -> dict | None:
+    """ilflow's config of a reward directory: ilflow_reward.json (format 2) or config.json (format 1)."""
+    for name in ("ilflow_reward.json", "config.json"):
+        path = Path(reward_dir) / name
+        if path.is_file():
+            cfg = json.loads(path.read_text())
+            if cfg.get("format") == "ilflow-flow-reward":
+                return cfg
+    return None
 
 
 def ilflow_row(run_dir: Path, expert: float) -> dict | None:
@@ -62,8 +76,13 @@ def ilflow_row(run_dir: Path, expert: float) -> dict | None:
     shaping = meta["shaping"]
     # Until the fix (docs/locomotion.md, section 10) policy training ignored the shaping's cap;
     # runs since record how the replay buffer was labelled.
-    uncapped = shaping.get("cap") is not None and (meta.get("training_reward") or {}).get("cap") is not True
+    uncapped = shaping.get("cap") is not None and (meta.get("training_reward") or {}).get("cap") is not True \
+        and run_dir.name not in STARTED_AFTER_THE_FIX
+    reward = reward_config(Path(meta["reward"]["ref"])) if Path(meta["reward"]["ref"]).is_dir() else None
+    form = shaping.get("form")
+    margin = (reward or {}).get("audit", {}).get("forms", {}).get(form, {}).get("trap_margin")
     return {"seed": meta["seed"], "steps": ev[-1]["step"], "planned_steps": meta["steps"],
+            "reward": meta["reward"]["ref"], "trap_margin": margin,
             "design": (shaping.get("form", "custom") if shaping.get("form") != "custom" or shaping.get("state_weight") != 1
                        else "paper, w=1") + (f", gamma {meta['gamma']:g}" if meta.get("gamma", 1.0) != 1.0 else "")
             + (", trained uncapped (before the fix)" if uncapped else ""),
@@ -131,9 +150,9 @@ def main() -> None:
     results = json.loads(RESULTS.read_text()) if RESULTS.is_file() else {"envs": {}}
     for env in ENVS:
         w = args.work / env
-        if not (w / "reward" / "config.json").is_file():
+        reward_cfg = reward_config(w / "reward")
+        if reward_cfg is None:
             continue
-        reward_cfg = json.loads((w / "reward" / "config.json").read_text())
         expert = reward_cfg["dataset"]["return_mean"]
         entry = results["envs"].setdefault(env, {})
         entry["trap_margin"] = {k: f["trap_margin"] for k, f in reward_cfg.get("audit", {}).get("forms", {}).items()}

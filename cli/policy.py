@@ -58,12 +58,14 @@ def train(
     eval_every: EvalEveryOpt = None,
     record_every: Annotated[int | None, typer.Option("--record-every",
                                                      help="Env steps between recorded rollouts.")] = None,
-    form: Annotated[str | None, typer.Option("--form", help="Reward form: paper (log p(s'|s,h), h-action, "
-                                             "alive-bonus floor; the default), state (log p(s') at h = 0), fixed "
+    form: Annotated[str | None, typer.Option("--form", help="Reward form: contrast (the default where the "
+                                             "reward has its flows), paper (log p(s'|s,h), h-action, alive-bonus "
+                                             "floor; the default otherwise, and with --state-weight), state (log "
+                                             "p(s') at h = 0), fixed "
                                              "(state, no early termination), ratio (log p(s'|s) - log p_ref(s'|s)), "
                                              "strict (both at h = 0, zero level at doing nothing), guarded (ratio "
-                                             "with a state-density hinge) or contrast (log p(s') - log p_D(s'), "
-                                             "p_D: degenerate behaviour); see the README.")] = None,
+                                             "with a state-density hinge); contrast is log p(s') - log p_D(s') "
+                                             "(p_D: degenerate behaviour); see the README.")] = None,
     state_weight: Annotated[float | None, typer.Option("--state-weight",
                                                        help="Weight w of the state-density term "
                                                             "(default: the form's).")] = None,

@@ -58,7 +58,7 @@ def test_policy_train_help_names_every_reward_form():
     proc = ilflow("policy", "train", "-h")
     assert proc.returncode == 0, proc.stderr
     text = " ".join(proc.stdout.replace("│", " ").split())
-    missing = [name for name in FORMS if f"{name} (" not in text]
+    missing = [name for name in FORMS if f"{name} (" not in text]  # "contrast (the default ..." counts
     assert not missing, f"--form help lacks {missing}"
 
 

@@ -194,13 +194,12 @@ SMALL_MARGIN = 0.5  # below this the card warns that doing little pays
 
 def standard_forms(model) -> dict:
     """The forms every reward is audited under: the paper's, the paper's with the state term, and ours."""
-    from ilflow_hub.reward.shaping import RewardShaping, usable_forms
+    from ilflow_hub.reward.shaping import RewardShaping, shapings
 
     forms = {"paper": RewardShaping.for_model(model, form="paper")}
     if model.has_state_flow:
         forms["paper, w=1"] = RewardShaping.for_model(model, 1.0, form="paper")
-    for name in usable_forms(model):
-        forms[name] = RewardShaping.for_model(model, form=name)
+    forms.update({name: shaping for name, shaping in shapings(model).items() if name != "paper"})
     return forms
 
 

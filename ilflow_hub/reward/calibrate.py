@@ -68,7 +68,7 @@ def draw(model, sets: dict, out: str | Path, *, state_weight: float = 0.0, title
 
     from ilflow_hub.reward.shaping import RewardShaping
 
-    shaping = RewardShaping.for_model(model, state_weight)
+    shaping = RewardShaping.for_model(model, state_weight, form="paper")  # the paper's log p(s'|s,h) + w log p(s'|h)
     fig, (ax_traj, ax_step) = plt.subplots(1, 2, figsize=(11, 4.4))
     cmap = plt.get_cmap("plasma_r")
     styles = {"expert": ("black", "expert (held out)"), "random": ("tab:green", "random")}

@@ -51,7 +51,9 @@ def card_text(model) -> str:
         "Rational-quadratic spline coupling flow, conditioned on the standardized state and the noise "
         "level h, conditional diagonal-normal base."
         + (" The artifact also holds the unconditional state flow `log p(s'|h)` for the optional "
-           "state-density term." if model.has_state_flow else ""),
+           "state-density term." if model.has_state_flow else "")
+        + (" It also holds a flow of degenerate behaviour `log p_D(s')` (uniform-random, zero and small actions "
+           "from the resets) for the `contrast` form." if getattr(model, "has_contrast", False) else ""),
         "",
         "## Use",
         "",
@@ -64,6 +66,17 @@ def card_text(model) -> str:
         "from ilflow_hub.reward import FlowRewardModel, FlowReward",
         "model = FlowRewardModel.from_pretrained('<local dir>')  # safetensors + JSON only, never unpickled",
         f"env = FlowReward(gym.make('{env_id}'), model)  # shaped like `ilflow policy train`: falling never pays",
+        "```",
+        "",
+        "In LeRobot (`config.json` is LeRobot's reward config, type `ilflow_flow`; ilflow's own is "
+        "`ilflow_reward.json`):",
+        "",
+        "```python",
+        "import ilflow_hub.lerobot_plugin  # registers the type",
+        "from lerobot.configs.rewards import RewardModelConfig",
+        "from lerobot.rewards import make_reward_model",
+        "config = RewardModelConfig.from_pretrained('<local dir>'); config.pretrained_path = '<local dir>'",
+        "reward = make_reward_model(config).compute_reward({'observation.state': states})  # (B, 2, d): s, s'",
         "```",
         "",
         "## Training data",

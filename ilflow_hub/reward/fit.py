@@ -180,10 +180,11 @@ def train_reward(
     s_cal, s_next_cal = val if val is not None else (s, s_next)
     model.config["calibration"] = shaping_numbers(model, s_cal, s_next_cal, demos.env_id)
     from ilflow_hub.reward.audit import run_audit
-    from ilflow_hub.reward.shaping import RewardShaping, usable_forms
+    from ilflow_hub.reward.shaping import default_form, shapings
 
     # The shaping of every named form, under stable keys, for readers that do not run our code.
-    model.config["shaping"] = {name: RewardShaping.for_model(model, form=name).to_dict() for name in usable_forms(model)}
+    model.config["shaping"] = {name: shaping.to_dict() for name, shaping in shapings(model).items()}
+    model.config["default_form"] = default_form(model)
 
     model.config["audit"] = run_audit(model, expert_episodes=[eps[i] for i in val_idx] or eps[-1:],
                                       expert=calibrate_expert, progress=stage)

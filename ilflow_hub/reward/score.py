@@ -47,7 +47,7 @@ def score_episodes(model, episodes, *, h: float = 0.0, state_weight: float = 0.0
 
     finite("--h", h, 0.0, model.h_max)
     finite("--state-weight", state_weight, 0.0)
-    shaping = RewardShaping.for_model(model, state_weight)
+    shaping = RewardShaping.for_model(model, state_weight, form="paper")  # the paper's log p(s'|s,h) + w log p(s'|h)
     rows = []
     all_lp = []
     for i, ep in enumerate(episodes):

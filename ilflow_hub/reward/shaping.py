@@ -66,7 +66,8 @@ FORMS: dict[str, dict] = {
     "contrast": {"conditional_weight": 0.0, "state_weight": 1.0, "contrast_weight": 1.0,
                  "zero_level": "random-contrast", "h_action": False},
 }
-DEFAULT_FORM = "paper"
+DEFAULT_FORM = "contrast"
+FALLBACK_FORM = "paper"  # the default for rewards without the contrast flow (or its calibration)
 
 
 def usable_forms(model) -> list[str]:
@@ -75,6 +76,28 @@ def usable_forms(model) -> list[str]:
             if (not spec["state_weight"] or model.has_state_flow)
             and (not spec.get("reference_weight") or model.has_reference)
             and (not spec.get("contrast_weight") or getattr(model, "has_contrast", False))]
+
+
+def shapings(model) -> dict[str, RewardShaping]:
+    """The shaping of every form ``model`` can be trained with: its flows are there and its
+    calibration is usable (a reward fitted for a few epochs may rank the expert below
+    random under a ratio form, which is then left out)."""
+    from ilflow_hub.errors import IlflowError
+
+    out = {}
+    for name in usable_forms(model):
+        try:
+            out[name] = RewardShaping.for_model(model, form=name)
+        except IlflowError:
+            continue
+    return out
+
+
+def default_form(model) -> str:
+    """The form ``policy train`` and the wrapper use when none is named: ``contrast`` where
+    the reward supports it (the only form measured to teach Hopper-v5 to hop,
+    ``docs/locomotion.md`` section 18), else the paper's."""
+    return DEFAULT_FORM if DEFAULT_FORM in shapings(model) else FALLBACK_FORM
 
 
 def _hinge(state, hinge):
@@ -195,7 +218,11 @@ class RewardShaping:
     def for_model(cls, model, state_weight: float | None = None, *, form: str | None = None,
                   conditional_weight: float | None = None, zero_level: str | None = None,
                   h_action: bool | None = None) -> RewardShaping:
-        """The shaping of ``model`` for a named ``form`` (default :data:`DEFAULT_FORM`), with overrides.
+        """The shaping of ``model`` for a named ``form``, with overrides.
+
+        Without a form: :func:`default_form` (``contrast`` where the reward supports it),
+        except that a ``state_weight`` alone selects the paper's form with that weight (the
+        knob of ``ℓ = log p(s'|s,h) + w · log p(s'|h)``).
 
         ``calibration`` in the model's config holds medians per component: ``expert``
         (held-out expert transitions at h = 0: ``conditional_h0``, ``state_h0``), ``random``
@@ -206,7 +233,8 @@ class RewardShaping:
         """
         from ilflow_hub.errors import IlflowError
 
-        name = form or DEFAULT_FORM
+        name = form or (FALLBACK_FORM if state_weight is not None or conditional_weight is not None
+                        else default_form(model))
         if name not in FORMS:
             raise IlflowError(f"reward form {name!r}: unknown; choose one of {', '.join(FORMS)}")
         spec = dict(FORMS[name])
