@@ -38,7 +38,8 @@ def train(
                                              help="Also fit the state-density flow p(s'|h).")] = True,
     reference: Annotated[bool, typer.Option("--reference/--no-reference",
                                             help="Also fit the reference flow p_ref(s'|s) of uniform-random actions "
-                                                 "(the density-ratio form).")] = True,
+                                                 "(forms ratio, guarded) and, with the state flow, the flow p_D(s') "
+                                                 "of degenerate behaviour (form contrast, the default).")] = True,
     seed: Annotated[int, typer.Option("--seed")] = 0,
     calibrate_with: Annotated[str, typer.Option("--calibrate-expert",
                                                 help="Expert for the calibration figure: builtin, a path, a Hub id, "

@@ -341,6 +341,13 @@ def _check_contrast_form(reward_dir, config):
     assert torch.allclose(shaping.reward(model, s, s_next, h), expected)
     with pytest.raises(IlflowError, match="overrides do not apply"):
         RewardShaping.for_model(model, 2.0, form="contrast")
+    # the default form: contrast where the reward has it, the paper's with a state weight or without it
+    assert config["default_form"] == "contrast" and RewardShaping.for_model(model).form == "contrast"
+    paper_w1 = RewardShaping.for_model(model, 1.0)
+    assert paper_w1.h_action and (paper_w1.conditional_weight, paper_w1.state_weight) == (1.0, 1.0)
+    from ilflow_hub.reward.shaping import default_form
+
+    assert default_form(_reward()) == "paper"  # no contrast flow
     plain = _reward()
     with pytest.raises(IlflowError, match="degenerate behaviour"):
         RewardShaping.for_model(plain, form="contrast")

@@ -21,7 +21,7 @@ What is chosen here, and recorded in every run (``run.json``'s ``shaping``):
   reward is scored at h = 0.
 
 ``floor`` and ``scale`` come from the reward model's own calibration numbers, recorded in
-its config at training time (``calibration`` in config.json), so every run of a reward
+its config at training time (``calibration`` in ilflow_reward.json), so every run of a reward
 is scored on the same scale. :data:`FORMS` names the forms this project measured
 (``docs/locomotion.md`` has the numbers).
 """
@@ -257,7 +257,7 @@ class RewardShaping:
             try:
                 hinge = float((model.config.get("calibration") or {})["expert"]["state_h0"]) - float(margin)
             except (KeyError, TypeError) as e:
-                raise IlflowError(f"reward {model.source or ''}: config.json lacks the expert's state-density "
+                raise IlflowError(f"reward {model.source or ''}: ilflow_reward.json lacks the expert's state-density "
                                   "calibration; retrain it with `ilflow reward train`") from e
         if spec["zero_level"] == "random-contrast" or spec["contrast_weight"]:
             return cls._contrast(model, spec, name, changed)
@@ -268,7 +268,7 @@ class RewardShaping:
             try:
                 level = c * float((model.config.get("calibration") or {})["expert"]["ratio_h0"])
             except (KeyError, TypeError) as e:
-                raise IlflowError(f"reward {model.source or ''}: config.json lacks the expert's density-ratio "
+                raise IlflowError(f"reward {model.source or ''}: ilflow_reward.json lacks the expert's density-ratio "
                                   "calibration; retrain it with `ilflow reward train --reference`") from e
             if not level > 0:
                 raise IlflowError(f"reward {model.source or ''}: held-out expert transitions are not more likely "
@@ -294,7 +294,7 @@ class RewardShaping:
             level = c * float(expert["conditional_h0"]) + (w * float(expert["state_h0"]) if w else 0.0)
         except (KeyError, TypeError) as e:
             raise IlflowError(
-                f"reward {model.config.get('source', '') or model.source or ''}: config.json lacks the calibration "
+                f"reward {model.config.get('source', '') or model.source or ''}: ilflow_reward.json lacks the calibration "
                 f"numbers of zero level {spec['zero_level']!r} ({e}); retrain it with `ilflow reward train`"
             ) from e
         scale = max(level - floor, 1e-3)
