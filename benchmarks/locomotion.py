@@ -20,7 +20,7 @@ take 65–75 min each on one core of the project's 2-core machines; run two at a
 (``--envs`` / ``--forms`` / ``--seeds`` pick a slice, ``--collect-only`` just rewrites the JSON
 from whatever runs exist).
 
-    python benchmarks/locomotion.py --envs Hopper-v5 --forms state --seeds 0,1 --steps 300000
+    python benchmarks/locomotion.py --envs Hopper-v5 --forms contrast --seeds 0,1 --steps 300000
 """
 
 from __future__ import annotations
@@ -109,13 +109,26 @@ def sac_row(run_dir: Path, expert: float, random: float | None, seed: int) -> di
             "curve": [[e["step"], round(norm(e["return_mean"]), 4)] for e in ev]}
 
 
+def run_name(form: str, gamma: float, seed: int) -> str:
+    return f"il_{form}_s{seed}" if gamma == 1.0 else f"il_{form}_g{round(gamma * 100)}_s{seed}"
+
+
+def merge(recorded: list[dict], found: list[dict], key) -> list[dict]:
+    """Rows from runs on disk replace the recorded ones; recorded rows whose runs are gone
+    (another machine, an earlier session) stay, so a partial rerun never drops a result."""
+    fresh = {key(r) for r in found}
+    return [r for r in recorded if key(r) not in fresh] + found
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--work", type=Path, default=Path("runs/locomotion"))
     parser.add_argument("--envs", default=",".join(ENVS))
-    parser.add_argument("--forms", default="state")
+    parser.add_argument("--forms", default="contrast")
     parser.add_argument("--seeds", default="0")
     parser.add_argument("--steps", type=int, default=300_000)
+    parser.add_argument("--gamma", type=float, default=0.99,
+                        help="policy train's discount (runs are named il_FORM_gGG_sS when it is not 1)")
     parser.add_argument("--peer", action="store_true", help="also train SAC on the env reward (same steps, seeds)")
     parser.add_argument("--collect-only", action="store_true", help="only rewrite the results from existing runs")
     args = parser.parse_args()
@@ -133,7 +146,7 @@ def main() -> None:
                 run("reward", "train", "--dataset", str(w / "demos"), "--out", str(w / "reward"), "--seed", "0")
             for form in forms:
                 for seed in seeds:
-                    out = w / f"il_{form}_s{seed}"
+                    out = w / run_name(form, args.gamma, seed)
                     if (out / "summary.json").is_file():
                         continue
                     if (out / "checkpoint").is_dir():
@@ -141,7 +154,7 @@ def main() -> None:
                     else:
                         run("policy", "train", "--reward", str(w / "reward"), "--env", env, "--form", form,
                             "--seed", str(seed), "--steps", str(args.steps), "--eval-every", str(EVAL_EVERY),
-                            "--out", str(out))
+                            "--gamma", f"{args.gamma:g}", "--out", str(out))
             if args.peer:
                 for seed in seeds:
                     run("expert", "train", "--env", env, "--steps", str(args.steps), "--seed", str(seed),
@@ -160,7 +173,8 @@ def main() -> None:
         random = rows[0]["random_return"] if rows else None
         peers = [r for d in sorted(w.glob("sac_env_s*"))
                  if (r := sac_row(d, expert, random, int(d.name.removeprefix("sac_env_s")))) is not None]
-        entry["ilflow"], entry["sac_env_reward"] = rows, peers
+        entry["ilflow"] = merge(entry.get("ilflow", []), rows, key=lambda r: (r["design"], r["seed"]))
+        entry["sac_env_reward"] = merge(entry.get("sac_env_reward", []), peers, key=lambda r: r["seed"])
         for r in rows:
             print(f"{env:15s} {r['design']:8s} seed {r['seed']}  {r['steps']:>7} steps  "
                   f"best {r['normalized_best']:5.2f} (step {r['best_step']})  last {r['normalized_last']:5.2f}")

@@ -2,7 +2,7 @@
 
     python benchmarks/plot_locomotion.py [ENV ...]    # writes docs/locomotion_<env>.png
 
-One line per IL-flOw run (design and seed), dashed: SAC on the env reward (the peer). The
+One line per IL-flOw run (colour: design, line style: seed), dash-dotted: SAC on the env reward (the peer). The
 normalization is the results file's: (agent − random) / (expert − random).
 """
 
@@ -23,7 +23,7 @@ for env in envs:
     rows = [r for r in entry.get("ilflow", []) if len(r["curve"]) >= 3]
     if not rows:
         continue
-    fig, ax = plt.subplots(figsize=(9, 5))
+    fig, ax = plt.subplots(figsize=(12, 5))
     designs = sorted({r["design"] for r in rows})
     colors = {d: plt.get_cmap("tab10")(i % 10) for i, d in enumerate(designs)}
     for r in rows:
@@ -31,15 +31,16 @@ for env in envs:
         norm = [c[1] for c in r["curve"]]
         bold = r["design"].startswith("contrast")
         ax.plot(steps, norm, color=colors[r["design"]], lw=2.4 if bold else 1.0, alpha=1.0 if bold else 0.7,
-                label=f"{r['design']} (seed {r['seed']})")
+                ls=("-", "--", ":")[r["seed"] % 3], label=f"{r['design']} (seed {r['seed']})")
     for r in entry.get("sac_env_reward", []):
-        ax.plot([c[0] / 1000 for c in r["curve"]], [c[1] for c in r["curve"]], "k--", lw=1,
+        ax.plot([c[0] / 1000 for c in r["curve"]], [c[1] for c in r["curve"]], "k-.", lw=1,
                 label=f"SAC on the env reward (seed {r['seed']})")
     ax.axhline(1.0, color="grey", lw=0.5)
     ax.set_xlabel("env steps (thousands)")
     ax.set_ylabel("normalized true return")
     ax.set_title(f"{env}: IL-flOw from 10 state-only demos, per reward form (cpu preset)")
-    ax.legend(fontsize=7, loc="upper left", ncol=2)
+    ax.set_ylim(-0.1, 1.1)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     out = ROOT / "docs" / f"locomotion_{env.split('-')[0].lower()}.png"
     fig.tight_layout()
     fig.savefig(out, dpi=110)

@@ -71,8 +71,9 @@ def train(
                                                             "(default: the form's).")] = None,
     buffer_size: Annotated[int | None, typer.Option("--buffer-size", help="Replay capacity in transitions "
                                                     "(default: --steps, at most 1M); a resume may grow it.")] = None,
-    gamma: Annotated[float | None, typer.Option("--gamma", help="Discount inside the horizon (default 1: the "
-                                                "paper's undiscounted objective).")] = None,
+    gamma: Annotated[float | None, typer.Option("--gamma", help="Discount inside the horizon (default: 0.99 "
+                                                "for contrast, the measured design; 1, the paper's undiscounted "
+                                                "objective, for the other forms).")] = None,
     tensorboard: TensorboardOpt = None,
     as_json: JsonOpt = False,
 ) -> None:

@@ -263,3 +263,18 @@ def test_truncated_last_metrics_line_is_dropped_on_resume(reward_dir, tmp_path):
     with open(run / "metrics.jsonl", "a") as f:
         f.write('{"kind": "episode", "st')  # killed mid-write
     assert train_policy(None, None, 200, run, resume=True)["steps"] == 200
+
+
+def test_the_discount_defaults_to_the_forms_measured_design(reward_dir, tmp_path, monkeypatch):
+    from ilflow_hub.imitation import train_policy
+    from ilflow_hub.reward import shaping
+
+    # contrast hops on Hopper-v5 with 0.99 (docs/locomotion.md, section 18); the paper's forms stay undiscounted
+    assert shaping.default_gamma("contrast") == 0.99 and shaping.default_gamma("paper") == 1.0
+    monkeypatch.setitem(shaping.FORM_GAMMA, "state", 0.95)
+    train_policy(str(reward_dir), ENV, 150, tmp_path / "a", form="state", eval_every=150, eval_episodes=2,
+                 learning_starts=100)
+    assert json.loads((tmp_path / "a" / "run.json").read_text())["gamma"] == 0.95
+    train_policy(str(reward_dir), ENV, 150, tmp_path / "b", form="state", gamma=1.0, eval_every=150,
+                 eval_episodes=2, learning_starts=100)  # given, it wins
+    assert json.loads((tmp_path / "b" / "run.json").read_text())["gamma"] == 1.0

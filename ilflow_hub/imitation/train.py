@@ -23,7 +23,7 @@ from ilflow_hub.errors import IlflowError
 from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, random_returns
 from ilflow_hub.imitation.run import RUN_FORMAT, RunFiles, RunSetup, load_run
 from ilflow_hub.reward.model import load_reward
-from ilflow_hub.reward.shaping import RewardShaping
+from ilflow_hub.reward.shaping import RewardShaping, default_gamma
 from ilflow_hub.runlog import RunLock, read_metrics
 from ilflow_hub.threads import torch_threads
 
@@ -96,8 +96,9 @@ def train_policy(
         learning_starts: uniform-random warm-up steps (default: 10% of ``steps``, ≤ 5000).
         buffer_size: replay capacity in transitions (default: ``steps``, at most the
             preset's 1M), recorded in run.json; a resume may grow it.
-        gamma: discount inside the horizon (default 1: the paper's undiscounted objective;
-            the horizon still ends every bootstrap).
+        gamma: discount inside the horizon (default: the form's measured design, 0.99 for
+            ``contrast``, 1 (the paper's undiscounted objective) for the others; the horizon
+            still ends every bootstrap).
         config: a full :class:`~ilflow_hub.sac.SACConfig` instead of the preset.
         progress: called with each event dict (episodes and evaluations).
         tensorboard: also write TensorBoard event files to ``out/tensorboard`` (None: when
@@ -225,7 +226,9 @@ def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, r
     run["record_every"] = record_every or max(steps // 5, run["eval_every"])
     base_size = (config if config is not None else sac_preset(preset or "cpu")).buffer_size
     run["buffer_size"] = int(buffer_size or min(base_size, steps))
-    run["gamma"] = float(gamma if gamma is not None else (config.gamma if config is not None else 1.0))
+    # a given SACConfig keeps its own discount; else the form's measured design (contrast: 0.99)
+    run["gamma"] = float(gamma if gamma is not None else (config.gamma if config is not None
+                                                          else default_gamma(shaping.form)))
     # how the replay buffer is labelled (runs before this key ignored the cap; see RewardShaping.reward)
     run["training_reward"] = {"function": "RewardShaping.reward", "cap": True}
     run["random"] = random_returns(RunSetup(files, run, model, shaping).make_env, episodes=eval_episodes)

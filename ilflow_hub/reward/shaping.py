@@ -68,6 +68,15 @@ FORMS: dict[str, dict] = {
 }
 DEFAULT_FORM = "contrast"
 FALLBACK_FORM = "paper"  # the default for rewards without the contrast flow (or its calibration)
+# The discount ``policy train`` uses with a form when none is given: the paper's objective is
+# undiscounted (1.0); `contrast` was measured with 0.99 inside the horizon (the time feature
+# kept, no bootstrap past T), the design that hops on Hopper-v5 (docs/locomotion.md, section 18).
+FORM_GAMMA = {"contrast": 0.99}
+
+
+def default_gamma(form: str) -> float:
+    """The discount of the measured design of ``form`` (1.0: the paper's, where none was measured)."""
+    return FORM_GAMMA.get(form, 1.0)
 
 
 def usable_forms(model) -> list[str]:
