@@ -355,3 +355,13 @@ def _check_contrast_form(reward_dir, config):
     tensors = load_file(str(reward_dir / MODEL_FILE))
     save_file({k: v for k, v in tensors.items() if not k.startswith("contrast.")}, str(reward_dir / MODEL_FILE))
     assert "weights do not match" in _load_error(reward_dir)
+
+
+def test_side_flows_get_the_expert_flows_optimizer_steps_not_its_epochs():
+    from ilflow_hub.reward.fit import MIN_SIDE_EPOCHS, side_epochs
+
+    # HalfCheetah: 90k degenerate states against 9k demo transitions train 10x fewer epochs
+    assert side_epochs(1000, 9_000, 90_000) == 100
+    assert side_epochs(1000, 9_000, 4_500) == 1000  # never more epochs than the expert flow
+    assert side_epochs(1000, 1_000, 10**7) == MIN_SIDE_EPOCHS
+    assert side_epochs(2, 900, 90_000) == 2

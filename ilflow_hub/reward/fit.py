@@ -10,6 +10,7 @@ atomically with its model card.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from pathlib import Path
 
@@ -90,6 +91,21 @@ def _transitions(episodes) -> tuple[np.ndarray, np.ndarray]:
     return (np.concatenate([ep.states[:-1] for ep in episodes]), np.concatenate([ep.states[1:] for ep in episodes]))
 
 
+MIN_SIDE_EPOCHS = 50
+
+
+def side_epochs(epochs: int, n_demo: int, n_side: int) -> int:
+    """Epochs for the reference and contrast flows: the expert flow's optimizer steps, not its epochs.
+
+    Their data come from env rollouts and can be many times the demos (HalfCheetah never
+    terminates: 90 degenerate episodes are 90k states against 9k demo transitions), and
+    the same epoch count made ``reward train`` take hours there. With the same number of
+    optimizer steps as the expert flow (never more epochs than it, at least
+    :data:`MIN_SIDE_EPOCHS`), a side flow costs about what the expert flow costs.
+    """
+    return int(min(epochs, max(MIN_SIDE_EPOCHS, math.ceil(epochs * n_demo / max(n_side, 1)))))
+
+
 def train_reward(
     dataset: str,
     out: str | Path,
@@ -137,7 +153,8 @@ def train_reward(
         if stage is not None:
             stage("reference flow: uniform-random actions from the demo states and from resets")
         s_ref, s_next_ref, reference_info = reference_transitions(demos.env_id, s)
-        ref_config = FlowConfig(epochs=epochs, h_max=h_max, noise=noise, state_flow=False)
+        ref_config = FlowConfig(epochs=side_epochs(epochs, len(s), len(s_ref)), h_max=h_max, noise=noise,
+                                state_flow=False)
         reference_flow, ref_history = train_flow(s_ref, s_next_ref, ref_config, seed=seed + 1)
         reference_info = {"data": {**reference_info, "transitions": int(len(s_ref))},
                           "training": {"epochs_run": ref_history["epochs_run"], "seconds": ref_history["seconds"],
@@ -149,7 +166,8 @@ def train_reward(
         if stage is not None:
             stage("contrast flow: states of uniform-random, zero and small actions from resets")
         s_deg, s_next_deg, contrast_info = degenerate_states(demos.env_id)
-        contrast_config = FlowConfig(epochs=epochs, h_max=h_max, noise=noise, state_flow=True)
+        contrast_config = FlowConfig(epochs=side_epochs(epochs, len(s), len(s_deg)), h_max=h_max, noise=noise,
+                                     state_flow=True)
         contrast_flow, deg_history = train_flow(s_deg, s_next_deg, contrast_config, seed=seed + 2)
         contrast_info = {"data": contrast_info,
                          "training": {"epochs_run": deg_history["epochs_run"], "seconds": deg_history["seconds"],
