@@ -117,12 +117,16 @@ def test_ctrl_c_in_reward_train_says_interrupted_and_leaves_nothing(work):
     import signal
     import time
 
+    # Ctrl-C in a terminal: SIGINT at its default disposition in the child (a shell's background
+    # job, e.g. CI started with `&`, hands its children SIGINT ignored, and Python keeps that)
     proc = subprocess.Popen([sys.executable, "-m", "ilflow_hub.cli.main", "reward", "train", "--dataset", "demos",
-                             "--out", "interrupted", "--epochs", "20000"], cwd=work, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
+                             "--out", "interrupted", "--epochs", "20000"], cwd=work, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.monotonic() + 600  # a loaded machine can take minutes to import torch and lerobot
     line = ""
     while time.monotonic() < deadline and "fitting flow" not in line:  # plain progress lines: not a terminal
         line = proc.stderr.readline()
+    assert "fitting flow" in line, "reward train printed no progress line"
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130
