@@ -7,7 +7,8 @@ Per env, through the CLI (each step skipped when its output exists, resumed when
     ilflow policy train  --reward WORK/ENV/reward --env ENV --form F --seed S --steps N --out WORK/ENV/il_F_sS
     ilflow expert train  --env ENV --steps N --seed S --out WORK/ENV/sac_env_sS    (the env-reward peer)
 
-and writes ``benchmarks/results/locomotion.json``::
+(the reward step copies ``benchmarks/rewards/ENV`` where it exists: the reward the shipped
+results were measured with), and writes ``benchmarks/results/locomotion.json``::
 
     {"envs": {"Hopper-v5": {"ilflow": [{"seed", "steps", "design", "normalized_best", "normalized_last",
                                          "curve": [[step, normalized], …]}, …],
@@ -27,11 +28,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 RESULTS = Path(__file__).parent / "results" / "locomotion.json"
+# Rewards this benchmark was run with (`reward train --seed 0` on the demos below), so a run can
+# start without refitting them: ilflow reward directories (safetensors + JSON), loaded like any.
+SHIPPED = Path(__file__).parent / "rewards"
 ILFLOW = [sys.executable, "-m", "ilflow_hub.cli.main"]
 ENVS = ("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5")
 EVAL_EVERY = 15_000
@@ -142,6 +147,9 @@ def main() -> None:
             if not (w / "demos").is_dir():
                 run("demos", "collect", "--env", env, "--episodes", "10", "--expert", "builtin", "--seed", "0",
                     "--out", str(w / "demos"))
+            if not (w / "reward").is_dir() and (SHIPPED / env).is_dir():
+                # the reward the results were measured with (25 min of `reward train` on HalfCheetah)
+                shutil.copytree(SHIPPED / env, w / "reward")
             if not (w / "reward").is_dir():
                 run("reward", "train", "--dataset", str(w / "demos"), "--out", str(w / "reward"), "--seed", "0")
             for form in forms:

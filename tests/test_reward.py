@@ -365,3 +365,13 @@ def test_side_flows_get_the_expert_flows_optimizer_steps_not_its_epochs():
     assert side_epochs(1000, 9_000, 4_500) == 1000  # never more epochs than the expert flow
     assert side_epochs(1000, 1_000, 10**7) == MIN_SIDE_EPOCHS
     assert side_epochs(2, 900, 90_000) == 2
+
+
+@pytest.mark.parametrize("env_id", ["Walker2d-v5", "HalfCheetah-v5"])
+def test_benchmark_rewards_load_with_their_contrast_form(env_id):
+    """benchmarks/rewards/ holds the rewards benchmarks/locomotion.py reuses: they must stay loadable."""
+    from ilflow_hub.reward.shaping import default_form
+
+    model = FlowRewardModel.from_pretrained(Path(__file__).parents[1] / "benchmarks" / "rewards" / env_id)
+    assert model.config["env_id"] == env_id and model.has_contrast and default_form(model) == "contrast"
+    assert model.config["audit"]["forms"]["contrast"]["trap_margin"] > 0.9
