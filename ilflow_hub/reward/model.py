@@ -210,20 +210,19 @@ class FlowRewardModel:
         placeholder = {"state_mean": np.zeros(dim), "state_std": np.ones(dim), "target_mean": np.zeros(dim),
                        "target_var": np.ones(dim), "state_target_mean": np.zeros(dim), "state_target_var": np.ones(dim)}
         flow = NoiseConditionedFlow(flow_config, dim, placeholder)
-        reference = None
-        if cfg.get("reference") is not None:
+
+        def side_flow(key: str) -> NoiseConditionedFlow | None:
+            """The reference or contrast flow the config describes (None where it has none)."""
+            if cfg.get(key) is None:
+                return None
             try:
-                reference = NoiseConditionedFlow(FlowConfig.from_dict(cfg["reference"]["flow"]), dim, placeholder)
+                return NoiseConditionedFlow(FlowConfig.from_dict(cfg[key]["flow"]), dim, placeholder)
             except (KeyError, TypeError, ValueError, IlflowError) as e:
-                raise IlflowError(f"{directory / name}: bad reference flow config ({e})") from e
-        contrast = None
-        if cfg.get("contrast") is not None:
-            try:
-                contrast = NoiseConditionedFlow(FlowConfig.from_dict(cfg["contrast"]["flow"]), dim, placeholder)
-            except (KeyError, TypeError, ValueError, IlflowError) as e:
-                raise IlflowError(f"{directory / name}: bad contrast flow config ({e})") from e
-            if not contrast.has_state_flow:
-                raise IlflowError(f"{directory / name}: the contrast flow has no state-density flow")
+                raise IlflowError(f"{directory / name}: bad {key} flow config ({e})") from e
+
+        reference, contrast = side_flow("reference"), side_flow("contrast")
+        if contrast is not None and not contrast.has_state_flow:
+            raise IlflowError(f"{directory / name}: the contrast flow has no state-density flow")
         expected = {k: tuple(v.shape) for k, v in flow.state_dict().items()}
         if reference is not None:
             expected.update({REFERENCE_PREFIX + k: tuple(v.shape) for k, v in reference.state_dict().items()})
