@@ -67,6 +67,35 @@ def reward_config(reward_dir: Path) -> dict | None:
     return None
 
 
+# Set per run by policy train (discount, replay size, warm-up) or not a learning setting:
+# the discount has its own part of the label.
+_RUN_SET = {"gamma", "buffer_size", "learning_starts", "num_threads", "label_every"}
+
+
+def sac_label(run_dir: Path, preset: str | None) -> str:
+    """The SAC settings a run trained with, as label text: its preset unless cpu, then what
+    differs from that preset (``custom``: from cpu), e.g. ", alpha 0.1 fixed"; read from the
+    checkpoint, which records the full config."""
+    from ilflow_hub.sac.config import PRESETS
+
+    named = preset if preset in PRESETS else "cpu"
+    head = "" if preset in (None, "cpu", "custom") else f", preset {preset}"
+    state = run_dir / "checkpoint" / "state.json"
+    if not state.is_file():
+        return head
+    used = json.loads(state.read_text()).get("config", {})
+    base = PRESETS[named].to_dict()
+    diff = {k: v for k, v in used.items() if k not in _RUN_SET and k in base and v != base[k]}
+    # the temperature as one part: a learned one's alpha is only where it starts
+    tuned, fixed_changed = diff.pop("autotune_alpha", None), diff.pop("alpha", None) is not None
+    if used.get("autotune_alpha", True):
+        parts = ["alpha learned"] if tuned is not None else []
+    else:
+        parts = [f"alpha {used['alpha']:g} fixed"] if tuned is not None or fixed_changed else []
+    parts += [f"{k} {v}" for k, v in sorted(diff.items())]
+    return head + "".join(f", {p}" for p in parts)
+
+
 def ilflow_row(run_dir: Path, expert: float) -> dict | None:
     ev = evals(run_dir)
     if not ev:
@@ -90,6 +119,7 @@ def ilflow_row(run_dir: Path, expert: float) -> dict | None:
             "reward": meta["reward"]["ref"], "trap_margin": margin,
             "design": (shaping.get("form", "custom") if shaping.get("form") != "custom" or shaping.get("state_weight") != 1
                        else "paper, w=1") + (f", gamma {meta['gamma']:g}" if meta.get("gamma", 1.0) != 1.0 else "")
+            + sac_label(run_dir, meta.get("preset"))
             + (", trained uncapped (before the fix)" if uncapped else ""),
             "trained_with_cap": None if shaping.get("cap") is None else not uncapped,
             "shaping": shaping, "gamma": meta.get("gamma", 1.0),
