@@ -367,7 +367,7 @@ def test_side_flows_get_the_expert_flows_optimizer_steps_not_its_epochs():
     assert side_epochs(2, 900, 90_000) == 2
 
 
-@pytest.mark.parametrize("env_id", ["Walker2d-v5", "HalfCheetah-v5"])
+@pytest.mark.parametrize("env_id", ["Hopper-v5", "Walker2d-v5", "HalfCheetah-v5"])
 def test_benchmark_rewards_load_with_their_contrast_form(env_id):
     """benchmarks/rewards/ holds the rewards benchmarks/locomotion.py reuses: they must stay loadable."""
     from ilflow_hub.reward.shaping import default_form
