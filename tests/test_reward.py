@@ -317,6 +317,8 @@ def test_trained_reward_carries_the_trap_audit_in_config_and_card(tmp_path):
     results = {r.metric_name: r.metric_value for r in card.data.eval_results}
     assert results["Trap margin, form paper"] == pytest.approx(audit["forms"]["paper"]["trap_margin"], abs=1e-4)
     assert "## Trap audit" in card.text
+    # the suggested budget is the one this project measured (the quickstart's on Pendulum), not a guess
+    assert "--env Pendulum-v1 --steps 20000 " in card.text
     _check_contrast_form(tmp_path / "reward", config)
 
 

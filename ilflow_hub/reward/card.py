@@ -6,6 +6,11 @@ import json
 from pathlib import Path
 
 
+# Env steps the project's benchmarks trained with (Pendulum: the quickstart; the locomotion envs:
+# benchmarks/locomotion.py, >= 0.8 normalized with the contrast form), suggested on the card.
+POLICY_STEPS = {"Pendulum-v1": 20_000, "Hopper-v5": 300_000, "Walker2d-v5": 300_000, "HalfCheetah-v5": 300_000}
+
+
 def _fmt(v, digits: int = 3) -> str:
     if v is None:
         return "n/a"
@@ -58,8 +63,12 @@ def card_text(model) -> str:
         "## Use",
         "",
         "```bash",
-        f"ilflow policy train --reward <this repo id> --env {env_id} --steps 100000 --out run",
+        f"ilflow policy train --reward <this repo id> --env {env_id} --steps {POLICY_STEPS.get(env_id, 100_000)} "
+        "--out run",
         "```",
+        "",
+        *([f"{POLICY_STEPS[env_id]:,} env steps is the budget this project's benchmark measured for {env_id} "
+           "(quickstart or `benchmarks/locomotion.py`, cpu preset, the default form)."] if env_id in POLICY_STEPS else []),
         "",
         "```python",
         "import gymnasium as gym",
