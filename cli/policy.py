@@ -81,8 +81,8 @@ def train(
 
     Examples:
       ilflow policy train --reward rewards/pendulum --env Pendulum-v1 --steps 20000 --out runs/pendulum
-      ilflow policy train --reward user/hopper-flow@main --env Hopper-v5 --steps 100000 --out runs/hopper
-      ilflow policy train --out runs/hopper --steps 200000 --resume
+      ilflow policy train --reward user/hopper-flow@main --env Hopper-v5 --steps 300000 --out runs/hopper
+      ilflow policy train --out runs/hopper --steps 400000 --resume
     """
     from ilflow_hub.cli.progress import step_progress
     from ilflow_hub.imitation import train_policy
