@@ -144,6 +144,20 @@ def sac_row(run_dir: Path, expert: float, random: float | None, seed: int) -> di
             "curve": [[e["step"], round(norm(e["return_mean"]), 4)] for e in ev]}
 
 
+def bundled_peer(env: str, expert: float, random: float | None) -> dict | None:
+    """The env-reward SAC peer from the bundled expert's own training run (same cpu preset):
+    where no ``sac_env_sS`` run exists, its manifest has the step and return it was selected at."""
+    from ilflow_hub.experts.bundled import MANIFEST
+
+    info = json.loads(Path(MANIFEST).read_text())["experts"].get(env)
+    if info is None or random is None or info.get("preset") != "cpu":
+        return None
+    return {"seed": info["seed"], "steps": info["steps_budget"], "design": "SAC on the env reward (cpu preset, gamma 0.99)",
+            "normalized_max": (info["selection_return_mean"] - random) / (expert - random), "max_step": info["steps"],
+            "source": "the bundled expert's training run (ilflow_hub/experts/bundled/manifest.json): its best "
+                      "periodic evaluation, selected by the env return; no curve recorded"}
+
+
 def run_name(form: str, gamma: float, seed: int) -> str:
     return f"il_{form}_s{seed}" if gamma == 1.0 else f"il_{form}_g{round(gamma * 100)}_s{seed}"
 
@@ -212,12 +226,15 @@ def main() -> None:
         peers = [r for d in sorted(w.glob("sac_env_s*"))
                  if (r := sac_row(d, expert, random, int(d.name.removeprefix("sac_env_s")))) is not None]
         entry["ilflow"] = merge(entry.get("ilflow", []), rows, key=lambda r: (r["design"], r["seed"]))
+        if not peers and not entry.get("sac_env_reward") and (peer := bundled_peer(env, expert, random)):
+            peers = [peer]
         entry["sac_env_reward"] = merge(entry.get("sac_env_reward", []), peers, key=lambda r: r["seed"])
         for r in rows:
             print(f"{env:15s} {r['design']:8s} seed {r['seed']}  {r['steps']:>7} steps  "
                   f"best {r['normalized_best']:5.2f} (step {r['best_step']})  last {r['normalized_last']:5.2f}")
         for r in peers:
-            print(f"{env:15s} SAC env   seed {r['seed']}  {r['steps']:>7} steps  last {r['normalized_last']:5.2f}")
+            last = f"last {r['normalized_last']:5.2f}" if "normalized_last" in r else f"max {r['normalized_max']:5.2f}"
+            print(f"{env:15s} SAC env   seed {r['seed']}  {r['steps']:>7} steps  {last}")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(results, indent=1) + "\n")
     print(f"wrote {RESULTS}")
