@@ -33,8 +33,12 @@ for env in envs:
         ax.plot(steps, norm, color=colors[r["design"]], lw=2.4 if bold else 1.0, alpha=1.0 if bold else 0.7,
                 ls=("-", "--", ":")[r["seed"] % 3], label=f"{r['design']} (seed {r['seed']})")
     for r in entry.get("sac_env_reward", []):
-        ax.plot([c[0] / 1000 for c in r["curve"]], [c[1] for c in r["curve"]], "k-.", lw=1,
-                label=f"SAC on the env reward (seed {r['seed']})")
+        if "curve" in r:
+            ax.plot([c[0] / 1000 for c in r["curve"]], [c[1] for c in r["curve"]], "k-.", lw=1,
+                    label=f"SAC on the env reward (seed {r['seed']})")
+        else:  # the bundled expert's run: only its selected evaluation is recorded
+            ax.plot([r["max_step"] / 1000], [r["normalized_max"]], "k*", ms=9,
+                    label=f"SAC on the env reward, best evaluation by env return (seed {r['seed']})")
     ax.axhline(1.0, color="grey", lw=0.5)
     ax.set_xlabel("env steps (thousands)")
     ax.set_ylabel("normalized true return")
