@@ -40,6 +40,7 @@ SHIPPED = Path(__file__).parent / "rewards"
 ILFLOW = [sys.executable, "-m", "ilflow_hub.cli.main"]
 ENVS = ("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5")
 EVAL_EVERY = 15_000
+PEER_DESIGN = "SAC on the env reward (cpu preset, gamma 0.99)"  # `expert train`'s classic mode
 # Started with the fixed trainer (the cap fix is in 8eb754e, 09:29) but before run.json
 # recorded how the buffer is labelled (b1dfe7b): capped, though run.json does not say so.
 STARTED_AFTER_THE_FIX = {"il_guarded_g99_s0"}
@@ -138,7 +139,7 @@ def sac_row(run_dir: Path, expert: float, random: float | None, seed: int) -> di
     def norm(r):
         return (r - random) / (expert - random)
 
-    return {"seed": seed, "steps": ev[-1]["step"], "design": "SAC on the env reward (cpu preset, gamma 0.99)",
+    return {"seed": seed, "steps": ev[-1]["step"], "design": PEER_DESIGN,
             "normalized_last": norm(ev[-1]["return_mean"]),
             "normalized_max": norm(max(e["return_mean"] for e in ev)),  # selected with the env reward: a peer only
             "curve": [[e["step"], round(norm(e["return_mean"]), 4)] for e in ev]}
@@ -147,12 +148,12 @@ def sac_row(run_dir: Path, expert: float, random: float | None, seed: int) -> di
 def bundled_peer(env: str, expert: float, random: float | None) -> dict | None:
     """The env-reward SAC peer from the bundled expert's own training run (same cpu preset):
     where no ``sac_env_sS`` run exists, its manifest has the step and return it was selected at."""
-    from ilflow_hub.experts.bundled import MANIFEST
+    from ilflow_hub.experts.bundled import manifest
 
-    info = json.loads(Path(MANIFEST).read_text())["experts"].get(env)
+    info = manifest()["experts"].get(env)
     if info is None or random is None or info.get("preset") != "cpu":
         return None
-    return {"seed": info["seed"], "steps": info["steps_budget"], "design": "SAC on the env reward (cpu preset, gamma 0.99)",
+    return {"seed": info["seed"], "steps": info["steps_budget"], "design": PEER_DESIGN,
             "normalized_max": (info["selection_return_mean"] - random) / (expert - random), "max_step": info["steps"],
             "source": "the bundled expert's training run (ilflow_hub/experts/bundled/manifest.json): its best "
                       "periodic evaluation, selected by the env return; no curve recorded"}

@@ -5,10 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ilflow_hub.quickstart import QuickstartConfig
 
-# Env steps the project's benchmarks trained with (Pendulum: the quickstart; the locomotion envs:
-# benchmarks/locomotion.py, >= 0.8 normalized with the contrast form), suggested on the card.
-POLICY_STEPS = {"Pendulum-v1": 20_000, "Hopper-v5": 300_000, "Walker2d-v5": 300_000, "HalfCheetah-v5": 300_000}
+
+# Env steps the project trained each env with, suggested on the card: the quickstart's, and
+# benchmarks/locomotion.py's default budget (>= 0.8 normalized with the contrast form).
+POLICY_STEPS = {QuickstartConfig.env_id: QuickstartConfig.policy_steps,
+                **dict.fromkeys(("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5"), 300_000)}
 
 
 def _fmt(v, digits: int = 3) -> str:
@@ -67,8 +70,9 @@ def card_text(model) -> str:
         "--out run",
         "```",
         "",
-        *([f"{POLICY_STEPS[env_id]:,} env steps is the budget this project's benchmark measured for {env_id} "
-           "(quickstart or `benchmarks/locomotion.py`, cpu preset, the default form)."] if env_id in POLICY_STEPS else []),
+        *([f"{POLICY_STEPS[env_id]:,} env steps is what this project trained {env_id} with (`ilflow quickstart` "
+           "on Pendulum-v1, `benchmarks/locomotion.py` on the MuJoCo locomotion envs)."] if env_id in POLICY_STEPS
+          else []),
         "",
         "```python",
         "import gymnasium as gym",
