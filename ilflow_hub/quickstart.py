@@ -14,6 +14,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from ilflow_hub.envs.budgets import POLICY_STEPS
+
 
 @dataclass(frozen=True)
 class QuickstartConfig:
@@ -25,7 +27,7 @@ class QuickstartConfig:
     state_flow: bool = True
     form: str = "paper"
     state_weight: float = 1.0
-    policy_steps: int = 20_000
+    policy_steps: int = POLICY_STEPS["Pendulum-v1"]
     sac_hidden: tuple[int, ...] = (64, 64)
     seed: int = 0
 

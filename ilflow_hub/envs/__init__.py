@@ -3,7 +3,8 @@
 ``TimeToHorizon`` (time left in the state), ``NoiseLevelAction`` (the agent picks the
 reward's noise level h), ``AbsorbingTermination`` / ``absorbing_reward`` (falling early
 never pays), ``make_env`` / ``make_imitation_env`` and ``imitation_reward_fn`` (the
-batched reward on the agent's view). Importing this package imports no gymnasium.
+batched reward on the agent's view), ``POLICY_STEPS`` (the env-step budgets the project
+measured). Importing this package imports no gymnasium.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ _EXPORTS = {
     "TimeToHorizon": "time_to_horizon",
     "NoiseLevelAction": "noise_level",
     "H_MAX": "noise_level",
+    "POLICY_STEPS": "budgets",
     "AbsorbingTermination": "absorbing",
     "absorbing_reward": "absorbing",
     "make_imitation_env": "imitation",

@@ -5,13 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ilflow_hub.quickstart import QuickstartConfig
-
-
-# Env steps the project trained each env with, suggested on the card: the quickstart's, and
-# benchmarks/locomotion.py's default budget (>= 0.8 normalized with the contrast form).
-POLICY_STEPS = {QuickstartConfig.env_id: QuickstartConfig.policy_steps,
-                **dict.fromkeys(("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5"), 300_000)}
+from ilflow_hub.envs.budgets import POLICY_STEPS
 
 
 def _fmt(v, digits: int = 3) -> str:
