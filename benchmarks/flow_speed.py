@@ -4,7 +4,9 @@ Both sides get the paper's sizes (3 coupling transforms, 8 bins, hidden [8, 8]) 
 synthetic Hopper-sized data: 10 episodes x 1000 steps of an 11-dimensional stable linear
 system (10k transitions). Ours is ``train_flow`` with the default config (sine, spectral
 norm, increments, noise conditioning), once with the transition flow alone (the paper)
-and once with the optional state flow too; zuko is ``zuko.flows.NSF(11, 12, passes=2,
+once with the optional state flow too, and once with the state flow alone (the
+`contrast` form's flow of degenerate behaviour, format 3; format 2 fitted it with a
+transition flow nothing read); zuko is ``zuko.flows.NSF(11, 12, passes=2,
 transforms=3, bins=8, hidden_features=[8, 8])`` trained with AdamW and the same noise
 augmentation in a plain loop, at batch 256 (zuko's usual) and at our batch size.
 Epoch times are medians over the timed epochs; inference is ``log p(s'|s,h)`` under
@@ -51,9 +53,9 @@ def synthetic_demos(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(s, np.float32), np.asarray(s_next, np.float32)
 
 
-def ours_epoch_times(s, s_next, epochs: int, state_flow: bool) -> list[float]:
+def ours_epoch_times(s, s_next, epochs: int, state_flow: bool, transition_flow: bool = True) -> list[float]:
     stamps = [time.perf_counter()]
-    config = FlowConfig(epochs=epochs, state_flow=state_flow, validate_every=epochs)
+    config = FlowConfig(epochs=epochs, state_flow=state_flow, transition_flow=transition_flow, validate_every=epochs)
     train_flow(s, s_next, config, seed=0, progress=lambda *_: stamps.append(time.perf_counter()))
     return list(np.diff(stamps)[1:])  # the first epoch includes setup
 
@@ -114,6 +116,7 @@ def main() -> None:
     train = {
         "ours_transition_flow": ours_epoch_times(s, s_next, args.epochs, state_flow=False),
         "ours_with_state_flow": ours_epoch_times(s, s_next, args.epochs, state_flow=True),
+        "ours_state_flow_only": ours_epoch_times(s, s_next, args.epochs, state_flow=True, transition_flow=False),
         "zuko_nsf_batch_256": zuko_epoch_times(s, s_next, args.epochs, 256),
         f"zuko_nsf_batch_{batch}": zuko_epoch_times(s, s_next, args.epochs, batch),
     }
@@ -144,6 +147,7 @@ def main() -> None:
             f"batch_{batch}": medians[f"zuko_nsf_batch_{batch}"] / ours,
             "with_state_flow_vs_zuko_batch_256": medians["zuko_nsf_batch_256"] / medians["ours_with_state_flow"],
         },
+        "state_flow_only_speedup_vs_with_state_flow": medians["ours_with_state_flow"] / medians["ours_state_flow_only"],
         "inference_transitions_per_second": inference,
         "inference_speedup_vs_zuko": {b: v["ours_transition"] / v["zuko_nsf"] for b, v in inference.items()},
     }
@@ -155,6 +159,8 @@ def main() -> None:
         print(f"  {name:24s} {m * 1e3:8.1f} ms   {m * PAPER_EPOCHS / 60:6.2f} min")
     for name, r in result["train_speedup_vs_zuko"].items():
         print(f"  speedup {name}: {r:.1f}x")
+    print(f"  contrast flow fit, state flow alone vs beside a transition flow: "
+          f"{result['state_flow_only_speedup_vs_with_state_flow']:.2f}x faster")
     print("inference, transitions/s (ours transition flow | ours both flows | zuko NSF | ratio):")
     for b, v in inference.items():
         print(f"  batch {b:>4}: {v['ours_transition']:10.0f} | {v['ours_both_flows']:10.0f} | {v['zuko_nsf']:10.0f}"

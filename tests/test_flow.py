@@ -173,6 +173,58 @@ def test_save_load_gives_identical_log_probs(which, tmp_path):
     torch.testing.assert_close(loaded, original, rtol=0, atol=0)
 
 
+def _state_only_model(dim: int = 1) -> NoiseConditionedFlow:
+    rng = np.random.default_rng(0)
+    s = rng.normal(size=(200, dim))
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        model = NoiseConditionedFlow(FlowConfig(transition_flow=False), dim,
+                                     dataset_statistics(s[:-1], s[1:], increment=True))
+        with torch.no_grad():
+            for p in [*model.flows.out_weights, *model.flows.out_biases]:
+                p.normal_(0, 0.05)
+    return model.double().eval()
+
+
+def test_state_only_flow_is_one_normalized_state_density():
+    """transition_flow=False builds the state flow alone: one row, a density of s' that integrates to one."""
+    model = _state_only_model()
+    assert model.flows.flows == 1 and model.state_row == 0 and model.has_state_flow
+    axis = torch.linspace(-30, 30, 20001, dtype=torch.float64)[:, None]
+    for h in (0.0, 2.0):
+        with torch.no_grad():
+            mass = model.state_log_prob(axis, h).exp().sum().item() * (axis[1] - axis[0]).item()
+        assert mass == pytest.approx(1.0, abs=1e-3), (h, mass)
+    assert model.log_probs(axis[:4], axis[:4], 0.5).shape == (1, 4)
+    with pytest.raises(IlflowError, match="states only"):
+        model.log_prob(axis[:4], axis[:4], 0.0)
+    with pytest.raises(IlflowError, match="states only"):
+        model.sample(axis[:4], 0.0)
+    with pytest.raises(IlflowError, match="nothing to fit"):
+        FlowConfig(transition_flow=False, state_flow=False)
+
+
+def test_state_only_fit_learns_the_state_density_as_well_as_beside_a_transition_flow():
+    """Fitted alone, the state flow reaches the held-out log-likelihood it reaches as the second flow."""
+    rng = np.random.default_rng(1)
+    mix, mean = np.array([[1.0, 0.6], [0.0, 0.5]]), np.array([2.0, -1.0])
+    states = rng.normal(size=(2001, 2)) @ mix + mean
+    s, s_next = states[:-1].astype(np.float32), states[1:].astype(np.float32)
+    held = (rng.normal(size=(500, 2)) @ mix + mean).astype(np.float32)
+    cov = mix.T @ mix
+    d = held - mean
+    truth = (-0.5 * np.einsum("ni,ij,nj->n", d, np.linalg.inv(cov), d) - 0.5 * np.log(np.linalg.det(2 * np.pi * cov))).mean()
+    lls = {}
+    for alone in (True, False):
+        config = FlowConfig(h_max=1.0, lr=2e-3, epochs=60, batch_size=512, transition_flow=not alone)
+        model, history = train_flow(s, s_next, config, seed=0)
+        with torch.no_grad():
+            lls[alone] = model.state_log_prob(held, 0.0).mean().item()
+        if alone:
+            assert history["train_ll"] and not history["state_train_ll"]
+    assert lls[True] == pytest.approx(truth, abs=0.08) and lls[False] == pytest.approx(truth, abs=0.08), (lls, truth)
+
+
 def test_train_flow_rejects_bad_arrays():
     s = np.zeros((10, 2), np.float32)
     with pytest.raises(IlflowError, match="same shape"):

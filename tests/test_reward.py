@@ -330,6 +330,9 @@ def _check_contrast_form(reward_dir, config):
     assert set(config["contrast"]["data"]["behaviour"]) == {"uniform random", "zero actions", "0.1 x uniform random"}
     model = FlowRewardModel.from_pretrained(reward_dir)
     assert model.has_contrast
+    # only its state density is read, so only the state flow is fitted and shipped (format 3)
+    assert config["format_version"] == 3 and config["contrast"]["flow"]["transition_flow"] is False
+    assert model.contrast.flows.flows == 1 and not model.contrast.has_transition_flow
     shaping = RewardShaping.for_model(model, form="contrast")
     cal = config["calibration"]
     assert shaping.floor == cal["random"]["contrast_h0"] and shaping.cap == cal["expert"]["contrast_h0"]

@@ -28,6 +28,8 @@ class FlowConfig:
       Jacobian is added back, so log-densities are of ``s'`` in the original units;
     - ``state_flow``: also fit the unconditional ``p(s'|h)`` for the reward's optional
       state-density term (weight 0, the paper's reward, unless asked);
+    - ``transition_flow``: fit the conditional ``p(s'|s,h)``; off for a flow that only a
+      state density is read from (the `contrast` form's flow of degenerate behaviour);
     - ``batch_size``: not in the paper; chosen for speed on CPU (see
       ``benchmarks/flow_speed.py``).
 
@@ -45,6 +47,7 @@ class FlowConfig:
         increment: model the increment ``s' - s`` instead of ``s'``.
         scale_targets: scale the target by ``sqrt(var + k h²)``.
         state_flow: also train the unconditional state flow ``p(s'|h)``.
+        transition_flow: train the conditional flow ``p(s'|s,h)`` (at least one of the two).
         epochs: passes over the training transitions.
         batch_size: transitions per optimizer step.
         lr: AdamW learning rate.
@@ -67,6 +70,7 @@ class FlowConfig:
     increment: bool = True
     scale_targets: bool = True
     state_flow: bool = True
+    transition_flow: bool = True
     epochs: int = 1000
     batch_size: int = 1024
     lr: float = 5e-4
@@ -102,6 +106,8 @@ class FlowConfig:
             raise IlflowError(f"flow config: min_bin_size must be in (0, 1/bins), got {self.min_bin_size!r}")
         if self.weight_decay < 0:
             raise IlflowError(f"flow config: weight_decay must be >= 0, got {self.weight_decay!r}")
+        if not (self.transition_flow or self.state_flow):
+            raise IlflowError("flow config: transition_flow and state_flow are both off; nothing to fit")
         if self.patience is not None and (not isinstance(self.patience, int) or self.patience < 1):
             raise IlflowError(f"flow config: patience must be a positive integer or None, got {self.patience!r}")
 

@@ -10,6 +10,8 @@ on the flows' inputs into a density of ``s'`` in the original state units:
   divided by ``sqrt(var + k h²)`` (``k = 2`` for increments, 1 otherwise);
 - contexts: ``[h / h_max, z / sqrt(1 + h²)]`` for the transition flow; the state flow
   reads only ``h / h_max`` (the first column of the same context);
+- with ``transition_flow=False`` only the state flow is built (a flow of which only the
+  state density is ever read; its row is then the only one);
 - the log-determinants of all these affine maps, added back.
 
 References:
@@ -85,7 +87,7 @@ class NoiseConditionedFlow(nn.Module):
             if value.shape != (dim,):
                 raise ValueError(f"{name}: expected shape ({dim},), got {tuple(value.shape)}")
             self.register_buffer(name, value)
-        contexts = (dim + 1, 1) if config.state_flow else (dim + 1,)
+        contexts = ((dim + 1,) if config.transition_flow else ()) + ((1,) if config.state_flow else ())
         self.flows = SplineCouplingFlows(
             dim,
             contexts,
@@ -104,6 +106,16 @@ class NoiseConditionedFlow(nn.Module):
     def has_state_flow(self) -> bool:
         """Whether the unconditional state flow is present."""
         return self.config.state_flow
+
+    @property
+    def has_transition_flow(self) -> bool:
+        """Whether the conditional transition flow is present."""
+        return self.config.transition_flow
+
+    @property
+    def state_row(self) -> int:
+        """The state flow's row in :meth:`log_probs` (1 beside a transition flow, else 0)."""
+        return 1 if self.config.transition_flow else 0
 
     def standardize(self, s: Tensor) -> Tensor:
         """States (N, d) in original units -> standard deviations from the dataset mean."""
@@ -127,6 +139,8 @@ class NoiseConditionedFlow(nn.Module):
         state_var = self.state_target_var + h2 if self.config.scale_targets else self.state_target_var.expand_as(z)
         x_state = (z_next - self.state_target_mean) * state_var.rsqrt()
         state_logdet = -0.5 * state_var.log().sum(1) - log_std
+        if not self.config.transition_flow:
+            return x_state[None], c[None, :, :1], state_logdet[None]
         return torch.stack((x, x_state)), c.expand(2, -1, -1), torch.stack((logdet, state_logdet))
 
     def _prepare(self, s, s_next, h) -> tuple[Tensor, Tensor, Tensor]:
@@ -141,7 +155,8 @@ class NoiseConditionedFlow(nn.Module):
         return self.flow_inputs(self.standardize(s), self.standardize(s_next), h)
 
     def log_probs(self, s, s_next, h, flows: slice = slice(None)) -> Tensor:
-        """Both flows in one pass: (F, N) with row 0 ``log p̃(s'|s,h)`` and row 1 ``log p̃(s'|h)`` if present.
+        """Both flows in one pass: (F, N) with row 0 ``log p̃(s'|s,h)`` and row 1 ``log p̃(s'|h)`` if present
+        (a state-only flow has the one row ``log p̃(s'|h)``; see :attr:`state_row`).
 
         Args:
             s, s_next: states (N, d), numpy or torch, original units.
@@ -153,17 +168,22 @@ class NoiseConditionedFlow(nn.Module):
 
     def log_prob(self, s, s_next, h) -> Tensor:
         """``log p̃(s'|s,h)`` of transitions ``s, s_next`` (N, d) at noise ``h`` (scalar or (N,)), shape (N,)."""
+        if not self.has_transition_flow:
+            raise IlflowError("log_prob: this flow models states only (transition_flow=False); use state_log_prob")
         return self.log_probs(s, s_next, h, slice(0, 1))[0]
 
     def state_log_prob(self, s_next, h) -> Tensor:
         """``log p̃(s'|h)`` of states ``s_next`` (N, d) at noise ``h`` (scalar or (N,)), shape (N,)."""
         if not self.has_state_flow:
             raise IlflowError("state_log_prob: this model was trained without a state flow (state_flow=False)")
-        return self.log_probs(s_next, s_next, h, slice(1, 2))[0]
+        row = self.state_row
+        return self.log_probs(s_next, s_next, h, slice(row, row + 1))[0]
 
     @torch.no_grad()
     def sample(self, s, h, generator: torch.Generator | None = None) -> Tensor:
         """Draw one next state (N, d) per state in ``s`` (N, d) from ``p̃(s'|s,h)``, original units."""
+        if not self.has_transition_flow:
+            raise IlflowError("sample: this flow models states only (transition_flow=False)")
         s = _as_tensor(s, self.state_mean.dtype)
         z = self.standardize(s)
         h = _as_tensor(h, s.dtype).reshape(-1, 1).expand(s.shape[0], 1)

@@ -72,7 +72,8 @@ def train_flow(
 
     Returns:
         ``(model, history)``: the trained model in eval mode, and a dict with per-epoch
-        ``train_ll`` (noisy training data, mixed ``h``), ``state_train_ll``, validation
+        ``train_ll`` (noisy training data, mixed ``h``; of the transition flow, or of the
+        state flow where it is the only one), ``state_train_ll`` (beside a transition flow), validation
         ``val_epochs``/``val_ll``/``state_val_ll``, and ``best_epoch``, ``epochs_run``,
         ``stopped_early``, ``seconds``, ``n_train``, ``n_val``.
     """

@@ -166,8 +166,9 @@ def train_reward(
         if stage is not None:
             stage("contrast flow: states of uniform-random, zero and small actions from resets")
         s_deg, s_next_deg, contrast_info = degenerate_states(demos.env_id)
+        # Only its state density is read (form `contrast`): no transition flow to fit.
         contrast_config = FlowConfig(epochs=side_epochs(epochs, len(s), len(s_deg)), h_max=h_max, noise=noise,
-                                     state_flow=True)
+                                     state_flow=True, transition_flow=False)
         contrast_flow, deg_history = train_flow(s_deg, s_next_deg, contrast_config, seed=seed + 2)
         contrast_info = {"data": contrast_info,
                          "training": {"epochs_run": deg_history["epochs_run"], "seconds": deg_history["seconds"],

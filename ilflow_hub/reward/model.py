@@ -4,8 +4,9 @@ LeRobot's vocabulary: :meth:`FlowRewardModel.save_pretrained` / :meth:`from_pret
 From format 2 on, ``config.json`` is LeRobot's reward-model config (``"type":
 "ilflow_flow"`` and its scoring knobs), so ``RewardModelConfig.from_pretrained(dir)``
 reads it, and ilflow's own config (the flow, the data, the calibration, the audit)
-lives in ``ilflow_reward.json``. Format-1 artifacts (ilflow's config in ``config.json``)
-still load.
+lives in ``ilflow_reward.json``. Format 3 lets the contrast flow be a state-only flow
+(``transition_flow: false``: format 2 also fitted a conditional flow nothing read).
+Format-1 and format-2 artifacts still load.
 Loading reads safetensors and JSON only (never a pickle) and checks everything before
 it builds anything: the format version, that no pickle-capable file sits beside the
 weights, that every tensor the config implies is there with its shape and finite.
@@ -26,7 +27,7 @@ from ilflow_hub.atomic import atomic_write_bytes, atomic_write_text
 from ilflow_hub.errors import IlflowError
 
 FORMAT = "ilflow-flow-reward"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 MODEL_FILE = "model.safetensors"
 CONFIG_FILE = "ilflow_reward.json"  # ilflow's config (format 2 on)
 LEROBOT_CONFIG_FILE = "config.json"  # LeRobot's reward-model config (format 2 on); ilflow's in format 1
@@ -221,6 +222,10 @@ class FlowRewardModel:
                 raise IlflowError(f"{directory / name}: bad {key} flow config ({e})") from e
 
         reference, contrast = side_flow("reference"), side_flow("contrast")
+        if not flow.has_transition_flow:
+            raise IlflowError(f"{directory / name}: the reward's flow has no transition flow (transition_flow false)")
+        if reference is not None and not reference.has_transition_flow:
+            raise IlflowError(f"{directory / name}: the reference flow has no transition flow")
         if contrast is not None and not contrast.has_state_flow:
             raise IlflowError(f"{directory / name}: the contrast flow has no state-density flow")
         expected = {k: tuple(v.shape) for k, v in flow.state_dict().items()}
