@@ -28,7 +28,8 @@ model = FlowRewardModel.from_pretrained(src)
 ds = model.config["dataset"]
 demos = load_demos(ds["source"])
 s_deg, s_next_deg, info = degenerate_states(model.config["env_id"])
-cfg = FlowConfig(**{**model.config["flow"], "state_flow": True, "epochs": epochs,
+# the state flow alone, as `reward train` fits it since format 3 (before: beside an unread transition flow)
+cfg = FlowConfig(**{**model.config["flow"], "state_flow": True, "transition_flow": False, "epochs": epochs,
                     "hidden": tuple(model.config["flow"]["hidden"])})
 flow, hist = train_flow(s_deg, s_next_deg, cfg, seed=2)
 print(f"contrast flow: {len(s_deg)} states, {hist['seconds']:.0f} s", flush=True)
