@@ -11,7 +11,7 @@ reports per path (medians over PAIRS paths):
 
 - tv_ratio: total variation along the path / |end - start| (1 = monotone);
 - turns: direction changes of the curve larger than 1% of its range;
-- fine_over_coarse: total variation on POINTS points / on POINTS // 10 points (1 = no
+- fine_over_coarse: total variation on POINTS points / on every 10th of them (1 = no
   structure finer than a tenth of the coarse grid's spacing; it grows with jaggedness).
 
 Writes nothing; prints a table (the numbers go into docs/locomotion.md).
@@ -76,8 +76,10 @@ def turns(y: np.ndarray) -> np.ndarray:
     return np.asarray(counts)
 
 
+if (points - 1) % 10:
+    sys.exit(f"POINTS {points}: must be 10 k + 1, so the coarse grid is every 10th point")
 fine = curves(np.linspace(0, 1, points))
-coarse = curves(np.linspace(0, 1, points // 10 + 1))
+coarse = {name: y[:, ::10] for name, y in fine.items()}  # the same curves on (POINTS - 1) // 10 + 1 points
 print(f"{env_id}: {pairs} paths random -> expert (h = 0), {points} points each")
 print(f"| quantity | tv_ratio (median, 90%) | turns (median, max) | fine_over_coarse (median, 90%) | end - start (median) |")
 print("|---|---|---|---|---|")
