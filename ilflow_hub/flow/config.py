@@ -11,6 +11,34 @@ from ilflow_hub.errors import IlflowError
 
 NOISE_TYPES = ("normal", "cauchy")
 ACTIVATIONS = ("sine", "relu", "tanh")
+# Bounds on the sizes a config may ask for (the paper's flows use 3 layers, 8 bins, 8-wide
+# networks): a config read from a file is checked against them before anything is built.
+MAX_TRANSFORMS, MAX_BINS, MAX_WIDTH, MAX_LAYERS = 1024, 1024, 65536, 64
+
+
+def _numbers(*names: str, **rule) -> dict:
+    return {name: {"type": "number", **rule} for name in names}
+
+
+# A flow config as an artifact's JSON holds it (types and the size bounds above); unknown
+# keys are left to :meth:`FlowConfig.from_dict`, which names them and the known ones.
+FLOW_CONFIG_SCHEMA = {
+    "type": "object",
+    "properties": {
+        "transforms": {"type": "integer", "minimum": 1, "maximum": MAX_TRANSFORMS},
+        "bins": {"type": "integer", "minimum": 2, "maximum": MAX_BINS},
+        "hidden": {"type": "array", "minItems": 1, "maxItems": MAX_LAYERS,
+                   "items": {"type": "integer", "minimum": 1, "maximum": MAX_WIDTH}},
+        "activation": {"enum": list(ACTIVATIONS)},
+        "noise": {"enum": list(NOISE_TYPES)},
+        **{name: {"type": "boolean"} for name in ("spectral_norm", "increment", "scale_targets", "state_flow",
+                                                  "transition_flow")},
+        **_numbers("omega0", "spline_bound", "min_bin_size", "lr", exclusiveMinimum=0),
+        **_numbers("h_max", "weight_decay", minimum=0),
+        **{name: {"type": "integer", "minimum": 1} for name in ("epochs", "batch_size", "validate_every")},
+        "patience": {"type": ["integer", "null"], "minimum": 1},
+    },
+}
 
 
 @dataclass(frozen=True)
@@ -79,7 +107,11 @@ class FlowConfig:
     patience: int | None = field(default=None)
 
     def __post_init__(self):
-        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        try:
+            hidden = tuple(int(h) for h in self.hidden)
+        except (TypeError, ValueError, OverflowError):
+            raise IlflowError(f"flow config: hidden must be a list of positive widths, got {self.hidden!r}") from None
+        object.__setattr__(self, "hidden", hidden)
         self.validate()
 
     def validate(self) -> None:
@@ -89,10 +121,13 @@ class FlowConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise IlflowError(f"flow config: {name} must be a positive integer, got {value!r}")
-        if not isinstance(self.bins, int) or self.bins < 2:
-            raise IlflowError(f"flow config: bins must be an integer >= 2, got {self.bins!r}")
-        if not self.hidden or any(h < 1 for h in self.hidden):
-            raise IlflowError(f"flow config: hidden must be positive widths, got {list(self.hidden)}")
+        if self.transforms > MAX_TRANSFORMS:
+            raise IlflowError(f"flow config: transforms must be <= {MAX_TRANSFORMS}, got {self.transforms!r}")
+        if not isinstance(self.bins, int) or isinstance(self.bins, bool) or not 2 <= self.bins <= MAX_BINS:
+            raise IlflowError(f"flow config: bins must be an integer in [2, {MAX_BINS}], got {self.bins!r}")
+        if not 1 <= len(self.hidden) <= MAX_LAYERS or any(not 1 <= h <= MAX_WIDTH for h in self.hidden):
+            raise IlflowError(f"flow config: hidden must be 1 to {MAX_LAYERS} widths in [1, {MAX_WIDTH}], "
+                              f"got {list(self.hidden)[:8]}")
         if self.activation not in ACTIVATIONS:
             raise IlflowError(f"flow config: activation {self.activation!r} unknown; choose {', '.join(ACTIVATIONS)}")
         if self.noise not in NOISE_TYPES:
@@ -120,6 +155,8 @@ class FlowConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FlowConfig:
         """Inverse of :meth:`to_dict`; unknown keys are an error naming them and the known ones."""
+        if not isinstance(d, dict):
+            raise IlflowError(f"flow config: must be a JSON object, got {type(d).__name__}")
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:

@@ -143,6 +143,35 @@ class SplineCouplingFlows(nn.Module):
         self.out_biases = nn.ParameterList(nn.Parameter(torch.zeros(n_flows, out, 1)) for out in outs)
         self._cache: tuple | None = None
 
+    @staticmethod
+    def tensor_shapes(features: int, contexts: Sequence[int], *, transforms: int = 3, bins: int = 8,
+                      hidden: Sequence[int] = (8, 8), spectral_norm: bool = True) -> dict[str, tuple[int, ...]]:
+        """The ``state_dict`` shapes of the flows these arguments build, computed without building them.
+
+        A loader compares them with a weights file's header before it allocates anything.
+
+        Example:
+            >>> SplineCouplingFlows.tensor_shapes(3, (4, 1), transforms=1)["out_weights.0"]
+            (2, 46, 8)
+        """
+        n_flows, context = len(contexts), max(contexts)
+        sizes = ((features + 1) // 2, features // 2)
+        halves = [i % 2 for i in range(transforms) if sizes[i % 2] > 0]
+        nets = len(halves) + 1
+        widths = (sizes[0] + context, *hidden)
+        shapes: dict[str, tuple[int, ...]] = {}
+        for depth, (fan_in, fan_out) in enumerate(zip(widths[:-1], widths[1:], strict=True)):
+            shapes[f"weights.{depth}"] = (n_flows, nets, fan_out, fan_in)
+            shapes[f"biases.{depth}"] = (n_flows, nets, fan_out, 1)
+            if spectral_norm:
+                shapes[f"sn_u{depth}"] = (n_flows, nets, fan_out)
+                shapes[f"sn_v{depth}"] = (n_flows, nets, fan_in)
+        outs = [sizes[half] * spline_params(bins) for half in halves] + [2 * features]
+        for i, out in enumerate(outs):
+            shapes[f"out_weights.{i}"] = (n_flows, out, hidden[-1])
+            shapes[f"out_biases.{i}"] = (n_flows, out, 1)
+        return shapes
+
     @property
     def flows(self) -> int:
         """Number of stacked flows F."""

@@ -102,6 +102,14 @@ class NoiseConditionedFlow(nn.Module):
         )
         self._k = 2.0 if config.increment else 1.0
 
+    @staticmethod
+    def tensor_shapes(config: FlowConfig, dim: int) -> dict[str, tuple[int, ...]]:
+        """The ``state_dict`` shapes of ``NoiseConditionedFlow(config, dim, ...)``, computed without building it."""
+        contexts = ((dim + 1,) if config.transition_flow else ()) + ((1,) if config.state_flow else ())
+        flows = SplineCouplingFlows.tensor_shapes(dim, contexts, transforms=config.transforms, bins=config.bins,
+                                                  hidden=config.hidden, spectral_norm=config.spectral_norm)
+        return {**{name: (dim,) for name in STAT_NAMES}, **{f"flows.{k}": v for k, v in flows.items()}}
+
     @property
     def has_state_flow(self) -> bool:
         """Whether the unconditional state flow is present."""

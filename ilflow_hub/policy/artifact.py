@@ -24,11 +24,34 @@ from safetensors.torch import save_file
 import ilflow_hub
 from ilflow_hub.atomic import atomic_dir
 from ilflow_hub.errors import IlflowError
-from ilflow_hub.safeload import CONFIG_FILE, MODEL_FILE, check_tensors, open_artifact
+from ilflow_hub.safeload import CONFIG_FILE, MODEL_FILE, check_tensors, load_tensors, open_artifact
 from ilflow_hub.sac.networks import LOG_STD_MAX, LOG_STD_MIN, Actor
 
 FORMAT = "ilflow-policy"
 FORMAT_VERSION = 1
+MAX_SIZE = 1 << 20  # the largest observation, action or hidden width a config may ask for
+
+_WIDTH = {"type": "integer", "minimum": 1, "maximum": MAX_SIZE}
+_BOUND = {"anyOf": [{"type": "number"}, {"enum": ["inf", "-inf"]}]}
+_SPACE = {"type": "object", "required": ["shape", "dtype", "low", "high"], "properties": {
+    "shape": {"type": "array", "maxItems": 8, "items": _WIDTH}, "dtype": {"type": "string"},
+    "low": {"type": "array", "items": _BOUND}, "high": {"type": "array", "items": _BOUND}}}
+# config.json as loading reads it: the network and the spaces (types and sizes)
+CONFIG_SCHEMA = {
+    "type": "object",
+    "required": ["env_id", "network", "observation_space", "action_space"],
+    "properties": {
+        "env_id": {"type": "string"},
+        "wrappers": {"type": "array", "items": {"type": "object"}},
+        "network": {"type": "object", "required": ["obs_dim", "act_dim", "hidden", "activation"], "properties": {
+            "obs_dim": _WIDTH, "act_dim": _WIDTH, "hidden": {"type": "array", "maxItems": 64, "items": _WIDTH},
+            "activation": {"type": "string"}}},
+        "observation_space": _SPACE,
+        "action_space": _SPACE,
+        "evaluation": {"type": ["object", "null"]},
+        "training": {"type": "object"},
+    },
+}
 
 
 def space_to_json(space: gym.spaces.Box) -> dict:
@@ -159,20 +182,30 @@ def save_policy(out: str | Path, actor: Actor, config: dict, *, overwrite: bool 
     return Path(out)
 
 
+def network_shapes(obs_dim: int, act_dim: int, hidden) -> dict[str, tuple[int, int] | tuple[int]]:
+    """The tensor shapes of an :class:`Actor` with these sizes (``torch.nn.Linear``'s ``(out, in)``)."""
+    sizes = [obs_dim, *hidden, 2 * act_dim]
+    shapes = {}
+    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        shapes[f"actor.{i}.weight"], shapes[f"actor.{i}.bias"] = (fan_out, fan_in), (fan_out,)
+    return shapes
+
+
 def load_policy(path: str | Path, env: gym.Env | None = None) -> Policy:
-    """Load an artifact directory; with ``env``, also check that the spaces match it."""
-    path, config, tensors = open_artifact(path, what="policy", fmt=FORMAT, version=FORMAT_VERSION)
-    model = path / MODEL_FILE
+    """Load an artifact directory; with ``env``, also check that the spaces match it.
+
+    The network's shapes are computed from ``config.json`` and compared with the
+    safetensors header before the network is built.
+    """
+    path, config, header = open_artifact(path, what="policy", fmt=FORMAT, version=FORMAT_VERSION,
+                                         schema=CONFIG_SCHEMA)
+    model, net = path / MODEL_FILE, config["network"]
+    check_tensors(model, header, network_shapes(net["obs_dim"], net["act_dim"], net["hidden"]))
+    tensors = load_tensors(model)
     try:
-        net = config["network"]
-        actor = Actor(int(net["obs_dim"]), int(net["act_dim"]), tuple(net["hidden"]), net["activation"])
+        actor = Actor(net["obs_dim"], net["act_dim"], tuple(net["hidden"]), net["activation"])
     except (KeyError, TypeError, ValueError) as e:
         raise IlflowError(f"{path / CONFIG_FILE}: bad network section ({e})") from e
-    expected = {}
-    for i, (w, b) in enumerate(actor.layers(actor.flat.detach())):
-        expected[f"actor.{i}.weight"] = tuple(w.shape)
-        expected[f"actor.{i}.bias"] = tuple(b.shape)
-    check_tensors(model, tensors, expected)
     with torch.no_grad():
         for i, (w, b) in enumerate(actor.layers(actor.flat.data)):
             w.copy_(tensors[f"actor.{i}.weight"])

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +36,49 @@ LEROBOT_TYPE = "ilflow_flow"
 NORMALIZATION_KEYS = ("state_mean", "state_std")
 REFERENCE_PREFIX = "reference."  # tensors of the optional reference flow in model.safetensors
 CONTRAST_PREFIX = "contrast."  # tensors of the optional flow of degenerate behaviour (form `contrast`)
+MAX_STATE_DIM = 1 << 20
+
+
+def _config_schema() -> dict:
+    """The JSON Schema of ilflow's config (``ilflow_reward.json``; ``config.json`` in format 1):
+    the fields loading and shaping read, with their types and ranges."""
+    from ilflow_hub.flow.config import FLOW_CONFIG_SCHEMA
+
+    side_flow = {"type": ["object", "null"], "required": ["flow"], "properties": {"flow": FLOW_CONFIG_SCHEMA}}
+    numbers = {"type": "object", "additionalProperties": {"type": ["number", "null"]}}
+    return {
+        "type": "object",
+        "required": ["state_dim", "state_names", "flow"],
+        "properties": {
+            "env_id": {"type": "string"},
+            "state_dim": {"type": "integer", "minimum": 1, "maximum": MAX_STATE_DIM},
+            "state_names": {"type": "array", "items": {"type": "string"}},
+            "h_max": {"type": "number", "minimum": 0},
+            "noise": {"type": "string"},
+            "increment": {"type": "boolean"},
+            "has_state_flow": {"type": "boolean"},
+            "default_state_weight": {"type": "number"},
+            "flow": FLOW_CONFIG_SCHEMA,
+            "reference": side_flow,
+            "contrast": side_flow,
+            "normalization": {"type": "object", "properties": {
+                k: {"type": "array", "items": {"type": "number"}} for k in NORMALIZATION_KEYS}},
+            "dataset": {"type": "object"},
+            "training": {"type": "object"},
+            "calibration": {"type": "object", "properties": {
+                "expert": numbers, "random": numbers, "zero_action": numbers, "figure": {"type": "object"}}},
+            "shaping": {"type": "object", "additionalProperties": {"type": "object"}},
+            "default_form": {"type": "string"},
+            "audit": {"type": "object"},
+        },
+    }
+
+
+CONFIG_SCHEMA = _config_schema()
+# Records of how a reward was made: NaN may stand in them (a Spearman correlation of a
+# constant sequence); everywhere else ilflow_reward.json holds finite numbers only.
+DESCRIPTIVE = ("$.dataset", "$.training", "$.calibration.figure", "$.audit", "$.reference.training",
+               "$.contrast.training", "$.reference.data", "$.contrast.data")
 
 
 class FlowRewardModel:
@@ -189,73 +233,79 @@ class FlowRewardModel:
 
     @classmethod
     def from_pretrained(cls, directory: str | Path) -> FlowRewardModel:
-        """Load and check an artifact directory; the model comes back in eval mode."""
-        from ilflow_hub.flow import FlowConfig, NoiseConditionedFlow
-        from ilflow_hub.safeload import check_tensors, open_artifact
+        """Load and check an artifact directory; the model comes back in eval mode.
 
-        name = CONFIG_FILE if (Path(directory) / CONFIG_FILE).is_file() else LEROBOT_CONFIG_FILE  # format 1
-        directory, cfg, tensors = open_artifact(directory, what="reward model", fmt=FORMAT, version=FORMAT_VERSION,
-                                                config_name=name)
+        The config is checked against :data:`CONFIG_SCHEMA`, and the tensor shapes it implies
+        against the safetensors header, before any flow is built.
+        """
+        from ilflow_hub.flow import FlowConfig, NoiseConditionedFlow
+        from ilflow_hub.safeload import check_tensors, load_tensors, open_artifact
+
+        # format 1 kept ilflow's config in config.json; anything named ilflow_reward.json (even
+        # a FIFO or a directory) is the one to read, and to name in errors
+        name = CONFIG_FILE if os.path.lexists(Path(directory) / CONFIG_FILE) else LEROBOT_CONFIG_FILE
+        directory, cfg, header = open_artifact(directory, what="reward model", fmt=FORMAT, version=FORMAT_VERSION,
+                                               config_name=name, schema=CONFIG_SCHEMA, nonfinite_ok=DESCRIPTIVE)
         if name == LEROBOT_CONFIG_FILE and cfg.get("format_version") != 1:
             raise IlflowError(f"{directory}: missing {CONFIG_FILE} (format {cfg.get('format_version')} keeps "
                               f"ilflow's config there)")
-        model_file = directory / MODEL_FILE
+        model_file, config_file = directory / MODEL_FILE, directory / name
         try:
             flow_config = FlowConfig.from_dict(cfg["flow"])
-            dim = int(cfg["state_dim"])
-            names = list(cfg["state_names"])
-        except (KeyError, TypeError, ValueError) as e:
-            raise IlflowError(f"{directory / name}: bad or missing field ({e})") from e
+        except IlflowError as e:
+            raise IlflowError(f"{config_file}: {e}") from e
+        dim, names = cfg["state_dim"], list(cfg["state_names"])
         if len(names) != dim:
-            raise IlflowError(f"{directory / name}: {len(names)} state_names for state_dim {dim}")
-        placeholder = {"state_mean": np.zeros(dim), "state_std": np.ones(dim), "target_mean": np.zeros(dim),
-                       "target_var": np.ones(dim), "state_target_mean": np.zeros(dim), "state_target_var": np.ones(dim)}
-        flow = NoiseConditionedFlow(flow_config, dim, placeholder)
+            raise IlflowError(f"{config_file}: {len(names)} state_names for state_dim {dim}")
 
-        def side_flow(key: str) -> NoiseConditionedFlow | None:
-            """The reference or contrast flow the config describes (None where it has none)."""
+        def side_config(key: str) -> FlowConfig | None:
+            """The reference or contrast flow's config (None where it has none)."""
             if cfg.get(key) is None:
                 return None
             try:
-                return NoiseConditionedFlow(FlowConfig.from_dict(cfg[key]["flow"]), dim, placeholder)
-            except (KeyError, TypeError, ValueError, IlflowError) as e:
-                raise IlflowError(f"{directory / name}: bad {key} flow config ({e})") from e
+                return FlowConfig.from_dict(cfg[key]["flow"])
+            except IlflowError as e:
+                raise IlflowError(f"{config_file}: bad {key} flow config ({e})") from e
 
-        reference, contrast = side_flow("reference"), side_flow("contrast")
-        if not flow.has_transition_flow:
-            raise IlflowError(f"{directory / name}: the reward's flow has no transition flow (transition_flow false)")
-        if reference is not None and not reference.has_transition_flow:
-            raise IlflowError(f"{directory / name}: the reference flow has no transition flow")
-        if contrast is not None and not contrast.has_state_flow:
-            raise IlflowError(f"{directory / name}: the contrast flow has no state-density flow")
-        expected = {k: tuple(v.shape) for k, v in flow.state_dict().items()}
-        if reference is not None:
-            expected.update({REFERENCE_PREFIX + k: tuple(v.shape) for k, v in reference.state_dict().items()})
-        if contrast is not None:
-            expected.update({CONTRAST_PREFIX + k: tuple(v.shape) for k, v in contrast.state_dict().items()})
-        check_tensors(model_file, tensors, expected, config_name=name)
+        reference_config, contrast_config = side_config("reference"), side_config("contrast")
+        if not flow_config.transition_flow:
+            raise IlflowError(f"{config_file}: the reward's flow has no transition flow (transition_flow false)")
+        if reference_config is not None and not reference_config.transition_flow:
+            raise IlflowError(f"{config_file}: the reference flow has no transition flow")
+        if contrast_config is not None and not contrast_config.state_flow:
+            raise IlflowError(f"{config_file}: the contrast flow has no state-density flow")
+        if bool(cfg.get("has_state_flow", flow_config.state_flow)) != flow_config.state_flow:
+            raise IlflowError(f"{config_file}: has_state_flow disagrees with the flow config")
+        # shapes from the configs alone, compared with the header before anything is allocated
+        expected = NoiseConditionedFlow.tensor_shapes(flow_config, dim)
+        for prefix, side in ((REFERENCE_PREFIX, reference_config), (CONTRAST_PREFIX, contrast_config)):
+            if side is not None:
+                expected.update({prefix + k: v for k, v in NoiseConditionedFlow.tensor_shapes(side, dim).items()})
+        check_tensors(model_file, header, expected, config_name=name)
+        tensors = load_tensors(model_file)
         for key, values in (cfg.get("normalization") or {}).items():
-            if key in tensors and not np.allclose(np.asarray(values, np.float64), tensors[key].double().numpy(),
-                                                  rtol=1e-6, atol=1e-9):
-                raise IlflowError(f"{directory / name}: normalization {key} disagrees with {MODEL_FILE}")
-        flow.load_state_dict({k: v for k, v in tensors.items()
-                              if not k.startswith((REFERENCE_PREFIX, CONTRAST_PREFIX))})
-        if reference is not None:
-            reference.load_state_dict({k.removeprefix(REFERENCE_PREFIX): v for k, v in tensors.items()
-                                       if k.startswith(REFERENCE_PREFIX)})
-            reference = reference.eval().requires_grad_(False)
-        if contrast is not None:
-            contrast.load_state_dict({k.removeprefix(CONTRAST_PREFIX): v for k, v in tensors.items()
-                                      if k.startswith(CONTRAST_PREFIX)})
-            contrast = contrast.eval().requires_grad_(False)
+            if key in tensors and (len(values) != dim or not np.allclose(
+                    np.asarray(values, np.float64), tensors[key].double().numpy(), rtol=1e-6, atol=1e-9)):
+                raise IlflowError(f"{config_file}: normalization {key} disagrees with {MODEL_FILE}")
+
+        placeholder = {"state_mean": np.zeros(dim), "state_std": np.ones(dim), "target_mean": np.zeros(dim),
+                       "target_var": np.ones(dim), "state_target_mean": np.zeros(dim), "state_target_var": np.ones(dim)}
+
+        def built(config: FlowConfig | None, prefix: str) -> NoiseConditionedFlow | None:
+            if config is None:
+                return None
+            flow = NoiseConditionedFlow(config, dim, placeholder)
+            own = {k: v for k, v in tensors.items() if k.startswith(prefix)} if prefix else \
+                {k: v for k, v in tensors.items() if not k.startswith((REFERENCE_PREFIX, CONTRAST_PREFIX))}
+            flow.load_state_dict({k.removeprefix(prefix): v for k, v in own.items()})
+            return flow.eval().requires_grad_(False)
+
         model = cls.__new__(cls)
-        model.flow = flow.eval().requires_grad_(False)
-        model.reference = reference
-        model.contrast = contrast
+        model.flow = built(flow_config, "")
+        model.reference = built(reference_config, REFERENCE_PREFIX)
+        model.contrast = built(contrast_config, CONTRAST_PREFIX)
         model.config = cfg
         model.source = str(directory)
-        if bool(cfg.get("has_state_flow", flow.has_state_flow)) != flow.has_state_flow:
-            raise IlflowError(f"{directory / name}: has_state_flow disagrees with the flow config")
         return model
 
     def check_env(self, env_id: str, state_dim: int) -> None:
