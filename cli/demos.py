@@ -7,7 +7,17 @@ from typing import Annotated
 
 import typer
 
-from ilflow_hub.cli.options import EnvOpt, JsonOpt, OutDirOpt, OverwriteOpt, PrivateOpt, RefArg, RepoIdArg, renamed
+from ilflow_hub.cli.options import (
+    CollectSeedOpt,
+    EnvOpt,
+    JsonOpt,
+    OutDirOpt,
+    OverwriteOpt,
+    PrivateOpt,
+    RefArg,
+    RepoIdArg,
+    renamed,
+)
 from ilflow_hub.cli.output import emit
 
 app = typer.Typer(help="State-only demo sets (LeRobot v3.0 datasets): collect, convert, info, validate, push, pull.",
@@ -49,7 +59,7 @@ def collect(
     out: OutDirOpt,
     expert: Annotated[str, typer.Option("--expert", help="builtin, a policy directory, or a Hub id.")] = "builtin",
     policy: Annotated[str, typer.Option("--policy", help="expert (default) or random (uniform actions).")] = "expert",
-    seed: Annotated[int, typer.Option("--seed", help="Episode i resets with seed + i.")] = 0,
+    seed: CollectSeedOpt = 0,
     deterministic: Annotated[bool, typer.Option("--deterministic/--stochastic",
                                                 help="Expert's mean action, or a sample.")] = True,
     action_noise: Annotated[float | None, typer.Option("--action-noise",

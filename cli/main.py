@@ -10,7 +10,9 @@ from typing import Annotated
 
 import typer
 
+from ilflow_hub import checks
 from ilflow_hub.cli import demos, expert, policy, reward
+from ilflow_hub.cli.options import checked_by
 
 CONTEXT = {"help_option_names": ["-h", "--help"]}  # inherited by every subcommand's context
 
@@ -65,7 +67,8 @@ def view(
     run: Annotated[Path, typer.Argument(help="A run directory or an .rrd file.")],
     web: Annotated[bool, typer.Option("--web", help="Serve the web viewer (no display needed; for remote "
                                                     "machines) instead of opening a window.")] = False,
-    port: Annotated[int, typer.Option("--port", help="With --web: the HTTP port of the viewer page.")] = 9090,
+    port: Annotated[int, typer.Option("--port", callback=checked_by(checks.port),
+                                      help="With --web: the HTTP port of the viewer page (1 to 65535).")] = 9090,
     bind: Annotated[str, typer.Option("--bind", help="With --web: the address to listen on (default: this "
                                                      "machine only; 0.0.0.0 exposes it).")] = "127.0.0.1",
 ) -> None:
@@ -76,19 +79,20 @@ def view(
       ilflow view runs/hopper --web --port 9090      (then open http://localhost:9090; from another
                                                       machine: ssh -L 9090:localhost:9090 -L 9876:localhost:9876)
     """
-    from ilflow_hub.viz.viewer import open_viewer, serve_web
+    from ilflow_hub.viz.viewer import open_viewer, recording_path, serve_web
 
+    rrd = recording_path(run)  # a missing or garbage recording is one line, before "serving"
     if web:
         import socket
 
         host = socket.gethostname() if bind in ("0.0.0.0", "::") else ("localhost" if bind == "127.0.0.1" else bind)
         hint = "" if bind != "127.0.0.1" else (f"; this machine only: from elsewhere, ssh -L {port}:localhost:{port} "
                                                 "-L 9876:localhost:9876, or --bind 0.0.0.0")
-        print(f"serving {run} at http://{host}:{port} (the viewer page; the recording streams over gRPC on port "
+        print(f"serving {rrd} at http://{host}:{port} (the viewer page; the recording streams over gRPC on port "
               f"9876){hint}; Ctrl-C stops", file=sys.stderr, flush=True)
-        serve_web(run, port=port, bind=bind)
+        serve_web(rrd, port=port, bind=bind)
     else:
-        open_viewer(run)
+        open_viewer(rrd)
 
 
 @app.command("quickstart")
@@ -108,6 +112,11 @@ def quickstart(
     emit(summary, summary_text(summary), as_json=as_json)
 
 
+def debug_enabled() -> bool:
+    """``ILFLOW_DEBUG`` asks for tracebacks: any value but unset, empty, ``0``, ``false``, ``no`` or ``off``."""
+    return os.environ.get("ILFLOW_DEBUG", "").strip().lower() not in ("", "0", "false", "no", "off")
+
+
 def main() -> None:
     """Run the CLI; user errors become one line on stderr and a non-zero exit."""
     from ilflow_hub.errors import IlflowError
@@ -122,7 +131,7 @@ def main() -> None:
     try:
         rc = app(standalone_mode=False)  # click returns, not raises, an Exit's code here
     except IlflowError as e:
-        if os.environ.get("ILFLOW_DEBUG"):
+        if debug_enabled():
             raise
         print(f"error: {e}", file=sys.stderr)
         sys.exit(e.exit_code)
@@ -130,7 +139,7 @@ def main() -> None:
         print("interrupted", file=sys.stderr)
         sys.exit(130)
     except OSError as e:  # read-only or full disk, a file where a directory should be, permissions
-        if os.environ.get("ILFLOW_DEBUG"):
+        if debug_enabled():
             raise
         where = f"{e.filename}: " if e.filename else ""
         print(f"error: {where}{e.strerror or e}", file=sys.stderr)

@@ -7,6 +7,36 @@ from typing import Annotated
 
 import typer
 
+from ilflow_hub import checks
+from ilflow_hub.errors import IlflowError
+
+
+def checked_by(check):
+    """A typer callback that runs one of :mod:`ilflow_hub.checks` on an option as it is parsed.
+
+    A bad value is a usage error (exit 2) naming the option and the value, before any import
+    or work; the library runs the same check for Python callers.
+    """
+    def callback(param: typer.CallbackParam, value):
+        name = max(param.opts, key=len)
+        try:
+            return check(name, value)
+        except IlflowError as e:
+            raise typer.BadParameter(str(e).removeprefix(name).lstrip(), param=param) from None
+
+    return callback
+
+
+def seed_option(help: str):
+    """``--seed`` under the one rule for seeds, ``0 <= seed < 2**32`` (:func:`ilflow_hub.checks.seed`)."""
+    return typer.Option("--seed", callback=checked_by(checks.seed), help=f"{help} 0 <= seed < 2**32.")
+
+
+def state_weight_option(help: str = "Weight w of the state-density term."):
+    """``--state-weight`` within ``[0, 1000]`` (:func:`ilflow_hub.checks.state_weight`)."""
+    return typer.Option("--state-weight", callback=checked_by(checks.state_weight), help=f"{help} 0 <= w <= 1000.")
+
+
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout instead of a summary.")]
 OverwriteOpt = Annotated[bool, typer.Option("--overwrite", help="Replace the output if it already exists.")]
 EnvOpt = Annotated[str, typer.Option("--env", help="Gymnasium env id, e.g. Hopper-v5.")]
@@ -18,7 +48,7 @@ PrivateOpt = Annotated[bool, typer.Option("--private", help="Create the Hub repo
 # Training runs (`expert train`, `policy train`): one meaning per option.
 RunOutOpt = Annotated[Path, typer.Option("--out", help="Run directory (never overwritten; see --resume).")]
 StepsOpt = Annotated[int, typer.Option("--steps", help="Total env steps (a resumed run continues to this total).")]
-RunSeedOpt = Annotated[int | None, typer.Option("--seed", help="Run seed (default 0).")]
+RunSeedOpt = Annotated[int | None, seed_option("Run seed (default 0).")]
 PresetOpt = Annotated[str | None, typer.Option("--preset", help="SAC preset: cpu (default) or paper.")]
 ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its checkpoint; "
                                                           "options that differ from its run.json are refused.")]
@@ -30,7 +60,11 @@ EvalEveryOpt = Annotated[int | None, typer.Option("--eval-every", help="Env step
 
 # Reward models: one meaning per option.
 RewardOpt = Annotated[str, typer.Option("--reward", help="Reward model: a path or user/name[@rev].")]
-StateWeightOpt = Annotated[float, typer.Option("--state-weight", help="Weight w of the state-density term.")]
+StateWeightOpt = Annotated[float, state_weight_option()]
+FitSeedOpt = Annotated[int, seed_option("Seed of the flows' initialization and batches.")]
+
+# Demo collection.
+CollectSeedOpt = Annotated[int, seed_option("Episode i resets with seed + i.")]
 
 
 def renamed(value, old_value, *, new: str, old: str):

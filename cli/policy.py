@@ -18,6 +18,7 @@ from ilflow_hub.cli.options import (
     RunSeedOpt,
     StepsOpt,
     TensorboardOpt,
+    state_weight_option,
 )
 from ilflow_hub.cli.output import emit
 
@@ -66,9 +67,8 @@ def train(
                                              "strict (both at h = 0, zero level at doing nothing), guarded (ratio "
                                              "with a state-density hinge); contrast is log p(s') - log p_D(s') "
                                              "(p_D: degenerate behaviour); see the README.")] = None,
-    state_weight: Annotated[float | None, typer.Option("--state-weight",
-                                                       help="Weight w of the state-density term "
-                                                            "(default: the form's).")] = None,
+    state_weight: Annotated[float | None, state_weight_option("Weight w of the state-density term "
+                                                              "(default: the form's).")] = None,
     buffer_size: Annotated[int | None, typer.Option("--buffer-size", help="Replay capacity in transitions "
                                                     "(default: --steps, at most 1M); a resume may grow it.")] = None,
     gamma: Annotated[float | None, typer.Option("--gamma", help="Discount inside the horizon (default: 0.99 "

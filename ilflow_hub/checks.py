@@ -7,8 +7,18 @@ passes the option's own spelling as ``name`` so the message names what the user 
 from __future__ import annotations
 
 import math
+import numbers
 
 from ilflow_hub.errors import IlflowError
+
+# Seeds are 0 <= seed < 2**32: numpy's and torch's generators take them, and so do the seeds
+# derived from them (episode i of a collection resets with seed + i, the flows of a reward
+# use seed + 1 and seed + 2, calibration sets seed + 1000...), which stay far inside the
+# int64 columns of a dataset.
+SEED_LIMIT = 2**32
+# The state-density weight w of ``log p(s'|s,h) + w log p(s'|h)``: the measured weights are 0
+# and 1; beyond this bound w only scales the shaping's floor and scale towards overflow.
+STATE_WEIGHT_MAX = 1000.0
 
 
 def at_least(name: str, value, low: int = 1):
@@ -34,3 +44,26 @@ def finite(name: str, value, low: float | None = None, high: float | None = None
         bounds = f">= {low}" if high is None else (f"<= {high}" if low is None else f"in [{low}, {high}]")
         raise IlflowError(f"{name} must be {bounds}, got {value!r}")
     return v
+
+
+def seed(name: str, value):
+    """``value`` unless it is None: an integer seed, ``0 <= value < 2**32`` (:data:`SEED_LIMIT`)."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not 0 <= value < SEED_LIMIT:
+        raise IlflowError(f"{name} must be an integer in [0, {SEED_LIMIT - 1}] (0 <= seed < 2**32), got {value!r}")
+    return int(value)
+
+
+def state_weight(name: str, value):
+    """``value`` unless it is None: a state-density weight in ``[0, STATE_WEIGHT_MAX]``."""
+    return finite(name, value, 0.0, STATE_WEIGHT_MAX)
+
+
+def port(name: str, value):
+    """``value`` unless it is None: a TCP port, ``1 <= value <= 65535``."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not 1 <= value <= 65535:
+        raise IlflowError(f"{name} must be a TCP port in [1, 65535], got {value!r}")
+    return int(value)

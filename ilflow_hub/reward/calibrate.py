@@ -59,8 +59,22 @@ def calibration_numbers(model, sets: dict, *, state_weight: float = 0.0) -> dict
     return out
 
 
+def check_figure(path: str | Path) -> Path:
+    """Refuse, before any rollout, a figure path that cannot become a file: a directory, or
+    one whose nearest existing ancestor is not a writable directory."""
+    from ilflow_hub.atomic import check_writable
+    from ilflow_hub.errors import IlflowError
+
+    path = Path(path)
+    if path.is_dir():
+        raise IlflowError(f"--figure {path} is a directory; give a file path such as {path / 'calibration.png'}")
+    check_writable(path, what="--figure")
+    return path
+
+
 def draw(model, sets: dict, out: str | Path, *, state_weight: float = 0.0, title: str = "") -> Path:
     """Write the two-panel calibration figure (PNG) to ``out`` atomically."""
+    check_figure(out)
     import matplotlib
 
     matplotlib.use("Agg")

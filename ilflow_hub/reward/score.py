@@ -33,6 +33,22 @@ def spearman(x, y) -> float | None:
     return float(spearmanr(x[keep], y[keep]).statistic)
 
 
+def score_dataset(model, demos, *, h: float = 0.0, state_weight: float = 0.0) -> dict:
+    """:func:`score_episodes` on a :class:`~ilflow_hub.demos.DemoSet`, refused when the set is of another env.
+
+    A reward scores states of the env it was trained on; a dataset of another env (or one
+    whose states have another dimension) is one line naming both, before anything is scored.
+    """
+    from ilflow_hub.errors import IlflowError
+
+    trained_on, dim = model.config.get("env_id"), int(model.config["state_dim"])
+    if (trained_on and demos.env_id != trained_on) or demos.state_dim != dim:
+        raise IlflowError(f"dataset {demos.source or ''} holds {demos.env_id} states ({demos.state_dim} dims); reward "
+                          f"{model.source or ''} was trained on {trained_on} ({dim} dims): score it with a "
+                          f"{demos.env_id} reward")
+    return score_episodes(model, demos.episodes, h=h, state_weight=state_weight)
+
+
 def score_episodes(model, episodes, *, h: float = 0.0, state_weight: float = 0.0) -> dict:
     """Per-episode learned returns (three definitions) and their rank agreement with env returns.
 
@@ -43,10 +59,11 @@ def score_episodes(model, episodes, *, h: float = 0.0, state_weight: float = 0.0
         state_weight: w of the state-density term.
     """
     from ilflow_hub.checks import finite
+    from ilflow_hub.checks import state_weight as check_state_weight
     from ilflow_hub.reward.shaping import RewardShaping
 
     finite("--h", h, 0.0, model.h_max)
-    finite("--state-weight", state_weight, 0.0)
+    check_state_weight("--state-weight", state_weight)
     shaping = RewardShaping.for_model(model, state_weight, form="paper")  # the paper's log p(s'|s,h) + w log p(s'|h)
     rows = []
     all_lp = []

@@ -16,6 +16,11 @@ from pathlib import Path
 from ilflow_hub.errors import IlflowError
 
 RECORDING_NAME = "rollouts.rrd"
+# Every .rrd starts with a 12-byte header: the FourCC "RRF" + the format's generation (rerun-sdk
+# 0.46 writes "RRF2"), the SDK version and an options word. Checked before the viewer starts, as
+# the viewer itself only logs "Not an RRD file" and keeps serving.
+RRD_MAGIC = b"RRF"
+RRD_HEADER_BYTES = 12
 
 
 def rerun_binary() -> Path | None:
@@ -36,6 +41,11 @@ def recording_path(path: str | os.PathLike) -> Path:
     if not rrd.is_file():
         where = f"run directory {path} has no {RECORDING_NAME}" if path.is_dir() else f"{path} does not exist"
         raise IlflowError(f"{where}; record one with `ilflow policy eval RUN --record`")
+    with rrd.open("rb") as f:
+        header = f.read(RRD_HEADER_BYTES)
+    if len(header) < RRD_HEADER_BYTES or not header.startswith(RRD_MAGIC):
+        raise IlflowError(f"{rrd}: not a Rerun recording (no .rrd header); record one with "
+                          "`ilflow policy eval RUN --record`")
     return rrd
 
 
@@ -59,8 +69,8 @@ def open_viewer(path: str | os.PathLike, *, wait: bool = True) -> subprocess.Pop
         viewer = subprocess.Popen([str(binary), str(rrd)])
     except OSError as e:
         raise IlflowError(f"cannot start the Rerun viewer {binary}: {e}") from e
-    if wait:
-        viewer.wait()
+    if wait and viewer.wait() != 0:
+        raise IlflowError(f"the Rerun viewer on {rrd} exited with status {viewer.returncode}")
     return viewer
 
 
@@ -75,9 +85,10 @@ def serve_web(path: str | os.PathLike, *, port: int = 9090, bind: str = "127.0.0
     cloud box): forward the two ports over ssh (``ssh -L 9090:localhost:9090 -L
     9876:localhost:9876``), or pass an explicit reachable ``bind`` address.
     """
-    from ilflow_hub.checks import at_least
+    from ilflow_hub.checks import port as check_port
 
-    at_least("--port", port, 1)
+    check_port("--port", port)
+    check_port("grpc_port", grpc_port)
     rrd = recording_path(path)
     binary = rerun_binary()
     if binary is None:
@@ -89,8 +100,8 @@ def serve_web(path: str | os.PathLike, *, port: int = 9090, bind: str = "127.0.0
         server = subprocess.Popen([*cmd, str(rrd)])
     except OSError as e:
         raise IlflowError(f"cannot start the Rerun web viewer {binary}: {e}") from e
-    if wait:
-        server.wait()
+    if wait and server.wait() != 0:
+        raise IlflowError(f"the Rerun web viewer on {rrd} exited with status {server.returncode}")
     return server
 
 
