@@ -9,6 +9,7 @@ from typing import Annotated
 import typer
 
 from ilflow_hub.cli.options import (
+    FitSeedOpt,
     JsonOpt,
     OverwriteOpt,
     PrivateOpt,
@@ -40,7 +41,7 @@ def train(
                                             help="Also fit the reference flow p_ref(s'|s) of uniform-random actions "
                                                  "(forms ratio, guarded) and, with the state flow, the flow p_D(s') "
                                                  "of degenerate behaviour (form contrast, the default).")] = True,
-    seed: Annotated[int, typer.Option("--seed")] = 0,
+    seed: FitSeedOpt = 0,
     calibrate_with: Annotated[str, typer.Option("--calibrate-expert",
                                                 help="Expert for the calibration figure: builtin, a path, a Hub id, "
                                                      "or none.")] = "builtin",
@@ -104,11 +105,11 @@ def score(
     """
     from ilflow_hub.demos import load_demos
     from ilflow_hub.reward.model import load_reward
-    from ilflow_hub.reward.score import score_episodes
+    from ilflow_hub.reward.score import score_dataset
 
     model, pin = load_reward(reward)
     demos = load_demos(dataset)
-    result = score_episodes(model, demos.episodes, h=h, state_weight=state_weight)
+    result = score_dataset(model, demos, h=h, state_weight=state_weight)
     result.update(reward=pin, dataset=dataset)
     rows = ["episode  env return  learned return  log p sum  log p mean  noise"]
     for r in result["episodes"]:
@@ -144,6 +145,9 @@ def calibrate(
     Example: ilflow reward calibrate --reward rewards/pendulum --figure pendulum-calibration.png
     """
     out = renamed(figure, out_old, new="--figure", old="--out") or Path("calibration.png")
+    from ilflow_hub.reward.calibrate import check_figure
+
+    check_figure(out)  # a directory or an unwritable place: one line, before any work
     from ilflow_hub.reward.model import load_reward
     from ilflow_hub.reward.calibrate import calibration_numbers, collect_sets, draw
 

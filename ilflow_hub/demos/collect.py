@@ -119,8 +119,10 @@ def collect(
     from ilflow_hub.envs.registry import make_env
 
     from ilflow_hub.atomic import check_free
+    from ilflow_hub.checks import seed as check_seed
     from ilflow_hub.demos.envinfo import env_info
 
+    check_seed("--seed", seed)
     check_free(out, overwrite=overwrite, what="dataset")
     info = env_info(env_id)
     if action_noise is not None and noise_range is not None:

@@ -84,12 +84,13 @@ def train_expert(
     Returns:
         The expert: ``out/best``.
     """
-    from ilflow_hub.checks import at_least
+    from ilflow_hub.checks import at_least, seed as check_seed
 
     for name, value in (("--steps", steps), ("--eval-every", eval_every), ("eval_episodes", eval_episodes),
                         ("checkpoint_every", checkpoint_every), ("buffer_size", buffer_size), ("num_envs", num_envs)):
         at_least(name, value)
     at_least("learning_starts", learning_starts, 0)
+    check_seed("--seed", seed)
     run_dir = expert_run(out, tensorboard=tensorboard)
     make_env(env_id).close()  # fail fast, with a one-line error, on an unknown id
     if preset is not None and config is None:

@@ -104,11 +104,12 @@ def train_policy(
         tensorboard: also write TensorBoard event files to ``out/tensorboard`` (None: when
             the ``tensorboard`` package is installed).
     """
-    from ilflow_hub.checks import at_least, finite
+    from ilflow_hub.checks import at_least, finite, seed as check_seed
     from ilflow_hub.sac.config import preset as sac_preset
 
     files = RunFiles(Path(out), tensorboard=tensorboard)
     at_least("--steps", steps)
+    check_seed("--seed", seed)
     at_least("--eval-every", eval_every)
     at_least("--record-every", record_every)
     at_least("--eval-episodes", eval_episodes)

@@ -128,17 +128,18 @@ def train_reward(
     from ilflow_hub.reward import FlowRewardModel
     from ilflow_hub.reward.card import write_card
 
-    from ilflow_hub.checks import at_least, finite
+    from ilflow_hub.checks import at_least, finite, seed as check_seed
 
     at_least("--epochs", epochs)
     finite("--h-max", h_max, 0.0)
     at_least("--first-episodes", episodes)
+    check_seed("--seed", seed)
     out = check_free(out, overwrite=overwrite, what="reward model")
     demos = load_demos(dataset)
     eps = demos.episodes
     if episodes is not None:
         if episodes < 1 or episodes > len(eps):
-            raise IlflowError(f"--episodes {episodes}: the dataset has {len(eps)} episodes")
+            raise IlflowError(f"--first-episodes {episodes}: the dataset has {len(eps)} episodes")
         eps = eps[:episodes]
     train_idx, val_idx = validation_split(len(eps))
     demos.episodes = eps

@@ -240,6 +240,7 @@ class RewardShaping:
         The floor is ``c · conditional + w · state`` of the zero level's set, the expert
         level the same of the expert set, and the scale their difference.
         """
+        from ilflow_hub.checks import state_weight as check_state_weight
         from ilflow_hub.errors import IlflowError
 
         name = form or (FALLBACK_FORM if state_weight is not None or conditional_weight is not None
@@ -256,6 +257,7 @@ class RewardShaping:
         changed = {k: v for k, v in overrides.items() if v is not None and v != spec[k]}
         spec.update(changed)
         c, w, r = float(spec["conditional_weight"]), float(spec["state_weight"]), float(spec["reference_weight"])
+        check_state_weight("--state-weight", w)  # bounded, so the floor and scale below stay finite
         if r and not model.has_reference:
             raise IlflowError(f"reward {model.source or ''}: form {name!r} needs a reference flow, which this reward "
                               "lacks; retrain it with `ilflow reward train --reference`")
