@@ -25,8 +25,15 @@ def push_and_report(folder, repo_id: str, *, private: bool, check, as_json: bool
 
     check(folder)
     pushed = push_model(folder, repo_id, private=private)
+    note_skipped(folder, pushed)
     emit({"repo_id": pushed.repo_id, "commit": pushed.commit, "url": pushed.url, "path": str(folder)},
          f"pushed {folder} to {pushed.repo_id} at {pushed.commit}", as_json=as_json)
+
+
+def note_skipped(folder, pushed) -> None:
+    """Say on stderr which local files a model push left out (not part of the artifact)."""
+    if pushed.skipped:
+        note(f"warning: {folder}: not pushed (not artifact files): {', '.join(pushed.skipped)}")
 
 
 def pull_and_report(ref: str, *, load, as_json: bool) -> None:

@@ -47,6 +47,27 @@ def offline() -> Iterator[None]:
 
 
 @contextlib.contextmanager
+def local_read() -> Iterator[None]:
+    """Read a local LeRobot dataset with neither the Hub nor a writable Hub cache (``HF_HOME``).
+
+    Offline (see :func:`offline`), and with the ``datasets`` library's Arrow cache in a
+    temporary directory: LeRobot's loader converts a dataset's parquet files into Arrow
+    files under ``HF_HOME/datasets``, so a read-only or non-directory ``HF_HOME`` failed
+    every local read (and LeRobot took the failure for missing files). Tables loaded in the
+    block are memory-mapped from those files: read them before it ends (the files are then
+    removed; on POSIX an open mapping stays valid).
+    """
+    import tempfile
+    from unittest import mock
+
+    import datasets.config
+
+    with tempfile.TemporaryDirectory(prefix="ilflow-arrow-") as cache, offline(), \
+            mock.patch.object(datasets.config, "HF_DATASETS_CACHE", cache):
+        yield
+
+
+@contextlib.contextmanager
 def cards_validated_on_endpoint() -> Iterator[None]:
     """Keep ``RepoCard.push_to_hub`` from validating the card on the public Hub.
 

@@ -18,10 +18,11 @@ from ilflow_hub.hub.client import (
     first_line,
     hub_errors,
     is_offline,
+    local_read,
     not_cached,
-    offline,
 )
 from ilflow_hub.hub.ref import ArtifactRef, Pulled, Pushed, parse_ref, require_hub_id
+from ilflow_hub.hub.upload import check_tree
 
 
 def pull_dataset(ref: str | os.PathLike, *, root: str | os.PathLike | None = None) -> Pulled:
@@ -108,7 +109,7 @@ def _pull_cached(ref: ArtifactRef, root: Path | None) -> Pulled:
     if root is not None:
         if _download_commit(root) is None:
             raise not_cached(what)
-        with offline():
+        with local_read():
             dataset = _load(ref.repo_id, root=root)
         return Pulled(path=Path(dataset.root), repo_id=ref.repo_id, revision=revision, commit=_commit_of(root, root))
     cached = try_to_load_from_cache(
@@ -117,7 +118,7 @@ def _pull_cached(ref: ArtifactRef, root: Path | None) -> Pulled:
     if not isinstance(cached, str):
         raise not_cached(f"{what}@{revision}")
     commit = Path(cached).parents[1].name  # .../snapshots/<commit>/meta/info.json
-    with offline():
+    with local_read():
         dataset = _load(ref.repo_id, revision=commit)
     return Pulled(path=Path(dataset.root), repo_id=ref.repo_id, revision=revision, commit=commit)
 
@@ -156,12 +157,15 @@ def push_dataset(root: str | os.PathLike, repo_id: str, *, private: bool = False
             ``paper``, ``citation_bibtex``...), e.g. :func:`ilflow_hub.demos.card.card_fields`.
 
     LeRobot uploads the folder and a dataset card to ``main`` and moves the ``v3.0`` tag
-    there; the returned commit is the one the tag points to.
+    there; the returned commit is the one the tag points to. A folder with a symlink that
+    leads outside it, or a special file, is refused first
+    (:func:`~ilflow_hub.hub.upload.check_tree`): LeRobot uploads whatever the tree holds.
     """
     root = Path(root)
     if not (root / "meta" / "info.json").is_file():
         raise IlflowError(f"{root}: not a LeRobot dataset (no meta/info.json)")
     require_hub_id(repo_id)
+    check_tree(root, what="dataset")
     if is_offline():
         raise HubError(f"cannot push Hub dataset {repo_id}: the network is off (HF_HUB_OFFLINE=1)")
 
@@ -172,7 +176,7 @@ def push_dataset(root: str | os.PathLike, repo_id: str, *, private: bool = False
     # Only what is on disk may be read: a dataset with missing files must be an error,
     # not a download from the Hub into `root`.
     try:
-        with offline():
+        with local_read():
             dataset = _load(repo_id, root=root)
     except OfflineModeIsEnabled as e:
         raise IlflowError(f"{root}: incomplete LeRobot dataset (files are missing); finalize() it before pushing") from e

@@ -6,15 +6,17 @@ can carry a pickle, and refuse a repo that has one.
 
 from __future__ import annotations
 
+import glob
 import os
 from pathlib import Path
 
 from ilflow_hub.errors import HubError, IlflowError
 from ilflow_hub.hub.client import hub_errors, is_offline
 from ilflow_hub.hub.ref import Pulled, Pushed, parse_ref, require_hub_id
+from ilflow_hub.hub.upload import MODEL_FILE_PATTERNS, check_tree, known_files
 from ilflow_hub.pickles import PICKLE_SUFFIXES  # file kinds torch/pickle can run code from (one list)
 
-DEFAULT_ALLOW_PATTERNS = ("*.safetensors", "*.json", "*.md", "*.png")
+DEFAULT_ALLOW_PATTERNS = MODEL_FILE_PATTERNS
 
 
 def _pickle_files(paths) -> list[str]:
@@ -89,6 +91,12 @@ def push_model(
         private: create the repo private (an existing repo keeps its visibility).
         commit_message: defaults to "Upload <folder name> with ilflow-hub".
 
+    Only the artifact's known files are uploaded: the top-level ``*.safetensors``,
+    ``*.json``, ``*.md`` and ``*.png`` (:data:`~ilflow_hub.hub.upload.MODEL_FILE_PATTERNS`,
+    what a pull downloads); any other file is left out and named in ``Pushed.skipped``.
+    A folder with a symlink that leads outside it, or a special file, is refused before
+    any request (:func:`~ilflow_hub.hub.upload.check_tree`).
+
     Unchanged files are not uploaded again; if nothing changed, no commit is made and
     the current head is returned.
     """
@@ -96,10 +104,13 @@ def push_model(
     if not folder.is_dir():
         raise IlflowError(f"{folder}: not a model folder (no such directory)")
     require_hub_id(repo_id)
-    local = [p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()]
-    pickles = _pickle_files(p for p in local if not p.startswith(".cache/"))
+    local = check_tree(folder, what="model")
+    pickles = _pickle_files(local)
     if pickles:
         raise IlflowError(f"{folder}: refusing to push pickle-capable files ({', '.join(pickles)}); save safetensors")
+    uploaded, skipped = known_files(local)
+    if not uploaded:
+        raise IlflowError(f"{folder}: no model files to push (none of {', '.join(MODEL_FILE_PATTERNS)})")
 
     from huggingface_hub import HfApi
 
@@ -115,5 +126,6 @@ def push_model(
             repo_id=repo_id,
             revision=revision,
             commit_message=commit_message or f"Upload {folder.name} with ilflow-hub",
+            allow_patterns=[glob.escape(f) for f in uploaded],  # exactly the files checked above
         )
-    return Pushed(repo_id=repo_id, commit=commit.oid, url=str(url))
+    return Pushed(repo_id=repo_id, commit=commit.oid, url=str(url), skipped=tuple(skipped))

@@ -65,11 +65,13 @@ class Pulled:
 
 @dataclass(frozen=True)
 class Pushed:
-    """The outcome of a push: the commit that now holds the files, and the repo's URL."""
+    """The outcome of a push: the commit that now holds the files, the repo's URL, and the
+    local files that were not uploaded (not part of the artifact)."""
 
     repo_id: str
     commit: str
     url: str
+    skipped: tuple[str, ...] = ()
 
 
 def parse_ref(ref: str | os.PathLike) -> ArtifactRef:
