@@ -11,6 +11,7 @@ from ilflow_hub.cli.options import (
     CollectSeedOpt,
     EnvOpt,
     JsonOpt,
+    MaxBytesOpt,
     OutDirOpt,
     OverwriteOpt,
     PrivateOpt,
@@ -102,17 +103,21 @@ def convert(
     fmt: Annotated[str, typer.Option("--from", help="Source format: npz, firl or minari.")],
     env: EnvOpt,
     out: OutDirOpt,
+    max_bytes: MaxBytesOpt = None,
     overwrite: OverwriteOpt = False,
     as_json: JsonOpt = False,
 ) -> None:
     """Import state-only demos from another format.
+
+    An npz archive may decompress to at most --max-bytes (2 GB by default),
+    counted on what it really decompresses to, before any array is allocated.
 
     Example: ilflow demos convert demos.npz --from npz --env Hopper-v5 --out hopper-demos
     """
     from ilflow_hub.demos.convert import convert as run
     from ilflow_hub.demos.dataset import read_local
 
-    path = run(src, fmt, env, out, overwrite=overwrite)
+    path = run(src, fmt, env, out, overwrite=overwrite, max_bytes=max_bytes)
     info = read_local(path, check=False).describe(path)
     emit(info, f"wrote {path}\n" + _summary_lines(info), as_json=as_json)
 

@@ -44,6 +44,8 @@ OutDirOpt = Annotated[Path, typer.Option("--out", help="Output directory (must n
 RefArg = Annotated[str, typer.Argument(help="A local directory, or a Hub repo id `user/name[@revision]`.")]
 RepoIdArg = Annotated[str, typer.Argument(help="Hub repo id `user/name`.")]
 PrivateOpt = Annotated[bool, typer.Option("--private", help="Create the Hub repo as private.")]
+MaxBytesOpt = Annotated[int | None, typer.Option("--max-bytes", min=1, help="Refuse an npz archive that decompresses to more "
+                                          "than this many bytes in all (default 2000000000: 2 GB).")]
 
 # Training runs (`expert train`, `policy train`): one meaning per option.
 RunOutOpt = Annotated[Path, typer.Option("--out", help="Run directory (never overwritten; see --resume).")]

@@ -71,9 +71,11 @@ def train(
                               overwrite=overwrite, progress=on_epoch,
                               stage=None if as_json else lambda msg: print(msg, file=sys.stderr, flush=True))
     if push:
+        from ilflow_hub.cli.output import note_skipped
         from ilflow_hub.hub import push_model
 
         pushed = push_model(out, push)
+        note_skipped(out, pushed)
         result.update(repo_id=pushed.repo_id, commit=pushed.commit)
     cal = result.get("calibration_summary") or {}
     lines = [f"wrote {out}", f"held-out log-likelihood {result['val_ll']:.3f} per transition (h = 0)"

@@ -14,6 +14,10 @@ Formats (``FORMATS``):
     f-IRL's expert files: a torch tensor ``(episodes, T, obs_dim)`` saved with
     ``torch.save``, loaded with ``weights_only=True`` (never unpickled). The files hold
     no start state, so an episode of T stored states becomes T frames (T−1 transitions).
+
+An ``npz`` archive may decompress to at most ``max_bytes`` (:data:`MAX_BYTES`, 2 GB, by
+default) in all, counted on what its members really decompress to (a 26 MB archive can
+hold a real 6 GB array), before numpy allocates anything.
 ``minari``
     A Minari dataset id available locally (needs ``pip install ilflow-hub[minari]``).
 """
@@ -31,6 +35,8 @@ from ilflow_hub.errors import IlflowError
 FORMATS = ("npz", "firl", "minari")
 
 _NPZ_KEYS = {"observations", "episode_ends", "rewards", "actions", "terminated", "action_noise", "seeds"}
+MAX_BYTES = 2_000_000_000  # the most an npz archive may decompress to, by default (`demos convert --max-bytes`)
+_CHUNK = 2**20
 
 
 def convert(
@@ -40,8 +46,10 @@ def convert(
     out: str | Path,
     *,
     overwrite: bool = False,
+    max_bytes: int | None = None,
 ) -> Path:
-    """Convert ``src`` (format ``fmt``) for env ``env_id`` into a demo set at ``out``."""
+    """Convert ``src`` (format ``fmt``) for env ``env_id`` into a demo set at ``out``; an ``npz``
+    ``src`` may decompress to at most ``max_bytes`` (:data:`MAX_BYTES` if None)."""
     from ilflow_hub.demos.envinfo import env_info
 
     if fmt not in FORMATS:
@@ -57,7 +65,7 @@ def convert(
     if fmt == "minari":
         episodes, provenance["source_dataset"] = _read_minari(str(src))
     else:
-        episodes = {"npz": read_npz, "firl": read_firl}[fmt](src)
+        episodes = read_npz(src, max_bytes=max_bytes or MAX_BYTES) if fmt == "npz" else read_firl(src)
         provenance["source_file"] = Path(str(src)).name
     _check_dim(src, episodes, env)
     return write_demos(out, env_id, episodes, provenance, env=env, overwrite=overwrite)
@@ -84,32 +92,47 @@ def _finite(src, name: str, a: np.ndarray) -> None:
         raise IlflowError(f"{src}: {name!r} is {a[idx]} (not finite) at index {idx}")
 
 
-def _check_npz_sizes(src: Path) -> None:
-    """Refuse members whose header declares more data than the member holds, before allocating any.
+def _check_npz_sizes(src: Path, max_bytes: int) -> None:
+    """Refuse an archive that decompresses to more than ``max_bytes`` in all, or a member whose
+    header declares more data than it holds, before numpy allocates anything.
 
-    A 322-byte archive can declare a 112 GiB array; numpy would try to allocate it.
+    Counted on the bytes that come out of the decompressor (streamed in 1 MiB chunks, stopping
+    at the cap), never on the sizes the zip directory or the ``.npy`` headers declare: a 322-byte
+    archive can declare a 112 GiB array, and a 26 MB one can hold a real 6 GB array.
     """
+    total = 0
     try:
         with zipfile.ZipFile(src) as archive:
             for info in archive.infolist():
-                if not info.filename.endswith(".npy"):
-                    continue
                 with archive.open(info) as f:
-                    version = np.lib.format.read_magic(f)
-                    shape, _, dtype = (np.lib.format.read_array_header_1_0(f) if version == (1, 0)
-                                       else np.lib.format.read_array_header_2_0(f))
-                    declared = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize if dtype.itemsize else 0
-                if declared > info.file_size:
+                    declared = None
+                    if info.filename.endswith(".npy"):
+                        version = np.lib.format.read_magic(f)
+                        shape, _, dtype = (np.lib.format.read_array_header_1_0(f) if version == (1, 0)
+                                           else np.lib.format.read_array_header_2_0(f))
+                        declared = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize if dtype.itemsize else 0
+                        if total + declared > max_bytes:
+                            raise IlflowError(f"{src}: member {info.filename!r} declares {shape} {dtype} "
+                                              f"({declared / 2**30:.1f} GiB), over the {max_bytes}-byte cap on what "
+                                              "an archive may decompress to; pass --max-bytes to raise it")
+                    held = 0
+                    while chunk := f.read(_CHUNK):
+                        held += len(chunk)
+                        if total + held > max_bytes:
+                            raise IlflowError(f"{src}: member {info.filename!r} decompresses past the {max_bytes}-byte "
+                                              "cap on what an archive may decompress to; pass --max-bytes to raise it")
+                total += held
+                if declared is not None and declared > held:
                     raise IlflowError(f"{src}: member {info.filename!r} declares {shape} {dtype} "
-                                      f"({declared / 2**30:.1f} GiB) but holds {info.file_size} bytes; corrupt or "
-                                      "hostile archive")
+                                      f"({declared / 2**30:.1f} GiB) but holds {held} bytes; corrupt or hostile archive")
     except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:
         raise IlflowError(f"{src}: not a readable .npz archive (corrupt or truncated): {e}") from e
 
 
-def read_npz(src: Path) -> list[Episode]:
-    """Episodes from a NumPy ``.npz`` archive (layout in the module docstring)."""
-    _check_npz_sizes(src)
+def read_npz(src: Path, *, max_bytes: int = MAX_BYTES) -> list[Episode]:
+    """Episodes from a NumPy ``.npz`` archive (layout in the module docstring) that decompresses
+    to at most ``max_bytes``."""
+    _check_npz_sizes(src, max_bytes)
     try:
         with np.load(src, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}

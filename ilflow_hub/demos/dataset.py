@@ -267,13 +267,14 @@ def read_local(root: str | Path, *, check: bool = True) -> DemoSet:
 
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from ilflow_hub.hub.client import offline
+    from ilflow_hub.hub.client import local_read
 
     try:
         # A local read stays local: LeRobot downloads what it cannot find under `root` from
         # the Hub repo named by its first argument, into `root` (observed: it replaced our
-        # meta files with a stranger's). Offline, such a fallback fails instead.
-        with offline():
+        # meta files with a stranger's). Offline, such a fallback fails instead; and the
+        # read needs no writable HF_HOME (local_read).
+        with local_read():
             ds = LeRobotDataset(f"local/{root.name}", root=root, video_backend="pyav")
         columns = ["observation.state", "episode_index", "next.reward"]
         has_actions = "action" in info["features"]

@@ -19,13 +19,13 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
-from safetensors.torch import save_file
 
 import ilflow_hub
 from ilflow_hub.atomic import atomic_dir
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.safeload import CONFIG_FILE, MODEL_FILE, check_tensors, load_tensors, open_artifact
 from ilflow_hub.sac.networks import LOG_STD_MAX, LOG_STD_MIN, Actor
+from ilflow_hub.tensorfile import save_safetensors
 
 FORMAT = "ilflow-policy"
 FORMAT_VERSION = 1
@@ -174,7 +174,7 @@ def save_policy(out: str | Path, actor: Actor, config: dict, *, overwrite: bool 
         tensors[f"actor.{i}.weight"] = w.contiguous().float()
         tensors[f"actor.{i}.bias"] = b.contiguous().float()
     with atomic_dir(out, overwrite=overwrite, what="policy") as tmp:
-        save_file(tensors, str(tmp / MODEL_FILE), metadata={"format": FORMAT})
+        save_safetensors(tensors, tmp / MODEL_FILE, metadata={"format": FORMAT})
         (tmp / CONFIG_FILE).write_text(json.dumps(config, indent=2) + "\n")
         from ilflow_hub.policy.card import policy_card_text
 

@@ -17,12 +17,13 @@ import gymnasium as gym
 import numpy as np
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 
 from ilflow_hub.atomic import atomic_dir
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.sac.buffer import RewardFn
 from ilflow_hub.sac.config import SACConfig
+from ilflow_hub.tensorfile import save_safetensors
 
 CHECKPOINT_FORMAT = "ilflow-sac-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -55,7 +56,7 @@ def save_checkpoint(trainer, directory: str | Path) -> Path:
         "buffer": buffer_meta,
     }
     with atomic_dir(directory, overwrite=True, what="checkpoint") as tmp:
-        save_file(tensors, str(tmp / "state.safetensors"))
+        save_safetensors(tensors, tmp / "state.safetensors")
         (tmp / "state.json").write_text(json.dumps(meta))
     return Path(directory)
 
