@@ -64,10 +64,11 @@ def read_bytes(path: Path, max_bytes: int = MAX_BYTES) -> bytes:
         raise IlflowError(f"{path}: missing") from None
     except OSError as e:
         raise IlflowError(f"{path}: cannot be read ({e.strerror})") from e
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        raise IlflowError(f"{path}: is {_kind(st.st_mode)}, not a JSON file")
     with os.fdopen(fd, "rb") as f:
-        st = os.fstat(f.fileno())
-        if not stat.S_ISREG(st.st_mode):
-            raise IlflowError(f"{path}: is {_kind(st.st_mode)}, not a JSON file")
         data = f.read(max_bytes + 1) if st.st_size <= max_bytes else b""
     if st.st_size > max_bytes or len(data) > max_bytes:
         raise IlflowError(f"{path}: {max(st.st_size, len(data))} bytes, over the {max_bytes}-byte limit of a "

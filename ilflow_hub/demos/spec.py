@@ -9,6 +9,7 @@ precisely instead of failing somewhere inside a loader.
 from __future__ import annotations
 
 import json
+import os
 from functools import cache
 from pathlib import Path
 
@@ -19,7 +20,24 @@ from ilflow_hub.errors import SpecError
 SPEC_NAME = "ilflow-state-only-demos"
 SPEC_VERSION = "1.0"
 META_FILE = "meta/ilflow.json"
+INFO_FILE = "meta/info.json"
 CODEBASE_VERSION = "v3.0"
+MAX_STATE_DIM = 1 << 20
+# LeRobot's meta/info.json, the fields these checks read (types and ranges; LeRobot's own
+# fields beyond them are left to LeRobot)
+INFO_SCHEMA = {
+    "type": "object",
+    "properties": {
+        "codebase_version": {"type": "string"},
+        "features": {"type": "object", "additionalProperties": {"type": "object", "properties": {
+            "dtype": {"type": "string"},
+            "shape": {"type": "array", "items": {"type": "integer", "minimum": 0, "maximum": MAX_STATE_DIM}},
+            "names": {"type": ["array", "object", "null"]}}}},
+        "total_episodes": {"type": "integer", "minimum": 0},
+        "total_frames": {"type": "integer", "minimum": 0},
+        "fps": {"type": "number", "exclusiveMinimum": 0},
+    },
+}
 
 REQUIRED_FEATURES = {
     "observation.state": "float32",
@@ -74,8 +92,8 @@ def dataset_violations(root: str | Path) -> list[str]:
         return [f"{root} is not a directory (a demo set is a LeRobot dataset folder)"]
     v: list[str] = []
 
-    info = _read_json(root / "meta" / "info.json", v)
-    meta = _read_json(root / META_FILE, v)
+    info = _read_json(root / INFO_FILE, v, INFO_SCHEMA)
+    meta = _read_json(root / META_FILE, v)  # its schema's violations are listed below, all of them
     if info is None:
         return v
     version = info.get("codebase_version")
@@ -128,15 +146,20 @@ def check_dataset(root: str | Path) -> None:
         raise SpecError(str(root), violations)
 
 
-def _read_json(path: Path, v: list[str]):
-    if not path.is_file():
+def _read_json(path: Path, v: list[str], schema: dict | None = None, nonfinite_ok: tuple[str, ...] = ()):
+    """``path`` read by :func:`~ilflow_hub.jsonfile.read_json` (None, and a violation in ``v``, if it fails)."""
+    from ilflow_hub.errors import IlflowError
+    from ilflow_hub.jsonfile import read_json
+
+    rel = path.relative_to(path.parents[1])
+    if not os.path.lexists(path):
         hint = " (the extra file ilflow's spec defines; was this made by ilflow?)" if path.name == "ilflow.json" else ""
-        v.append(f"{path.relative_to(path.parents[1])} is missing{hint}")
+        v.append(f"{rel} is missing{hint}")
         return None
     try:
-        return json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        v.append(f"{path.relative_to(path.parents[1])} is not valid JSON: {e}")
+        return read_json(path, schema, nonfinite_ok=nonfinite_ok)
+    except IlflowError as e:
+        v.append(f"{rel}: {str(e).removeprefix(f'{path}: ')}")
         return None
 
 
@@ -253,16 +276,15 @@ def _episodes_violations(root: Path, n_episodes: int) -> list[str]:
 def _stats_violations(root: Path, state_dim: int | None) -> list[str]:
     """``meta/stats.json``: present, JSON, and observation.state's statistics of shape ``[d]``."""
     path = root / "meta" / "stats.json"
-    if not path.is_file():
+    if not os.path.lexists(path):
         return ["meta/stats.json: missing"]
-    try:
-        stats = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        return [f"meta/stats.json: not valid JSON ({e})"]
+    v: list[str] = []
+    stats = _read_json(path, v, nonfinite_ok=("$",))  # LeRobot's statistics; only their shapes are checked here
+    if v:
+        return v
     state = stats.get("observation.state") if isinstance(stats, dict) else None
     if not isinstance(state, dict):
         return ["meta/stats.json: no statistics for observation.state"]
-    v = []
     for key in ("mean", "std", "min", "max"):
         value = np.asarray(state.get(key), dtype=object)
         if state.get(key) is None:

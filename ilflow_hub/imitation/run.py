@@ -25,15 +25,30 @@ from pathlib import Path
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, rollout
 from ilflow_hub.reward.model import load_reward
-from ilflow_hub.reward.shaping import RewardShaping
-from ilflow_hub.runlog import RunDir, read_metrics
+from ilflow_hub.reward.shaping import SHAPING_SCHEMA, RewardShaping
+from ilflow_hub.runlog import RUN_SCHEMA, RunDir, read_metrics
 
 RECORD_EPISODES = 2
 RUN_FORMAT = "ilflow-imitation-run"
+# run.json of an IL-flOw run: every run's fields, plus the reward it was pinned to and its shaping
+IMITATION_RUN_SCHEMA = {"allOf": [RUN_SCHEMA, {
+    "required": ["reward", "shaping"],
+    "properties": {
+        "reward": {"type": "object", "required": ["ref"], "properties": {
+            "ref": {"type": "string", "minLength": 1}, "repo_id": {"type": ["string", "null"]},
+            "revision": {"type": ["string", "null"]}, "commit": {"type": ["string", "null"]}}},
+        "shaping": SHAPING_SCHEMA,
+        "h_max": {"type": ["number", "null"], "minimum": 0},
+        "expert_return": {"type": ["number", "null"]},
+        "random": {"type": "object", "required": ["return_mean"], "properties": {"return_mean": {"type": "number"}}},
+    },
+}]}
 
 
 class RunFiles(RunDir):
     """An IL-flOw run directory (:class:`~ilflow_hub.runlog.RunDir`'s layout, plus the recording)."""
+
+    schema = IMITATION_RUN_SCHEMA
 
     def __init__(self, root: str | Path, *, tensorboard: bool | None = None):
         super().__init__(root, RUN_FORMAT, what="imitation run", tensorboard=tensorboard)

@@ -121,14 +121,13 @@ class IlflowFlowRewardModel(PreTrainedRewardModel):
 
 def _saved_config(path: Path) -> IlflowFlowConfig | None:
     """The LeRobot config a format-2 artifact carries in ``config.json`` (None for format 1)."""
-    import json
-
+    from ilflow_hub.jsonfile import read_json
     from ilflow_hub.reward.model import LEROBOT_CONFIG_FILE, LEROBOT_TYPE
 
     try:
-        saved = json.loads((Path(path) / LEROBOT_CONFIG_FILE).read_text())
-    except (OSError, ValueError):
-        return None
+        saved = read_json(Path(path) / LEROBOT_CONFIG_FILE)
+    except IlflowError:
+        return None  # no LeRobot config to read (the reward's own loading names what is wrong)
     if not isinstance(saved, dict) or saved.get("type") != LEROBOT_TYPE:
         return None
     try:

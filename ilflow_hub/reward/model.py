@@ -43,6 +43,7 @@ def _config_schema() -> dict:
     """The JSON Schema of ilflow's config (``ilflow_reward.json``; ``config.json`` in format 1):
     the fields loading and shaping read, with their types and ranges."""
     from ilflow_hub.flow.config import FLOW_CONFIG_SCHEMA
+    from ilflow_hub.reward.shaping import SHAPING_SCHEMA
 
     side_flow = {"type": ["object", "null"], "required": ["flow"], "properties": {"flow": FLOW_CONFIG_SCHEMA}}
     numbers = {"type": "object", "additionalProperties": {"type": ["number", "null"]}}
@@ -67,7 +68,7 @@ def _config_schema() -> dict:
             "training": {"type": "object"},
             "calibration": {"type": "object", "properties": {
                 "expert": numbers, "random": numbers, "zero_action": numbers, "figure": {"type": "object"}}},
-            "shaping": {"type": "object", "additionalProperties": {"type": "object"}},
+            "shaping": {"type": "object", "additionalProperties": SHAPING_SCHEMA},
             "default_form": {"type": "string"},
             "audit": {"type": "object"},
         },

@@ -115,6 +115,23 @@ def _hinge(state, hinge):
     return d.clamp(max=0.0) if hasattr(d, "clamp") else np.minimum(d, 0.0)
 
 
+# A shaping as run.json and ilflow_reward.json hold it (RewardShaping.to_dict)
+SHAPING_SCHEMA = {
+    "type": "object",
+    "required": ["floor", "scale"],
+    "properties": {
+        **{k: {"type": "number"} for k in ("floor", "scale", "state_weight", "conditional_weight", "reference_weight",
+                                           "contrast_weight")},
+        "cap": {"type": ["number", "null"]},
+        "state_hinge": {"type": ["number", "null"]},
+        "zero_level": {"type": "string"},
+        "form": {"type": "string"},
+        "h_action": {"type": "boolean"},
+        "fixed_horizon": {"type": "boolean"},
+    },
+}
+
+
 @dataclass(frozen=True)
 class RewardShaping:
     """How a flow reward is turned into the training reward: weights, zero level, h-action.

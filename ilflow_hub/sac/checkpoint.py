@@ -10,6 +10,7 @@ buffer, which puts a deterministic simulator back in exactly the state it had.
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Callable
 from pathlib import Path
 
@@ -21,12 +22,33 @@ from safetensors.torch import load_file
 
 from ilflow_hub.atomic import atomic_dir
 from ilflow_hub.errors import IlflowError
+from ilflow_hub.jsonfile import check, read_json
 from ilflow_hub.sac.buffer import RewardFn
 from ilflow_hub.sac.config import SACConfig
 from ilflow_hub.tensorfile import save_safetensors
 
 CHECKPOINT_FORMAT = "ilflow-sac-checkpoint"
 CHECKPOINT_VERSION = 1
+_COUNT = {"type": "integer", "minimum": 0}
+# state.json as resuming reads it (what save_checkpoint writes)
+STATE_SCHEMA = {
+    "type": "object",
+    "required": ["env_id", "config", "seed", "num_envs", "eval_seed", "reward", "vec_steps", "env_steps", "updates",
+                 "episodes", "ep_index", "ep_start", "ep_return", "timers", "agent", "buffer"],
+    "properties": {
+        "env_id": {"type": "string"},
+        "config": {"type": "object", "properties": {"buffer_size": {"type": "integer", "minimum": 1}}},
+        "seed": _COUNT, "eval_seed": _COUNT, "num_envs": {"type": "integer", "minimum": 1},
+        "reward": {"enum": ["env", "reward_fn"]},
+        **{k: _COUNT for k in ("vec_steps", "env_steps", "updates", "episodes")},
+        "ep_index": {"type": "array", "items": _COUNT},
+        "ep_start": {"type": "array", "items": _COUNT},
+        "ep_return": {"type": "array", "items": {"type": "number"}},
+        "timers": {"type": "object", "additionalProperties": {"type": "number"}},
+        "agent": {"type": "object"},
+        "buffer": {"type": "object"},
+    },
+}
 
 
 def save_checkpoint(trainer, directory: str | Path) -> Path:
@@ -116,13 +138,16 @@ def _replay_episode(trainer, j: int) -> np.ndarray:
 
 def read_checkpoint(directory: Path) -> tuple[dict, dict[str, torch.Tensor]]:
     """Load ``state.json`` and ``state.safetensors`` from a checkpoint directory, checked."""
+    for name in ("state.json", "state.safetensors"):
+        if not os.path.lexists(directory / name):
+            raise IlflowError(f"checkpoint {directory}: missing {name}; is this a SAC checkpoint directory?")
+    meta = read_json(directory / "state.json")
+    if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT \
+            or meta.get("format_version") != CHECKPOINT_VERSION:
+        raise IlflowError(f"checkpoint {directory}: not a version-{CHECKPOINT_VERSION} {CHECKPOINT_FORMAT}")
+    check(meta, STATE_SCHEMA, directory / "state.json")
     try:
-        meta = json.loads((directory / "state.json").read_text())
         tensors = load_file(str(directory / "state.safetensors"))
-    except FileNotFoundError as e:
-        raise IlflowError(f"checkpoint {directory}: missing {Path(e.filename).name}; is this a SAC checkpoint directory?") from e
     except (SafetensorError, ValueError, OSError) as e:
         raise IlflowError(f"checkpoint {directory}: unreadable ({e}); it may be corrupt") from e
-    if meta.get("format") != CHECKPOINT_FORMAT or meta.get("format_version") != CHECKPOINT_VERSION:
-        raise IlflowError(f"checkpoint {directory}: not a version-{CHECKPOINT_VERSION} {CHECKPOINT_FORMAT}")
     return meta, tensors
