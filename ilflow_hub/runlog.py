@@ -14,8 +14,27 @@ from pathlib import Path
 
 from ilflow_hub.atomic import atomic_write_text
 from ilflow_hub.errors import IlflowError
+from ilflow_hub.jsonfile import check, read_json
 
 LOCK_NAME = ".lock"
+# run.json as every kind of run writes it (a kind adds its own fields: RunDir.schema)
+RUN_SCHEMA = {
+    "type": "object",
+    "required": ["format", "env_id"],
+    "properties": {
+        "format": {"type": "string"},
+        "format_version": {"type": "integer", "minimum": 1},
+        "env_id": {"type": "string", "minLength": 1},
+        "seed": {"type": "integer", "minimum": 0},
+        "preset": {"type": "string"},
+        **{k: {"type": "integer", "minimum": 1}
+           for k in ("steps", "eval_every", "record_every", "eval_episodes", "buffer_size", "num_envs")},
+        **{k: {"type": "integer", "minimum": 0} for k in ("eval_seed", "selection_seed", "final_seed")},
+        "gamma": {"type": "number", "minimum": 0, "maximum": 1},
+    },
+}
+_STEPS_DONE = {"type": "object", "required": ["env_steps"], "properties": {"env_steps": {"type": "integer",
+                                                                                         "minimum": 0}}}
 
 
 def read_metrics(path: Path) -> list[dict]:
@@ -120,6 +139,8 @@ class RunDir:
     (:meth:`refuse_conflicts`); one process at a time (:attr:`lock`).
     """
 
+    schema = RUN_SCHEMA  # what :meth:`read` checks run.json against
+
     def __init__(self, root: str | Path, fmt: str, *, what: str = "run", tensorboard: bool | None = None):
         self.root, self.fmt, self.what = Path(root), fmt, what
         self.lock = RunLock(self.root)
@@ -184,8 +205,8 @@ class RunDir:
     def refuse_fewer_steps(self, steps: int) -> None:
         """A resume continues to ``steps``: refuse a total below what the checkpoint has done."""
         try:
-            done = int(json.loads((self.checkpoint / "state.json").read_text())["env_steps"])
-        except (OSError, ValueError, KeyError, TypeError):
+            done = read_json(self.checkpoint / "state.json", _STEPS_DONE)["env_steps"]
+        except IlflowError:
             return  # an unreadable checkpoint is reported by the trainer's own load
         if steps < done:
             raise IlflowError(f"{self.root}: --steps {steps} is below the {done} steps this run has done; a resume "
@@ -193,14 +214,12 @@ class RunDir:
 
     def read(self) -> dict:
         """``run.json``, checked to be this kind of run; a missing or unreadable file is one line."""
-        if not self.run_json.is_file():
+        if not os.path.lexists(self.run_json):
             raise IlflowError(f"{self.root}: not a run directory (no run.json)")
-        try:
-            run = json.loads(self.run_json.read_text())
-        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise IlflowError(f"{self.run_json}: unreadable run file ({e})") from e
+        run = read_json(self.run_json)
         if not isinstance(run, dict) or run.get("format") != self.fmt:
             raise IlflowError(f"{self.run_json}: not an ilflow {self.what}")
+        check(run, self.schema, self.run_json)  # types and ranges of what a resume reads
         return run
 
     def write(self, run: dict) -> None:

@@ -22,6 +22,7 @@ from ilflow_hub.atomic import atomic_dir
 from ilflow_hub.demos import spec
 from ilflow_hub.envs.rollout import Episode  # the one episode type (re-exported here)
 from ilflow_hub.errors import IlflowError
+from ilflow_hub.jsonfile import read_json
 
 
 @dataclass
@@ -262,8 +263,8 @@ def read_local(root: str | Path, *, check: bool = True) -> DemoSet:
     root = Path(root)
     if check:
         spec.check_dataset(root)
-    meta = json.loads((root / spec.META_FILE).read_text())
-    info = json.loads((root / "meta" / "info.json").read_text())
+    meta = read_json(root / spec.META_FILE, spec.schema())
+    info = read_json(root / spec.INFO_FILE, spec.INFO_SCHEMA)
 
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
