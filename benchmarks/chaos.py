@@ -7,10 +7,11 @@ For each command (small Pendulum-v1 jobs through the CLI):
     policy train    (--resume from the checkpoint, or a plain re-run when none was written yet)
     expert train    (continued with --resume, like policy train)
 
-N times: start the job, SIGKILL it after a random delay within its uninterrupted wall time, finish it,
-and compare the final artifact with the uninterrupted one (every array: demo states, flow weights,
-policy weights; plus each evaluation's returns for the training runs). Prints kills survived and
-artifacts identical per command, and writes ``benchmarks/results/chaos.json``.
+N times: start the job, SIGKILL it after a random delay within its uninterrupted wall time, run a
+command on the same output that must fail (a reward that does not exist, a conflicting option) and
+check that it changed no byte there, finish the job, and compare the final artifact with the uninterrupted one (every array: demo states, flow weights,
+policy weights; plus each evaluation's returns for the training runs). Prints kills survived,
+failing commands that left the killed output as it was, and artifacts identical per command, and writes ``benchmarks/results/chaos.json``.
 
     python benchmarks/chaos.py [--kills 10] [--work runs/chaos]
 """
@@ -54,6 +55,18 @@ def killed_after(args: list[str], delay: float) -> bool:
         return True
 
 
+def tree_digest(root: Path) -> dict[str, str]:
+    """Every entry under ``root`` (links not followed) by content hash; ``.lock`` holds the holder's pid."""
+    import hashlib
+
+    if not root.exists():
+        return {}
+    if root.is_file():
+        return {".": hashlib.sha256(root.read_bytes()).hexdigest()}
+    return {str(p.relative_to(root)): "dir" if p.is_dir() else hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.name != ".lock"}
+
+
 def tensors(path: Path) -> dict[str, np.ndarray]:
     from safetensors.numpy import load_file
 
@@ -75,12 +88,15 @@ JOBS = {
     "demos collect": {
         "args": lambda out: ["demos", "collect", "--env", ENV, "--episodes", "5", "--seed", "0", "--out", str(out)],
         "finish": lambda out, args: None if out.exists() else cli(*args),  # published whole, or not at all
+        "failing": lambda out: ["demos", "collect", "--env", ENV, "--episodes", "5", "--expert", "no/such-expert",
+                                "--out", str(out)],
         "same": lambda a, b: np.array_equal(_states(a), _states(b)),
     },
     "reward train": {
         "args": lambda out: ["reward", "train", "--dataset", "DEMOS", "--out", str(out), "--epochs", "60",
                              "--calibrate-expert", "none", "--seed", "0"],
         "finish": lambda out, args: None if out.exists() else cli(*args),
+        "failing": lambda out: ["reward", "train", "--dataset", "no/such-dataset", "--out", str(out), "--overwrite"],
         "same": lambda a, b: same_tensors(a / "model.safetensors", b / "model.safetensors"),
     },
     "policy train": {
@@ -88,6 +104,8 @@ JOBS = {
                              "--eval-every", "500", "--form", "paper", "--state-weight", "1", "--out", str(out)],
         "finish": lambda out, args: cli("policy", "train", "--out", str(out), "--steps", "1500", "--resume")
         if (out / "checkpoint").is_dir() else cli(*args),
+        "failing": lambda out: ["policy", "train", "--reward", "no/such-reward", "--env", ENV, "--steps", "1500",
+                                "--out", str(out)],
         "same": lambda a, b: same_tensors(a / "policy" / "model.safetensors", b / "policy" / "model.safetensors")
         and eval_returns(a) == eval_returns(b),
     },
@@ -95,6 +113,8 @@ JOBS = {
         "args": lambda out: ["expert", "train", "--env", ENV, "--steps", "1500", "--eval-every", "500",
                              "--out", str(out)],
         "finish": lambda out, args: cli(*args, "--resume") if (out / "run.json").is_file() else cli(*args),
+        "failing": lambda out: ["expert", "train", "--env", "Hopper-v5", "--steps", "1500", "--out", str(out),
+                                "--resume"],
         "same": lambda a, b: same_tensors(a / "best" / "model.safetensors", b / "best" / "model.safetensors")
         and same_tensors(a / "policy" / "model.safetensors", b / "policy" / "model.safetensors"),
     },
@@ -120,6 +140,8 @@ def main() -> None:
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ["HF_HUB_OFFLINE"] = "1"  # the failing commands name Hub ids that do not exist: never ask the Hub
+    os.environ["HF_HOME"] = str((work / "hf_home").resolve())
     demos, reward = work / "demos", work / "reward"
     cli("demos", "collect", "--env", ENV, "--episodes", "5", "--seed", "0", "--out", str(demos))
     cli("reward", "train", "--dataset", str(demos), "--out", str(reward), "--epochs", "60",
@@ -136,7 +158,7 @@ def main() -> None:
         started = time.perf_counter()
         cli(*resolve(job["args"](ref)))
         wall = time.perf_counter() - started
-        killed = identical = 0
+        killed = identical = kept = 0
         for k in range(args.kills):
             out = work / f"{name.replace(' ', '_')}_{k}"
             a = resolve(job["args"](out))
@@ -158,17 +180,24 @@ def main() -> None:
                 else:
                     resume = a + ["--resume"] if (out / "run.json").is_file() else a
                 killed_after(resume, rng.uniform(0.3, 0.85 * wall))
+            before = tree_digest(out)
+            failed = cli(*resolve(job["failing"](out)), check=False).returncode != 0
+            kept_ok = failed and tree_digest(out) == before
+            kept += kept_ok
             job["finish"](out, a)
             killed += was_killed
             leftovers = [p.name for p in out.parent.glob(f".{out.name}.*.tmp")]
             ok = bool(job["same"](out, ref)) and not leftovers
             identical += ok
-            print(f"{name:14s} run {k}: {'killed' if was_killed else 'finished before the kill'}, "
+            print(f"{name:14s} run {k}: {'killed' if was_killed else 'finished before the kill'}, failing command "
+                  f"{'changed nothing' if kept_ok else 'CHANGED THE OUTPUT (or did not fail)'}, "
                   f"{'identical' if ok else 'DIFFERENT'}", flush=True)
-        results[name] = {"runs": args.kills, "killed": killed, "identical": identical, "uninterrupted_wall_s": wall}
+        results[name] = {"runs": args.kills, "killed": killed, "failing_command_kept_output": kept,
+                         "identical": identical, "uninterrupted_wall_s": wall}
     print()
     for name, r in results.items():
-        print(f"{name:14s} kills survived {r['killed']}/{r['runs']}  artifacts identical {r['identical']}/{r['runs']}")
+        print(f"{name:14s} kills survived {r['killed']}/{r['runs']}  failing command kept the output "
+              f"{r.get('failing_command_kept_output')}/{r['runs']}  artifacts identical {r['identical']}/{r['runs']}")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     if args.only and RESULTS.is_file():
         results = {**json.loads(RESULTS.read_text()), **results}

@@ -140,6 +140,7 @@ def calibrate(
     out_old: Annotated[Path | None, typer.Option("--out", hidden=True)] = None,
     expert: Annotated[str, typer.Option("--expert", help="Expert to roll out: builtin, a path or Hub id.")] = "builtin",
     state_weight: StateWeightOpt = 0.0,
+    overwrite: OverwriteOpt = False,
     as_json: JsonOpt = False,
 ) -> None:
     """The paper's Figure 2: learned vs env reward for expert, noisy-expert and random data.
@@ -150,6 +151,9 @@ def calibrate(
     from ilflow_hub.reward.calibrate import check_figure
 
     check_figure(out)  # a directory or an unwritable place: one line, before any work
+    from ilflow_hub.atomic import check_free
+
+    check_free(out, overwrite=overwrite, what="figure", inputs=[reward], kind="file")  # before any work
     from ilflow_hub.reward.model import load_reward
     from ilflow_hub.reward.calibrate import calibration_numbers, collect_sets, draw
 

@@ -44,26 +44,63 @@ def _alive(pid: int) -> bool:
 
 
 def clean_stale_temps(path: Path) -> int:
-    """Remove the temporary siblings of ``path`` left by writers that died (``kill -9``); returns how many."""
+    """Remove the temporary siblings of ``path`` left by writers that died (``kill -9``); returns how many.
+
+    Two kinds: ``.NAME.PID.*.tmp`` (a new output being written) and ``.NAME.old-PID`` (the
+    output it replaced, between the two renames).
+    """
     removed = 0
     if not path.parent.is_dir():
         return 0
-    for p in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
-        parts = p.name[len(path.name) + 2:].split(".")
-        if not parts or not parts[0].isdigit() or _alive(int(parts[0])):
+    stale = [(p, p.name[len(path.name) + 2:].split(".")[0]) for p in path.parent.glob(f".{glob.escape(path.name)}.*.tmp")]
+    stale += [(p, p.name[len(path.name) + 6:]) for p in path.parent.glob(f".{glob.escape(path.name)}.old-*")]
+    for p, pid in stale:
+        if not pid.isdigit() or _alive(int(pid)):
             continue  # not ours, or its writer is still at work
-        shutil.rmtree(p, ignore_errors=True) if p.is_dir() and not p.is_symlink() else p.unlink(missing_ok=True)
+        _remove(p)
         removed += 1
     return removed
 
 
-def check_free(path: str | os.PathLike, *, overwrite: bool = False, what: str = "output") -> Path:
-    """Return ``path`` as a Path, refusing an existing one unless ``overwrite``, and one that
+def _remove(p: Path) -> None:
+    """Remove a file, a link or a directory tree (never following a link)."""
+    if p.is_dir() and not p.is_symlink():
+        shutil.rmtree(p, ignore_errors=True)
+    else:
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+
+
+def refuse_overlap(path: str | os.PathLike, inputs, *, what: str = "output") -> None:
+    """Refuse an output that is, contains or lies inside one of ``inputs`` (paths; None skipped).
+
+    Replacing it would destroy an input of the same command (``reward train --dataset d --out d``),
+    so this holds even with ``--overwrite``.
+    """
+    out = Path(path).resolve()
+    for given in inputs:
+        if given is None or not Path(given).exists():
+            continue  # a Hub id, or nothing on disk to protect
+        source = Path(given).resolve()
+        if out == source or source in out.parents or out in source.parents:
+            relation = "is" if out == source else ("is inside" if source in out.parents else "contains")
+            raise IlflowError(f"{what} {path} {relation} the input {given}; choose an output outside it")
+
+
+def check_free(path: str | os.PathLike, *, overwrite: bool = False, what: str = "output", inputs=(),
+               kind: str | None = None) -> Path:
+    """Return ``path`` as a Path, refusing before any work is done: an existing one unless
+    ``overwrite``; one that is, contains or is inside one of ``inputs`` (even with
+    ``overwrite``); one of the wrong ``kind`` (``"file"`` or ``"dir"``) to replace; and one that
     cannot be written (its nearest existing ancestor is not a writable directory: a file,
-    a read-only filesystem, no permission), before any work is done."""
+    a read-only filesystem, no permission)."""
     path = Path(path)
-    if path.exists() and not overwrite:
-        raise IlflowError(f"{what} {path} already exists; choose another path or pass --overwrite")
+    refuse_overlap(path, inputs, what=what)
+    if path.exists() or path.is_symlink():
+        if not overwrite:
+            raise IlflowError(f"{what} {path} already exists; choose another path or pass --overwrite")
+        if kind == "file" and (path.is_dir() or not path.is_file()):
+            raise IlflowError(f"{what} {path} is a directory or a special file, not a file to replace")
     check_writable(path, what=what)
     return path
 
@@ -82,15 +119,15 @@ def check_writable(path: str | os.PathLike, *, what: str = "output") -> None:
 
 @contextlib.contextmanager
 def atomic_dir(
-    path: str | os.PathLike, *, overwrite: bool = False, what: str = "output", create: bool = True
+    path: str | os.PathLike, *, overwrite: bool = False, what: str = "output", create: bool = True, inputs=()
 ) -> Iterator[Path]:
     """Yield a temporary sibling directory that becomes ``path`` when the block succeeds.
 
     With ``create=False`` the yielded path does not exist yet (for writers such as
     LeRobot's that insist on creating their root themselves). On any exception the
-    temporary directory is removed and ``path`` is untouched.
+    temporary directory is removed and ``path`` is untouched. ``inputs``: see :func:`check_free`.
     """
-    path = check_free(path, overwrite=overwrite, what=what)
+    path = check_free(path, overwrite=overwrite, what=what, inputs=inputs)
     path.parent.mkdir(parents=True, exist_ok=True)
     clean_stale_temps(path)
     tmp = Path(tempfile.mkdtemp(prefix=_temp_prefix(path), suffix=".tmp", dir=path.parent))
@@ -106,11 +143,11 @@ def atomic_dir(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    if path.exists():
-        old = path.with_name(f".{path.name}.old-{os.getpid()}")
+    if path.exists() or path.is_symlink():
+        old = path.with_name(f".{path.name}.old-{os.getpid()}")  # a file or a link replaced by a directory too
         os.replace(path, old)
         os.replace(tmp, path)
-        shutil.rmtree(old, ignore_errors=True)
+        _remove(old)
     else:
         os.replace(tmp, path)
 

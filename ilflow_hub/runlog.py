@@ -6,6 +6,7 @@ redone when it resumes, so a resume first cuts the log back to S (:func:`trim_me
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import os
@@ -133,8 +134,10 @@ class RunDir:
 
     The rules every run follows: :meth:`create` refuses a directory that holds anything
     (continuing one is explicit: :meth:`read` it and resume); the caller checks its inputs before
-    creating; a run that died before its first checkpoint is cleared and started again
-    (:meth:`clear_if_dead`); a resume cuts the log and the snapshots back to the
+    creating; a run that died before its first checkpoint and holds nothing else
+    (:meth:`is_dead`) is cleared and started again, once the new run's inputs are checked
+    (:meth:`clear_dead`), and a directory that holds more but no checkpoint is never touched
+    (:meth:`refuse_unresumable`); a resume cuts the log and the snapshots back to the
     checkpoint (:meth:`resume_to`); options that conflict with ``run.json`` are refused
     (:meth:`refuse_conflicts`); one process at a time (:attr:`lock`).
     """
@@ -248,15 +251,66 @@ class RunDir:
         self.lock.acquire()
         self.write(dict(run, format=self.fmt))
 
-    def clear_if_dead(self) -> bool:
-        """A run that wrote ``run.json`` but died before its first checkpoint is cleared (True)."""
-        if self.started or not self.run_json.is_file():
+    # What a run writes before its first checkpoint; a slot (policy/, best/, snapshots/) is only
+    # ever saved after one, so a run that holds anything else has something a user would miss.
+    BEFORE_CHECKPOINT = frozenset({"run.json", "metrics.jsonl", "tensorboard", LOCK_NAME})
+
+    def _is_temp(self, name: str) -> bool:
+        """A temporary sibling of an atomic write inside the run (``.NAME.PID.*.tmp``, ``.NAME.old-PID``)."""
+        return name.startswith(".") and (name.endswith(".tmp") or ".old-" in name)
+
+    def kept_files(self) -> list[str]:
+        """What in the directory is more than a run that died before its first checkpoint wrote."""
+        if not self.root.is_dir():
+            return []
+        return sorted(p.name for p in self.root.iterdir() if p.name not in self.BEFORE_CHECKPOINT
+                      and not self._is_temp(p.name))
+
+    def is_dead(self) -> bool:
+        """Whether this is one of our runs that died before its first checkpoint and holds nothing else.
+
+        Its log may hold the episodes it played (redone from scratch), never an evaluation.
+        """
+        if self.started or not self.run_json.is_file() or self.kept_files():
             return False
-        self.read()  # only ever clear a directory that is one of our runs
+        self.read()  # only a directory that is one of our runs can be dead (and ever be cleared)
+        return not any(e.get("kind") in ("eval", "final", "checkpoint") for e in read_metrics(self.metrics))
+
+    def refuse_unresumable(self) -> None:
+        """A directory without a checkpoint that holds what a user would miss is kept, never restarted."""
+        kept = self.kept_files()
+        if kept and not self.started:
+            raise IlflowError(f"{self.root}: has no checkpoint/ to resume from but holds {', '.join(kept[:6])}; "
+                              "it is kept as it is: choose another --out")
+
+    def clear_dead(self) -> None:
+        """Remove what a dead run wrote (:meth:`is_dead`; checked again here), keeping the lock.
+
+        Called only once every input of the new run has been checked, just before :meth:`create`.
+        """
+        if not self.is_dead():
+            raise IlflowError(f"{self.root}: not a run that died before its first checkpoint; it is kept")
+        self._remove_all_but_lock()
+
+    def _remove_all_but_lock(self) -> None:
         for p in self.root.iterdir():
             if p.name != LOCK_NAME:
                 shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
-        return True
+
+    def discard_if_unstarted(self, created_root: bool) -> None:
+        """After a failed new run: remove what it wrote if it never checkpointed (nothing was
+        trained, nothing is lost), the lock file too, and the directory if this call made it."""
+        try:
+            if not self.root.is_dir() or not self.is_dead():
+                return
+        except IlflowError:
+            return  # not ours to clean (the caller's own error is the one to report)
+        self._remove_all_but_lock()
+        self.lock.release()
+        (self.root / LOCK_NAME).unlink(missing_ok=True)
+        if created_root:
+            with contextlib.suppress(OSError):
+                self.root.rmdir()
 
     def resume_to(self, step: int) -> list[dict]:
         """Cut the log and the snapshots back to env step ``step``; return the events kept."""

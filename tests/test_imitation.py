@@ -215,13 +215,27 @@ def test_runs_that_die_before_their_first_checkpoint_do_not_dead_end(reward_dir,
     assert not run.exists()  # nothing written before the options were checked
     train_policy(str(reward_dir), ENV, 200, run, eval_every=200, eval_episodes=2, config=small_config(),
                  learning_starts=100, seed=2)
-    shutil.rmtree(run / "checkpoint")  # as if killed between run.json and the first checkpoint
+    _as_if_killed_before_the_first_checkpoint(run)
     summary = train_policy(None, None, 200, run, resume=True, eval_every=200, eval_episodes=2)
     assert summary["steps"] == 200 and json.loads((run / "run.json").read_text())["seed"] == 2
-    shutil.rmtree(run / "checkpoint")
+    _as_if_killed_before_the_first_checkpoint(run)
     summary = train_policy(str(reward_dir), ENV, 200, run, eval_every=200, eval_episodes=2, config=small_config(),
                            learning_starts=100)  # a plain re-run starts it over
     assert summary["steps"] == 200
+    shutil.rmtree(run / "checkpoint")  # a finished run without its checkpoint holds policies: kept, never restarted
+    with pytest.raises(IlflowError, match="has no checkpoint/ to resume from but holds best, curves.png"):
+        train_policy(None, None, 400, run, resume=True)
+    assert (run / "best" / "model.safetensors").is_file()
+
+
+def _as_if_killed_before_the_first_checkpoint(run: Path) -> None:
+    """Leave what a run holds between run.json and its first checkpoint: run.json and its episodes' log."""
+    episodes = [line for line in (run / "metrics.jsonl").read_text().splitlines()
+                if json.loads(line)["kind"] == "episode"]
+    for p in run.iterdir():
+        if p.name not in ("run.json", ".lock", "tensorboard"):
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+    (run / "metrics.jsonl").write_text("".join(line + "\n" for line in episodes))
 
 
 def test_a_second_training_in_the_same_run_directory_is_refused(reward_dir, tmp_path):

@@ -123,7 +123,7 @@ def collect(
     from ilflow_hub.demos.envinfo import env_info
 
     check_seed("--seed", seed)
-    check_free(out, overwrite=overwrite, what="dataset")
+    check_free(out, overwrite=overwrite, what="dataset", inputs=[] if random_policy or expert == "builtin" else [expert])
     info = env_info(env_id)
     if action_noise is not None and noise_range is not None:
         raise IlflowError("give --action-noise or --noise-range, not both")

@@ -54,6 +54,9 @@ def convert(
 
     if fmt not in FORMATS:
         raise IlflowError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    from ilflow_hub.atomic import check_free
+
+    check_free(out, overwrite=overwrite, what="dataset", inputs=[src] if fmt != "minari" else [])
     if fmt != "minari":
         src = Path(src)
         if not src.exists():

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import json
+import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -179,6 +180,47 @@ def _lerobot_without_row_embedding():
         yield
 
 
+def _write_lerobot(tmp: Path, name: str, env, env_id: str, features: dict, episodes: list[Episode],
+                   has_actions: bool, action_dim: int) -> None:
+    """Write the frames with LeRobot's writer into ``tmp`` (the writer lives only in this frame)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset.create(
+        name,
+        fps=env.fps,
+        features=features,
+        root=tmp,
+        use_videos=False,
+        video_backend="pyav",
+    )
+    with _lerobot_without_row_embedding():
+        for i, ep in enumerate(episodes):
+            n = ep.states.shape[0]
+            reward = np.zeros((n, 1), np.float32)
+            if ep.rewards is not None:
+                reward[:-1, 0] = ep.rewards
+            done = np.zeros((n, 1), bool)
+            done[-2:] = True
+            buffer = {
+                "size": n,
+                "task": [env_id] * n,
+                "episode_index": i,
+                "frame_index": np.arange(n),
+                "timestamp": (np.arange(n) / env.fps).astype(np.float32),
+                "observation.state": np.ascontiguousarray(ep.states, dtype=np.float32),
+                "next.reward": reward,
+                "next.done": done,
+                "index": None,
+                "task_index": None,
+            }
+            if has_actions:
+                actions = np.zeros((n, action_dim), np.float32)
+                actions[:-1] = np.asarray(ep.actions, np.float32).reshape(n - 1, action_dim)
+                buffer["action"] = actions
+            ds.save_episode(buffer)
+        ds.finalize()
+
+
 def write_demos(
     out: str | Path,
     env_id: str,
@@ -217,43 +259,15 @@ def write_demos(
     if has_actions:
         features["action"] = {"dtype": "float32", "shape": (action_dim,), "names": None}
 
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
     with atomic_dir(out, overwrite=overwrite, what="dataset", create=False) as tmp:
-        ds = LeRobotDataset.create(
-            repo_id or f"local/{out.name}",
-            fps=env.fps,
-            features=features,
-            root=tmp,
-            use_videos=False,
-            video_backend="pyav",
-        )
-        with _lerobot_without_row_embedding():
-            for i, ep in enumerate(episodes):
-                n = ep.states.shape[0]
-                reward = np.zeros((n, 1), np.float32)
-                if ep.rewards is not None:
-                    reward[:-1, 0] = ep.rewards
-                done = np.zeros((n, 1), bool)
-                done[-2:] = True
-                buffer = {
-                    "size": n,
-                    "task": [env_id] * n,
-                    "episode_index": i,
-                    "frame_index": np.arange(n),
-                    "timestamp": (np.arange(n) / env.fps).astype(np.float32),
-                    "observation.state": np.ascontiguousarray(ep.states, dtype=np.float32),
-                    "next.reward": reward,
-                    "next.done": done,
-                    "index": None,
-                    "task_index": None,
-                }
-                if has_actions:
-                    actions = np.zeros((n, action_dim), np.float32)
-                    actions[:-1] = np.asarray(ep.actions, np.float32).reshape(n - 1, action_dim)
-                    buffer["action"] = actions
-                ds.save_episode(buffer)
-            ds.finalize()
+        try:
+            _write_lerobot(tmp, repo_id or f"local/{out.name}", env, env_id, features, episodes, has_actions,
+                           action_dim)
+        except BaseException as e:
+            # LeRobot's writer flushes its buffered metadata from __del__: free it now, while the
+            # temporary directory exists, or it recreates files there after the directory is removed
+            traceback.clear_frames(e.__traceback__)
+            raise
         (tmp / spec.META_FILE).write_text(json.dumps(meta, indent=2) + "\n")
     return out
 

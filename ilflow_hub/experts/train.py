@@ -16,12 +16,15 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from ilflow_hub import __version__
 from ilflow_hub.envs.registry import make_env
 from ilflow_hub.envs.rollout import EVAL_SEED
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.policy.artifact import evaluate_policy, load_policy, policy_config, save_policy
 from ilflow_hub.runlog import RunDir
+from ilflow_hub.sac.buffer import check_buffer_fits
 from ilflow_hub.sac.config import SACConfig
 from ilflow_hub.sac.config import preset as sac_preset
 from ilflow_hub.sac.trainer import Trainer
@@ -95,13 +98,20 @@ def train_expert(
     make_env(env_id).close()  # fail fast, with a one-line error, on an unknown id
     if preset is not None and config is None:
         sac_preset(preset)  # an unknown preset fails before anything is written
-    if run_dir.root.is_dir():
+    new_root = not run_dir.root.exists()
+    if not new_root:
         run_dir.lock.acquire()  # before anything in it is read or changed
+    new_run = not run_dir.run_json.is_file()
     try:
         return _train_expert(run_dir, env_id, steps, seed=seed, preset=preset, resume=resume, config=config,
                              progress=progress, eval_every=eval_every, eval_episodes=eval_episodes,
                              checkpoint_every=checkpoint_every, learning_starts=learning_starts,
                              buffer_size=buffer_size, num_envs=num_envs)
+    except BaseException:
+        run_dir.close()
+        if new_run:  # failed before its first checkpoint: nothing was trained, so nothing is left
+            run_dir.discard_if_unstarted(new_root)
+        raise
     finally:
         run_dir.close()
         run_dir.lock.release()
@@ -110,14 +120,16 @@ def train_expert(
 def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, config, progress, eval_every,
                   eval_episodes, checkpoint_every, learning_starts, buffer_size, num_envs) -> Path:
     make = lambda: make_env(env_id)  # noqa: E731
-    if resume and not run_dir.started and run_dir.run_json.is_file():
-        # died before its first checkpoint: start again with the settings it was created with
+    run_dir.refuse_unresumable()  # no checkpoint, but policies or results: kept, never restarted
+    dead = run_dir.is_dead()  # died before its first checkpoint: started again, once the inputs are checked
+    if resume and dead:
+        # start again with the settings it was created with
         old = run_dir.read()
         run_dir.refuse_conflicts([("--env", env_id, old["env_id"])])
         seed = old["seed"] if seed is None else seed
         preset = old["preset"] if preset is None and old["preset"] != "custom" else preset
         eval_every = eval_every or old["eval_every"]
-    if run_dir.clear_if_dead():
+    if dead:
         resume = False
     if resume:
         if not run_dir.started:
@@ -129,11 +141,17 @@ def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, confi
                                   ("--preset", preset if config is None else "custom", run["preset"])])
         run_dir.grow_buffer(run, buffer_size, option="buffer_size")
         run.update(steps=steps, eval_every=eval_every or run["eval_every"])
+        if buffer_size is not None:
+            probe = make()
+            check_buffer_fits(run["buffer_size"], int(np.prod(probe.observation_space.shape)),
+                              int(np.prod(probe.action_space.shape)), option="buffer_size")
+            probe.close()
         trainer = Trainer.resume(run_dir.checkpoint, make, buffer_size=run["buffer_size"])
-        run_dir.resume_to(trainer.env_steps)  # what came after the checkpoint is redone
+        logged = run_dir.resume_to(trainer.env_steps)  # what came after the checkpoint is redone
         run_dir.write(run)
     else:
-        run_dir.refuse_existing()
+        if not dead:
+            run_dir.refuse_existing()
         base = (config if config is not None else sac_preset(preset or "cpu")).classic(
             gamma=config.gamma if config is not None and not config.finite_horizon else 0.99
         )
@@ -146,8 +164,15 @@ def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, confi
                "eval_every": eval_every or max(steps // 20, 1), "eval_episodes": eval_episodes,
                "selection_seed": SELECTION_SEED, "final_seed": FINAL_SEED, "buffer_size": base.buffer_size,
                "num_envs": num_envs}
+        probe = make()
+        check_buffer_fits(base.buffer_size, int(np.prod(probe.observation_space.shape)),
+                          int(np.prod(probe.action_space.shape)), option="buffer_size")
+        probe.close()
         trainer = Trainer(make, base, seed=seed or 0, num_envs=num_envs, eval_seed=SELECTION_SEED)
+        if dead:
+            run_dir.clear_dead()  # every input is checked by now
         run_dir.create(run)
+        logged = []
     policy_dir, best_dir = run_dir.policy, run_dir.best
 
     best = -math.inf
@@ -175,12 +200,21 @@ def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, confi
     def on_event(event: dict) -> None:
         event = dict(event, total=steps)
         if event["kind"] == "eval":
+            if not run_dir.started:
+                # A slot is never saved before a checkpoint: a run without one holds nothing to miss
+                # (RunDir.is_dead). Killed before this evaluation is logged, the resume redoes it.
+                trainer.save_checkpoint(run_dir.checkpoint)
             event["saved"] = save_slots({k: event[k] for k in ("episodes", "return_mean", "return_std", "returns",
                                                                "seeds")})
         run_dir.log(event)
         if progress is not None:
             progress(event)
 
+    at = trainer.env_steps
+    if 0 < at <= steps and at % run["eval_every"] < num_envs and \
+            not any(e.get("kind") == "eval" and e.get("step") == at for e in logged):
+        # checkpointed at an evaluation that was killed before it was logged: redo it
+        on_event({"kind": "eval", "step": at, **trainer.evaluate(eval_episodes).to_dict()})
     trainer.train(
         steps,
         checkpoint_dir=run_dir.checkpoint,

@@ -120,14 +120,24 @@ def train_policy(
         raise IlflowError(f"--gamma must be in (0, 1], got {gamma}")
     if preset is not None and config is None:
         sac_preset(preset)  # an unknown preset fails here, before anything is written
+    from ilflow_hub.atomic import refuse_overlap
+
+    refuse_overlap(files.root, [reward], what="run directory")  # a run inside its reward would be pushed with it
     lock = files.lock
-    if files.root.is_dir():
+    new_root = not files.root.exists()
+    if not new_root:
         lock.acquire()  # before anything in it is read or changed
+    new_run = not files.run_json.is_file()
     try:
         return _train_policy(files, lock, reward, env_id, steps, seed=seed, preset=preset, resume=resume,
                              eval_every=eval_every, record_every=record_every, eval_episodes=eval_episodes,
                              state_weight=state_weight, form=form, shaping=shaping, learning_starts=learning_starts,
                              buffer_size=buffer_size, gamma=gamma, config=config, progress=progress)
+    except BaseException:
+        files.close()
+        if new_run:  # failed before its first checkpoint: nothing was trained, so nothing is left
+            files.discard_if_unstarted(new_root)
+        raise
     finally:
         files.close()
         lock.release()
@@ -168,8 +178,10 @@ def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, r
     """Write (or update) ``run.json``; whether the trainer resumes from the checkpoint."""
     from ilflow_hub.sac.config import preset as sac_preset
 
-    if resume and not files.started and files.run_json.is_file() and reward is None:
-        # died before its first checkpoint: start it again with the settings it was created with
+    files.refuse_unresumable()  # no checkpoint, but policies or results: kept, never restarted
+    dead = files.is_dead()  # died before its first checkpoint: started again, once the inputs are checked
+    if resume and dead and reward is None:
+        # start it again with the settings it was created with
         old = files.read()
         reward, env_id = old["reward"]["ref"], env_id or old["env_id"]
         seed = old.get("seed") if seed is None else seed
@@ -179,7 +191,7 @@ def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, r
         eval_every, record_every = eval_every or old.get("eval_every"), record_every or old.get("record_every")
         buffer_size = buffer_size or old.get("buffer_size")
         gamma = old.get("gamma") if gamma is None else gamma
-    if files.clear_if_dead():
+    if dead:
         # Nothing was trained yet (run.json is written before the first checkpoint), e.g. a
         # kill or a full disk in that window: start over instead of dead-ending.
         resume = False
@@ -192,9 +204,13 @@ def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, r
                           state_weight=state_weight, form=form, shaping=shaping, config=config, gamma=gamma)
         run["steps"] = steps
         files.grow_buffer(run, buffer_size)
+        if buffer_size is not None:
+            _check_buffer(RunSetup(files, run, load_reward(run["reward"]["ref"])[0], RewardShaping.from_dict(
+                run["shaping"])), run["buffer_size"])
         files.write(run)
         return True
-    files.refuse_existing()  # before the reward is loaded
+    if not dead:
+        files.refuse_existing()  # before the reward is loaded
     if reward is None or env_id is None:
         raise IlflowError("--reward and --env are required for a new run")
     model, pin = load_reward(reward)
@@ -232,9 +248,24 @@ def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, r
                                                           else default_gamma(shaping.form)))
     # how the replay buffer is labelled (runs before this key ignored the cap; see RewardShaping.reward)
     run["training_reward"] = {"function": "RewardShaping.reward", "cap": True}
-    run["random"] = random_returns(RunSetup(files, run, model, shaping).make_env, episodes=eval_episodes)
-    files.create(run)  # every input is checked by now
+    setup = RunSetup(files, run, model, shaping)
+    _check_buffer(setup, run["buffer_size"])
+    run["random"] = random_returns(setup.make_env, episodes=eval_episodes)
+    if dead:
+        files.clear_dead()  # every input is checked by now
+    files.create(run)
     return False
+
+
+def _check_buffer(setup: RunSetup, size: int) -> None:
+    """Refuse a replay buffer that cannot fit in memory, before the run is written."""
+    from ilflow_hub.sac.buffer import check_buffer_fits
+
+    env = setup.make_env()
+    try:
+        check_buffer_fits(size, int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape)))
+    finally:
+        env.close()
 
 
 def _build_trainer(setup: RunSetup, resume: bool, steps: int, *, config, learning_starts):

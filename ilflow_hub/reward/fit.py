@@ -134,7 +134,8 @@ def train_reward(
     finite("--h-max", h_max, 0.0)
     at_least("--first-episodes", episodes)
     check_seed("--seed", seed)
-    out = check_free(out, overwrite=overwrite, what="reward model")
+    out = check_free(out, overwrite=overwrite, what="reward model",
+                     inputs=[dataset] + ([calibrate_expert] if calibrate_expert not in (None, "none", "builtin") else []))
     demos = load_demos(dataset)
     eps = demos.episodes
     if episodes is not None:

@@ -28,6 +28,25 @@ class Batch(NamedTuple):
     bootstrap: Tensor  # (B,), 1.0 or 0.0
 
 
+def buffer_bytes(capacity: int, obs_dim: int, act_dim: int) -> int:
+    """Memory a :class:`ReplayBuffer` of ``capacity`` rows allocates (float32 obs, next obs,
+    action, reward, bootstrap)."""
+    return 4 * int(capacity) * (2 * int(obs_dim) + int(act_dim) + 2)
+
+
+def check_buffer_fits(capacity: int, obs_dim: int, act_dim: int, *, option: str = "--buffer-size") -> None:
+    """Refuse a replay capacity larger than this machine's memory, before anything is written."""
+    import os
+
+    from ilflow_hub.errors import IlflowError
+
+    need = buffer_bytes(capacity, obs_dim, act_dim)
+    total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    if need > total:
+        raise IlflowError(f"{option} {capacity}: the replay buffer would need {need / 2**30:,.1f} GiB, more than "
+                          f"this machine's {total / 2**30:.1f} GiB of memory")
+
+
 class ReplayBuffer:
     """A ring of ``capacity`` float32 transitions.
 
