@@ -236,11 +236,15 @@ def test_reader_and_viewer_errors_are_one_line(tmp_path, monkeypatch):
         read_recording(bad)
     with pytest.raises(IlflowError, match="has no rollouts.rrd"):
         read_recording(tmp_path)
+    with pytest.raises(IlflowError, match="bad.rrd: not a readable Rerun recording"):  # before any viewer starts
+        open_viewer(bad)
+    headed = tmp_path / "headed.rrd"
+    headed.write_bytes(b"RRF2" + bytes(8))
     monkeypatch.setattr(sys, "platform", "linux")
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     with pytest.raises(IlflowError, match="no display"):
-        open_viewer(bad)
+        open_viewer(headed)
 
 
 def test_view_web_serves_the_viewer_page_without_a_display(recordings):

@@ -44,7 +44,7 @@ def recording_path(path: str | os.PathLike) -> Path:
     with rrd.open("rb") as f:
         header = f.read(RRD_HEADER_BYTES)
     if len(header) < RRD_HEADER_BYTES or not header.startswith(RRD_MAGIC):
-        raise IlflowError(f"{rrd}: not a Rerun recording (no .rrd header); record one with "
+        raise IlflowError(f"{rrd}: not a readable Rerun recording (no .rrd header); record one with "
                           "`ilflow policy eval RUN --record`")
     return rrd
 
