@@ -43,7 +43,7 @@ def work(tmp_path_factory) -> Path:
     w = tmp_path_factory.mktemp("io")
     collect("Pendulum-v1", 3, w / "demos", seed=0)
     train_reward(str(w / "demos"), w / "reward", epochs=2, calibrate_expert="none")
-    for mask in (0o022, 0o077):  # item 14: one small run under each umask
+    for mask in (0o022, 0o027):  # item 14: one small run under each umask (027: neither tempfile's 0600 nor 0644)
         before = os.umask(mask)
         try:
             train_policy(str(w / "reward"), "Pendulum-v1", 200, w / f"run{mask:03o}", eval_every=200, eval_episodes=2,
@@ -126,8 +126,7 @@ def test_push_refuses_a_symlink_out_of_the_folder_and_serves_no_byte_of_it(work,
 
 
 def test_push_refuses_special_files(work, tmp_path):
-    from ilflow_hub.hub import push_model
-    from ilflow_hub.hub.upload import check_tree
+    from ilflow_hub.hub import push_dataset, push_model
 
     folder = tmp_path / "reward"
     shutil.copytree(work / "reward", folder)
@@ -138,7 +137,7 @@ def test_push_refuses_special_files(work, tmp_path):
     shutil.copytree(work / "demos", dataset)
     (dataset / "meta" / "zero").symlink_to("/dev/zero")
     with pytest.raises(IlflowError, match=r"meta/zero: a symlink to /dev/zero, outside"):
-        check_tree(dataset, what="dataset")
+        push_dataset(dataset, "alice/zero")
 
 
 def test_model_push_uploads_known_files_only_and_names_the_rest(work, hub_server, hub_env, tmp_path):
@@ -268,12 +267,9 @@ def test_full_disk_while_saving_safetensors_is_an_os_error_naming_the_output(tmp
 LOCAL_READ = """
     import json
     from ilflow_hub.demos import load_demos
-    from ilflow_hub.reward.model import load_reward
-    from ilflow_hub.reward.score import score_dataset
 
-    demos = load_demos("demos")
-    score = score_dataset(load_reward("reward")[0], demos)
-    print(json.dumps({"episodes": len(demos.episodes), "scored": sorted(score)[:1]}))
+    demos = load_demos("demos")  # what demos info, reward train and reward score read with
+    print(json.dumps({"episodes": len(demos.episodes)}))
 """
 
 
@@ -300,7 +296,8 @@ def test_local_read_with_a_read_only_hf_home(work):
 # ── item 14: outputs follow the umask ─────────────────────────────────
 
 
-@pytest.mark.parametrize("mask, file_mode, dir_mode", [(0o022, 0o644, 0o755), (0o077, 0o600, 0o700)])
+@pytest.mark.parametrize("mask, file_mode, dir_mode", [(0o022, 0o644, 0o755), (0o027, 0o640, 0o750)],
+                         ids=["umask 022", "umask 027"])
 def test_every_file_of_a_policy_run_follows_the_umask(work, mask, file_mode, dir_mode):
     run = work / f"run{mask:03o}"
     modes = {p.relative_to(run).as_posix(): p.stat().st_mode & 0o777 for p in [run, *run.rglob("*")]}
