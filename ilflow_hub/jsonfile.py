@@ -53,7 +53,7 @@ def _kind(mode: int) -> str:
                        (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
         if test(mode):
             return name
-    return "not a regular file"
+    return "a special file"
 
 
 def read_bytes(path: Path, max_bytes: int = MAX_BYTES) -> bytes:
@@ -100,20 +100,31 @@ def parse_json(data: bytes | str, where: str | Path, *, nonfinite_ok: Iterable[s
 
 
 def _check_tree(value, where, nonfinite_ok: tuple[str, ...]) -> None:
-    """Refuse nesting beyond :data:`MAX_DEPTH` and non-finite numbers outside ``nonfinite_ok`` (no recursion)."""
-    stack = [(value, ())]
+    """Refuse nesting beyond :data:`MAX_DEPTH` and non-finite numbers outside ``nonfinite_ok``.
+
+    No recursion, and each container's children are typed in one C-level pass
+    (``set(map(type, ...))``), so a long array of numbers costs little.
+    """
+    def refuse_nonfinite(number: float, parts: tuple) -> None:
+        path = json_path(parts)
+        if not any(path == ok or path.startswith((ok + ".", ok + "[")) for ok in nonfinite_ok):
+            raise IlflowError(f"{where}: {path} is {float(number)} (JSON values must be finite numbers)")
+
+    if isinstance(value, _NonFinite):
+        refuse_nonfinite(value, ())
+    stack = [(value, ())] if isinstance(value, (dict, list)) else []
     while stack:
         node, parts = stack.pop()
-        if len(parts) > MAX_DEPTH:
+        if len(parts) >= MAX_DEPTH:
             raise IlflowError(f"{where}: JSON nested deeper than {MAX_DEPTH} levels (at {json_path(parts[:8])}…)")
-        if isinstance(node, dict):
-            stack.extend((v, (*parts, k)) for k, v in node.items())
-        elif isinstance(node, list):
-            stack.extend((v, (*parts, i)) for i, v in enumerate(node))
-        elif isinstance(node, _NonFinite):
-            path = json_path(parts)
-            if not any(path == ok or path.startswith((ok + ".", ok + "[")) for ok in nonfinite_ok):
-                raise IlflowError(f"{where}: {path} is {float(node)} (JSON values must be finite numbers)")
+        types = set(map(type, node.values() if isinstance(node, dict) else node))
+        if not types & {dict, list, _NonFinite}:
+            continue
+        for key, child in (node.items() if isinstance(node, dict) else enumerate(node)):
+            if isinstance(child, (dict, list)):
+                stack.append((child, (*parts, key)))
+            elif isinstance(child, _NonFinite):
+                refuse_nonfinite(child, (*parts, key))
 
 
 def _type_name(value) -> str:
