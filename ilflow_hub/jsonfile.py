@@ -18,6 +18,7 @@ import math
 import os
 import stat
 from collections.abc import Iterable
+from functools import cache
 from pathlib import Path
 
 from ilflow_hub.errors import IlflowError
@@ -157,11 +158,19 @@ def _message(err) -> str:
     return f"{path}: {' '.join(err.message.split())[:200]}"
 
 
-def check(value, schema: dict, where: str | Path) -> None:
-    """Raise one :class:`IlflowError` line for the first way ``value`` breaks ``schema`` (a JSON Schema)."""
+@cache
+def _validator_class():
+    """Draft 2020-12, with ``integer`` meaning a JSON integer (``3``, not ``3.0``: loaders use them as sizes)."""
     import jsonschema
 
-    errors = sorted(jsonschema.Draft202012Validator(schema).iter_errors(value),
+    base = jsonschema.Draft202012Validator
+    checker = base.TYPE_CHECKER.redefine("integer", lambda _, v: isinstance(v, int) and not isinstance(v, bool))
+    return jsonschema.validators.extend(base, type_checker=checker)
+
+
+def check(value, schema: dict, where: str | Path) -> None:
+    """Raise one :class:`IlflowError` line for the first way ``value`` breaks ``schema`` (a JSON Schema)."""
+    errors = sorted(_validator_class()(schema).iter_errors(value),
                     key=lambda e: (len(e.absolute_path), [str(p) for p in e.absolute_path]))
     if errors:
         raise IlflowError(f"{where}: {_message(errors[0])}")
