@@ -325,3 +325,38 @@ def test_trainer_leaves_the_callers_torch_state_alone(tmp_path):
         assert torch.equal(again.agent.actor.flat, fresh.agent.actor.flat)
     finally:
         torch.set_num_threads(threads)
+
+
+@pytest.mark.parametrize("actor_activation, autotune", [("relu", True), ("tanh", False)])
+def test_hand_written_update_equals_autograd_in_float64(actor_activation, autotune):
+    """SAC.update (the networks' own backward) against SAC.update_autograd: same gradients,
+    hence the same parameters, optimizer states, α and target after several steps."""
+    previous = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    try:
+        config = SACConfig(actor_hidden=(32, 24), critic_hidden=(40, 16), actor_activation=actor_activation,
+                           autotune_alpha=autotune, alpha=0.2)
+        agents = []
+        for _ in range(2):
+            torch.manual_seed(0)
+            agents.append(SAC(5, 3, config, torch.Generator().manual_seed(1)))
+        manual, reference = agents
+        data = torch.Generator().manual_seed(2)
+        for _ in range(4):
+            b = Batch(torch.randn(64, 5, generator=data), torch.rand(64, 3, generator=data) * 2 - 1,
+                      torch.randn(64, generator=data), torch.randn(64, 5, generator=data),
+                      (torch.rand(64, generator=data) > 0.2).double())
+            got, want = manual.update(b), reference.update_autograd(b)
+            for key in want:
+                torch.testing.assert_close(got[key], want[key], rtol=1e-10, atol=1e-12)
+        for name in ("actor", "critic"):
+            a, r = getattr(manual, name).flat, getattr(reference, name).flat
+            assert a.dtype == torch.float64
+            torch.testing.assert_close(a, r, rtol=1e-10, atol=1e-12)
+        torch.testing.assert_close(manual.critic_target, reference.critic_target, rtol=1e-10, atol=1e-12)
+        torch.testing.assert_close(manual.log_alpha, reference.log_alpha, rtol=1e-10, atol=1e-12)
+        for opt in ("actor_optimizer", "critic_optimizer"):
+            sa, sr = getattr(manual, opt).state_dict()["state"][0], getattr(reference, opt).state_dict()["state"][0]
+            torch.testing.assert_close(sa["exp_avg_sq"], sr["exp_avg_sq"], rtol=1e-9, atol=1e-14)
+    finally:
+        torch.set_default_dtype(previous)

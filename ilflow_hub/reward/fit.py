@@ -10,7 +10,9 @@ atomically with its model card.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -147,17 +149,18 @@ def train_reward(
     s, s_next = demos.transitions(train_idx)
     val = demos.transitions(val_idx) if val_idx else None
     config = FlowConfig(epochs=epochs, h_max=h_max, noise=noise, state_flow=state_flow)
-    flow, history = train_flow(s, s_next, config, val=val, seed=seed, progress=progress)
+    stages = _Stages(stage)
+    with stages("main flow"):
+        flow, history = train_flow(s, s_next, config, val=val, seed=seed, progress=progress)
     reference_flow, reference_info = None, None
     if reference:
         from ilflow_hub.reward.reference import reference_transitions
 
-        if stage is not None:
-            stage("reference flow: uniform-random actions from the demo states and from resets")
-        s_ref, s_next_ref, reference_info = reference_transitions(demos.env_id, s)
-        ref_config = FlowConfig(epochs=side_epochs(epochs, len(s), len(s_ref)), h_max=h_max, noise=noise,
-                                state_flow=False)
-        reference_flow, ref_history = train_flow(s_ref, s_next_ref, ref_config, seed=seed + 1)
+        with stages("reference flow", "reference flow: uniform-random actions from the demo states and from resets"):
+            s_ref, s_next_ref, reference_info = reference_transitions(demos.env_id, s)
+            ref_config = FlowConfig(epochs=side_epochs(epochs, len(s), len(s_ref)), h_max=h_max, noise=noise,
+                                    state_flow=False)
+            reference_flow, ref_history = train_flow(s_ref, s_next_ref, ref_config, seed=seed + 1)
         reference_info = {"data": {**reference_info, "transitions": int(len(s_ref))},
                           "training": {"epochs_run": ref_history["epochs_run"], "seconds": ref_history["seconds"],
                                        "final_train_ll": ref_history["train_ll"][-1]}}
@@ -165,13 +168,12 @@ def train_reward(
     if reference and state_flow:
         from ilflow_hub.reward.reference import degenerate_states
 
-        if stage is not None:
-            stage("contrast flow: states of uniform-random, zero and small actions from resets")
-        s_deg, s_next_deg, contrast_info = degenerate_states(demos.env_id)
-        # Only its state density is read (form `contrast`): no transition flow to fit.
-        contrast_config = FlowConfig(epochs=side_epochs(epochs, len(s), len(s_deg)), h_max=h_max, noise=noise,
-                                     state_flow=True, transition_flow=False)
-        contrast_flow, deg_history = train_flow(s_deg, s_next_deg, contrast_config, seed=seed + 2)
+        with stages("contrast flow", "contrast flow: states of uniform-random, zero and small actions from resets"):
+            s_deg, s_next_deg, contrast_info = degenerate_states(demos.env_id)
+            # Only its state density is read (form `contrast`): no transition flow to fit.
+            contrast_config = FlowConfig(epochs=side_epochs(epochs, len(s), len(s_deg)), h_max=h_max, noise=noise,
+                                         state_flow=True, transition_flow=False)
+            contrast_flow, deg_history = train_flow(s_deg, s_next_deg, contrast_config, seed=seed + 2)
         contrast_info = {"data": contrast_info,
                          "training": {"epochs_run": deg_history["epochs_run"], "seconds": deg_history["seconds"],
                                       "final_train_ll": deg_history["train_ll"][-1]}}
@@ -199,7 +201,8 @@ def train_reward(
                             reference=reference_flow, reference_info=reference_info,
                             contrast=contrast_flow, contrast_info=contrast_info)
     s_cal, s_next_cal = val if val is not None else (s, s_next)
-    model.config["calibration"] = shaping_numbers(model, s_cal, s_next_cal, demos.env_id)
+    with stages("shaping numbers"):
+        model.config["calibration"] = shaping_numbers(model, s_cal, s_next_cal, demos.env_id)
     from ilflow_hub.reward.audit import run_audit
     from ilflow_hub.reward.shaping import default_form, shapings
 
@@ -207,15 +210,15 @@ def train_reward(
     model.config["shaping"] = {name: shaping.to_dict() for name, shaping in shapings(model).items()}
     model.config["default_form"] = default_form(model)
 
-    model.config["audit"] = run_audit(model, expert_episodes=[eps[i] for i in val_idx] or eps[-1:],
-                                      expert=calibrate_expert, progress=stage)
+    with stages("trap audit"):
+        model.config["audit"] = run_audit(model, expert_episodes=[eps[i] for i in val_idx] or eps[-1:],
+                                          expert=calibrate_expert, progress=stage)
 
     figure_numbers = None
     with atomic_dir(out, overwrite=overwrite, what="reward model") as tmp:
         if calibrate_expert and calibrate_expert != "none":
-            if stage is not None:
-                stage("calibration figure: rolling out expert, noisy and random episodes")
-            figure_numbers = _calibrate_into(model, tmp, calibrate_expert)
+            with stages("calibration figure", "calibration figure: rolling out expert, noisy and random episodes"):
+                figure_numbers = _calibrate_into(model, tmp, calibrate_expert)
             model.config["calibration"]["figure"] = figure_numbers
         model.save_pretrained(tmp)
         write_card(tmp, model)
@@ -229,6 +232,7 @@ def train_reward(
         "val_ll": history["val_ll"][-1] if history["val_ll"] else None,
         "calibration": model.config["calibration"],
         "trap_margin": {name: f["trap_margin"] for name, f in model.config["audit"]["forms"].items()},
+        "stage_seconds": stages.seconds,
     }
     if figure_numbers:
         sp = figure_numbers["conditional"].get("noisy_spearman", {})
@@ -238,6 +242,23 @@ def train_reward(
             "spearman_logp_mean": sp.get("logp_mean"),
         }
     return summary
+
+
+class _Stages:
+    """The wall time of each stage of :func:`train_reward`, told to ``stage`` as each one ends."""
+
+    def __init__(self, stage: Callable[[str], None] | None):
+        self.stage, self.seconds = stage, {}
+
+    @contextlib.contextmanager
+    def __call__(self, name: str, message: str | None = None):
+        if message and self.stage is not None:
+            self.stage(message)
+        started = time.perf_counter()
+        yield
+        self.seconds[name] = round(time.perf_counter() - started, 2)
+        if self.stage is not None:
+            self.stage(f"{name}: {self.seconds[name]:.1f} s")
 
 
 def _calibrate_into(model, directory: Path, expert: str) -> dict | None:

@@ -75,7 +75,66 @@ class SAC:
         return self.actor.sample(obs, self._noise(len(obs)), self.actor_params)[0]
 
     def update(self, batch: Batch) -> dict[str, Tensor]:
-        """One gradient step on critics, actor and α; returns detached losses (no sync)."""
+        """One gradient step on critics, actor and α; returns detached losses (no sync).
+
+        The gradients are written by the networks' own backward (:meth:`FlatMLP.backward`),
+        not autograd: the same numbers (:meth:`update_autograd` is the oracle the tests compare
+        with, in float64), without autograd's bookkeeping around a dozen small matmuls.
+        """
+        cfg = self.config
+        alpha = self.log_alpha.detach().exp()
+        n = len(batch.obs)
+        with torch.no_grad():
+            next_action, next_log_pi = self.actor.sample(batch.next_obs, self._noise(n), self.actor_params)
+            qf_next_target = self.critic.q(batch.next_obs, next_action, self.critic_target)
+            min_qf_next_target = qf_next_target.min(dim=0).values - alpha * next_log_pi
+            next_q_value = td_target(batch.rewards, batch.bootstrap, cfg.gamma, min_qf_next_target)
+
+            critic = self.critic.flat.detach()
+            qf_values, saved = self.critic.q_saving(batch.obs, batch.actions, critic)
+            qf_error = qf_values - next_q_value  # (2, B)
+            qf_loss = qf_error.pow(2).mean(dim=1).sum()
+            # d qf_loss / d q = 2 (q - y) / B, into both heads' (2, B, 1) outputs
+            self.critic.flat.grad = self._grad(self.critic.flat)
+            self.critic.backward(saved, (qf_error * (2.0 / n)).unsqueeze(-1), critic,
+                                 grad_flat=self.critic.flat.grad)
+        self.critic_optimizer.step()
+
+        with torch.no_grad():
+            actor = self.actor_params
+            pi, log_pi, cache = self.actor.sample_saving(batch.obs, self._noise(n), actor)
+            qf_pi, saved = self.critic.q_saving(batch.obs, pi, critic)
+            min_qf_pi, chosen = qf_pi.min(dim=0)
+            actor_loss = (alpha * log_pi - min_qf_pi).mean()
+            # -min Q / B reaches the critic that gave the minimum; dQ/da through the critic's input only
+            grad_q = torch.zeros_like(qf_pi).scatter_(0, chosen.unsqueeze(0), -1.0 / n).unsqueeze(-1)
+            obs_dim = batch.obs.shape[1]
+            grad_pi = self.critic.backward(saved, grad_q, critic, input_columns=slice(obs_dim, None))
+            self.actor.flat.grad = self._grad(self.actor.flat)
+            self.actor.sample_backward(cache, grad_pi, (alpha / n).expand(n), actor, self.actor.flat.grad)
+        self.actor_optimizer.step()
+        return self._finish(alpha, qf_loss, actor_loss, log_pi)
+
+    def _grad(self, param: Tensor) -> Tensor:
+        """The parameter's gradient buffer, reused from step to step (every entry is overwritten)."""
+        return param.grad if param.grad is not None else torch.empty_like(param)
+
+    def _finish(self, alpha: Tensor, qf_loss: Tensor, actor_loss: Tensor, log_pi: Tensor) -> dict[str, Tensor]:
+        """α's step and Polyak averaging, after the critic and actor steps."""
+        losses = {"qf_loss": qf_loss.detach(), "actor_loss": actor_loss.detach(), "alpha": alpha}
+        if self.alpha_optimizer is not None:
+            # alpha_loss = -(exp(log_alpha) * (log_pi + target_entropy)).mean(); its gradient
+            # in closed form, which spares an autograd pass for one scalar.
+            entropy_gap = (log_pi.detach() + self.target_entropy).mean()
+            self.log_alpha.grad = -alpha * entropy_gap
+            self.alpha_optimizer.step()
+            losses["alpha_loss"] = -alpha * entropy_gap
+
+        self.critic_target.lerp_(self.critic.flat.detach(), self.config.tau)
+        return losses
+
+    def update_autograd(self, batch: Batch) -> dict[str, Tensor]:
+        """:meth:`update` with autograd's gradients: the reference its tests compare with."""
         cfg = self.config
         alpha = self.log_alpha.detach().exp()
         n = len(batch.obs)
@@ -98,18 +157,7 @@ class SAC:
         self.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_optimizer.step()
-
-        losses = {"qf_loss": qf_loss.detach(), "actor_loss": actor_loss.detach(), "alpha": alpha}
-        if self.alpha_optimizer is not None:
-            # alpha_loss = -(exp(log_alpha) * (log_pi + target_entropy)).mean(); its gradient
-            # in closed form, which spares an autograd pass for one scalar.
-            entropy_gap = (log_pi.detach() + self.target_entropy).mean()
-            self.log_alpha.grad = -alpha * entropy_gap
-            self.alpha_optimizer.step()
-            losses["alpha_loss"] = -alpha * entropy_gap
-
-        self.critic_target.lerp_(self.critic.flat.detach(), cfg.tau)
-        return losses
+        return self._finish(alpha, qf_loss, actor_loss, log_pi)
 
     def state_dict(self) -> tuple[dict[str, Tensor], dict]:
         """Tensors and JSON scalars for a checkpoint."""

@@ -80,6 +80,73 @@ class FlatMLP(nn.Module):
         return x
 
 
+    # ── a forward that keeps what its backward needs, and that backward, without autograd ──
+    #
+    # SAC's update is a dozen small matmuls; autograd's per-op bookkeeping was a large share
+    # of it (issue 18). These two functions compute the same numbers (tests/test_sac.py
+    # checks them against autograd in float64) with one matmul per weight gradient and one per
+    # input gradient, the activation derivative read from the saved outputs.
+
+    def forward_saving(self, x: Tensor, flat: Tensor) -> tuple[Tensor, list[Tensor]]:
+        """Output and the input of every layer (``[x, h1, h2, ...]``), for :meth:`backward`."""
+        layers = self.layers(flat)
+        last = len(layers) - 1
+        if self.ensemble > 1 and x.dim() == 2:
+            x = x.unsqueeze(0).expand(self.ensemble, -1, -1)
+        saved = []
+        for i, (w, b) in enumerate(layers):
+            saved.append(x)
+            if self.ensemble == 1:
+                x = torch.addmm(b, x, w.t())
+            elif w.shape[1] == 1:
+                x = (x * w).sum(-1, keepdim=True) + b
+            else:
+                x = torch.baddbmm(b, x, w.transpose(1, 2))
+            if i < last:
+                x = self._act(x)
+        return x, saved
+
+    def backward(self, saved: list[Tensor], grad_out: Tensor, flat: Tensor, *, grad_flat: Tensor | None = None,
+                 input_columns: slice | None = None) -> Tensor | None:
+        """Backpropagate ``grad_out`` (the gradient of the output of :meth:`forward_saving`).
+
+        Args:
+            saved: what :meth:`forward_saving` returned with the output.
+            grad_out: ``(B, out)`` or ``(E, B, out)``.
+            flat: the parameters the forward used.
+            grad_flat: where to write the parameter gradient (``flat``'s shape); None: skip
+                the weight gradients (the actor's loss reads the critic through its input only).
+            input_columns: also return the gradient of these input columns (summed over an
+                ensemble); None: no input gradient.
+        """
+        layers = self.layers(flat)
+        grads = self.layers(grad_flat) if grad_flat is not None else None
+        g = grad_out
+        for i in range(len(layers) - 1, -1, -1):
+            w, _ = layers[i]
+            x = saved[i]
+            if grads is not None:
+                gw, gb = grads[i]
+                if self.ensemble == 1:
+                    torch.mm(g.t(), x, out=gw)
+                    torch.sum(g, 0, out=gb)
+                else:
+                    torch.bmm(g.transpose(1, 2), x, out=gw)
+                    torch.sum(g, 1, keepdim=True, out=gb)
+            if i == 0:
+                if input_columns is None:
+                    return None
+                w_in = w[..., input_columns]
+                return g @ w_in if self.ensemble == 1 else torch.bmm(g, w_in).sum(0)
+            if self.ensemble > 1 and w.shape[1] == 1:
+                g = g * w  # (E, B, 1) * (E, 1, H)
+            else:
+                g = g @ w if self.ensemble == 1 else torch.bmm(g, w)
+            # the derivative of the activation, from its output
+            g = g * (x > 0) if self.activation == "relu" else g * (1.0 - x * x)
+        return None
+
+
 class Actor(FlatMLP):
     """Tanh-squashed Gaussian policy; outputs mean and log-std for each action dimension.
 
@@ -99,6 +166,33 @@ class Actor(FlatMLP):
             2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
         ).sum(-1)
         return torch.tanh(u), log_prob
+
+    def sample_saving(self, obs: Tensor, noise: Tensor, flat: Tensor) -> tuple[Tensor, Tensor, tuple]:
+        """:meth:`sample` that also returns what :meth:`sample_backward` needs."""
+        out, saved = self.forward_saving(obs, flat)
+        mean, raw = out.chunk(2, dim=-1)
+        squashed = torch.tanh(raw)
+        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (squashed + 1.0)
+        std_noise = log_std.exp() * noise
+        u = mean + std_noise
+        action = torch.tanh(u)
+        log_prob = (-0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1) - (
+            2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
+        ).sum(-1)
+        return action, log_prob, (saved, squashed, std_noise, action)
+
+    def sample_backward(self, cache: tuple, grad_action: Tensor, grad_log_prob: Tensor, flat: Tensor,
+                        grad_flat: Tensor) -> None:
+        """Write into ``grad_flat`` the parameter gradient of a loss with ``dL/daction (B, A)``
+        and ``dL/dlog_prob (B,)`` at :meth:`sample_saving`'s outputs."""
+        saved, squashed, std_noise, action = cache
+        g_lp = grad_log_prob.unsqueeze(-1)
+        # d log_prob / du = 2 tanh(u) (the squashing correction), d action / du = 1 - tanh(u)^2
+        g_u = grad_action * (1.0 - action * action) + g_lp * 2.0 * action
+        # u = mean + exp(log_std) noise; log_prob also holds -log_std directly
+        g_log_std = g_u * std_noise - g_lp
+        g_raw = g_log_std * (0.5 * (LOG_STD_MAX - LOG_STD_MIN)) * (1.0 - squashed * squashed)
+        self.backward(saved, torch.cat([g_u, g_raw], dim=-1), flat, grad_flat=grad_flat)
 
     def mode(self, obs: Tensor, flat: Tensor | None = None) -> Tensor:
         """Deterministic action ``tanh(mean)`` ``(B, A)``."""
@@ -120,3 +214,8 @@ class TwinCritic(FlatMLP):
     def q(self, obs: Tensor, action: Tensor, flat: Tensor | None = None) -> Tensor:
         """Both Q values ``(2, B)``."""
         return self(torch.cat([obs, action], dim=-1), flat).squeeze(-1)
+
+    def q_saving(self, obs: Tensor, action: Tensor, flat: Tensor) -> tuple[Tensor, list[Tensor]]:
+        """:meth:`q` that also returns what :meth:`backward` needs."""
+        out, saved = self.forward_saving(torch.cat([obs, action], dim=-1), flat)
+        return out.squeeze(-1), saved
