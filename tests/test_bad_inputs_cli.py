@@ -164,7 +164,8 @@ def test_library_entry_points_check_the_seed_before_writing(work, tmp_path):
         assert not (tmp_path / name).exists(), name
 
 
-def test_state_weight_is_bounded_in_the_library(work):
+def test_state_weight_is_bounded_in_the_library(work, tmp_path):
+    from ilflow_hub.imitation.train import train_policy
     from ilflow_hub.reward.model import load_reward
     from ilflow_hub.reward.shaping import RewardShaping
 
@@ -172,6 +173,9 @@ def test_state_weight_is_bounded_in_the_library(work):
     with pytest.raises(IlflowError, match="--state-weight must be in"):
         RewardShaping.for_model(model, 1e308)
     assert np.isfinite(RewardShaping.for_model(model, 1000.0).floor)
+    with pytest.raises(IlflowError, match="--state-weight must be in"):  # the shaping, not its floor
+        train_policy(str(work / "reward"), "Pendulum-v1", 100, tmp_path / "run", state_weight=1e308)
+    assert not (tmp_path / "run").exists()
 
 
 def test_serve_web_fails_when_the_viewer_fails(work):
