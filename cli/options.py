@@ -34,7 +34,8 @@ def seed_option(help: str):
 
 def state_weight_option(help: str = "Weight w of the state-density term."):
     """``--state-weight`` within ``[0, 1000]`` (:func:`ilflow_hub.checks.state_weight`)."""
-    return typer.Option("--state-weight", callback=checked_by(checks.state_weight), help=f"{help} 0 <= w <= 1000.")
+    return typer.Option("--state-weight", callback=checked_by(checks.state_weight),
+                        help=f"{help} 0 <= w <= 1000.")
 
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout instead of a summary.")]
