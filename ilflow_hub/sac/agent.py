@@ -81,15 +81,10 @@ class SAC:
         not autograd: the same numbers (:meth:`update_autograd` is the oracle the tests compare
         with, in float64), without autograd's bookkeeping around a dozen small matmuls.
         """
-        cfg = self.config
         alpha = self.log_alpha.detach().exp()
         n = len(batch.obs)
         with torch.no_grad():
-            next_action, next_log_pi = self.actor.sample(batch.next_obs, self._noise(n), self.actor_params)
-            qf_next_target = self.critic.q(batch.next_obs, next_action, self.critic_target)
-            min_qf_next_target = qf_next_target.min(dim=0).values - alpha * next_log_pi
-            next_q_value = td_target(batch.rewards, batch.bootstrap, cfg.gamma, min_qf_next_target)
-
+            next_q_value = self._next_q_value(batch, alpha)
             critic = self.critic.flat.detach()
             qf_values, saved = self.critic.q_saving(batch.obs, batch.actions, critic)
             qf_error = qf_values - next_q_value  # (2, B)
@@ -115,6 +110,14 @@ class SAC:
         self.actor_optimizer.step()
         return self._finish(alpha, qf_loss, actor_loss, log_pi)
 
+    @torch.no_grad()
+    def _next_q_value(self, batch: Batch, alpha: Tensor) -> Tensor:
+        """The TD target: twin-min of the target critics at the policy's next action, with its entropy term."""
+        next_action, next_log_pi = self.actor.sample(batch.next_obs, self._noise(len(batch.obs)), self.actor_params)
+        qf_next_target = self.critic.q(batch.next_obs, next_action, self.critic_target)
+        min_qf_next_target = qf_next_target.min(dim=0).values - alpha * next_log_pi
+        return td_target(batch.rewards, batch.bootstrap, self.config.gamma, min_qf_next_target)
+
     def _grad(self, param: Tensor) -> Tensor:
         """The parameter's gradient buffer, reused from step to step (every entry is overwritten)."""
         return param.grad if param.grad is not None else torch.empty_like(param)
@@ -135,14 +138,9 @@ class SAC:
 
     def update_autograd(self, batch: Batch) -> dict[str, Tensor]:
         """:meth:`update` with autograd's gradients: the reference its tests compare with."""
-        cfg = self.config
         alpha = self.log_alpha.detach().exp()
         n = len(batch.obs)
-        with torch.no_grad():
-            next_action, next_log_pi = self.actor.sample(batch.next_obs, self._noise(n), self.actor_params)
-            qf_next_target = self.critic.q(batch.next_obs, next_action, self.critic_target)
-            min_qf_next_target = qf_next_target.min(dim=0).values - alpha * next_log_pi
-            next_q_value = td_target(batch.rewards, batch.bootstrap, cfg.gamma, min_qf_next_target)
+        next_q_value = self._next_q_value(batch, alpha)
 
         qf_values = self.critic.q(batch.obs, batch.actions)
         qf_loss = (qf_values - next_q_value).pow(2).mean(dim=1).sum()
