@@ -23,7 +23,7 @@ def _umask() -> int:
     return mask
 
 
-def _published_mode(directory: bool) -> int:
+def published_mode(directory: bool) -> int:
     """The mode a plain ``open``/``mkdir`` would give (tempfile's are private: 0600/0700)."""
     return (0o777 if directory else 0o666) & ~_umask()
 
@@ -134,7 +134,7 @@ def atomic_dir(
     if not create:
         tmp.rmdir()
     else:
-        tmp.chmod(_published_mode(directory=True))
+        tmp.chmod(published_mode(directory=True))
     try:
         yield tmp
     except OSError as e:  # a full disk or a vanished directory mid-write: say where, leave nothing
@@ -163,7 +163,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
-        os.chmod(tmp, _published_mode(directory=False))
+        os.chmod(tmp, published_mode(directory=False))
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

@@ -14,7 +14,7 @@ import os
 import re
 from pathlib import Path
 
-from ilflow_hub.atomic import _published_mode
+from ilflow_hub.atomic import published_mode
 
 
 def save_safetensors(tensors: dict, path: str | os.PathLike, metadata: dict[str, str] | None = None) -> Path:
@@ -43,5 +43,5 @@ def save_safetensors(tensors: dict, path: str | os.PathLike, metadata: dict[str,
         if code:  # without the file name: inside atomic_dir it is a temporary path
             raise OSError(int(code.group(1)), os.strerror(int(code.group(1)))) from e
         raise OSError(message) from e
-    os.chmod(path, _published_mode(directory=False))
+    os.chmod(path, published_mode(directory=False))
     return path

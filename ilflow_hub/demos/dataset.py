@@ -289,13 +289,13 @@ def read_local(root: str | Path, *, check: bool = True) -> DemoSet:
         # the Hub repo named by its first argument, into `root` (observed: it replaced our
         # meta files with a stranger's). Offline, such a fallback fails instead; and the
         # read needs no writable HF_HOME (local_read).
-        with local_read():
-            ds = LeRobotDataset(f"local/{root.name}", root=root, video_backend="pyav")
         columns = ["observation.state", "episode_index", "next.reward"]
         has_actions = "action" in info["features"]
         if has_actions:
             columns.append("action")
-        table = ds.hf_dataset.with_format("numpy", columns=columns)[:]
+        with local_read():  # the table is read while the Arrow cache it points at exists
+            ds = LeRobotDataset(f"local/{root.name}", root=root, video_backend="pyav")
+            table = ds.hf_dataset.with_format("numpy", columns=columns)[:]
     except Exception as e:
         reason = " ".join(str(e).split())[:300]
         raise IlflowError(f"{root}: LeRobot could not load the dataset from its local files ({reason})") from e

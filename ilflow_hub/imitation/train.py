@@ -104,7 +104,7 @@ def train_policy(
         tensorboard: also write TensorBoard event files to ``out/tensorboard`` (None: when
             the ``tensorboard`` package is installed).
     """
-    from ilflow_hub.checks import at_least, finite, seed as check_seed
+    from ilflow_hub.checks import at_least, finite, seed as check_seed, state_weight as check_state_weight
     from ilflow_hub.sac.config import preset as sac_preset
 
     files = RunFiles(Path(out), tensorboard=tensorboard)
@@ -115,7 +115,7 @@ def train_policy(
     at_least("--eval-episodes", eval_episodes)
     at_least("--buffer-size", buffer_size)
     at_least("learning_starts", learning_starts, 0)
-    finite("--state-weight", state_weight, 0.0)
+    check_state_weight("--state-weight", state_weight)
     if gamma is not None and not (finite("--gamma", gamma) > 0 and gamma <= 1):
         raise IlflowError(f"--gamma must be in (0, 1], got {gamma}")
     if preset is not None and config is None:

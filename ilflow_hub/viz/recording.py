@@ -40,7 +40,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from ilflow_hub.atomic import _published_mode, check_free
+from ilflow_hub.atomic import published_mode, check_free
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.viz.scene import Scene, scene_for
 
@@ -269,7 +269,7 @@ class RolloutRecorder:
         self._rec.flush()
         self._rec.disconnect()
         self._open = False
-        os.chmod(self._tmp, _published_mode(directory=False))  # mkstemp's file is 0600: follow the umask
+        os.chmod(self._tmp, published_mode(directory=False))  # mkstemp's file is 0600: follow the umask
         os.replace(self._tmp, self.path)
         return self.path
 
