@@ -279,7 +279,7 @@ class RunDir:
     def refuse_unresumable(self) -> None:
         """A directory without a checkpoint that holds what a user would miss is kept, never restarted."""
         kept = self.kept_files()
-        if kept and not self.started:
+        if kept and not self.started and self.run_json.is_file():  # one of our runs (else refuse_existing speaks)
             raise IlflowError(f"{self.root}: has no checkpoint/ to resume from but holds {', '.join(kept[:6])}; "
                               "it is kept as it is: choose another --out")
 
