@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mounts import MOUNTS
 
 
 @pytest.fixture(scope="module")
@@ -134,21 +135,6 @@ def test_ctrl_c_in_reward_train_says_interrupted_and_leaves_nothing(work):
     assert not (work / "interrupted").exists()
 
 
-def _can_mount() -> bool:
-    """Whether this machine lets a process mount a tmpfs in its own mount namespace (root in
-    a container with CAP_SYS_ADMIN, as CI is); root ignores permissions, so a read-only or
-    full filesystem has to be a real mount."""
-    import shutil
-    import tempfile
-
-    if shutil.which("unshare") is None:
-        return False
-    with tempfile.TemporaryDirectory() as d:
-        return subprocess.run(["unshare", "-m", "sh", "-c", f"mount -t tmpfs -o size=4k tmpfs {d}"],
-                              capture_output=True).returncode == 0
-
-
-MOUNTS = pytest.mark.skipif(not _can_mount(), reason="needs unshare + mount (a private mount namespace)")
 FS_CASES = [
     # (mount options, command after `ilflow`, output under the mount, stderr must not contain)
     ("ro", ("demos", "collect", "--env", "Pendulum-v1", "--episodes", "2", "--out", "M/demos"), "collecting"),

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mounts import MOUNTS
 
 from ilflow_hub.errors import IlflowError
 
@@ -203,19 +204,6 @@ def test_npz_bomb_is_one_line_and_max_bytes_raises_the_cap(work, tmp_path):
 
 
 # ── item 10: a full disk while writing safetensors ─────────────────────
-
-
-def _can_mount() -> bool:
-    import tempfile
-
-    if shutil.which("unshare") is None:
-        return False
-    with tempfile.TemporaryDirectory() as d:
-        return subprocess.run(["unshare", "-m", "sh", "-c", f"mount -t tmpfs -o size=4k tmpfs {d}"],
-                              capture_output=True).returncode == 0
-
-
-MOUNTS = pytest.mark.skipif(not _can_mount(), reason="needs unshare + mount (a private mount namespace)")
 
 
 def _in_mount_namespace(options: str, mount: Path, program: str, env: dict | None = None) -> dict:

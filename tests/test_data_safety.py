@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mounts import MOUNTS
 
 from ilflow_hub.errors import IlflowError
 
@@ -196,17 +197,7 @@ def test_collect_over_a_file_with_overwrite_leaves_no_old_copy(work):
     assert not [p.name for p in work.iterdir() if p.name.startswith(".afile")]
 
 
-def _can_mount() -> bool:
-    if shutil.which("unshare") is None:
-        return False
-    import tempfile
-
-    with tempfile.TemporaryDirectory() as d:
-        return subprocess.run(["unshare", "-m", "sh", "-c", f"mount -t tmpfs -o size=4k tmpfs {d}"],
-                              capture_output=True).returncode == 0
-
-
-@pytest.mark.skipif(not _can_mount(), reason="needs unshare + mount (a private mount namespace)")
+@MOUNTS
 @pytest.mark.parametrize("size", ["24k", "32k"])
 @pytest.mark.parametrize("command", [
     ("demos", "collect", "--env", ENV, "--episodes", "3", "--policy", "random", "--out", "M/d"),
