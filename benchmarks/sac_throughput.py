@@ -6,7 +6,7 @@ Each repeat builds a fresh agent, warms up with random actions, then times a win
 env steps with updates; repeats alternate between the two so machine noise hits both.
 Also measures the machine's single-core matmul FLOP/s and the share of it that our update
 reaches (matmul FLOPs of one update counted from the layer shapes), and the update time at
-1 and 2 torch threads.
+1 and 2 torch threads, beside the same update with autograd's gradients (``SAC.update_autograd``).
 
     python benchmarks/sac_throughput.py [--env Hopper-v5] [--steps 1000] [--repeats 3]
 
@@ -81,19 +81,25 @@ def update_flops(obs_dim: int, act_dim: int, batch: int) -> float:
     return 2.0 * batch * (target + critic_step + actor_step)
 
 
-def update_time(env_id: str, threads: int, reps: int = 200) -> float:
+def update_time(env_id: str, threads: int, reps: int = 100, rounds: int = 5) -> dict[str, float]:
+    """Median seconds of one update: ours (the networks' own backward) and its autograd oracle
+    (``SAC.update_autograd``), alternated on the same batch so machine noise hits both."""
     torch.set_num_threads(threads)
     config = CPU.classic().replace(actor_hidden=HIDDEN, critic_hidden=HIDDEN, learning_starts=WARMUP,
                                    num_threads=threads)
     trainer = Trainer(lambda: gym.make(env_id), config, seed=0)
     trainer.train(WARMUP + 10)
     batch = trainer.buffer.sample(256, trainer.generator)
-    t = time.perf_counter()
-    for _ in range(reps):
-        trainer.agent.update(batch)
-    elapsed = (time.perf_counter() - t) / reps
+    times = {"update": [], "update_autograd": []}
+    for _ in range(rounds):
+        for name in times:
+            step = getattr(trainer.agent, name)
+            t = time.perf_counter()
+            for _ in range(reps):
+                step(batch)
+            times[name].append((time.perf_counter() - t) / reps)
     torch.set_num_threads(1)
-    return elapsed
+    return {k: statistics.median(v) for k, v in times.items()}
 
 
 def main() -> None:
@@ -115,8 +121,9 @@ def main() -> None:
     env = gym.make(args.env)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     peak = matmul_peak()
-    t1 = update_time(args.env, 1)
-    t2 = update_time(args.env, 2)
+    times1 = update_time(args.env, 1)
+    t1, t1_autograd = times1["update"], times1["update_autograd"]
+    t2 = update_time(args.env, 2)["update"]
     flops = update_flops(obs_dim, act_dim, 256)
     share = flops / t1 / peak
 
@@ -127,6 +134,7 @@ def main() -> None:
         "env_steps_per_s": {k: {"median": median[k], "all": v} for k, v in rates.items()},
         "ratio_ours_over_sb3": ratio,
         "update": {"matmul_flops": flops, "seconds_1_thread": t1, "seconds_2_threads": t2,
+                   "seconds_1_thread_autograd": t1_autograd, "speedup_over_autograd": t1_autograd / t1,
                    "flops_per_s": flops / t1, "matmul_peak_flops_per_s_1_core": peak, "share_of_peak": share},
         "machine": {"cpu": platform.processor() or platform.machine(), "torch": torch.__version__,
                     "note": "2 vCPUs shared with other jobs; numbers are noisy, the ratio is measured in one run"},
@@ -137,6 +145,8 @@ def main() -> None:
           f"ratio {ratio:.2f}x")
     print(f"update: {flops / 1e6:.0f} MFLOP in {t1 * 1e3:.1f} ms (1 thread; {t2 * 1e3:.1f} ms with 2) = "
           f"{flops / t1 / 1e9:.1f} GFLOP/s, {share:.0%} of the measured single-core matmul peak {peak / 1e9:.1f} GFLOP/s")
+    print(f"update with autograd's gradients (the test oracle): {t1_autograd * 1e3:.1f} ms, "
+          f"{t1_autograd / t1:.2f}x ours")
     print(f"wrote {RESULTS}")
 
 
