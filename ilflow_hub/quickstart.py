@@ -41,8 +41,6 @@ class QuickstartConfig:
 def run(out: str | Path = "quickstart", config: QuickstartConfig = QuickstartConfig(),
         note: Callable[[str], None] = print) -> dict:
     """Run (or finish) the chain under ``out``; returns the policy run's summary."""
-    import json
-
     from ilflow_hub.demos.collect import collect
     from ilflow_hub.demos.spec import dataset_violations
     from ilflow_hub.imitation import train_policy
@@ -63,7 +61,9 @@ def run(out: str | Path = "quickstart", config: QuickstartConfig = QuickstartCon
                      seed=config.seed)
     if (policy / "summary.json").is_file():
         note(f"[3/3] policy: already trained, {policy}")
-        return json.loads((policy / "summary.json").read_text())
+        from ilflow_hub.jsonfile import read_json
+
+        return read_json(policy / "summary.json", {"type": "object"}, nonfinite_ok=("$",))
     resume = (policy / "checkpoint").is_dir()
     note(f"[3/3] policy: {'resuming' if resume else 'training'} finite-horizon SAC for {config.policy_steps} steps "
          f"(reward form {config.form}, state weight {config.state_weight})")

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ilflow_hub.atomic import atomic_write_text
 from ilflow_hub.errors import IlflowError
-from ilflow_hub.jsonfile import check, read_json
+from ilflow_hub.jsonfile import check, parse_json, read_json
 
 LOCK_NAME = ".lock"
 # run.json as every kind of run writes it (a kind adds its own fields: RunDir.schema)
@@ -49,12 +49,12 @@ def read_metrics(path: Path) -> list[dict]:
     lines = [line for line in path.read_text().splitlines() if line.strip()]
     events = []
     for i, line in enumerate(lines):
-        try:
-            events.append(json.loads(line))
-        except json.JSONDecodeError as e:
+        try:  # a log line may hold NaN (a learned return of an empty evaluation); its depth is bounded
+            events.append(parse_json(line, f"{path}: line {i + 1}", nonfinite_ok=("$",)))
+        except IlflowError as e:
             if i == len(lines) - 1:
                 break
-            raise IlflowError(f"{path}: line {i + 1} is not JSON ({e}); the run log is damaged") from e
+            raise IlflowError(f"{e}; the run log is damaged") from e
     return events
 
 

@@ -272,3 +272,15 @@ def test_checkpoint_state_json_deep(tmp_path):
     RunDir(tmp_path / "run", "ilflow-expert-run").refuse_fewer_steps(100)  # left to the trainer's own load:
     message = _one_line(lambda: read_checkpoint(checkpoint))
     assert f"{checkpoint / 'state.json'}: JSON nested deeper than 64 levels" in message, message
+
+
+def test_a_run_log_line_nested_too_deep_is_one_line_naming_it(tmp_path):
+    from ilflow_hub.runlog import read_metrics
+
+    log = tmp_path / "metrics.jsonl"
+    log.write_text('{"kind": "eval", "step": 1, "learned_return_mean": NaN}\n' + "[" * 100_000 + "]" * 100_000
+                   + '\n{"kind": "eval", "step": 2}\n')
+    with pytest.raises(IlflowError, match=r"metrics.jsonl: line 2: JSON nested deeper than 64 levels"):
+        read_metrics(log)
+    log.write_text('{"kind": "eval", "step": 1, "learned_return_mean": NaN}\n{"kind": "ev')  # cut by a kill
+    assert [e["step"] for e in read_metrics(log)] == [1]

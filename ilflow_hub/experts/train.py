@@ -11,7 +11,6 @@ numbers stay under ``training``. ``best/`` is the expert.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -22,6 +21,7 @@ from ilflow_hub import __version__
 from ilflow_hub.envs.registry import make_env
 from ilflow_hub.envs.rollout import EVAL_SEED
 from ilflow_hub.errors import IlflowError
+from ilflow_hub.jsonfile import read_json
 from ilflow_hub.policy.artifact import evaluate_policy, load_policy, policy_config, save_policy
 from ilflow_hub.runlog import RunDir
 from ilflow_hub.sac.buffer import check_buffer_fits
@@ -36,6 +36,10 @@ DEFAULT_LEARNING_STARTS = 10_000
 # Selection on the evaluation seeds every run uses; the final numbers on seeds never selected on.
 SELECTION_SEED, FINAL_SEED = EVAL_SEED, 2 * EVAL_SEED
 EXPERT_RUN_FORMAT = "ilflow-expert-run"
+# What a resume reads of best/config.json: the return the best policy was selected with.
+_SELECTION_SCHEMA = {"type": "object", "required": ["training"], "properties": {"training": {
+    "type": "object", "required": ["selection"], "properties": {"selection": {
+        "type": "object", "required": ["return_mean"], "properties": {"return_mean": {"type": "number"}}}}}}}
 
 
 def expert_run(out: str | Path, *, tensorboard: bool | None = None) -> RunDir:
@@ -177,7 +181,7 @@ def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, confi
 
     best = -math.inf
     if (best_dir / "config.json").is_file():
-        best = json.loads((best_dir / "config.json").read_text())["training"]["selection"]["return_mean"]
+        best = read_json(best_dir / "config.json", _SELECTION_SCHEMA)["training"]["selection"]["return_mean"]
 
     def training_info(selection: dict) -> dict:
         return {"algorithm": "SAC (ilflow_hub.sac, classic mode: discounted, env reward)",
