@@ -327,15 +327,16 @@ def test_trainer_leaves_the_callers_torch_state_alone(tmp_path):
         torch.set_num_threads(threads)
 
 
-@pytest.mark.parametrize("actor_activation, autotune", [("relu", True), ("tanh", False)])
-def test_hand_written_update_equals_autograd_in_float64(actor_activation, autotune):
+@pytest.mark.parametrize("actor_activation, critic_activation, autotune",
+                         [("relu", "relu", True), ("tanh", "relu", False), ("tanh", "tanh", True)])
+def test_hand_written_update_equals_autograd_in_float64(actor_activation, critic_activation, autotune):
     """SAC.update (the networks' own backward) against SAC.update_autograd: same gradients,
     hence the same parameters, optimizer states, α and target after several steps."""
     previous = torch.get_default_dtype()
     torch.set_default_dtype(torch.float64)
     try:
         config = SACConfig(actor_hidden=(32, 24), critic_hidden=(40, 16), actor_activation=actor_activation,
-                           autotune_alpha=autotune, alpha=0.2)
+                           critic_activation=critic_activation, autotune_alpha=autotune, alpha=0.2)
         agents = []
         for _ in range(2):
             torch.manual_seed(0)
