@@ -71,7 +71,14 @@ def test_reward_train_reports_each_stage_after_the_fit(tmp_path):
                            str(tmp_path / "demos"), "--out", str(tmp_path / "r"), "--epochs", "2",
                            "--calibrate-expert", "none"], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    stages = [line for line in proc.stderr.splitlines() if line.split(":")[0] in
-              ("reference flow", "contrast flow", "trap audit")]
-    assert [s.split(":")[0] for s in stages] == ["reference flow", "contrast flow", "trap audit", "trap audit"], \
+    import re
+
+    said = [line for line in proc.stderr.splitlines() if line.split(":")[0] in
+            ("main flow", "reference flow", "contrast flow", "shaping numbers", "trap audit")]
+    timed = [line.split(":")[0] for line in said if re.fullmatch(r"[a-z ]+: \d+\.\d s", line)]
+    announced = [line.split(":")[0] for line in said if not re.fullmatch(r"[a-z ]+: \d+\.\d s", line)]
+    assert announced == ["reference flow", "contrast flow", "trap audit", "trap audit"], proc.stderr[-2000:]
+    # each stage's wall time as it ends, and all of them in the closing summary
+    assert timed == ["main flow", "reference flow", "contrast flow", "shaping numbers", "trap audit"], \
         proc.stderr[-2000:]
+    assert re.search(r"^stages: main flow \d+\.\d s, reference flow", proc.stdout, re.M), proc.stdout
