@@ -32,10 +32,14 @@ HIDDEN = (256, 256)
 RESULTS = Path(__file__).parent / "results" / "sac_throughput.json"
 
 
-def ours(env_id: str, steps: int, seed: int) -> float:
+def ours(env_id: str, steps: int, seed: int, autograd: bool = False) -> float:
+    """Env steps/s of our trainer; ``autograd``: with the update's autograd oracle (the code path
+    before the hand-written backward), the peer that isolates what the backward gained."""
     config = CPU.classic().replace(actor_hidden=HIDDEN, critic_hidden=HIDDEN, learning_starts=WARMUP,
                                    buffer_size=WARMUP + steps)
     trainer = Trainer(lambda: gym.make(env_id), config, seed=seed)
+    if autograd:
+        trainer.agent.update = trainer.agent.update_autograd
     trainer.train(WARMUP)
     t = time.perf_counter()
     trainer.train(WARMUP + steps)
@@ -110,11 +114,13 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
 
-    rates = {"ilflow_hub": [], "stable_baselines3": []}
+    rates = {"ilflow_hub": [], "stable_baselines3": [], "ilflow_hub_autograd_update": []}
     for r in range(args.repeats):
         rates["ilflow_hub"].append(ours(args.env, args.steps, seed=r))
         rates["stable_baselines3"].append(sb3(args.env, args.steps, seed=r))
-        print(f"repeat {r}: ours {rates['ilflow_hub'][-1]:.1f} steps/s, SB3 {rates['stable_baselines3'][-1]:.1f} steps/s")
+        rates["ilflow_hub_autograd_update"].append(ours(args.env, args.steps, seed=r, autograd=True))
+        print(f"repeat {r}: ours {rates['ilflow_hub'][-1]:.1f} steps/s, SB3 {rates['stable_baselines3'][-1]:.1f} "
+              f"steps/s, ours with the autograd update {rates['ilflow_hub_autograd_update'][-1]:.1f} steps/s")
     median = {k: statistics.median(v) for k, v in rates.items()}
     ratio = median["ilflow_hub"] / median["stable_baselines3"]
 
@@ -133,6 +139,7 @@ def main() -> None:
                      "torch_threads": 1, "steps_timed": args.steps, "warmup": WARMUP, "repeats": args.repeats},
         "env_steps_per_s": {k: {"median": median[k], "all": v} for k, v in rates.items()},
         "ratio_ours_over_sb3": ratio,
+        "ratio_autograd_update_over_sb3": median["ilflow_hub_autograd_update"] / median["stable_baselines3"],
         "update": {"matmul_flops": flops, "seconds_1_thread": t1, "seconds_2_threads": t2,
                    "seconds_1_thread_autograd": t1_autograd, "speedup_over_autograd": t1_autograd / t1,
                    "flops_per_s": flops / t1, "matmul_peak_flops_per_s_1_core": peak, "share_of_peak": share},
@@ -142,7 +149,8 @@ def main() -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(result, indent=2) + "\n")
     print(f"{args.env}: ours {median['ilflow_hub']:.1f} env-steps/s, SB3 {median['stable_baselines3']:.1f} env-steps/s, "
-          f"ratio {ratio:.2f}x")
+          f"ratio {ratio:.2f}x; with the autograd update {median['ilflow_hub_autograd_update']:.1f} env-steps/s, "
+          f"{median['ilflow_hub_autograd_update'] / median['stable_baselines3']:.2f}x SB3")
     print(f"update: {flops / 1e6:.0f} MFLOP in {t1 * 1e3:.1f} ms (1 thread; {t2 * 1e3:.1f} ms with 2) = "
           f"{flops / t1 / 1e9:.1f} GFLOP/s, {share:.0%} of the measured single-core matmul peak {peak / 1e9:.1f} GFLOP/s")
     print(f"update with autograd's gradients (the test oracle): {t1_autograd * 1e3:.1f} ms, "
