@@ -143,7 +143,8 @@ class FlatMLP(nn.Module):
             else:
                 g = g @ w if self.ensemble == 1 else torch.bmm(g, w)
             # the derivative of the activation, from its output
-            g = g * (x > 0) if self.activation == "relu" else g * (1.0 - x * x)
+            g = torch.ops.aten.threshold_backward(g, x, 0.0) if self.activation == "relu" else \
+                torch.ops.aten.tanh_backward(g, x)
         return None
 
 
