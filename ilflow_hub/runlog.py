@@ -14,6 +14,7 @@ import shutil
 from pathlib import Path
 
 from ilflow_hub.atomic import atomic_write_text
+from ilflow_hub.checks import SEED_LIMIT
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.jsonfile import check, parse_json, read_json
 
@@ -26,7 +27,7 @@ RUN_SCHEMA = {
         "format": {"type": "string"},
         "format_version": {"type": "integer", "minimum": 1},
         "env_id": {"type": "string", "minLength": 1},
-        "seed": {"type": "integer", "minimum": 0},
+        "seed": {"type": "integer", "minimum": 0, "maximum": SEED_LIMIT - 1},  # the rule every --seed follows
         "preset": {"type": "string"},
         **{k: {"type": "integer", "minimum": 1}
            for k in ("steps", "eval_every", "record_every", "eval_episodes", "buffer_size", "num_envs")},

@@ -284,3 +284,12 @@ def test_a_run_log_line_nested_too_deep_is_one_line_naming_it(tmp_path):
         read_metrics(log)
     log.write_text('{"kind": "eval", "step": 1, "learned_return_mean": NaN}\n{"kind": "ev')  # cut by a kill
     assert [e["step"] for e in read_metrics(log)] == [1]
+
+
+def test_a_run_json_seed_outside_the_seed_rule_is_named(tmp_path):
+    from ilflow_hub.runlog import RunDir
+
+    (tmp_path / "run.json").write_text(json.dumps({"format": "ilflow-expert-run", "env_id": "Pendulum-v1",
+                                                   "seed": 2**70}))
+    with pytest.raises(IlflowError, match=r"run.json: \$\.seed"):
+        RunDir(tmp_path, "ilflow-expert-run").read()
