@@ -15,8 +15,6 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
-
 from ilflow_hub import __version__
 from ilflow_hub.envs.registry import make_env
 from ilflow_hub.envs.rollout import EVAL_SEED
@@ -146,10 +144,7 @@ def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, confi
         run_dir.grow_buffer(run, buffer_size, option="buffer_size")
         run.update(steps=steps, eval_every=eval_every or run["eval_every"])
         if buffer_size is not None:
-            probe = make()
-            check_buffer_fits(run["buffer_size"], int(np.prod(probe.observation_space.shape)),
-                              int(np.prod(probe.action_space.shape)), option="buffer_size")
-            probe.close()
+            check_buffer_fits(run["buffer_size"], make, option="buffer_size")
         trainer = Trainer.resume(run_dir.checkpoint, make, buffer_size=run["buffer_size"])
         logged = run_dir.resume_to(trainer.env_steps)  # what came after the checkpoint is redone
         run_dir.write(run)
@@ -168,10 +163,7 @@ def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, confi
                "eval_every": eval_every or max(steps // 20, 1), "eval_episodes": eval_episodes,
                "selection_seed": SELECTION_SEED, "final_seed": FINAL_SEED, "buffer_size": base.buffer_size,
                "num_envs": num_envs}
-        probe = make()
-        check_buffer_fits(base.buffer_size, int(np.prod(probe.observation_space.shape)),
-                          int(np.prod(probe.action_space.shape)), option="buffer_size")
-        probe.close()
+        check_buffer_fits(base.buffer_size, make, option="buffer_size")
         trainer = Trainer(make, base, seed=seed or 0, num_envs=num_envs, eval_seed=SELECTION_SEED)
         if dead:
             run_dir.clear_dead()  # every input is checked by now

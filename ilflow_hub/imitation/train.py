@@ -176,6 +176,7 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
 def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, resume, eval_every, record_every,
                       eval_episodes, state_weight, form, shaping, buffer_size, gamma, config) -> bool:
     """Write (or update) ``run.json``; whether the trainer resumes from the checkpoint."""
+    from ilflow_hub.sac.buffer import check_buffer_fits
     from ilflow_hub.sac.config import preset as sac_preset
 
     files.refuse_unresumable()  # no checkpoint, but policies or results: kept, never restarted
@@ -204,9 +205,9 @@ def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, r
                           state_weight=state_weight, form=form, shaping=shaping, config=config, gamma=gamma)
         run["steps"] = steps
         files.grow_buffer(run, buffer_size)
-        if buffer_size is not None:
-            _check_buffer(RunSetup(files, run, load_reward(run["reward"]["ref"])[0], RewardShaping.from_dict(
-                run["shaping"])), run["buffer_size"])
+        if buffer_size is not None:  # the env alone tells the widths: the reward is loaded once, later
+            widths = RunSetup(files, run, None, RewardShaping.from_dict(run["shaping"]))
+            check_buffer_fits(run["buffer_size"], widths.make_env)
         files.write(run)
         return True
     if not dead:
@@ -249,23 +250,12 @@ def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, r
     # how the replay buffer is labelled (runs before this key ignored the cap; see RewardShaping.reward)
     run["training_reward"] = {"function": "RewardShaping.reward", "cap": True}
     setup = RunSetup(files, run, model, shaping)
-    _check_buffer(setup, run["buffer_size"])
+    check_buffer_fits(run["buffer_size"], setup.make_env)
     run["random"] = random_returns(setup.make_env, episodes=eval_episodes)
     if dead:
         files.clear_dead()  # every input is checked by now
     files.create(run)
     return False
-
-
-def _check_buffer(setup: RunSetup, size: int) -> None:
-    """Refuse a replay buffer that cannot fit in memory, before the run is written."""
-    from ilflow_hub.sac.buffer import check_buffer_fits
-
-    env = setup.make_env()
-    try:
-        check_buffer_fits(size, int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape)))
-    finally:
-        env.close()
 
 
 def _build_trainer(setup: RunSetup, resume: bool, steps: int, *, config, learning_starts):

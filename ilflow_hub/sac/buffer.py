@@ -34,13 +34,18 @@ def buffer_bytes(capacity: int, obs_dim: int, act_dim: int) -> int:
     return 4 * int(capacity) * (2 * int(obs_dim) + int(act_dim) + 2)
 
 
-def check_buffer_fits(capacity: int, obs_dim: int, act_dim: int, *, option: str = "--buffer-size") -> None:
-    """Refuse a replay capacity larger than this machine's memory, before anything is written."""
+def check_buffer_fits(capacity: int, make_env: Callable, *, option: str = "--buffer-size") -> None:
+    """Refuse a replay capacity larger than this machine's memory for the agent's view of
+    ``make_env()`` (its observation and action widths), before anything is written."""
     import os
 
     from ilflow_hub.errors import IlflowError
 
-    need = buffer_bytes(capacity, obs_dim, act_dim)
+    env = make_env()
+    try:
+        need = buffer_bytes(capacity, int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape)))
+    finally:
+        env.close()
     total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     if need > total:
         raise IlflowError(f"{option} {capacity}: the replay buffer would need {need / 2**30:,.1f} GiB, more than "
