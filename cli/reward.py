@@ -37,10 +37,12 @@ def train(
     episodes_old: Annotated[int | None, typer.Option("--episodes", hidden=True)] = None,
     state_flow: Annotated[bool, typer.Option("--state-flow/--no-state-flow",
                                              help="Also fit the state-density flow p(s'|h).")] = True,
+    contrast: Annotated[bool, typer.Option("--contrast/--no-contrast",
+                                           help="With the state flow, also fit the flow p_D(s') of degenerate "
+                                                "behaviour that the default form contrast reads.")] = True,
     reference: Annotated[bool, typer.Option("--reference/--no-reference",
-                                            help="Also fit the reference flow p_ref(s'|s) of uniform-random actions "
-                                                 "(forms ratio, guarded) and, with the state flow, the flow p_D(s') "
-                                                 "of degenerate behaviour (form contrast, the default).")] = True,
+                                            help="Also fit the reference flow p_ref(s'|s) of uniform-random actions, "
+                                                 "read only by the research forms ratio and guarded.")] = False,
     seed: FitSeedOpt = 0,
     calibrate_with: Annotated[str, typer.Option("--calibrate-expert",
                                                 help="Expert for the calibration figure: builtin, a path, a Hub id, "
@@ -67,8 +69,8 @@ def train(
             bar(epoch, **fields)
 
         result = train_reward(dataset, out, epochs=epochs, h_max=h_max, noise=noise, episodes=episodes,
-                              state_flow=state_flow, reference=reference, seed=seed, calibrate_expert=calibrate_with,
-                              overwrite=overwrite, progress=on_epoch,
+                              state_flow=state_flow, contrast=contrast, reference=reference, seed=seed,
+                              calibrate_expert=calibrate_with, overwrite=overwrite, progress=on_epoch,
                               stage=None if as_json else lambda msg: print(msg, file=sys.stderr, flush=True))
     if push:
         from ilflow_hub.cli.output import note_skipped

@@ -63,7 +63,8 @@ def test_policy_train_help_names_every_reward_form():
 
 
 def test_reward_train_reports_each_stage_after_the_fit(tmp_path):
-    """The bar covers the epochs; the reference, contrast, audit and calibration stages say what they do."""
+    """The bar covers the epochs; the contrast, audit and calibration stages say what they do (the
+    reference flow, read only by research forms, is fitted only under --reference)."""
     from ilflow_hub.demos.collect import collect
 
     collect("Pendulum-v1", 3, tmp_path / "demos", seed=0)
@@ -77,8 +78,7 @@ def test_reward_train_reports_each_stage_after_the_fit(tmp_path):
             ("main flow", "reference flow", "contrast flow", "shaping numbers", "trap audit")]
     timed = [line.split(":")[0] for line in said if re.fullmatch(r"[a-z ]+: \d+\.\d s", line)]
     announced = [line.split(":")[0] for line in said if not re.fullmatch(r"[a-z ]+: \d+\.\d s", line)]
-    assert announced == ["reference flow", "contrast flow", "trap audit", "trap audit"], proc.stderr[-2000:]
+    assert announced == ["contrast flow", "trap audit", "trap audit"], proc.stderr[-2000:]
     # each stage's wall time as it ends, and all of them in the closing summary
-    assert timed == ["main flow", "reference flow", "contrast flow", "shaping numbers", "trap audit"], \
-        proc.stderr[-2000:]
-    assert re.search(r"^stages: main flow \d+\.\d s, reference flow", proc.stdout, re.M), proc.stdout
+    assert timed == ["main flow", "contrast flow", "shaping numbers", "trap audit"], proc.stderr[-2000:]
+    assert re.search(r"^stages: main flow \d+\.\d s, contrast flow", proc.stdout, re.M), proc.stdout

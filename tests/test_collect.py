@@ -85,3 +85,36 @@ def test_progress_without_a_terminal_prints_milestone_lines(tmp_path):
     lines = [line for line in proc.stderr.splitlines() if "/4 (" in line]
     assert lines and lines[-1].split(": ", 1)[1].startswith("4/4 (100%)"), proc.stderr
     assert "return" in lines[-1]
+
+
+def test_batched_rollouts_do_not_depend_on_how_many_run_at_once():
+    """The audit's and calibration's rollouts run batched; an episode is the same at any width."""
+    from ilflow_hub.demos.collect import collect_episodes_batched, resolve_expert
+    from ilflow_hub.envs.registry import make_env
+    from ilflow_hub.reward.audit import zero_policy
+
+    env = make_env("Pendulum-v1")
+    expert = resolve_expert("builtin", "Pendulum-v1", env)
+    env.close()
+    calls = []
+    batch_act = expert.act_batch
+    expert.act_batch = lambda obs: calls.append(len(obs)) or batch_act(obs)
+    for policy, kwargs in ((ResolvedPolicy(None, "random"), {}), (expert, {"noise_range": (0.0, 1.5)}),
+                           (zero_policy(1), {"action_noise": 0.5})):
+        one = collect_episodes_batched("Pendulum-v1", 5, policy, seed=7, width=1, **kwargs)
+        many = collect_episodes_batched("Pendulum-v1", 5, policy, seed=7, width=5, **kwargs)
+        assert [ep.seed for ep in many] == [7, 8, 9, 10, 11]
+        for a, b in zip(one, many):
+            assert a.action_noise == b.action_noise and len(a.states) == 201
+            if policy is expert:  # a batched matmul rounds differently from a one-row call; chaos grows it
+                np.testing.assert_allclose(a.states[:10], b.states[:10], atol=1e-4)
+            else:
+                np.testing.assert_array_equal(a.states, b.states)
+        if "noise_range" in kwargs:
+            levels = [ep.action_noise for ep in many]
+            assert len(set(levels)) == 5 and all(0.0 <= lv <= 1.5 for lv in levels)
+    assert calls == [1] * 1000 + [5] * 200  # one policy call per step, all running episodes in it
+    # a different seed is different data
+    other = collect_episodes_batched("Pendulum-v1", 5, ResolvedPolicy(None, "random"), seed=8, width=5)
+    assert not np.allclose(other[0].states, collect_episodes_batched(
+        "Pendulum-v1", 5, ResolvedPolicy(None, "random"), seed=7, width=5)[0].states)

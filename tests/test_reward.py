@@ -306,7 +306,10 @@ def test_trained_reward_carries_the_trap_audit_in_config_and_card(tmp_path):
     config = json.loads((tmp_path / "reward" / "ilflow_reward.json").read_text())
     audit = config["audit"]
     assert {"expert (held out)", "random", "zero action", "small random (0.1)"} <= set(audit["behaviours"])
-    assert {"paper", "paper, w=1", "state", "ratio", "strict"} <= set(audit["forms"])
+    # the flows a product form reads, and no reference flow unless asked (--reference)
+    assert {"paper", "paper, w=1", "state", "strict", "contrast"} <= set(audit["forms"])
+    assert "ratio" not in audit["forms"] and "reference" not in config and "contrast" in config
+    assert set(summary["stage_seconds"]) == {"main flow", "contrast flow", "shaping numbers", "trap audit"}
     for name, form in audit["forms"].items():
         learned = form["learned_return"]
         worst = max(learned[k] for k in DO_LITTLE if k in learned)

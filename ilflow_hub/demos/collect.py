@@ -20,6 +20,9 @@ class ResolvedPolicy:
     act: Callable[[np.ndarray, np.random.Generator], np.ndarray] | None  # None: uniform random
     name: str
     commit: str | None = None
+    # the same actions for a batch of observations (N, d) -> (N, a), where the policy does
+    # not draw from the generator (a deterministic expert, zero actions); None: ``act`` per row
+    act_batch: Callable[[np.ndarray], np.ndarray] | None = None
 
 
 def resolve_expert(expert: str, env_id: str, env, *, deterministic: bool = True) -> ResolvedPolicy:
@@ -39,7 +42,8 @@ def resolve_expert(expert: str, env_id: str, env, *, deterministic: bool = True)
     if policy.env_id != env_id:
         raise IlflowError(f"expert {name} was trained on {policy.env_id}, not {env_id}")
     return ResolvedPolicy(act=lambda obs, rng: policy.act(obs, deterministic=deterministic, rng=rng), name=name,
-                          commit=commit)
+                          commit=commit, act_batch=(lambda obs: policy.act(obs, deterministic=True)) if deterministic
+                          else None)
 
 
 def collect_episodes(
@@ -99,6 +103,58 @@ def collect_episodes(
         if own_env:
             env.close()
     return out
+
+
+def collect_episodes_batched(
+    env_id: str,
+    episodes: int,
+    policy: ResolvedPolicy,
+    *,
+    seed: int = 0,
+    action_noise: float | None = None,
+    noise_range: tuple[float, float] | None = None,
+    width: int = 32,
+) -> list[Episode]:
+    """:func:`collect_episodes` with up to ``width`` episodes at once and one policy call per step.
+
+    For the rollouts that only score a reward (the trap audit, the calibration figure):
+    the same behaviours from the same reset seeds ``seed + i``, but every episode draws
+    its random actions and noise from its own generator ``default_rng([seed, i])`` (and
+    ``noise_range``'s levels come first from ``default_rng(seed)``), so an episode does not
+    depend on how many run beside it. :func:`collect_episodes` keeps its single stream:
+    ``demos collect`` gives the same dataset for a seed, release after release.
+    """
+    from ilflow_hub.envs.registry import make_env
+    from ilflow_hub.envs.rollout import rollouts
+
+    if episodes < 1:
+        raise IlflowError(f"--episodes must be at least 1, got {episodes}")
+    if noise_range is not None:
+        levels = np.random.default_rng(seed).uniform(noise_range[0], noise_range[1], episodes)
+    else:
+        levels = np.full(episodes, float(action_noise or 0.0))
+    probe = make_env(env_id)
+    low, high = probe.action_space.low.astype(np.float32), probe.action_space.high.astype(np.float32)
+    probe.close()
+    half = (high - low) / 2
+    rngs = [np.random.default_rng([seed, i]) for i in range(episodes)]
+
+    def act_rows(obs: np.ndarray, rows: list[int]) -> np.ndarray:
+        if policy.act is None:
+            actions = np.stack([rngs[i].uniform(low, high).astype(np.float32) for i in rows])
+        elif policy.act_batch is not None:
+            actions = np.asarray(policy.act_batch(obs), np.float32).reshape(len(rows), -1)
+        else:
+            actions = np.stack([np.asarray(policy.act(o, rngs[i]), np.float32) for o, i in zip(obs, rows)])
+        for j, i in enumerate(rows):
+            if levels[i]:
+                noise = levels[i] * half * rngs[i].standard_normal(actions[j].shape).astype(np.float32)
+                actions[j] = np.clip(actions[j] + noise, low, high)
+        return actions
+
+    noisy = noise_range is not None or bool(action_noise)
+    return rollouts(lambda: make_env(env_id), [seed + i for i in range(episodes)], act_rows, width=width,
+                    noise_of=lambda i: float(levels[i]) if noisy else action_noise)
 
 
 def collect(

@@ -135,3 +135,65 @@ def random_returns(make_env: Callable[[], object], *, episodes: int = 10, seed: 
         env.close()
     return {"episodes": episodes, "return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
             "returns": returns}
+
+
+# act_rows(obs (k, d), rows) -> actions (k, a): the actions of the episodes ``rows`` (indices
+# into the seeds), whose current observations are the rows of ``obs``
+ActRows = Callable[[np.ndarray, list[int]], np.ndarray]
+
+
+def rollouts(make_env: Callable[[], object], seeds: list[int], act_rows: ActRows, *, width: int = 32,
+             noise_of: Callable[[int], float | None] | None = None) -> list[Episode]:
+    """Run one episode per reset seed, up to ``width`` at once, with one ``act_rows`` call per step.
+
+    What :func:`rollout` does for one episode, for many: the policy is called once per
+    step on the observations of every running episode (a batch of up to ``width``), which
+    is what makes expert rollouts cheap (one small-matmul call instead of ``width``). Each
+    of the ``width`` envs runs its own episode and starts the next seed when it ends.
+
+    A list of envs stepped in a loop, not :class:`gymnasium.vector.SyncVectorEnv`: every
+    episode needs its own reset seed, an env whose episode ended must not be stepped
+    again, and episodes end at different steps; the vector env's autoreset modes do none
+    of that without masks at every step, and its info merging costs more than the step.
+
+    Returns the episodes in the order of ``seeds`` (``action_noise`` from ``noise_of(i)``).
+    """
+    width = max(1, min(int(width), len(seeds)))
+    envs = [make_env() for _ in range(width)]
+    out: list[Episode | None] = [None] * len(seeds)
+    try:
+        running: dict[int, tuple] = {}  # slot -> (episode index, obs, states, actions, rewards)
+        queue = iter(range(len(seeds)))
+
+        def start(slot: int) -> None:
+            i = next(queue, None)
+            if i is None:
+                running.pop(slot, None)
+                return
+            obs, _ = envs[slot].reset(seed=int(seeds[i]))
+            running[slot] = (i, obs, [np.asarray(obs, np.float32)], [], [])
+
+        for slot in range(width):
+            start(slot)
+        while running:
+            slots = list(running)
+            rows = [running[s][0] for s in slots]
+            actions = np.asarray(act_rows(np.stack([running[s][1] for s in slots]), rows), np.float32)
+            for slot, action in zip(slots, actions):
+                i, _, states, acts, rewards = running[slot]
+                next_obs, r, terminated, truncated, _ = envs[slot].step(action)
+                states.append(np.asarray(next_obs, np.float32))
+                acts.append(action)
+                rewards.append(float(r))
+                if terminated or truncated:
+                    out[i] = Episode(states=np.stack(states), rewards=np.asarray(rewards, np.float32),
+                                     actions=np.stack(acts), terminated=bool(terminated),
+                                     env_return=float(np.sum(rewards)),
+                                     action_noise=noise_of(i) if noise_of is not None else None, seed=int(seeds[i]))
+                    start(slot)
+                else:
+                    running[slot] = (i, next_obs, states, acts, rewards)
+    finally:
+        for env in envs:
+            env.close()
+    return out  # type: ignore[return-value]

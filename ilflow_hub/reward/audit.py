@@ -41,7 +41,8 @@ def zero_policy(action_dim: int):
     from ilflow_hub.demos.collect import ResolvedPolicy
 
     zero = np.zeros(action_dim, np.float32)
-    return ResolvedPolicy(lambda obs, rng: zero, "zero action")
+    return ResolvedPolicy(lambda obs, rng: zero, "zero action",
+                          act_batch=lambda obs: np.zeros((len(obs), action_dim), np.float32))
 
 
 def small_random_policy(action_dim: int, level: float = 0.1):
@@ -71,11 +72,11 @@ def hold_still_policy(env):
     kp, kd = STILL_GAINS
     low, high = env.action_space.low, env.action_space.high
 
-    def act(obs, rng):
-        a = -kp * obs[2:2 + nu] - kd * obs[nq + 2:nq + 2 + nu]
+    def act(obs, rng=None):  # one observation (d,) or a batch (N, d)
+        a = -kp * obs[..., 2:2 + nu] - kd * obs[..., nq + 2:nq + 2 + nu]
         return np.clip(a, low, high).astype(np.float32)
 
-    return ResolvedPolicy(act, "hold still (PD)")
+    return ResolvedPolicy(act, "hold still (PD)", act_batch=act)
 
 
 def audit_behaviours(env_id: str, *, expert_episodes=None, expert=None, seed: int = AUDIT_SEED,
@@ -90,7 +91,7 @@ def audit_behaviours(env_id: str, *, expert_episodes=None, expert=None, seed: in
         seed: first reset seed.
         noisy_episodes: episodes per noise level.
     """
-    from ilflow_hub.demos.collect import collect_episodes
+    from ilflow_hub.demos.collect import collect_episodes, collect_episodes_batched
     from ilflow_hub.envs.registry import make_env
 
     env = make_env(env_id)
@@ -99,10 +100,10 @@ def audit_behaviours(env_id: str, *, expert_episodes=None, expert=None, seed: in
         sets = {}
         if expert_episodes:
             sets["expert (held out)"] = list(expert_episodes)
-        if expert is not None:
+        if expert is not None:  # the expert's rollouts are the costly ones: all episodes of a level at once
             for i, level in enumerate(NOISE_LEVELS):
-                sets[f"noisy expert L={level:g}"] = collect_episodes(
-                    env_id, noisy_episodes, expert, seed=seed + 100 * i, action_noise=level, env=env)
+                sets[f"noisy expert L={level:g}"] = collect_episodes_batched(
+                    env_id, noisy_episodes, expert, seed=seed + 100 * i, action_noise=level)
         sets["random"] = collect_episodes(env_id, 10, random_policy(), seed=seed + 1000, env=env)
         sets["zero action"] = collect_episodes(env_id, 3, zero_policy(nu), seed=seed + 1100, env=env)
         sets["small random (0.1)"] = collect_episodes(env_id, 3, small_random_policy(nu), seed=seed + 1200, env=env)

@@ -23,16 +23,19 @@ FIRST_SEED = 50_000  # far from the seeds demos and evaluations use, so the data
 def collect_sets(env_id: str, *, expert: str = "builtin", episodes: tuple[int, int, int] = (10, 40, 20),
                  seed: int = FIRST_SEED) -> dict:
     """Fresh expert / noisy-expert / random episodes for ``env_id`` from held-out seeds."""
-    from ilflow_hub.demos.collect import ResolvedPolicy, collect_episodes, resolve_expert
+    from ilflow_hub.demos.collect import ResolvedPolicy, collect_episodes, collect_episodes_batched, resolve_expert
     from ilflow_hub.envs.registry import make_env
 
     env = make_env(env_id)
     try:
         policy = resolve_expert(expert, env_id, env)
         n_expert, n_noisy, n_random = episodes
+        # The expert's episodes run batched (one policy call per step for all of them); the
+        # random ones are cheap and keep collect_episodes' single random stream.
         return {
-            "expert": collect_episodes(env_id, n_expert, policy, seed=seed, env=env),
-            "noisy": collect_episodes(env_id, n_noisy, policy, seed=seed + 1_000, noise_range=NOISE_RANGE, env=env),
+            "expert": collect_episodes_batched(env_id, n_expert, policy, seed=seed, width=n_expert),
+            "noisy": collect_episodes_batched(env_id, n_noisy, policy, seed=seed + 1_000, noise_range=NOISE_RANGE,
+                                              width=n_noisy),
             "random": collect_episodes(env_id, n_random, ResolvedPolicy(None, "random"), seed=seed + 2_000, env=env),
         }
     finally:

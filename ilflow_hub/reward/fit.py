@@ -117,14 +117,23 @@ def train_reward(
     noise: str = "normal",
     episodes: int | None = None,
     state_flow: bool = True,
-    reference: bool = True,
+    contrast: bool = True,
+    reference: bool = False,
     seed: int = 0,
     calibrate_expert: str | None = "builtin",
     overwrite: bool = False,
     progress: Callable[[int, float, float | None], None] | None = None,
     stage: Callable[[str], None] | None = None,
 ) -> dict:
-    """Fit a flow reward to ``dataset`` and write the artifact to ``out``; returns a summary dict."""
+    """Fit a flow reward to ``dataset`` and write the artifact to ``out``; returns a summary dict.
+
+    The flows fitted are the ones a form reads: the noise-conditioned transition flow
+    (``paper``) and, with ``state_flow``, the state flow; with ``contrast`` (and the state
+    flow) the state flow of degenerate behaviour that the default form ``contrast``
+    divides by. ``reference`` adds the reference flow of uniform-random actions, read only
+    by the research forms ``ratio`` and ``guarded`` (off by default: it cost as much as
+    the contrast flow and no product form reads it).
+    """
     from ilflow_hub.demos import load_demos
     from ilflow_hub.flow import FlowConfig, train_flow
     from ilflow_hub.reward import FlowRewardModel
@@ -165,7 +174,7 @@ def train_reward(
                           "training": {"epochs_run": ref_history["epochs_run"], "seconds": ref_history["seconds"],
                                        "final_train_ll": ref_history["train_ll"][-1]}}
     contrast_flow, contrast_info = None, None
-    if reference and state_flow:
+    if contrast and state_flow:
         from ilflow_hub.reward.reference import degenerate_states
 
         with stages("contrast flow", "contrast flow: states of uniform-random, zero and small actions from resets"):
