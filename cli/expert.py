@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from ilflow_hub.cli.options import (
+    DeviceOpt,
     EnvOpt,
     EvalEveryOpt,
     JsonOpt,
@@ -30,14 +31,16 @@ def train(
     resume: ResumeOpt = False,
     eval_every: EvalEveryOpt = None,
     tensorboard: TensorboardOpt = None,
+    device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
 ) -> None:
     """Train an expert with SAC on the env reward; the expert is OUT/best (OUT/policy: the latest).
 
     Examples:
     ilflow expert train --env Hopper-v5 --steps 300000 --out experts/hopper
-    ilflow expert train --env Hopper-v5 --steps 500000 --out experts/hopper --resume
+    ilflow expert train --env Hopper-v5 --steps 500000 --out experts/hopper --resume --device cpu
     """
+    from ilflow_hub.cli.output import note
     from ilflow_hub.cli.progress import step_progress
     from ilflow_hub.experts import train_expert
     from ilflow_hub.policy import load_policy
@@ -45,13 +48,15 @@ def train(
     last: dict = {}
     with step_progress(steps, f"SAC on {env}", quiet=as_json) as bar:
         def on_event(event: dict) -> None:
+            if event["kind"] == "device":
+                note(event["message"])
             if event["kind"] == "eval":
                 last["eval"] = event["return_mean"]
             if event["kind"] in ("episode", "eval"):
                 bar(event["step"], **({"return": last["eval"]} if "eval" in last else {}))
 
         path = train_expert(env, steps, out, seed=seed, preset=preset, resume=resume, progress=on_event,
-                             eval_every=eval_every, tensorboard=tensorboard)
+                             eval_every=eval_every, tensorboard=tensorboard, device=device)
     evaluation = load_policy(path).config["evaluation"]
     data = {"policy": str(path), "env_id": env, **{k: evaluation[k] for k in ("return_mean", "return_std", "episodes")}}
     emit(data, f"expert {path}: return {evaluation['return_mean']:.1f} ± {evaluation['return_std']:.1f} "

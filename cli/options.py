@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from ilflow_hub import checks
+from ilflow_hub.devices import check_device_name
 from ilflow_hub.errors import IlflowError
 
 
@@ -60,6 +61,9 @@ TensorboardOpt = Annotated[bool | None, typer.Option("--tensorboard/--no-tensorb
                                                           "(default: when the tensorboard package is installed).")]
 EvalEveryOpt = Annotated[int | None, typer.Option("--eval-every", help="Env steps between evaluations "
                                                                        "(kept by a resume).")]
+# The spelling is checked as the option is parsed; whether this machine has the device, by the library.
+DeviceOpt = Annotated[str, typer.Option("--device", callback=checked_by(check_device_name),
+                                        help="Where to train: auto (CUDA when available, default), cpu or cuda[:N].")]
 
 # Reward models: one meaning per option.
 RewardOpt = Annotated[str, typer.Option("--reward", help="Reward model: a path or user/name[@rev].")]

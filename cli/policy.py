@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from ilflow_hub.cli.options import (
+    DeviceOpt,
     EvalEveryOpt,
     JsonOpt,
     PresetOpt,
@@ -75,6 +76,7 @@ def train(
                                                 "for contrast, the measured design; 1, the paper's undiscounted "
                                                 "objective, for the other forms).")] = None,
     tensorboard: TensorboardOpt = None,
+    device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
 ) -> None:
     """Train a policy with IL-flOw against a reward model; true returns reported beside learned ones.
@@ -82,14 +84,17 @@ def train(
     Examples:
       ilflow policy train --reward rewards/pendulum --env Pendulum-v1 --steps 20000 --out runs/pendulum
       ilflow policy train --reward user/hopper-flow@main --env Hopper-v5 --steps 300000 --out runs/hopper
-      ilflow policy train --out runs/hopper --steps 400000 --resume
+      ilflow policy train --out runs/hopper --steps 400000 --resume --device cpu
     """
+    from ilflow_hub.cli.output import note
     from ilflow_hub.cli.progress import step_progress
     from ilflow_hub.imitation import train_policy
 
     last: dict = {}
     with step_progress(steps, f"IL-flOw on {env or out}", quiet=as_json) as bar:
         def on_event(event: dict) -> None:
+            if event["kind"] == "device":
+                note(event["message"])
             if event["kind"] == "eval":
                 last.update(ret=event["return_mean"], h=event["h_mean"])
             bar(event["step"], **last)
@@ -97,7 +102,7 @@ def train(
         summary = train_policy(reward, env, steps, out, seed=seed, preset=preset, resume=resume,
                                eval_every=eval_every, record_every=record_every, state_weight=state_weight,
                                form=form, buffer_size=buffer_size, gamma=gamma, progress=on_event,
-                               tensorboard=tensorboard)
+                               tensorboard=tensorboard, device=device)
     emit(summary, summary_text(summary), as_json=as_json)
 
 

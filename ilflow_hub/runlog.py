@@ -33,6 +33,12 @@ RUN_SCHEMA = {
            for k in ("steps", "eval_every", "record_every", "eval_episodes", "buffer_size", "num_envs")},
         **{k: {"type": "integer", "minimum": 0} for k in ("eval_seed", "selection_seed", "final_seed")},
         "gamma": {"type": "number", "minimum": 0, "maximum": 1},
+        # where the latest session trained, and each resume that moved the run (absent before devices: the CPU)
+        "device": {"type": "string", "minLength": 1},
+        "device_changes": {"type": "array", "items": {
+            "type": "object", "required": ["step", "from", "to"],
+            "properties": {"step": {"type": "integer", "minimum": 0}, "from": {"type": "string"},
+                           "to": {"type": "string"}, "random_stream": {"enum": ["continued", "reseeded"]}}}},
     },
 }
 _STEPS_DONE = {"type": "object", "required": ["env_steps"], "properties": {"env_steps": {"type": "integer",
@@ -244,6 +250,33 @@ class RunDir:
             raise IlflowError(f"{option} {size}: a resumed run can grow its replay buffer, not shrink it "
                               f"(it holds {run['buffer_size']})")
         run["buffer_size"] = size
+
+    def record_device(self, run: dict, device, *, step: int = 0, resumed_from=None, reseeded: bool = False) -> dict:
+        """Record in ``run`` the device this session trains on; return the event that tells the user.
+
+        A resume may move the run (it is not a conflict): ``run["device"]`` becomes this
+        session's and ``run["device_changes"]`` gains the step, the checkpoint's device
+        (``resumed_from``) and whether the random stream had to be reseeded (CPU ↔ CUDA).
+        The caller writes ``run``.
+        """
+        device = str(device)
+        run["device"] = device
+        event = {"kind": "device", "step": step, "device": device, "resumed_from": None, "reseeded": reseeded,
+                 "message": f"training on {device}"}
+        if resumed_from is None:
+            return event
+        previous = str(resumed_from)
+        event.update(resumed_from=previous, message=f"resuming on {device}")
+        if previous == device:
+            return event
+        stream = "reseeded" if reseeded else "continued"
+        run.setdefault("device_changes", []).append({"step": step, "from": previous, "to": device,
+                                                     "random_stream": stream})
+        event["message"] += f" (the checkpoint was written on {previous}; " + (
+            f"the random stream changed: a {previous} generator's state cannot continue on {device}, so the run "
+            f"goes on from its checkpoint, but not bit for bit as it would have on {previous})" if reseeded
+            else "the random stream continues)")
+        return event
 
     def create(self, run: dict) -> None:
         """Start a new run: refuse a directory that holds anything, lock it, write ``run.json``."""

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ilflow_hub import __version__
+from ilflow_hub.devices import resolve_device
 from ilflow_hub.envs.registry import make_env
 from ilflow_hub.envs.rollout import EVAL_SEED
 from ilflow_hub.errors import IlflowError
@@ -62,6 +63,7 @@ def train_expert(
     buffer_size: int | None = None,
     num_envs: int = 1,
     tensorboard: bool | None = None,
+    device: str = "auto",
 ) -> Path:
     """Train (or, with ``resume``, continue) an expert for ``env_id`` up to ``steps`` env steps.
 
@@ -85,6 +87,11 @@ def train_expert(
         num_envs: envs stepped together.
         tensorboard: also write TensorBoard event files to ``out/tensorboard`` (None: when
             the ``tensorboard`` package is installed).
+        device: where to train: ``auto`` (CUDA when available), ``cpu`` or ``cuda[:N]``
+            (:func:`~ilflow_hub.devices.resolve_device`); recorded in ``run.json``. A resume may
+            train on another device than the run did. Every session logs a ``kind="device"``
+            event (also to ``progress``) whose ``message`` says where it trains and, on a
+            resume that changed device, what that did to the random stream.
 
     Returns:
         The expert: ``out/best``.
@@ -96,6 +103,7 @@ def train_expert(
         at_least(name, value)
     at_least("learning_starts", learning_starts, 0)
     check_seed("--seed", seed)
+    device = resolve_device(device)
     run_dir = expert_run(out, tensorboard=tensorboard)
     make_env(env_id).close()  # fail fast, with a one-line error, on an unknown id
     if preset is not None and config is None:
@@ -108,7 +116,7 @@ def train_expert(
         return _train_expert(run_dir, env_id, steps, seed=seed, preset=preset, resume=resume, config=config,
                              progress=progress, eval_every=eval_every, eval_episodes=eval_episodes,
                              checkpoint_every=checkpoint_every, learning_starts=learning_starts,
-                             buffer_size=buffer_size, num_envs=num_envs)
+                             buffer_size=buffer_size, num_envs=num_envs, device=device)
     except BaseException:
         run_dir.close()
         if new_run:  # failed before its first checkpoint: nothing was trained, so nothing is left
@@ -120,7 +128,7 @@ def train_expert(
 
 
 def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, config, progress, eval_every,
-                  eval_episodes, checkpoint_every, learning_starts, buffer_size, num_envs) -> Path:
+                  eval_episodes, checkpoint_every, learning_starts, buffer_size, num_envs, device) -> Path:
     make = lambda: make_env(env_id)  # noqa: E731
     run_dir.refuse_unresumable()  # no checkpoint, but policies or results: kept, never restarted
     dead = run_dir.is_dead()  # died before its first checkpoint: started again, once the inputs are checked
@@ -143,10 +151,12 @@ def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, confi
                                   ("--preset", preset if config is None else "custom", run["preset"])])
         run_dir.grow_buffer(run, buffer_size, option="buffer_size")
         run.update(steps=steps, eval_every=eval_every or run["eval_every"])
-        if buffer_size is not None:
-            check_buffer_fits(run["buffer_size"], make, option="buffer_size")
-        trainer = Trainer.resume(run_dir.checkpoint, make, buffer_size=run["buffer_size"])
+        if buffer_size is not None or str(device) != run.get("device", "cpu"):
+            check_buffer_fits(run["buffer_size"], make, option="buffer_size", device=device)
+        trainer = Trainer.resume(run_dir.checkpoint, make, buffer_size=run["buffer_size"], device=device)
         logged = run_dir.resume_to(trainer.env_steps)  # what came after the checkpoint is redone
+        session = run_dir.record_device(run, trainer.device, step=trainer.env_steps, resumed_from=trainer.resumed_from,
+                                        reseeded=trainer.reseeded)
         run_dir.write(run)
     else:
         if not dead:
@@ -163,8 +173,9 @@ def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, confi
                "eval_every": eval_every or max(steps // 20, 1), "eval_episodes": eval_episodes,
                "selection_seed": SELECTION_SEED, "final_seed": FINAL_SEED, "buffer_size": base.buffer_size,
                "num_envs": num_envs}
-        check_buffer_fits(base.buffer_size, make, option="buffer_size")
-        trainer = Trainer(make, base, seed=seed or 0, num_envs=num_envs, eval_seed=SELECTION_SEED)
+        session = run_dir.record_device(run, device)
+        check_buffer_fits(base.buffer_size, make, option="buffer_size", device=device)
+        trainer = Trainer(make, base, seed=seed or 0, num_envs=num_envs, eval_seed=SELECTION_SEED, device=device)
         if dead:
             run_dir.clear_dead()  # every input is checked by now
         run_dir.create(run)
@@ -184,12 +195,13 @@ def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, confi
     def save_slots(evaluation: dict) -> bool:
         """Save the latest policy; also as the best if it beats the best so far (True)."""
         nonlocal best
-        artifact = policy_config(trainer.envs.envs[0], trainer.agent.actor, env_id=env_id,
+        actor = trainer.agent.cpu_actor()
+        artifact = policy_config(trainer.envs.envs[0], actor, env_id=env_id,
                                  evaluation=evaluation, training=training_info(evaluation))
-        save_policy(policy_dir, trainer.agent.actor, artifact, overwrite=True)
+        save_policy(policy_dir, actor, artifact, overwrite=True)
         if evaluation["return_mean"] > best:
             best = evaluation["return_mean"]
-            save_policy(best_dir, trainer.agent.actor, artifact, overwrite=True)
+            save_policy(best_dir, actor, artifact, overwrite=True)
             return True
         return False
 
@@ -206,6 +218,7 @@ def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, confi
         if progress is not None:
             progress(event)
 
+    on_event(session)  # where this session trains, in the log beside run.json's record
     at = trainer.env_steps
     if 0 < at <= steps and at % run["eval_every"] < num_envs and \
             not any(e.get("kind") == "eval" and e.get("step") == at for e in logged):

@@ -36,10 +36,11 @@ STAT_NAMES = ("state_mean", "state_std", "target_mean", "target_var", "state_tar
 _MIN_VAR = 1e-6
 
 
-def _as_tensor(a, dtype: torch.dtype) -> Tensor:
+def _as_tensor(a, dtype: torch.dtype, device: torch.device | str = "cpu") -> Tensor:
+    """``a`` (numpy, torch or a number) as a tensor of ``dtype`` on ``device`` (the flow's)."""
     if isinstance(a, Tensor):
-        return a.detach().to(dtype=dtype, device="cpu")
-    return torch.as_tensor(np.asarray(a), dtype=dtype)
+        return a.detach().to(dtype=dtype, device=device)
+    return torch.as_tensor(np.asarray(a), dtype=dtype, device=device)
 
 
 def dataset_statistics(s: np.ndarray, s_next: np.ndarray, *, increment: bool) -> dict[str, np.ndarray]:
@@ -152,14 +153,14 @@ class NoiseConditionedFlow(nn.Module):
         return torch.stack((x, x_state)), c.expand(2, -1, -1), torch.stack((logdet, state_logdet))
 
     def _prepare(self, s, s_next, h) -> tuple[Tensor, Tensor, Tensor]:
-        s = _as_tensor(s, self.state_mean.dtype)
-        s_next = _as_tensor(s_next, self.state_mean.dtype)
+        s = _as_tensor(s, self.state_mean.dtype, self.state_mean.device)
+        s_next = _as_tensor(s_next, self.state_mean.dtype, s.device)
         if s.ndim != 2 or s.shape[1] != self.dim or s_next.shape != s.shape:
             raise IlflowError(
                 f"states: this flow models {self.dim}-dim states as two (N, {self.dim}) arrays, "
                 f"got {tuple(s.shape)} and {tuple(s_next.shape)}"
             )
-        h = _as_tensor(h, s.dtype).reshape(-1, 1).expand(s.shape[0], 1)
+        h = _as_tensor(h, s.dtype, s.device).reshape(-1, 1).expand(s.shape[0], 1)
         return self.flow_inputs(self.standardize(s), self.standardize(s_next), h)
 
     def log_probs(self, s, s_next, h, flows: slice = slice(None)) -> Tensor:
@@ -167,7 +168,7 @@ class NoiseConditionedFlow(nn.Module):
         (a state-only flow has the one row ``log p̃(s'|h)``; see :attr:`state_row`).
 
         Args:
-            s, s_next: states (N, d), numpy or torch, original units.
+            s, s_next: states (N, d), numpy or torch (on any device: moved to the flow's), original units.
             h: noise level, a scalar or (N,).
             flows: which rows to compute (all by default).
         """
@@ -192,9 +193,9 @@ class NoiseConditionedFlow(nn.Module):
         """Draw one next state (N, d) per state in ``s`` (N, d) from ``p̃(s'|s,h)``, original units."""
         if not self.has_transition_flow:
             raise IlflowError("sample: this flow models states only (transition_flow=False)")
-        s = _as_tensor(s, self.state_mean.dtype)
+        s = _as_tensor(s, self.state_mean.dtype, self.state_mean.device)
         z = self.standardize(s)
-        h = _as_tensor(h, s.dtype).reshape(-1, 1).expand(s.shape[0], 1)
+        h = _as_tensor(h, s.dtype, s.device).reshape(-1, 1).expand(s.shape[0], 1)
         _, c, _ = self.flow_inputs(z, z, h)
         x = self.flows.sample(c, generator=generator)[0]
         scale = (self.target_var + self._k * h.square()).sqrt() if self.config.scale_targets else self.target_var.sqrt()

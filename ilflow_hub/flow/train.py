@@ -4,7 +4,8 @@ Per epoch every training transition gets a fresh noise level ``h ~ U[0, h_max]``
 fresh zero-mean noise on both states, ``s̃ = s + h ε``, ``s̃' = s' + h ε'`` (in standard
 deviations), and the flows maximize ``log p̃(s̃'|s̃, h)`` (and ``log p̃(s̃'|h)``). The whole
 epoch's noise, permutation and flow inputs are computed up front in a few tensor
-operations; the optimizer loop only slices them.
+operations; the optimizer loop only slices them. All of it happens on one device (the CPU
+by default); the trained flow comes back on the CPU, where artifacts are written from.
 """
 
 from __future__ import annotations
@@ -39,9 +40,10 @@ def _check_transitions(name: str, s, s_next) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _noise(kind: str, shape: tuple[int, ...], generator: torch.Generator) -> torch.Tensor:
+    """Noise of ``kind`` drawn from ``generator`` on its device."""
     if kind == "normal":
-        return torch.randn(shape, generator=generator)
-    return torch.empty(shape).cauchy_(generator=generator)
+        return torch.randn(shape, generator=generator, device=generator.device)
+    return torch.empty(shape, device=generator.device).cauchy_(generator=generator)
 
 
 def train_flow(
@@ -53,6 +55,7 @@ def train_flow(
     seed: int = 0,
     progress: Progress | None = None,
     num_threads: int | None = 1,
+    device: str | torch.device = "cpu",
 ) -> tuple[NoiseConditionedFlow, dict[str, Any]]:
     """Train the noise-conditioned flow(s) on transitions ``s -> s_next``.
 
@@ -69,21 +72,27 @@ def train_flow(
             leaves torch's setting alone. One is the default: these networks are tiny, and
             with two threads on two busy cores an epoch was measured 10x slower (1.5 s
             against 0.15 s for Hopper-sized data) while an SAC run shared the machine.
+        device: where to fit: ``cpu`` (the default), ``cuda``, ``cuda:N`` or ``auto`` (CUDA when
+            available; :func:`~ilflow_hub.devices.resolve_device`). The initialization is the
+            same on every device; the noise and batch order come from a generator on the
+            device, so a CUDA fit draws other numbers than a CPU one.
 
     Returns:
-        ``(model, history)``: the trained model in eval mode, and a dict with per-epoch
+        ``(model, history)``: the trained model in eval mode on the CPU, and a dict with per-epoch
         ``train_ll`` (noisy training data, mixed ``h``; of the transition flow, or of the
         state flow where it is the only one), ``state_train_ll`` (beside a transition flow), validation
         ``val_epochs``/``val_ll``/``state_val_ll``, and ``best_epoch``, ``epochs_run``,
         ``stopped_early``, ``seconds``, ``n_train``, ``n_val``.
     """
+    from ilflow_hub.devices import resolve_device
     from ilflow_hub.threads import torch_threads
 
+    device = resolve_device(device, option="device")
     with torch_threads(num_threads):
-        return _train_flow(s, s_next, config, val, seed, progress)
+        return _train_flow(s, s_next, config, val, seed, progress, device)
 
 
-def _train_flow(s, s_next, config: FlowConfig, val, seed: int, progress: Progress | None):
+def _train_flow(s, s_next, config: FlowConfig, val, seed: int, progress: Progress | None, device: torch.device):
     s, s_next = _check_transitions("training transitions", s, s_next)
     if val is not None:
         s_val, s_next_val = _check_transitions("validation transitions", *val)
@@ -92,12 +101,12 @@ def _train_flow(s, s_next, config: FlowConfig, val, seed: int, progress: Progres
     n, dim = s.shape
     stats = dataset_statistics(s, s_next, increment=config.increment)
     with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        model = NoiseConditionedFlow(config, dim, stats)
-    generator = torch.Generator().manual_seed(seed)
+        torch.default_generator.manual_seed(seed)  # the CPU's alone: the init runs there on any device
+        model = NoiseConditionedFlow(config, dim, stats).to(device)
+    generator = torch.Generator(device=device).manual_seed(seed)
     # fused: one kernel for all parameters; with ~12 tiny tensors the per-tensor loop costs more than the math.
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay, fused=True)
-    z, z_next = model.standardize(torch.from_numpy(s)), model.standardize(torch.from_numpy(s_next))
+    z, z_next = (model.standardize(torch.from_numpy(a).to(device)) for a in (s, s_next))
     n_flows = model.flows.flows
     history: dict[str, Any] = {
         "train_ll": [],
@@ -117,11 +126,11 @@ def _train_flow(s, s_next, config: FlowConfig, val, seed: int, progress: Progres
     model.train()
     for epoch in range(1, config.epochs + 1):
         with torch.no_grad():
-            perm = torch.randperm(n, generator=generator)
-            h = torch.rand(n, 1, generator=generator) * config.h_max
+            perm = torch.randperm(n, generator=generator, device=device)
+            h = torch.rand(n, 1, generator=generator, device=device) * config.h_max
             eps = _noise(config.noise, (2, n, dim), generator)
             x, c, logdet = model.flow_inputs(z[perm] + h * eps[0], z_next[perm] + h * eps[1], h)
-        total = torch.zeros(n_flows)
+        total = torch.zeros(n_flows, device=device)
         for i in range(0, n, config.batch_size):
             lp = model.flows.log_prob(x[:, i : i + config.batch_size], c[:, i : i + config.batch_size])
             loss = -lp.mean(dim=1).sum()
@@ -164,4 +173,4 @@ def _train_flow(s, s_next, config: FlowConfig, val, seed: int, progress: Progres
     if best_state is not None:
         model.load_state_dict(best_state)
     history["seconds"] = time.perf_counter() - start
-    return model.eval(), history
+    return model.cpu().eval(), history

@@ -82,12 +82,13 @@ class RunSetup:
 
         return make_imitation_env(self.env_id, h_max=self.run["h_max"], fixed_horizon=self.shaping.fixed_horizon)
 
-    def training_reward(self, env):
+    def training_reward(self, env, device="cpu"):
         """The trainer's batched ``reward_fn(obs, action, next_obs)`` for ``env`` (built like
-        :meth:`make_env`): the shaped reward of :meth:`RewardShaping.reward`, cap included."""
+        :meth:`make_env`): the shaped reward of :meth:`RewardShaping.reward`, cap included,
+        computed on ``device`` (where the trainer's replay buffer lives)."""
         from ilflow_hub.envs.imitation import imitation_reward_fn
 
-        model, shaping = self.model, self.shaping
+        model, shaping = reward_model_on(self.model, device), self.shaping
         return imitation_reward_fn(env, lambda s, h, s_next: shaping.reward(model, s, s_next, h))
 
     def load_policy(self, path: Path | None = None):
@@ -124,6 +125,25 @@ class RunSetup:
         finally:
             env.close()
         return self.files.recording
+
+
+def reward_model_on(model, device):
+    """``model`` (a :class:`~ilflow_hub.reward.FlowRewardModel`) with its flows on ``device``.
+
+    On the CPU, where rewards are loaded, the model itself; elsewhere a copy whose flows were
+    moved there (the loaded model stays on the CPU for evaluation).
+    """
+    import copy
+
+    import torch
+
+    if torch.device(device).type == "cpu":
+        return model
+    moved = copy.copy(model)
+    for name in ("flow", "reference", "contrast"):
+        flow = getattr(model, name)
+        setattr(moved, name, None if flow is None else copy.deepcopy(flow).to(device))
+    return moved
 
 
 def load_run(files: RunFiles) -> RunSetup:

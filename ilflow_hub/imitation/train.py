@@ -19,6 +19,7 @@ import torch
 
 from ilflow_hub import __version__
 from ilflow_hub.atomic import atomic_write_text
+from ilflow_hub.devices import resolve_device
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, random_returns
 from ilflow_hub.imitation.run import RUN_FORMAT, RunFiles, RunSetup, load_run
@@ -72,6 +73,7 @@ def train_policy(
     config=None,
     progress: Callable[[dict], None] | None = None,
     tensorboard: bool | None = None,
+    device: str = "auto",
 ) -> dict:
     """Train (or resume) an IL-flOw policy for ``steps`` env steps; return the summary.
 
@@ -100,9 +102,14 @@ def train_policy(
             ``contrast``, 1 (the paper's undiscounted objective) for the others; the horizon
             still ends every bootstrap).
         config: a full :class:`~ilflow_hub.sac.SACConfig` instead of the preset.
-        progress: called with each event dict (episodes and evaluations).
+        progress: called with each event dict (episodes and evaluations, and once per session
+            a ``kind="device"`` event whose ``message`` says where it trains), as logged.
         tensorboard: also write TensorBoard event files to ``out/tensorboard`` (None: when
             the ``tensorboard`` package is installed).
+        device: where to train: ``auto`` (CUDA when available), ``cpu`` or ``cuda[:N]``
+            (:func:`~ilflow_hub.devices.resolve_device`). The agent, the replay buffer and the
+            reward that labels it live there (evaluation scores on the CPU); recorded in
+            ``run.json``. A resume may train on another device than the run did.
     """
     from ilflow_hub.checks import at_least, finite, seed as check_seed, state_weight as check_state_weight
     from ilflow_hub.sac.config import preset as sac_preset
@@ -116,6 +123,7 @@ def train_policy(
     at_least("--buffer-size", buffer_size)
     at_least("learning_starts", learning_starts, 0)
     check_state_weight("--state-weight", state_weight)
+    device = resolve_device(device)
     if gamma is not None and not (finite("--gamma", gamma) > 0 and gamma <= 1):
         raise IlflowError(f"--gamma must be in (0, 1], got {gamma}")
     if preset is not None and config is None:
@@ -132,7 +140,7 @@ def train_policy(
         return _train_policy(files, lock, reward, env_id, steps, seed=seed, preset=preset, resume=resume,
                              eval_every=eval_every, record_every=record_every, eval_episodes=eval_episodes,
                              state_weight=state_weight, form=form, shaping=shaping, learning_starts=learning_starts,
-                             buffer_size=buffer_size, gamma=gamma, config=config, progress=progress)
+                             buffer_size=buffer_size, gamma=gamma, config=config, progress=progress, device=device)
     except BaseException:
         files.close()
         if new_run:  # failed before its first checkpoint: nothing was trained, so nothing is left
@@ -145,19 +153,24 @@ def train_policy(
 
 def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed, preset, resume, eval_every,
                   record_every, eval_episodes, state_weight, form, shaping, learning_starts, buffer_size, gamma,
-                  config, progress) -> dict:
+                  config, progress, device) -> dict:
     """Create or resume the run, build the trainer, train with periodic evaluation, summarize."""
     resume = _create_or_resume(files, reward, env_id, steps, seed=seed, preset=preset, resume=resume,
                                eval_every=eval_every, record_every=record_every, eval_episodes=eval_episodes,
                                state_weight=state_weight, form=form, shaping=shaping, buffer_size=buffer_size,
-                               gamma=gamma, config=config)
+                               gamma=gamma, config=config, device=device)
     setup = load_run(files)
-    trainer = _build_trainer(setup, resume, steps, config=config, learning_starts=learning_starts)
+    trainer = _build_trainer(setup, resume, steps, config=config, learning_starts=learning_starts, device=device)
+    session = files.record_device(setup.run, trainer.device, step=trainer.env_steps,
+                                  resumed_from=trainer.resumed_from, reseeded=trainer.reseeded)
+    if resume:  # a new run's run.json holds its device already
+        files.write(setup.run)
     # run.json holds the cadence a run started with (runs from before it did: the old defaults)
     eval_every = eval_every or setup.run.get("eval_every") or max(steps // 10, 1)
     record_every = record_every or setup.run.get("record_every") or max(steps // 5, eval_every)
     started = time.perf_counter()
     selection = _Selection(setup, trainer, steps, record_every, progress)
+    selection.log({**session, "total": steps})  # where this session trains, in the log beside run.json's record
 
     def on_trainer_event(event: dict) -> None:
         if event["kind"] == "episode":
@@ -174,7 +187,7 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
 
 
 def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, resume, eval_every, record_every,
-                      eval_episodes, state_weight, form, shaping, buffer_size, gamma, config) -> bool:
+                      eval_episodes, state_weight, form, shaping, buffer_size, gamma, config, device) -> bool:
     """Write (or update) ``run.json``; whether the trainer resumes from the checkpoint."""
     from ilflow_hub.sac.buffer import check_buffer_fits
     from ilflow_hub.sac.config import preset as sac_preset
@@ -205,9 +218,10 @@ def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, r
                           state_weight=state_weight, form=form, shaping=shaping, config=config, gamma=gamma)
         run["steps"] = steps
         files.grow_buffer(run, buffer_size)
-        if buffer_size is not None:  # the env alone tells the widths: the reward is loaded once, later
+        if buffer_size is not None or str(device) != run.get("device", "cpu"):
+            # the env alone tells the widths: the reward is loaded once, later
             widths = RunSetup(files, run, None, RewardShaping.from_dict(run["shaping"]))
-            check_buffer_fits(run["buffer_size"], widths.make_env)
+            check_buffer_fits(run["buffer_size"], widths.make_env, device=device)
         files.write(run)
         return True
     if not dead:
@@ -249,8 +263,9 @@ def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, r
                                                           else default_gamma(shaping.form)))
     # how the replay buffer is labelled (runs before this key ignored the cap; see RewardShaping.reward)
     run["training_reward"] = {"function": "RewardShaping.reward", "cap": True}
+    files.record_device(run, device)
     setup = RunSetup(files, run, model, shaping)
-    check_buffer_fits(run["buffer_size"], setup.make_env)
+    check_buffer_fits(run["buffer_size"], setup.make_env, device=device)
     run["random"] = random_returns(setup.make_env, episodes=eval_episodes)
     if dead:
         files.clear_dead()  # every input is checked by now
@@ -258,17 +273,17 @@ def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, r
     return False
 
 
-def _build_trainer(setup: RunSetup, resume: bool, steps: int, *, config, learning_starts):
-    """The SAC trainer of the run: resumed from its checkpoint, or new from the preset."""
+def _build_trainer(setup: RunSetup, resume: bool, steps: int, *, config, learning_starts, device):
+    """The SAC trainer of the run on ``device``: resumed from its checkpoint, or new from the preset."""
     from ilflow_hub.sac.config import preset as sac_preset
     from ilflow_hub.sac.trainer import Trainer
 
     probe = setup.make_env()
-    reward_fn = setup.training_reward(probe)
+    reward_fn = setup.training_reward(probe, device=device)
     probe.close()
     if resume:
         return Trainer.resume(setup.files.checkpoint, setup.make_train_env, reward_fn=reward_fn,
-                              buffer_size=setup.run.get("buffer_size"))
+                              buffer_size=setup.run.get("buffer_size"), device=device)
     base = config if config is not None else sac_preset(setup.run["preset"])
     if not base.finite_horizon:
         raise IlflowError("policy training is finite-horizon SAC; the given SAC config is in classic mode")
@@ -277,7 +292,8 @@ def _build_trainer(setup: RunSetup, resume: bool, steps: int, *, config, learnin
         buffer_size=setup.run["buffer_size"],
         gamma=setup.run.get("gamma", 1.0),
     )
-    return Trainer(setup.make_train_env, base, seed=setup.run["seed"], reward_fn=reward_fn, eval_seed=EVAL_SEED)
+    return Trainer(setup.make_train_env, base, seed=setup.run["seed"], reward_fn=reward_fn, eval_seed=EVAL_SEED,
+                   device=device)
 
 
 class _Selection:
@@ -305,22 +321,23 @@ class _Selection:
     def act(self, obs: np.ndarray) -> np.ndarray:
         trainer = self.trainer
         with torch.no_grad():
-            a = trainer.agent.act(torch.from_numpy(np.asarray(obs, np.float32))[None], deterministic=True)
-        return trainer.to_env_action(a.numpy())[0]
+            a = trainer.agent.act(trainer.to_agent(obs)[None], deterministic=True)
+        return trainer.to_env_action(a.cpu().numpy())[0]
 
     def save(self, where: Path, evaluation: dict) -> None:
         from ilflow_hub.policy import policy_config, save_policy
 
         setup, trainer = self.setup, self.trainer
+        actor = trainer.agent.cpu_actor()
         env = setup.make_env()
         try:
-            cfg = policy_config(env, trainer.agent.actor, env_id=setup.env_id, evaluation=evaluation,
+            cfg = policy_config(env, actor, env_id=setup.env_id, evaluation=evaluation,
                                 training={"algorithm": "IL-flOw: finite-horizon SAC on a flow reward",
                                           "reward": setup.run["reward"], "shaping": setup.shaping.to_dict(),
                                           "steps": trainer.env_steps, "config": trainer.config.to_dict()})
         finally:
             env.close()
-        save_policy(where, trainer.agent.actor, cfg, overwrite=True)
+        save_policy(where, actor, cfg, overwrite=True)
 
     def evaluate(self) -> None:
         setup, trainer, files = self.setup, self.trainer, self.setup.files

@@ -43,21 +43,27 @@ class SAC:
     Args:
         obs_dim, act_dim: widths of the agent's observation and action (actions in [-1, 1]).
         config: hyperparameters.
-        generator: source of the policy noise (its state is part of a checkpoint).
+        generator: source of the policy noise (its state is part of a checkpoint). The agent
+            lives on its device: networks, optimizer state, target critic and α are there,
+            and :meth:`act` and :meth:`update` take tensors there.
     """
 
     def __init__(self, obs_dim: int, act_dim: int, config: SACConfig, generator: torch.Generator):
         self.config = config
         self.generator = generator
-        self.actor = Actor(obs_dim, act_dim, config.actor_hidden, config.actor_activation)
-        self.critic = TwinCritic(obs_dim, act_dim, config.critic_hidden, config.critic_activation)
+        self.device = generator.device
+        # Initialised on the CPU (torch's CPU generator, seeded by the caller), then moved: the
+        # same seed gives the same initial weights on every device.
+        self.actor = Actor(obs_dim, act_dim, config.actor_hidden, config.actor_activation).to(self.device)
+        self.critic = TwinCritic(obs_dim, act_dim, config.critic_hidden, config.critic_activation).to(self.device)
         self.critic_target = self.critic.flat.detach().clone()
         # A grad-free view of the actor for acting: shares storage with the trained
         # parameters, so it is always current and never needs a copy.
         self.actor_params = self.actor.flat.detach()
         self.actor_optimizer = torch.optim.Adam([self.actor.flat], lr=config.actor_lr, fused=True)
         self.critic_optimizer = torch.optim.Adam([self.critic.flat], lr=config.critic_lr, fused=True)
-        self.log_alpha = torch.tensor(float(np.log(config.alpha)), requires_grad=config.autotune_alpha)
+        self.log_alpha = torch.tensor(float(np.log(config.alpha)), device=self.device,
+                                      requires_grad=config.autotune_alpha)
         self.target_entropy = float(-act_dim if config.target_entropy is None else config.target_entropy)
         self.alpha_optimizer = (
             torch.optim.Adam([self.log_alpha], lr=config.alpha_lr, fused=True) if config.autotune_alpha else None
@@ -65,7 +71,7 @@ class SAC:
         self.act_dim = act_dim
 
     def _noise(self, n: int) -> Tensor:
-        return torch.randn((n, self.act_dim), generator=self.generator)
+        return torch.randn((n, self.act_dim), generator=self.generator, device=self.device)
 
     @torch.no_grad()
     def act(self, obs: Tensor, deterministic: bool = False) -> Tensor:
@@ -157,13 +163,21 @@ class SAC:
         self.actor_optimizer.step()
         return self._finish(alpha, qf_loss, actor_loss, log_pi)
 
+    def cpu_actor(self) -> Actor:
+        """The actor on the CPU, for a policy artifact: the trained module itself on the CPU, else a copy."""
+        if self.device.type == "cpu":
+            return self.actor
+        import copy
+
+        return copy.deepcopy(self.actor).cpu()
+
     def state_dict(self) -> tuple[dict[str, Tensor], dict]:
-        """Tensors and JSON scalars for a checkpoint."""
+        """CPU tensors and JSON scalars for a checkpoint."""
         tensors = {
-            "actor": self.actor.flat.detach().clone(),
-            "critic": self.critic.flat.detach().clone(),
-            "critic_target": self.critic_target.clone(),
-            "log_alpha": self.log_alpha.detach().clone(),
+            "actor": self.actor.flat.detach().cpu().clone(),
+            "critic": self.critic.flat.detach().cpu().clone(),
+            "critic_target": self.critic_target.cpu().clone(),
+            "log_alpha": self.log_alpha.detach().cpu().clone(),
         }
         meta = {}
         for name, opt in self._optimizers().items():
@@ -173,7 +187,7 @@ class SAC:
         return tensors, meta
 
     def load_state_dict(self, tensors: dict[str, Tensor], meta: dict) -> None:
-        """Restore what :meth:`state_dict` wrote (bit-exact)."""
+        """Restore what :meth:`state_dict` wrote (bit-exact), onto this agent's device."""
         with torch.no_grad():
             self.actor.flat.copy_(tensors["actor"])
             self.critic.flat.copy_(tensors["critic"])
@@ -196,7 +210,7 @@ def optimizer_state(opt: torch.optim.Optimizer, prefix: str) -> tuple[dict[str, 
     for pid, state in sd["state"].items():
         for key, value in state.items():
             if isinstance(value, Tensor):
-                tensors[f"{prefix}.{pid}.{key}"] = value.detach().clone().contiguous()
+                tensors[f"{prefix}.{pid}.{key}"] = value.detach().cpu().clone().contiguous()
             else:
                 scalars[f"{pid}.{key}"] = value
     groups = [{k: (list(v) if isinstance(v, tuple) else v) for k, v in g.items()} for g in sd["param_groups"]]
@@ -204,7 +218,7 @@ def optimizer_state(opt: torch.optim.Optimizer, prefix: str) -> tuple[dict[str, 
 
 
 def load_optimizer_state(opt: torch.optim.Optimizer, prefix: str, tensors: dict[str, Tensor], meta: dict) -> None:
-    """Inverse of :func:`optimizer_state`."""
+    """Inverse of :func:`optimizer_state` (``Optimizer.load_state_dict`` moves the state to the parameters' device)."""
     state: dict[int, dict] = {}
     for pid in meta["params"]:
         state[int(pid)] = {}

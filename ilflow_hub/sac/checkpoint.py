@@ -2,9 +2,17 @@
 
 A checkpoint directory holds ``state.safetensors`` (networks, optimizer moments, the
 replay buffer, the ``torch.Generator`` every random draw comes from) and ``state.json``
-(the config, counters, per-env episode bookkeeping, timers). No pickle. On resume each
-env's unfinished episode is replayed from its reset seed with the actions stored in the
-buffer, which puts a deterministic simulator back in exactly the state it had.
+(the config, counters, per-env episode bookkeeping, timers, the device it was written
+from). No pickle. On resume each env's unfinished episode is replayed from its reset seed
+with the actions stored in the buffer, which puts a deterministic simulator back in exactly
+the state it had.
+
+The tensors are written from the CPU and loaded onto the resumed trainer's device, so a run
+may move between CPU and GPU. The generator's state is the one thing that cannot move: a
+CPU generator (Mersenne Twister) and a CUDA one (Philox) have different states and streams.
+A resume onto the other kind of device starts a new stream, seeded from the checkpoint
+(:func:`reseed_after_device_change`), and says so; on the same kind of device it continues
+the saved stream bit for bit.
 """
 
 from __future__ import annotations
@@ -47,6 +55,7 @@ STATE_SCHEMA = {
         "timers": {"type": "object", "additionalProperties": {"type": "number"}},
         "agent": {"type": "object"},
         "buffer": {"type": "object"},
+        "device": {"type": "string", "minLength": 1},  # absent before devices: the CPU
     },
 }
 
@@ -56,7 +65,7 @@ def save_checkpoint(trainer, directory: str | Path) -> Path:
     tensors, agent_meta = trainer.agent.state_dict()
     buffer_tensors, buffer_meta = trainer.buffer.state_dict()
     tensors.update(buffer_tensors)
-    tensors["rng.generator"] = trainer.generator.get_state()
+    tensors["rng.generator"] = trainer.generator.get_state()  # a CPU tensor for either kind of generator
     meta = {
         "format": CHECKPOINT_FORMAT,
         "format_version": CHECKPOINT_VERSION,
@@ -76,6 +85,7 @@ def save_checkpoint(trainer, directory: str | Path) -> Path:
         "timers": trainer.timers,
         "agent": agent_meta,
         "buffer": buffer_meta,
+        "device": str(trainer.device),
     }
     with atomic_dir(directory, overwrite=True, what="checkpoint") as tmp:
         save_safetensors(tensors, tmp / "state.safetensors")
@@ -83,9 +93,21 @@ def save_checkpoint(trainer, directory: str | Path) -> Path:
     return Path(directory)
 
 
+def reseed_after_device_change(trainer) -> None:
+    """Seed ``trainer.generator`` after a resume onto the other kind of device than the checkpoint's.
+
+    The new seed is a function of the run's seed and how far it got, so two resumes of the same
+    checkpoint on the same device still draw the same numbers; the stream differs from the one
+    the run would have drawn without the change.
+    """
+    state = np.random.SeedSequence([trainer.seed, trainer.vec_steps, trainer.updates, trainer.episodes])
+    trainer.generator.manual_seed(int(state.generate_state(1, dtype=np.uint64)[0]))
+    trainer.reseeded = True
+
+
 def resume_trainer(cls, directory: str | Path, make_env: Callable[[], gym.Env], *, reward_fn: RewardFn | None = None,
-                   buffer_size: int | None = None):
-    """A ``cls`` (:class:`~ilflow_hub.sac.trainer.Trainer`) rebuilt from ``directory``."""
+                   buffer_size: int | None = None, device: str | torch.device = "cpu"):
+    """A ``cls`` (:class:`~ilflow_hub.sac.trainer.Trainer`) rebuilt from ``directory`` on ``device``."""
     directory = Path(directory)
     meta, tensors = read_checkpoint(directory)
     if buffer_size is not None and buffer_size != meta["config"]["buffer_size"]:
@@ -98,13 +120,17 @@ def resume_trainer(cls, directory: str | Path, make_env: Callable[[], gym.Env], 
             f"checkpoint {directory}: it was trained with reward={meta['reward']}; pass the same kind of reward to resume"
         )
     trainer = cls(make_env, SACConfig.from_dict(meta["config"]), seed=meta["seed"], num_envs=meta["num_envs"],
-                  reward_fn=reward_fn, eval_seed=meta["eval_seed"])
+                  reward_fn=reward_fn, eval_seed=meta["eval_seed"], device=device)
     if meta["env_id"] != trainer.env_id:
         raise IlflowError(f"checkpoint {directory}: trained on {meta['env_id']}, resumed on {trainer.env_id}")
     trainer.agent.load_state_dict(tensors, meta["agent"])
     trainer.buffer.load_state_dict(tensors, meta["buffer"])
-    trainer.generator.set_state(tensors["rng.generator"])
     trainer.vec_steps, trainer.updates, trainer.episodes = meta["vec_steps"], meta["updates"], meta["episodes"]
+    trainer.resumed_from = torch.device(meta.get("device", "cpu"))
+    if trainer.resumed_from.type == trainer.device.type:
+        trainer.generator.set_state(tensors["rng.generator"])
+    else:
+        reseed_after_device_change(trainer)  # the saved state is another generator's (see the module docstring)
     trainer.ep_index = np.array(meta["ep_index"], dtype=np.int64)
     trainer.ep_start = np.array(meta["ep_start"], dtype=np.int64)
     trainer.ep_return = np.array(meta["ep_return"], dtype=np.float64)
@@ -126,9 +152,9 @@ def _replay_episode(trainer, j: int) -> np.ndarray:
         rows = trainer.buffer.rows_of(int(trainer.ep_start[j]) * trainer.num_envs + j, length, stride=trainer.num_envs)
     except IndexError as e:
         raise IlflowError("checkpoint: the unfinished episode is longer than the replay buffer; cannot resume it") from e
-    for action in trainer.to_env_action(trainer.buffer.actions[rows].numpy()):
+    for action in trainer.to_env_action(trainer.buffer.actions[rows].cpu().numpy()):
         obs, *_ = env.step(action)
-    if not np.array_equal(np.asarray(obs, dtype=np.float32), trainer.buffer.next_obs[rows[-1]].numpy()):
+    if not np.array_equal(np.asarray(obs, dtype=np.float32), trainer.buffer.next_obs[rows[-1]].cpu().numpy()):
         raise IlflowError(
             f"checkpoint: env {trainer.env_id} did not reproduce its episode from seed and actions "
             "(non-deterministic env); cannot resume mid-episode"

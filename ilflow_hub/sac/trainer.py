@@ -10,6 +10,11 @@ number)``, every random draw of the trainer and the agent comes from one
 and the buffer (:mod:`ilflow_hub.sac.checkpoint`). On resume, each env's unfinished episode is replayed from its seed with
 the actions stored in the buffer, which puts a deterministic simulator back in exactly
 the state it had, so a resumed run continues bit-for-bit as if it had never stopped.
+
+Device: the agent, the replay buffer and the generator live on ``device``; the env loop
+hands observations to it and takes actions back as numpy. A checkpoint holds CPU tensors
+and loads onto whatever device the resumed trainer is given; only a change between CPU
+and CUDA breaks the bit-for-bit rule (see :func:`~ilflow_hub.sac.checkpoint.resume_trainer`).
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from ilflow_hub.devices import resolve_device
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.sac.agent import SAC, bootstrap_mask
 from ilflow_hub.sac.buffer import ReplayBuffer, RewardFn
@@ -91,6 +97,9 @@ class Trainer:
         reward_fn: batched ``(obs, action, next_obs) -> reward`` on the agent's view;
             ``None`` trains on the env reward.
         eval_seed: first reset seed of evaluation episodes (seeds ``eval_seed + i``).
+        device: where the agent, the buffer and the generator live (``auto``, ``cpu``,
+            ``cuda[:N]`` or a ``torch.device``; :func:`~ilflow_hub.devices.resolve_device`).
+            ``reward_fn`` is called with tensors there.
     """
 
     def __init__(
@@ -102,8 +111,10 @@ class Trainer:
         num_envs: int = 1,
         reward_fn: RewardFn | None = None,
         eval_seed: int = 10_000,
+        device: str | torch.device = "cpu",
     ):
         self.config, self.seed, self.num_envs = config, int(seed), int(num_envs)
+        self.device = resolve_device(device, option="device")
         self.make_env, self.reward_fn, self.eval_seed = make_env, reward_fn, int(eval_seed)
         self.envs = gym.vector.SyncVectorEnv(
             [make_env] * self.num_envs, autoreset_mode=gym.vector.AutoresetMode.DISABLED
@@ -114,11 +125,11 @@ class Trainer:
         self.action_scale = (act_space.high - act_space.low).astype(np.float32) / 2
         self.env_id = self.envs.envs[0].spec.id if self.envs.envs[0].spec else None
 
-        self.generator = torch.Generator().manual_seed(self.seed)
+        self.generator = torch.Generator(device=self.device).manual_seed(self.seed)
         with torch.random.fork_rng(devices=[]):  # the networks' init, without touching the caller's RNG
-            torch.manual_seed(self.seed)
+            torch.default_generator.manual_seed(self.seed)  # the CPU's alone: the init runs there on any device
             self.agent = SAC(self.obs_dim, self.act_dim, config, self.generator)
-        self.buffer = ReplayBuffer(config.buffer_size, self.obs_dim, self.act_dim)
+        self.buffer = ReplayBuffer(config.buffer_size, self.obs_dim, self.act_dim, self.device)
 
         self.vec_steps = 0
         self.updates = 0
@@ -129,11 +140,17 @@ class Trainer:
         self.timers = {"reward_s": 0.0, "update_s": 0.0, "env_s": 0.0, "wall_s": 0.0}
         self.obs, _ = self.envs.reset(seed=[episode_seed(self.seed, j, 0) for j in range(self.num_envs)])
         self.last_losses: dict[str, torch.Tensor] = {}
+        self.resumed_from: torch.device | None = None  # the checkpoint's device, on a resume
+        self.reseeded = False  # whether that resume had to start a new random stream (CPU <-> CUDA)
 
     @property
     def env_steps(self) -> int:
         """Env transitions collected so far (all envs together)."""
         return self.vec_steps * self.num_envs
+
+    def to_agent(self, obs: np.ndarray) -> torch.Tensor:
+        """Env observations as float32 on the agent's device (on the CPU: numpy's memory, no copy)."""
+        return torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
 
     def to_env_action(self, action: np.ndarray) -> np.ndarray:
         """Map agent actions in [-1, 1] to the env's bounds."""
@@ -143,11 +160,11 @@ class Trainer:
         """One vector step: act, store, reset finished envs, label, update."""
         cfg, n = self.config, self.num_envs
         if self.env_steps < cfg.learning_starts:
-            actions = torch.rand((n, self.act_dim), generator=self.generator) * 2.0 - 1.0
+            actions = torch.rand((n, self.act_dim), generator=self.generator, device=self.device) * 2.0 - 1.0
         else:
-            actions = self.agent.act(torch.from_numpy(self.obs).float())
+            actions = self.agent.act(self.to_agent(self.obs))
         t0 = time.perf_counter()
-        next_obs, rewards, terminated, truncated, _ = self.envs.step(self.to_env_action(actions.numpy()))
+        next_obs, rewards, terminated, truncated, _ = self.envs.step(self.to_env_action(actions.cpu().numpy()))
         self.timers["env_s"] += time.perf_counter() - t0
         bootstrap = bootstrap_mask(terminated, truncated, cfg.finite_horizon)
         self.buffer.add(self.obs, actions, None if self.reward_fn is not None else rewards, next_obs, bootstrap)
@@ -254,13 +271,13 @@ class Trainer:
                 rows = []  # (obs, agent action, next obs) on the agent's view, for reward_fn
 
                 def act(obs, rows=rows):
-                    x = torch.from_numpy(np.asarray(obs)).float()[None]
+                    x = self.to_agent(obs)[None]
                     action = self.agent.act(x, deterministic=True)
                     rows.append([x[0], action[0]])
-                    return self.to_env_action(action.numpy())[0]
+                    return self.to_env_action(action.cpu().numpy())[0]
 
                 def on_step(_t, _obs, _action, _r, next_obs, _info, rows=rows):
-                    rows[-1].append(torch.from_numpy(np.asarray(next_obs)).float())
+                    rows[-1].append(self.to_agent(next_obs))
 
                 episode = rollout(env, act, first + i, on_step=on_step)
                 if episode.h is not None:
@@ -292,12 +309,16 @@ class Trainer:
         *,
         reward_fn: RewardFn | None = None,
         buffer_size: int | None = None,
+        device: str | torch.device = "cpu",
     ) -> Trainer:
         """Rebuild a trainer from :meth:`save_checkpoint`'s ``directory`` and replay unfinished episodes.
 
         ``buffer_size`` larger than the checkpoint's grows the replay buffer (every stored
         transition is kept); the run then continues as if it had started with that size.
+        ``device`` may differ from the checkpoint's: the trainer's ``resumed_from`` names the
+        checkpoint's device and ``reseeded`` says whether the random stream had to change
+        (between CPU and CUDA; :func:`~ilflow_hub.sac.checkpoint.resume_trainer`).
         """
         from ilflow_hub.sac.checkpoint import resume_trainer
 
-        return resume_trainer(cls, directory, make_env, reward_fn=reward_fn, buffer_size=buffer_size)
+        return resume_trainer(cls, directory, make_env, reward_fn=reward_fn, buffer_size=buffer_size, device=device)
