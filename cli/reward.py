@@ -16,8 +16,8 @@ from ilflow_hub.cli.options import (
     RefArg,
     RepoIdArg,
     RewardOpt,
-    StateWeightOpt,
     renamed,
+    state_weight_option,
 )
 from ilflow_hub.cli.output import emit
 
@@ -96,27 +96,42 @@ def train(
     emit(result, "\n".join(lines), as_json=as_json)
 
 
+# The reward form `score` and `calibrate` score with, and the paper form's knob.
+FormOpt = Annotated[str | None, typer.Option("--form", help="Reward form: the reward's default (contrast where "
+                                             "it has the flows, what policy train uses) unless given; paper: the "
+                                             "seed's log p(s'|s,h).")]
+PaperStateWeightOpt = Annotated[float | None, state_weight_option("Weight w of the state-density term, with "
+                                                                  "--form paper only (default 0).")]
+
+
 @app.command()
 def score(
     reward: RewardOpt,
     dataset: Annotated[str, typer.Option("--dataset", help="Demo set to score.")],
-    h: Annotated[float, typer.Option("--h", help="Noise level to score at.")] = 0.0,
-    state_weight: StateWeightOpt = 0.0,
+    form: FormOpt = None,
+    h: Annotated[float, typer.Option("--h", help="Noise level to score at, with --form paper (the h-action); "
+                                                 "the other forms are scored at 0.")] = 0.0,
+    state_weight: PaperStateWeightOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
-    """Learned return per episode beside the env return, and their rank correlation.
+    """Learned return per episode (policy training's reward of one form) beside the env return, and their ranks.
 
-    Example: ilflow reward score --reward rewards/pendulum --dataset pendulum-noisy
+    Examples:
+      ilflow reward score --reward rewards/pendulum --dataset pendulum-noisy
+      ilflow reward score --reward rewards/pendulum --dataset pendulum-noisy --form paper --state-weight 1
     """
     from ilflow_hub.demos import load_demos
     from ilflow_hub.reward.model import load_reward
     from ilflow_hub.reward.score import score_dataset
+    from ilflow_hub.reward.shaping import LearnedReward
 
     model, pin = load_reward(reward)
+    learned = LearnedReward.of(model, form, state_weight=state_weight, option="--state-weight")
     demos = load_demos(dataset)
-    result = score_dataset(model, demos, h=h, state_weight=state_weight)
+    result = score_dataset(learned, demos, h=h)
     result.update(reward=pin, dataset=dataset)
-    rows = ["episode  env return  learned return  log p sum  log p mean  noise"]
+    rows = [f"form {result['form']}: ℓ = {result['formula']}" + (f" at h = {h:g}" if h else ""),
+            "episode  env return  learned return      ℓ sum     ℓ mean  noise"]
     for r in result["episodes"]:
         env_r = "?" if r["env_return"] is None else f"{r['env_return']:.1f}"
         noise = "" if r["action_noise"] is None else f"{r['action_noise']:.2f}"
@@ -130,7 +145,7 @@ def score(
     rows.append(f"Spearman vs env return: learned return {fmt(sp['learned_return'])}, "
                 f"per-step mean {fmt(sp['logp_mean'])}, plain sum {fmt(sp['logp_sum'])}")
     ps = result["per_step"]
-    rows.append(f"per step: mean {ps['mean']:.3f}  std {ps['std']:.3f}  min {ps['min']:.3f}  max {ps['max']:.3f}")
+    rows.append(f"ℓ per step: mean {ps['mean']:.3f}  std {ps['std']:.3f}  min {ps['min']:.3f}  max {ps['max']:.3f}")
     emit(result, "\n".join(rows), as_json=as_json)
 
 
@@ -142,13 +157,16 @@ def calibrate(
                                                                   "calibration.png).")] = None,
     out_old: Annotated[Path | None, typer.Option("--out", hidden=True)] = None,
     expert: Annotated[str, typer.Option("--expert", help="Expert to roll out: builtin, a path or Hub id.")] = "builtin",
-    state_weight: StateWeightOpt = 0.0,
+    form: FormOpt = None,
+    state_weight: PaperStateWeightOpt = None,
     overwrite: OverwriteOpt = False,
     as_json: JsonOpt = False,
 ) -> None:
-    """The paper's Figure 2: learned vs env reward for expert, noisy-expert and random data.
+    """The paper's Figure 2 for one reward form: learned vs env reward for expert, noisy-expert and random data.
 
-    Example: ilflow reward calibrate --reward rewards/pendulum --figure pendulum-calibration.png
+    Examples:
+      ilflow reward calibrate --reward rewards/pendulum --figure pendulum-calibration.png
+      ilflow reward calibrate --reward rewards/pendulum --form paper --figure pendulum-paper.png
     """
     out = renamed(figure, out_old, new="--figure", old="--out") or Path("calibration.png")
     from ilflow_hub.reward.calibrate import check_figure
@@ -159,22 +177,25 @@ def calibrate(
     check_free(out, overwrite=overwrite, what="figure", inputs=[reward], kind="file")  # before any work
     from ilflow_hub.reward.model import load_reward
     from ilflow_hub.reward.calibrate import calibration_numbers, collect_sets, draw
+    from ilflow_hub.reward.shaping import LearnedReward
 
     model, pin = load_reward(reward)
+    learned = LearnedReward.of(model, form, state_weight=state_weight, option="--state-weight")  # before any rollout
     env_id = env or model.config["env_id"]
     if env_id != model.config["env_id"]:
         model.check_env(env_id, int(model.config["state_dim"]))  # names both envs, one line
     sets = collect_sets(env_id, expert=expert)
-    numbers = calibration_numbers(model, sets, state_weight=state_weight)
-    draw(model, sets, out, state_weight=state_weight)
+    numbers = calibration_numbers(learned, sets)
+    draw(learned, sets, out)
     numbers.update(figure=str(out), reward=pin)
     from ilflow_hub.reward.audit import audit_table, run_audit
 
     numbers["audit"] = run_audit(model, expert_episodes=sets["expert"], expert=expert,
                                  progress=None if as_json else lambda msg: print(msg, file=sys.stderr, flush=True))
     sp = numbers.get("noisy_spearman", {})
-    text = [f"wrote {out}"] + [f"{k:>7}: env return {v['env_return_mean']:.1f}, learned return {v['learned_return_mean']:.1f}"
-                               for k, v in numbers["sets"].items()]
+    text = [f"wrote {out}", f"form {numbers['form']}: ℓ = {numbers['formula']}"]
+    text += [f"{k:>7}: env return {v['env_return_mean']:.1f}, learned return {v['learned_return_mean']:.1f}"
+             for k, v in numbers["sets"].items()]
     text.append(f"expert > noisy > random: {numbers.get('orders_expert_noisy_random')}; noisy-set Spearman "
                 f"learned return {sp.get('learned_return')}, per-step mean {sp.get('logp_mean')}")
     text += ["", "trap audit: full-horizon learned return per behaviour and reward form", audit_table(numbers["audit"])]

@@ -1,4 +1,5 @@
-"""LeRobot's own reward-model factory loads an ilflow reward and scores exactly as ilflow does."""
+"""LeRobot's own reward-model factory loads an ilflow reward and scores exactly as ilflow does: the
+training reward of the config's form (the artifact's default unless it names one)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ import pytest
 import torch
 
 from ilflow_hub.errors import IlflowError
+
+from ilflow_hub.reward.shaping import LearnedReward
 
 torch.set_num_threads(1)
 ENV = "Pendulum-v1"
@@ -52,15 +55,16 @@ def test_make_reward_model_scores_like_flow_reward(trained):
     reward_dir, demos = trained
     s, s_next = _transitions(demos)
     ours = FlowRewardModel.from_pretrained(reward_dir)
-    model = _lerobot_reward(reward_dir, h=0.3, state_weight=1.0)
+    model = _lerobot_reward(reward_dir, form="paper", h=0.3, state_weight=1.0)
     assert isinstance(model, PreTrainedRewardModel) and not model.training and not model.is_trainable
     assert model.config.type == "ilflow_flow" and model.config.input_features["observation.state"].shape == (3,)
     got = model.compute_reward({"observation.state": torch.stack([s, s_next], dim=1)})
     assert got.shape == (len(s),)
-    torch.testing.assert_close(got, ours.reward(s, s_next, 0.3, state_weight=1.0), rtol=0, atol=0)
-    # the knobs reach the flow: the artifact's default (w = 0) at h = 0 is the paper's log p(s'|s, 0)
+    torch.testing.assert_close(got, LearnedReward.of(ours, "paper", state_weight=1.0)(s, s_next, 0.3), rtol=0, atol=0)
+    # the knobs reach the flow: without them, the artifact's default form (contrast) at h = 0
     default = _lerobot_reward(reward_dir).compute_reward({"observation.state": torch.stack([s, s_next], dim=1)})
-    torch.testing.assert_close(default, ours.log_prob(s, s_next, 0.0), rtol=0, atol=0)
+    assert LearnedReward.of(ours).form == "contrast"
+    torch.testing.assert_close(default, LearnedReward.of(ours)(s, s_next), rtol=0, atol=0)
     assert not torch.allclose(default, got)
 
 
@@ -73,7 +77,7 @@ def test_lerobot_dataset_batch_through_lerobot_processors(trained):
     from ilflow_hub.reward import FlowRewardModel
 
     reward_dir, demos = trained
-    model = _lerobot_reward(reward_dir, h=0.3)
+    model = _lerobot_reward(reward_dir, form="paper", h=0.3)
     delta = resolve_delta_timestamps(model.config, LeRobotDatasetMetadata("local/demos", root=demos))
     dataset = LeRobotDataset("local/demos", root=demos, delta_timestamps=delta, video_backend="pyav")
     frames = torch.utils.data.Subset(dataset, range(150, 260))  # across the end of episode 0
@@ -86,13 +90,13 @@ def test_lerobot_dataset_batch_through_lerobot_processors(trained):
     last = torch.tensor([k == len(episodes[e].states) - 1 for e, k in rows])  # no transition from there
     assert last.sum() == 1 and torch.equal(batch["observation.state_is_pad"][:, 1], last)
     assert torch.isfinite(got).all() and got[last].item() == 0.0  # pad_reward, 0 by default
-    padded = _lerobot_reward(reward_dir, h=0.3, pad_reward=-7.5).compute_reward(pre(batch))
+    padded = _lerobot_reward(reward_dir, form="paper", h=0.3, pad_reward=-7.5).compute_reward(pre(batch))
     assert padded[last].item() == -7.5 and torch.equal(padded[~last], got[~last])
     s = torch.from_numpy(np.stack([episodes[e].states[k] for e, k in rows if k < len(episodes[e].states) - 1]))
     s_next = torch.from_numpy(np.stack([episodes[e].states[k + 1] for e, k in rows
                                         if k < len(episodes[e].states) - 1]))
-    torch.testing.assert_close(got[~last], FlowRewardModel.from_pretrained(reward_dir).reward(s, s_next, 0.3),
-                               rtol=0, atol=0)
+    paper = LearnedReward.of(FlowRewardModel.from_pretrained(reward_dir), "paper")
+    torch.testing.assert_close(got[~last], paper(s, s_next, 0.3), rtol=0, atol=0)
 
 
 def test_save_pretrained_writes_an_ilflow_artifact(trained, tmp_path):
@@ -101,14 +105,14 @@ def test_save_pretrained_writes_an_ilflow_artifact(trained, tmp_path):
     reward_dir, demos = trained
     s, s_next = _transitions(demos)
     batch = {"observation.state": torch.stack([s, s_next], dim=1)}
-    model = _lerobot_reward(reward_dir, h=0.3)
+    model = _lerobot_reward(reward_dir, form="paper", h=0.3)
     model.save_pretrained(tmp_path / "copy")
     assert json.loads((tmp_path / "copy" / "ilflow_reward.json").read_text())["format"] == "ilflow-flow-reward"
     saved = json.loads((tmp_path / "copy" / "config.json").read_text())  # LeRobot's, with the knobs used
-    assert saved["type"] == "ilflow_flow" and saved["h"] == 0.3
-    torch.testing.assert_close(FlowRewardModel.from_pretrained(tmp_path / "copy").reward(s, s_next, 0.3),
-                               model.compute_reward(batch), rtol=0, atol=0)
-    torch.testing.assert_close(_lerobot_reward(tmp_path / "copy", h=0.3).compute_reward(batch),
+    assert saved["type"] == "ilflow_flow" and saved["h"] == 0.3 and saved["form"] == "paper"
+    paper = LearnedReward.of(FlowRewardModel.from_pretrained(tmp_path / "copy"), "paper")
+    torch.testing.assert_close(paper(s, s_next, 0.3), model.compute_reward(batch), rtol=0, atol=0)
+    torch.testing.assert_close(_lerobot_reward(tmp_path / "copy", form="paper", h=0.3).compute_reward(batch),
                                model.compute_reward(batch), rtol=0, atol=0)
 
 
@@ -127,16 +131,17 @@ def test_lerobot_config_from_pretrained_reads_the_reward_directory(trained, tmp_
     for loader in (RewardModelConfig, IlflowFlowConfig):
         config = loader.from_pretrained(reward_dir)
         assert isinstance(config, IlflowFlowConfig) and config.type == "ilflow_flow"
-        assert config.input_features["observation.state"].shape == (3,) and config.h == 0.0
+        # the file ilflow writes names no form: the artifact's default
+        assert config.input_features["observation.state"].shape == (3,) and config.h == 0.0 and config.form is None
         config.pretrained_path = str(reward_dir)
-        torch.testing.assert_close(make_reward_model(config).compute_reward(batch), ours.log_prob(s, s_next, 0.0),
+        torch.testing.assert_close(make_reward_model(config).compute_reward(batch), LearnedReward.of(ours)(s, s_next),
                                    rtol=0, atol=0)
     # a directory LeRobot saved keeps its knobs: the model's from_pretrained reads them back
-    _lerobot_reward(reward_dir, h=0.3, state_weight=1.0).save_pretrained(tmp_path / "knobs")
+    _lerobot_reward(reward_dir, form="paper", h=0.3, state_weight=1.0).save_pretrained(tmp_path / "knobs")
     again = IlflowFlowRewardModel.from_pretrained(tmp_path / "knobs")
-    assert (again.config.h, again.state_weight) == (0.3, 1.0)
-    torch.testing.assert_close(again.compute_reward(batch), ours.reward(s, s_next, 0.3, state_weight=1.0),
-                               rtol=0, atol=0)
+    assert (again.form, again.config.h, again.learned.shaping.state_weight) == ("paper", 0.3, 1.0)
+    torch.testing.assert_close(again.compute_reward(batch),
+                               LearnedReward.of(ours, "paper", state_weight=1.0)(s, s_next, 0.3), rtol=0, atol=0)
 
 
 def test_format_1_reward_directory_still_loads(trained, tmp_path):
@@ -155,7 +160,7 @@ def test_format_1_reward_directory_still_loads(trained, tmp_path):
     torch.testing.assert_close(FlowRewardModel.from_pretrained(old).log_prob(s, s_next, 0.0),
                                FlowRewardModel.from_pretrained(reward_dir).log_prob(s, s_next, 0.0), rtol=0, atol=0)
     torch.testing.assert_close(_lerobot_reward(old).compute_reward({"observation.state": torch.stack([s, s_next], 1)}),
-                               FlowRewardModel.from_pretrained(reward_dir).log_prob(s, s_next, 0.0), rtol=0, atol=0)
+                               LearnedReward.of(FlowRewardModel.from_pretrained(reward_dir))(s, s_next), rtol=0, atol=0)
     (old / "config.json").write_text(json.dumps({**config, "format_version": 2}))
     with pytest.raises(IlflowError, match="missing ilflow_reward.json"):
         FlowRewardModel.from_pretrained(old)
@@ -181,8 +186,13 @@ def test_bad_use_gives_one_line_errors(trained, tmp_path):
     s = rng.normal(size=(50, 3))
     flow = NoiseConditionedFlow(FlowConfig(state_flow=False), 3, dataset_statistics(s, s, increment=True))
     FlowRewardModel(flow, env_id=ENV, state_names=["a", "b", "c"]).save_pretrained(tmp_path / "no_state_flow")
-    with pytest.raises(IlflowError, match="needs a state-density flow"):
-        _lerobot_reward(tmp_path / "no_state_flow", state_weight=1.0)
+    with pytest.raises(IlflowError, match="ilflow_flow: .*no state-density flow"):
+        _lerobot_reward(tmp_path / "no_state_flow", state_weight=1.0)  # its default form is the paper's
+    # a knob of the paper's form with another form: refused, never a switch of the form
+    with pytest.raises(IlflowError, match="ilflow_flow: state_weight 1: .*form here is contrast"):
+        _lerobot_reward(reward_dir, state_weight=1.0)
+    with pytest.raises(IlflowError, match="ilflow_flow: h 0.3: the form contrast is scored at h = 0"):
+        _lerobot_reward(reward_dir, h=0.3)
 
 
 def test_plugin_package_is_lazy_and_lerobots_loader_registers_it():

@@ -12,6 +12,7 @@ ilflow_hub.lerobot_plugin`` (it imports every submodule)::
 
     model = make_reward_model(make_reward_model_config("ilflow_flow", pretrained_path="rewards/pendulum"))
     reward = model.compute_reward({"observation.state": states})  # states (B, 2, d): s, s'
+    # policy training's reward of the artifact's default form; form="paper" in the config for the seed's
 
 Names are imported lazily so that importing this package does not import LeRobot.
 """

@@ -22,10 +22,14 @@ class IlflowFlowConfig(RewardModelConfig):
     returns it.
 
     Args:
-        h: the noise level the reward is evaluated at, in ``[0, h_max]`` of the artifact
-            (0: the sharpest density, the paper's default for scoring data).
-        state_weight: w of the state-density term ``w · log p̃(s'|h)``; ``None`` takes the
-            artifact's ``default_state_weight`` (0 reproduces the paper).
+        form: the reward form (``contrast``, ``paper``, ...); ``None`` takes the artifact's
+            default form, the one ``ilflow policy train`` trains with. :meth:`compute_reward`
+            returns that form's training reward, the one ``FlowReward`` gives per step.
+        h: the noise level of the form ``paper`` (the one with the h-action), in ``[0, h_max]``
+            of the artifact (0: the sharpest density); other forms are scored at h = 0 and
+            refuse another.
+        state_weight: w of the state-density term, a knob of the form ``paper`` only
+            (``ℓ = log p̃(s'|s,h) + w · log p̃(s'|h)``); ``None`` is the form's own (0 for the paper).
         device: only ``"cpu"``: ilflow's flow evaluates on CPU tensors.
         pad_reward: the reward of a padded frame (``observation.state_is_pad``: s' lies past
             the episode's end, so there is no transition to score); 0 by default, so that
@@ -33,6 +37,7 @@ class IlflowFlowConfig(RewardModelConfig):
     """
 
     device: str | None = "cpu"
+    form: str | None = None
     h: float = 0.0
     state_weight: float | None = None
     pad_reward: float = 0.0
@@ -45,6 +50,9 @@ class IlflowFlowConfig(RewardModelConfig):
             raise IlflowError(f"ilflow_flow: h = {self.h} must be a finite noise level >= 0")
         if not math.isfinite(self.pad_reward):
             raise IlflowError(f"ilflow_flow: pad_reward = {self.pad_reward} must be finite")
+        if self.form is not None and not (isinstance(self.form, str) and self.form):
+            raise IlflowError(f"ilflow_flow: form = {self.form!r} must be the name of a reward form, or null for "
+                              "the reward's default")
         if self.state_weight is not None and not math.isfinite(self.state_weight):
             raise IlflowError(f"ilflow_flow: state_weight = {self.state_weight} must be finite")
 

@@ -26,13 +26,15 @@ OBS_STATE_IS_PAD = OBS_STATE + "_is_pad"
 
 
 class IlflowFlowRewardModel(PreTrainedRewardModel):
-    """IL-flOw's reward ``log p̃(s'|s,h) + w · log p̃(s'|h)`` behind LeRobot's reward-model API.
+    """IL-flOw's training reward of one form behind LeRobot's reward-model API.
 
-    Zero-shot from LeRobot's side: the flow is fitted by ``ilflow reward train``, so
-    ``lerobot-train`` does not train it; :meth:`compute_reward` scores transitions.
+    :meth:`compute_reward` returns what ``ilflow policy train`` labels transitions with and
+    ``FlowReward`` gives per step (:class:`~ilflow_hub.reward.shaping.LearnedReward`): the
+    artifact's default form unless the config names another. Zero-shot from LeRobot's side:
+    the flow is fitted by ``ilflow reward train``, so ``lerobot-train`` does not train it.
 
     Args:
-        config: the scoring knobs (``h``, ``state_weight``) and where the artifact lives.
+        config: the scoring knobs (``form``, ``h``, ``state_weight``) and where the artifact lives.
         flow_reward: the loaded artifact; :meth:`from_pretrained` supplies it.
         **kwargs: what ``make_reward_model`` and ``from_pretrained`` forward (``dataset_stats``,
             ``dataset_meta``, download options); unused: the flow carries its own standardization.
@@ -42,6 +44,8 @@ class IlflowFlowRewardModel(PreTrainedRewardModel):
     config_class = IlflowFlowConfig
 
     def __init__(self, config: IlflowFlowConfig, flow_reward=None, **kwargs: Any):
+        from ilflow_hub.reward.shaping import LearnedReward
+
         super().__init__(config)
         if flow_reward is None:
             raise IlflowError("ilflow_flow: set pretrained_path to a reward artifact (a folder or user/name); "
@@ -49,16 +53,22 @@ class IlflowFlowRewardModel(PreTrainedRewardModel):
         self.flow_reward = flow_reward
         self.flow = flow_reward.flow  # a submodule, so LeRobot's .to()/.eval() reach the weights
         self.state_dim = int(flow_reward.config["state_dim"])
-        weight = config.state_weight
-        self.state_weight = float(flow_reward.config.get("default_state_weight", 0.0) if weight is None else weight)
-        if self.state_weight and not flow_reward.has_state_flow:
-            raise IlflowError(f"ilflow_flow: state_weight {self.state_weight} needs a state-density flow, and "
-                              f"{flow_reward.source} has none; use state_weight=0 or retrain with --state-flow")
         if config.h > flow_reward.h_max:
             raise IlflowError(f"ilflow_flow: h = {config.h} is above the h_max {flow_reward.h_max} the flow was "
                               f"trained on ({flow_reward.source})")
+        try:
+            self.learned = LearnedReward.of(flow_reward, config.form, state_weight=config.state_weight,
+                                            option="state_weight")
+            self.learned.check_h(config.h, option="h")
+        except IlflowError as e:
+            raise IlflowError(f"ilflow_flow: {e}") from e
         config.input_features = {OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(self.state_dim,))}
         config.output_features = {"reward": PolicyFeature(type=FeatureType.REWARD, shape=(1,))}
+
+    @property
+    def form(self) -> str:
+        """The reward form :meth:`compute_reward` scores with."""
+        return self.learned.form
 
     @classmethod
     def from_pretrained(
@@ -95,7 +105,8 @@ class IlflowFlowRewardModel(PreTrainedRewardModel):
         self.config._save_pretrained(save_directory)
 
     def compute_reward(self, batch: dict[str, Tensor]) -> Tensor:
-        """Rewards ``(B,)`` of the transitions in ``batch[OBS_STATE]`` ``(B, 2, d)`` = ``(s, s')``.
+        """Training rewards ``(B,)`` of the form, for the transitions in ``batch[OBS_STATE]``
+        ``(B, 2, d)`` = ``(s, s')``.
 
         That is the layout a LeRobot dataset yields with this config's
         ``observation_delta_indices`` ``[0, 1]``. Where ``batch["observation.state_is_pad"]``
@@ -111,7 +122,8 @@ class IlflowFlowRewardModel(PreTrainedRewardModel):
             raise IlflowError(f"ilflow_flow: {OBS_STATE} has shape {tuple(states.shape)}, expected (B, 2, "
                               f"{self.state_dim}) = (s, s'); load the dataset with delta_timestamps from "
                               "this config's observation_delta_indices [0, 1]")
-        reward = self.flow_reward.reward(states[:, 0], states[:, 1], self.config.h, state_weight=self.state_weight)
+        with torch.no_grad():
+            reward = self.learned(states[:, 0], states[:, 1], self.config.h)
         pad = batch.get(OBS_STATE_IS_PAD)
         if pad is not None:
             reward = reward.masked_fill(torch.as_tensor(pad, dtype=torch.bool)[:, 1].to(reward.device),

@@ -1,6 +1,7 @@
 """Flow reward models: the artifact, the gymnasium wrapper, training, scoring, calibration.
 
-``FlowRewardModel`` (load/save, ``reward(s, s', h, state_weight)``), ``FlowReward``
+``FlowRewardModel`` (load/save, ``reward(s, s', h, state_weight)``), ``LearnedReward``
+(a model under one form: the training reward every consumer computes), ``FlowReward``
 (gymnasium wrapper replacing an env's reward), ``train_reward`` (demo set → artifact).
 Names are imported lazily so that importing this package does not import torch.
 """
@@ -15,6 +16,7 @@ _EXPORTS = {
     "train_reward": "ilflow_hub.reward.fit",
     "score_episodes": "ilflow_hub.reward.score",
     "RewardShaping": "ilflow_hub.reward.shaping",
+    "LearnedReward": "ilflow_hub.reward.shaping",
 }
 
 __getattr__, __all__ = lazy_exports(__name__, _EXPORTS)

@@ -2,8 +2,10 @@
 
 ``calibrate`` collects (or takes) three sets of episodes — held-out expert, noisy expert
 (per-episode Gaussian action noise L ~ U(0, 1.5), coloured by L) and uniform random —
-scores them (:mod:`ilflow_hub.reward.score`) and draws the trajectory-wise and the
-step-wise relation between the two rewards. The numbers go in the model card.
+scores them with one form of the reward (:mod:`ilflow_hub.reward.score`; the reward's
+default form unless another is chosen) and draws the trajectory-wise and the step-wise
+relation between the two rewards. The numbers go in the model card: the default form's
+first, the paper's beside them (:func:`calibrate_forms`).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ilflow_hub.atomic import atomic_write_bytes
-from ilflow_hub.reward.score import episode_log_probs, score_episodes
+from ilflow_hub.reward.score import score_episodes
 
 NOISE_RANGE = (0.0, 1.5)  # the paper's noisy-expert set
 FIRST_SEED = 50_000  # far from the seeds demos and evaluations use, so the data is held out
@@ -42,11 +44,15 @@ def collect_sets(env_id: str, *, expert: str = "builtin", episodes: tuple[int, i
         env.close()
 
 
-def calibration_numbers(model, sets: dict, *, state_weight: float = 0.0) -> dict:
-    """Per set: mean env and learned returns; on the noisy set: Spearman correlations."""
-    out = {"state_weight": state_weight, "sets": {}}
+def calibration_numbers(reward, sets: dict) -> dict:
+    """Per set: mean env and learned returns; on the noisy set: Spearman correlations.
+
+    ``reward`` is a :class:`~ilflow_hub.reward.shaping.LearnedReward`, scored at h = 0.
+    """
+    out = {"form": reward.form, "formula": reward.formula(), "state_weight": reward.shaping.state_weight,
+           "sets": {}}
     for name, eps in sets.items():
-        s = score_episodes(model, eps, state_weight=state_weight)
+        s = score_episodes(reward, eps)
         out["sets"][name] = {
             "episodes": len(eps),
             "env_return_mean": float(np.mean([r["env_return"] for r in s["episodes"]])),
@@ -59,6 +65,37 @@ def calibration_numbers(model, sets: dict, *, state_weight: float = 0.0) -> dict
     if {"expert", "noisy", "random"} <= set(sets_):
         e, n, r = (sets_[k]["learned_return_mean"] for k in ("expert", "noisy", "random"))
         out["orders_expert_noisy_random"] = bool(e > n > r)
+    return out
+
+
+# Where ``calibration.figure`` in ilflow_reward.json keeps each form's numbers: the paper's
+# two under the keys every artifact has used for them since format 1, any other under its name.
+FIGURE_KEYS = {"paper": "conditional", "paper, w=1": "with_state_term"}
+FIGURE_FILES = {"paper": "calibration_paper.png", "paper, w=1": "calibration_state_w1.png"}
+
+
+def calibrate_forms(model, sets: dict, directory: str | Path) -> dict:
+    """The calibration of ``model``'s default form (figure ``calibration.png``) and, beside it,
+    of the paper's form (w = 0, and w = 1 with the state flow), each figure in ``directory``.
+
+    Returns ``calibration.figure`` of ilflow_reward.json: ``default_form``, and per form
+    (under :data:`FIGURE_KEYS`) its :func:`calibration_numbers` with the figure's file name.
+    """
+    from ilflow_hub.reward.shaping import FALLBACK_FORM, LearnedReward
+
+    default = LearnedReward.of(model)
+    rewards = {default.form: default}
+    rewards.setdefault(FALLBACK_FORM, LearnedReward.of(model, FALLBACK_FORM))
+    if model.has_state_flow:
+        rewards["paper, w=1"] = LearnedReward.of(model, FALLBACK_FORM, state_weight=1.0)
+    env_id = model.config.get("env_id", "")
+    out = {"default_form": default.form}
+    for label, reward in rewards.items():
+        png = "calibration.png" if reward is default else FIGURE_FILES[label]
+        numbers = calibration_numbers(reward, sets)
+        draw(reward, sets, Path(directory) / png,
+             title=f"{env_id} reward calibration, form {label}" + (" (the default)" if reward is default else ""))
+        out[FIGURE_KEYS.get(label, label)] = {**numbers, "label": label, "figure": png}
     return out
 
 
@@ -75,17 +112,15 @@ def check_figure(path: str | Path) -> Path:
     return path
 
 
-def draw(model, sets: dict, out: str | Path, *, state_weight: float = 0.0, title: str = "") -> Path:
-    """Write the two-panel calibration figure (PNG) to ``out`` atomically."""
+def draw(reward, sets: dict, out: str | Path, *, title: str = "") -> Path:
+    """Write the two-panel calibration figure (PNG) of ``reward`` (a
+    :class:`~ilflow_hub.reward.shaping.LearnedReward`, scored at h = 0) to ``out`` atomically."""
     check_figure(out)
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ilflow_hub.reward.shaping import RewardShaping
-
-    shaping = RewardShaping.for_model(model, state_weight, form="paper")  # the paper's log p(s'|s,h) + w log p(s'|h)
     fig, (ax_traj, ax_step) = plt.subplots(1, 2, figsize=(11, 4.4))
     cmap = plt.get_cmap("plasma_r")
     styles = {"expert": ("black", "expert (held out)"), "random": ("tab:green", "random")}
@@ -94,8 +129,7 @@ def draw(model, sets: dict, out: str | Path, *, state_weight: float = 0.0, title
     norm = matplotlib.colors.Normalize(vmin=NOISE_RANGE[0], vmax=NOISE_RANGE[1])
     for name in ("random", "noisy", "expert"):
         for ep in sets.get(name, []):
-            lp = episode_log_probs(model, ep.states, 0.0, state_weight)
-            learned = shaping(lp)
+            lp, learned = reward.episode(ep.states)
             color = cmap(norm(ep.action_noise or 0.0)) if name == "noisy" else styles[name][0]
             ax_traj.scatter(ep.env_return, learned.sum(), color=color, s=18, alpha=0.85, edgecolors="none")
             idx = np.linspace(0, len(lp) - 1, min(len(lp), 60)).astype(int)  # thin the step cloud
@@ -112,9 +146,10 @@ def draw(model, sets: dict, out: str | Path, *, state_weight: float = 0.0, title
     ax_traj.set_title("trajectory-wise")
     ax_traj.legend(loc="best", fontsize=8)
     ax_step.set_xlabel("env reward per step")
-    ax_step.set_ylabel("log p(s'|s, h=0)" + (f" + {state_weight}·log p(s')" if state_weight else ""))
+    ax_step.set_ylabel(reward.formula("h=0"))
     ax_step.set_title("step-wise")
-    fig.suptitle(title or f"{model.config.get('env_id', '')} reward calibration")
+    env_id = reward.model.config.get("env_id", "")
+    fig.suptitle(title or f"{env_id} reward calibration, form {reward.form}")
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)

@@ -32,10 +32,14 @@ def card_text(model) -> str:
         if form.get("trap_margin") is not None:
             metrics.append({"type": "trap_margin", "name": f"Trap margin, form {name}",
                             "value": round(float(form["trap_margin"]), 4)})
-    sp = (((cfg.get("calibration") or {}).get("figure") or {}).get("conditional") or {}).get("noisy_spearman") or {}
-    if sp.get("learned_return") is not None:
-        metrics.append({"type": "spearmanr", "name": "Spearman(env return, learned return), noisy-expert set",
-                        "value": round(float(sp["learned_return"]), 4)})
+    figures = _figures((cfg.get("calibration") or {}).get("figure") or {})
+    if figures:  # the default form's (the first)
+        label, numbers = figures[0][1], figures[0][2]
+        sp = numbers.get("noisy_spearman") or {}
+        if sp.get("learned_return") is not None:
+            metrics.append({"type": "spearmanr",
+                            "name": f"Spearman(env return, learned return), noisy-expert set, form {label}",
+                            "value": round(float(sp["learned_return"]), 4)})
     if metrics:  # the Hub's structured results block (model-index)
         meta["model-index"] = [{"name": f"ilflow-reward-{env_id}", "results": [{
             "task": {"type": "reinforcement-learning", "name": "Imitation learning from observation"},
@@ -72,7 +76,7 @@ def card_text(model) -> str:
         "import gymnasium as gym",
         "from ilflow_hub.reward import FlowRewardModel, FlowReward",
         "model = FlowRewardModel.from_pretrained('<local dir>')  # safetensors + JSON only, never unpickled",
-        f"env = FlowReward(gym.make('{env_id}'), model)  # shaped like `ilflow policy train`: falling never pays",
+        f"env = FlowReward(gym.make('{env_id}'), model)  # policy training's reward (default form): falling never pays",
         "```",
         "",
         "In LeRobot (`config.json` is LeRobot's reward config, type `ilflow_flow`; ilflow's own is "
@@ -84,6 +88,7 @@ def card_text(model) -> str:
         "from lerobot.rewards import make_reward_model",
         "config = RewardModelConfig.from_pretrained('<local dir>'); config.pretrained_path = '<local dir>'",
         "reward = make_reward_model(config).compute_reward({'observation.state': states})  # (B, 2, d): s, s'",
+        "# the default form's training reward, as FlowReward gives it; config.form = 'paper' for the seed's",
         "```",
         "",
         "## Training data",
@@ -102,11 +107,24 @@ def card_text(model) -> str:
         "",
         "## Calibration",
         "",
-        "Medians used by policy training's reward shaping (floor and scale): expert transitions at h = 0 "
-        f"{_fmt(cal.get('expert', {}).get('conditional_h0'))}, uniform-random rollouts at h = h_max "
-        f"{_fmt(cal.get('random', {}).get('conditional_hmax'))} (log p(s'|s,h), nats per transition).",
+        *_shaping_lines(model),
+        "The paper's form (`--form paper`) reads the medians of log p(s'|s,h) (nats per transition) of held-out "
+        f"expert transitions at h = 0, {_fmt(cal.get('expert', {}).get('conditional_h0'))}, and of uniform-random "
+        f"rollouts at h = h_max, {_fmt(cal.get('random', {}).get('conditional_hmax'))}.",
         "",
     ]
+    for key, label, numbers, png in figures:
+        sp = numbers.get("noisy_spearman", {})
+        default = " (the default)" if key == figures[0][0] and "default_form" in fig else ""
+        lines += [f"### Form `{label}`{default}: ℓ = {numbers.get('formula') or LEGACY_FORMULAS[key]}", "",
+                  "| set | episodes | env return | learned return | ℓ per step |", "|---|---|---|---|---|"]
+        for name, v in numbers["sets"].items():
+            lines.append(f"| {name} | {v['episodes']} | {_fmt(v['env_return_mean'], 1)} | "
+                         f"{_fmt(v['learned_return_mean'], 1)} | {_fmt(v['logp_per_step_mean'])} |")
+        lines += ["", f"Expert > noisy > random (mean learned return): **{numbers.get('orders_expert_noisy_random')}**. "
+                  f"Spearman(env return, learned return) on the noisy-expert set: **{_fmt(sp.get('learned_return'))}** "
+                  f"(per-step mean {_fmt(sp.get('logp_mean'))}, plain sum {_fmt(sp.get('logp_sum'))}).", ""]
+        lines += [f"![calibration, form {label}]({png})", ""]
     audit = cfg.get("audit")
     if audit and audit.get("forms"):
         from ilflow_hub.reward.audit import SMALL_MARGIN, audit_table
@@ -124,22 +142,44 @@ def card_text(model) -> str:
                           f"earns {f['learned_return'][f['worst_do_little']]:.0f} against the expert's "
                           f"{f['learned_return'].get('expert (held out)', float('nan')):.0f}; a policy trained "
                           "with this form may learn to do little.", ""]
-    for key, label in (("conditional", "log p(s'|s,h)"), ("with_state_term", "log p(s'|s,h) + log p(s'|h)")):
-        numbers = fig.get(key)
-        if not numbers:
-            continue
-        sp = numbers.get("noisy_spearman", {})
-        lines += [f"### {label}", "", "| set | episodes | env return | learned return | log p per step |",
-                  "|---|---|---|---|---|"]
-        for name, v in numbers["sets"].items():
-            lines.append(f"| {name} | {v['episodes']} | {_fmt(v['env_return_mean'], 1)} | "
-                         f"{_fmt(v['learned_return_mean'], 1)} | {_fmt(v['logp_per_step_mean'])} |")
-        lines += ["", f"Expert > noisy > random (mean learned return): **{numbers.get('orders_expert_noisy_random')}**. "
-                  f"Spearman(env return, learned return) on the noisy-expert set: **{_fmt(sp.get('learned_return'))}** "
-                  f"(per-step mean {_fmt(sp.get('logp_mean'))}, plain sum {_fmt(sp.get('logp_sum'))}).", ""]
-        png = "calibration.png" if key == "conditional" else "calibration_state_w1.png"
-        lines += [f"![calibration]({png})", ""]
     return "\n".join(lines)
+
+
+# What the figure numbers of rewards trained before the default form was calibrated (no
+# ``default_form`` in ``calibration.figure``) hold: the paper's form, without and with the state term.
+LEGACY_FIGURES = (("conditional", "paper", "calibration.png"), ("with_state_term", "paper, w=1",
+                                                                 "calibration_state_w1.png"))
+LEGACY_FORMULAS = {"conditional": "log p(s'|s,h)", "with_state_term": "log p(s'|s,h) + log p(s'|h)"}
+
+
+def _figures(fig: dict) -> list[tuple[str, str, dict, str]]:
+    """``(key, form label, numbers, figure file)`` of each calibrated form, the default form's first."""
+    if "default_form" not in fig:
+        return [(key, label, fig[key], png) for key, label, png in LEGACY_FIGURES if fig.get(key)]
+    from ilflow_hub.reward.calibrate import FIGURE_KEYS
+
+    first = FIGURE_KEYS.get(fig["default_form"], fig["default_form"])
+    keys = [first] + [k for k, v in fig.items() if k != first and isinstance(v, dict) and "sets" in v]
+    return [(k, fig[k].get("label", k), fig[k], fig[k].get("figure", "calibration.png")) for k in keys if fig.get(k)]
+
+
+def _shaping_lines(model) -> list[str]:
+    """What policy training is given by default: the default form, its ℓ, zero level and scale."""
+    from ilflow_hub.errors import IlflowError
+    from ilflow_hub.reward.shaping import LearnedReward
+
+    try:
+        reward = LearnedReward.of(model)
+    except IlflowError:  # a reward without the calibration numbers: nothing to state
+        return []
+    sh = reward.shaping
+    cap = "" if sh.cap is None else f", ℓ capped at {_fmt(sh.cap)}"
+    return [f"Policy training's reward, by default (`ilflow policy train`, `FlowReward`, LeRobot's `compute_reward`, "
+            f"`ilflow reward score`): form `{reward.form}`, ℓ = {reward.formula()}"
+            + (", the agent choosing h" if sh.h_action else " at h = 0")
+            + f", paid (max(ℓ, floor) − floor) / scale with floor {_fmt(sh.floor)} (zero level "
+            f"`{sh.zero_level}`) and scale {_fmt(sh.scale)}{cap}. Every form's numbers are in `ilflow_reward.json` "
+            "under `shaping`.", ""]
 
 
 def write_card(directory: str | Path, model) -> Path:

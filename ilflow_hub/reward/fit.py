@@ -271,8 +271,9 @@ class _Stages:
 
 
 def _calibrate_into(model, directory: Path, expert: str) -> dict | None:
-    """Roll out held-out expert / noisy / random sets, draw the figure(s), return the numbers."""
-    from ilflow_hub.reward.calibrate import calibration_numbers, collect_sets, draw
+    """Roll out held-out expert / noisy / random sets, draw the default form's figure and the
+    paper form's beside it, return the numbers (:func:`~ilflow_hub.reward.calibrate.calibrate_forms`)."""
+    from ilflow_hub.reward.calibrate import calibrate_forms, collect_sets
 
     env_id = model.config["env_id"]
     try:
@@ -282,11 +283,6 @@ def _calibrate_into(model, directory: Path, expert: str) -> dict | None:
 
         print(f"note: no calibration figure ({e})", file=sys.stderr)
         return None
-    numbers = {"conditional": calibration_numbers(model, sets, state_weight=0.0)}
-    draw(model, sets, directory / "calibration.png", title=f"{env_id}: log p(s'|s,h)")
-    if model.has_state_flow:
-        numbers["with_state_term"] = calibration_numbers(model, sets, state_weight=1.0)
-        draw(model, sets, directory / "calibration_state_w1.png", state_weight=1.0,
-             title=f"{env_id}: log p(s'|s,h) + log p(s'|h)")
+    numbers = calibrate_forms(model, sets, directory)
     numbers["expert"] = expert
     return numbers

@@ -1,25 +1,17 @@
 """Score episodes with a learned reward, beside the env's return: ``ilflow reward score``.
 
-The learned return of an episode is defined over the full horizon with the same
-termination rule that policy training uses (:mod:`ilflow_hub.reward.shaping`): each
-transition earns ``(max(ℓ, floor) − floor)/scale`` and the steps after a termination
-earn 0 — the floor in log-prob units. A plain sum of log-probs instead favours episodes
-that end early (short episodes pile up less negative mass); it is reported too, with the
-per-step mean.
+Episodes are scored with one form of the reward (:class:`~ilflow_hub.reward.shaping.LearnedReward`:
+the reward's default form unless another is chosen), the reward policy training is given.
+The learned return of an episode is defined over the full horizon with the termination
+rule that policy training uses (:mod:`ilflow_hub.reward.shaping`): each transition earns
+``(max(ℓ, floor) − floor)/scale`` and the steps after a termination earn 0 — the floor in
+log-prob units. A plain sum of ``ℓ`` instead favours episodes that end early (short
+episodes pile up less negative mass); it is reported too, with the per-step mean.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import torch
-
-
-def episode_log_probs(model, states: np.ndarray, h: float, state_weight: float) -> np.ndarray:
-    """``log p̃(s'|s,h) + w·log p̃(s'|h)`` for each transition of one episode ``(T+1, d)`` → ``(T,)``."""
-    s = torch.from_numpy(np.ascontiguousarray(states[:-1], dtype=np.float32))
-    s_next = torch.from_numpy(np.ascontiguousarray(states[1:], dtype=np.float32))
-    with torch.no_grad():
-        return model.reward(s, s_next, torch.full((len(s),), float(h)), state_weight=state_weight).double().numpy()
 
 
 def spearman(x, y) -> float | None:
@@ -33,7 +25,7 @@ def spearman(x, y) -> float | None:
     return float(spearmanr(x[keep], y[keep]).statistic)
 
 
-def score_dataset(model, demos, *, h: float = 0.0, state_weight: float = 0.0) -> dict:
+def score_dataset(reward, demos, *, h: float = 0.0) -> dict:
     """:func:`score_episodes` on a :class:`~ilflow_hub.demos.DemoSet`, refused when the set is of another env.
 
     A reward scores states of the env it was trained on; a dataset of another env (or one
@@ -41,34 +33,32 @@ def score_dataset(model, demos, *, h: float = 0.0, state_weight: float = 0.0) ->
     """
     from ilflow_hub.errors import IlflowError
 
+    model = reward.model
     trained_on, dim = model.config.get("env_id"), int(model.config["state_dim"])
     if (trained_on and demos.env_id != trained_on) or demos.state_dim != dim:
         raise IlflowError(f"dataset {demos.source or ''} holds {demos.env_id} states ({demos.state_dim} dims); reward "
                           f"{model.source or ''} was trained on {trained_on} ({dim} dims): score it with a "
                           f"{demos.env_id} reward")
-    return score_episodes(model, demos.episodes, h=h, state_weight=state_weight)
+    return score_episodes(reward, demos.episodes, h=h)
 
 
-def score_episodes(model, episodes, *, h: float = 0.0, state_weight: float = 0.0) -> dict:
+def score_episodes(reward, episodes, *, h: float = 0.0) -> dict:
     """Per-episode learned returns (three definitions) and their rank agreement with env returns.
 
     Args:
-        model: a loaded reward model.
+        reward: a :class:`~ilflow_hub.reward.shaping.LearnedReward` (a model under one form).
         episodes: :class:`~ilflow_hub.demos.Episode` objects.
-        h: the noise level to score at (0: the sharpest fit).
-        state_weight: w of the state-density term.
+        h: the noise level to score at, for a form with the h-action (0: the sharpest fit);
+            the other forms are scored at h = 0 and refuse another.
     """
     from ilflow_hub.checks import finite
-    from ilflow_hub.checks import state_weight as check_state_weight
-    from ilflow_hub.reward.shaping import RewardShaping
 
-    finite("--h", h, 0.0, model.h_max)
-    check_state_weight("--state-weight", state_weight)
-    shaping = RewardShaping.for_model(model, state_weight, form="paper")  # the paper's log p(s'|s,h) + w log p(s'|h)
+    finite("--h", h, 0.0, reward.model.h_max)
+    reward.check_h(h, option="--h")
     rows = []
     all_lp = []
     for i, ep in enumerate(episodes):
-        lp = episode_log_probs(model, ep.states, h, state_weight)
+        lp, learned = reward.episode(ep.states, h)
         all_lp.append(lp)
         rows.append({
             "episode": i,
@@ -76,16 +66,18 @@ def score_episodes(model, episodes, *, h: float = 0.0, state_weight: float = 0.0
             "terminated": ep.terminated,
             "action_noise": ep.action_noise,
             "env_return": ep.env_return,
-            "learned_return": shaping.episode_return(lp, horizon=0),
+            "learned_return": float(learned.sum()),
             "logp_sum": float(lp.sum()),
             "logp_mean": float(lp.mean()),
         })
     env = [r["env_return"] if r["env_return"] is not None else np.nan for r in rows]
     lp = np.concatenate(all_lp)
     return {
+        "form": reward.form,
+        "formula": reward.formula(),
         "h": h,
-        "state_weight": state_weight,
-        "shaping": shaping.to_dict(),
+        "state_weight": reward.shaping.state_weight,
+        "shaping": reward.shaping.to_dict(),
         "episodes": rows,
         "spearman": {
             "learned_return": spearman(env, [r["learned_return"] for r in rows]),

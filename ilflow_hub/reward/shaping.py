@@ -24,6 +24,10 @@ What is chosen here, and recorded in every run (``run.json``'s ``shaping``):
 its config at training time (``calibration`` in ilflow_reward.json), so every run of a reward
 is scored on the same scale. :data:`FORMS` names the forms this project measured
 (``docs/locomotion.md`` has the numbers).
+
+:class:`LearnedReward` (a reward model under one form) is the one reward every consumer
+computes: policy training's labels, evaluations, ``reward score`` and ``calibrate``, the
+gymnasium wrapper and the LeRobot plugin.
 """
 
 from __future__ import annotations
@@ -356,3 +360,104 @@ class RewardShaping:
         return cls(floor=floor, scale=level - floor, state_weight=1.0, conditional_weight=0.0, contrast_weight=1.0,
                    cap=level, zero_level="random-contrast", h_action=False,
                    fixed_horizon=bool(spec["fixed_horizon"]), form=name if not changed else "custom")
+
+
+def _spelled(option: str) -> str:
+    """How the caller that spelled a knob ``option`` chooses the paper's form (a CLI option or a keyword)."""
+    return " (--form paper)" if option.startswith("--") else " (form='paper')"
+
+
+@dataclass(frozen=True)
+class LearnedReward:
+    """A reward artifact under one form: the per-transition training reward, for every consumer.
+
+    Policy training labels its replay buffer with exactly this (:meth:`RewardShaping.reward`
+    of the run's shaping), evaluations, ``ilflow reward score`` and ``reward calibrate`` sum
+    it over episodes, and :class:`~ilflow_hub.reward.FlowReward` and the LeRobot plugin's
+    ``compute_reward`` return it per transition, so a reward pays the same wherever it is
+    pulled (``tests/test_consumers.py`` holds them to it).
+
+    Args:
+        model: a :class:`~ilflow_hub.reward.FlowRewardModel`.
+        shaping: the form's :class:`RewardShaping` (weights, floor, scale, cap, h-action).
+        form: the form's name as chosen (the paper's form with a state weight stays ``paper``;
+            its shaping says ``custom``).
+
+    Example::
+
+        reward = LearnedReward.of(model)            # the reward's default form (contrast)
+        r = reward(s, s_next)                       # (N,) for states s, s_next (N, d)
+        paper = LearnedReward.of(model, "paper")    # the seed's log p(s'|s,h), h-action
+        r = paper(s, s_next, h)                     # h: the noise level the agent chose, (N,)
+    """
+
+    model: object
+    shaping: RewardShaping
+    form: str
+
+    @classmethod
+    def of(cls, model, form: str | None = None, *, state_weight: float | None = None,
+           option: str = "state_weight") -> LearnedReward:
+        """``model``'s reward under ``form`` (None: :func:`default_form`, what ``policy train`` uses).
+
+        ``state_weight`` is the knob of the paper's form (w in ``ℓ = log p(s'|s,h) + w · log
+        p(s'|h)``); with another form it is refused, naming it as ``option``: a weight never
+        chooses the form.
+        """
+        from ilflow_hub.errors import IlflowError
+
+        name = form or default_form(model)
+        if state_weight is not None and name != FALLBACK_FORM:
+            whose = "" if form else " (this reward's default)"
+            raise IlflowError(f"{option} {state_weight:g}: the state weight is a knob of the form {FALLBACK_FORM} "
+                              f"(log p(s'|s,h) + w·log p(s'|h)), and the form here is {name}{whose}; choose the "
+                              f"form {FALLBACK_FORM}{_spelled(option)}, or leave the state weight out")
+        return cls(model, RewardShaping.for_model(model, state_weight, form=name), name)
+
+    def check_h(self, h: float, option: str = "h") -> float:
+        """``h`` as a fixed noise level to score at: refused unless 0 for a form without the
+        h-action (it is scored at h = 0, as policy training scores it)."""
+        from ilflow_hub.errors import IlflowError
+
+        if h and not self.shaping.h_action:
+            raise IlflowError(f"{option} {h:g}: the form {self.form} is scored at h = 0 (only a form with the "
+                              f"h-action, such as {FALLBACK_FORM}, reads h); choose the form "
+                              f"{FALLBACK_FORM}{_spelled(option)}, or leave h at 0")
+        return h
+
+    def log_prob(self, s, s_next, h=0.0):
+        """``ℓ`` of the form (before zero level, cap and scale) for transitions ``(N, d)``; ``(N,)``."""
+        return self.shaping.log_prob(self.model, s, s_next, h)
+
+    def __call__(self, s, s_next, h=0.0):
+        """The training reward of transitions ``(N, d)``: ``(max(min(ℓ, cap), floor) − floor) / scale``, ``(N,)``.
+
+        ``h`` (a number or ``(N,)``) is the noise level the agent chose, for a form with the
+        h-action; the other forms are scored at h = 0.
+        """
+        return self.shaping.reward(self.model, s, s_next, h)
+
+    def episode(self, states: np.ndarray, h: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """``ℓ`` and the training reward of each transition of one episode's states ``(T+1, d)``:
+        two ``(T,)`` float64 arrays (computed in float32, as policy training computes them)."""
+        import torch
+
+        s = torch.from_numpy(np.ascontiguousarray(states[:-1], dtype=np.float32))
+        s_next = torch.from_numpy(np.ascontiguousarray(states[1:], dtype=np.float32))
+        with torch.no_grad():
+            log_prob = self.log_prob(s, s_next, torch.full((len(s),), float(h)))
+            return log_prob.double().numpy(), self.shaping(log_prob).double().numpy()
+
+    def formula(self, h: str = "h") -> str:
+        """``ℓ`` in symbols for labels and titles, e.g. ``log p(s'|h=0) − log p_D(s'|h=0)`` with ``h="h=0"``."""
+        sh = self.shaping
+        state = f"log p(s'|{h})" if sh.state_hinge is None else f"min(log p(s'|{h}) − {sh.state_hinge:.1f}, 0)"
+        terms = [(sh.conditional_weight, f"log p(s'|s,{h})", "+"), (sh.state_weight, state, "+"),
+                 (sh.reference_weight, f"log p_ref(s'|s,{h})", "−"), (sh.contrast_weight, f"log p_D(s'|{h})", "−")]
+        text = ""
+        for weight, term, sign in terms:
+            if not weight:
+                continue
+            term = term if weight == 1 else f"{weight:g}·{term}"
+            text = (f"{text} {sign} {term}" if text else (term if sign == "+" else f"−{term}"))
+        return text

@@ -11,10 +11,11 @@ For any gymnasium RL library (Stable-Baselines3, CleanRL, TorchRL)::
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
     info["env_reward"], info["log_prob"]  # the env's own reward; the unshaped log-probability
 
-By default the reward is shaped exactly as ``ilflow policy train`` shapes it
-(:class:`~ilflow_hub.reward.shaping.RewardShaping`): ``(max(ℓ, floor) − floor)/scale``,
-never negative, so ending an episode early (Hopper, Walker2d fall over) can never raise
-the return, which raw log-probabilities, mostly negative off the data, reward. ``raw=True``
+The reward is the one ``ilflow policy train`` labels its transitions with, of the same form
+(:class:`~ilflow_hub.reward.shaping.LearnedReward`; ``form="paper"`` for the seed's):
+``(max(ℓ, floor) − floor)/scale``, never negative, so ending an episode early (Hopper,
+Walker2d fall over) can never raise the return, which raw log-probabilities, mostly
+negative off the data, reward. ``raw=True``
 gives ``ℓ`` itself (then add your own termination rule).
 
 This computes the flow once per step (batch of one: simple, not fast); ilflow's own
@@ -36,23 +37,26 @@ from ilflow_hub.errors import IlflowError
 
 
 class FlowReward(gym.Wrapper):
-    """The shaped flow reward ``(max(ℓ, floor) − floor)/scale`` in place of the env's.
+    """The learned reward of one form (:class:`~ilflow_hub.reward.shaping.LearnedReward`) in place of the env's.
 
     Args:
         env: an env whose observations are the states the reward models.
         model: a :class:`~ilflow_hub.reward.FlowRewardModel`.
-        form: the reward form (:data:`~ilflow_hub.reward.shaping.FORMS`; None: the default).
-        state_weight: w of the state-density term (None: the form's).
-        h: the noise level, a number, or ``"info"`` to read it from ``info["h"]`` (as set
-            by :class:`~ilflow_hub.envs.NoiseLevelAction` when the agent chooses it).
+        form: the reward form (:data:`~ilflow_hub.reward.shaping.FORMS`; None: the reward's
+            default, what ``ilflow policy train`` uses).
+        state_weight: w of the state-density term, a knob of the form ``paper`` only (refused
+            with another form; None: the form's).
+        h: the noise level, a number (0 unless the form has the h-action, as ``paper`` has),
+            or ``"info"`` to read it from ``info["h"]`` (as set by
+            :class:`~ilflow_hub.envs.NoiseLevelAction` when the agent chooses it).
         shaping: a full :class:`~ilflow_hub.reward.shaping.RewardShaping` instead of
             ``form`` and ``state_weight``.
-        raw: return ``ℓ = c · log p̃(s'|s,h) + w · log p̃(s'|h)`` unshaped (no termination rule).
+        raw: return ``ℓ`` of the form unshaped (no termination rule).
     """
 
     def __init__(self, env: gym.Env, model, *, form: str | None = None, state_weight: float | None = None,
                  h: float | str = 0.0, shaping=None, raw: bool = False):
-        from ilflow_hub.reward.shaping import RewardShaping
+        from ilflow_hub.reward.shaping import LearnedReward
 
         super().__init__(env)
         shape = env.observation_space.shape
@@ -61,9 +65,22 @@ class FlowReward(gym.Wrapper):
                               f"{model.config['state_dim']}-dim states ({model.config.get('env_id')})")
         if not (h == "info" or isinstance(h, int | float)):
             raise IlflowError(f"FlowReward: h must be a number or 'info', got {h!r}")
+        if shaping is not None and (form is not None or state_weight is not None):
+            raise IlflowError("FlowReward: give a shaping, or a form (and state_weight), not both")
+        self.learned = (LearnedReward(model, shaping, shaping.form) if shaping is not None
+                       else LearnedReward.of(model, form, state_weight=state_weight, option="FlowReward: state_weight"))
+        if h != "info":
+            self.learned.check_h(h, option="FlowReward: h")
         self.model, self.h, self.raw = model, h, bool(raw)
-        self.shaping = shaping if shaping is not None else RewardShaping.for_model(model, state_weight, form=form)
         self._last: np.ndarray | None = None
+
+    @property
+    def shaping(self):
+        return self.learned.shaping
+
+    @property
+    def form(self) -> str:
+        return self.learned.form
 
     @property
     def state_weight(self) -> float:
@@ -79,8 +96,8 @@ class FlowReward(gym.Wrapper):
         h = info.get("h", 0.0) if self.h == "info" else self.h
         s = torch.from_numpy(self._last[None])
         s_next = torch.from_numpy(np.asarray(obs, np.float32)[None])
-        log_prob = float(self.shaping.log_prob(self.model, s, s_next, float(h))[0])
+        log_prob = self.learned.log_prob(s, s_next, float(h))
         self._last = np.asarray(obs, np.float32)
-        reward = log_prob if self.raw else float(self.shaping(log_prob))
-        return obs, reward, terminated, truncated, dict(info, env_reward=env_reward, log_prob=log_prob,
+        reward = float(log_prob[0] if self.raw else self.shaping(log_prob)[0])
+        return obs, reward, terminated, truncated, dict(info, env_reward=env_reward, log_prob=float(log_prob[0]),
                                                         flow_h=float(h))
