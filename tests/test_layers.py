@@ -22,7 +22,7 @@ RANK = {
     "demos": 7,
     "reward": 8,
     "imitation": 9, "lerobot_plugin": 9,
-    "quickstart": 10,
+    "quickstart": 10, "bench": 10,
     "cli": 11,
 }
 

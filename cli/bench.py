@@ -1,0 +1,114 @@
+"""`ilflow bench`: a protocol's grid of trials on Ray, resumable; the report with rliable aggregates."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from typer.core import TyperGroup
+
+from ilflow_hub.cli.options import JsonOpt
+from ilflow_hub.cli.output import emit, note
+
+
+class _RunByDefault(TyperGroup):
+    """``ilflow bench PROTOCOL ...`` is ``ilflow bench run PROTOCOL ...``."""
+
+    def parse_args(self, ctx, args):
+        if args and args[0] not in self.commands and not args[0].startswith("-"):
+            args = ["run", *args]
+        return super().parse_args(ctx, args)
+
+
+app = typer.Typer(cls=_RunByDefault, no_args_is_help=True,
+                  help="Benchmark protocols: env × demos × seed × method trials on Ray, reported with CIs.")
+
+
+def _summary_text(summary: dict) -> str:
+    lines = [f"bench      {summary['out']}: {summary['trials']} trials, {summary['ran']} run now, "
+             f"{summary['skipped']} already finished, {len(summary['failed'])} failed",
+             f"report     {summary['report']}   {summary['markdown']}", ""]
+    lines.append(Path(summary["markdown"]).read_text())
+    return "\n".join(lines)
+
+
+def _duration(seconds: float) -> str:
+    seconds = int(seconds)
+    return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
+
+
+def _tell(event: dict) -> None:
+    """One line per finished (or failed, or skipped) trial, with the count and an ETA."""
+    kind = event["kind"]
+    if kind == "ray":
+        note(event["message"])
+        return
+    if kind == "skipped":
+        note(f"skip   {event['label']}: already finished")
+        return
+    count = f"[{event['done']}/{event['total']}, {_duration(event['elapsed_s'])} elapsed, " \
+            f"eta {_duration(event['eta_s'])}]"
+    if kind == "failed":
+        note(f"FAILED {event['label']} after {event['attempts']} attempt(s): {event['error']} {count}")
+        return
+    r = event["record"]
+    final, best = r["final"]["normalized"], r["best"]["normalized"]
+    show = lambda v: "unknown" if v is None else f"{v:.2f}"  # noqa: E731
+    note(f"done   {event['label']}: final {show(final)}  best {show(best)} (step {r['best']['step']})  "
+         f"{_duration(r['wall_s'])} {count}")
+
+
+@app.command("run")
+def run(
+    protocol: Annotated[Path, typer.Argument(help="The protocol: a TOML file (see benchmarks/protocols/).")],
+    out: Annotated[Path, typer.Option("--out", help="The bench directory: new, or this protocol's from an earlier "
+                                                    "run (finished trials are skipped, unfinished ones resumed).")],
+    workers: Annotated[int | None, typer.Option("--workers", min=1, help="Concurrent trials of the local Ray "
+                                                "(default: the number of cores; 1 CPU each). Ignored with "
+                                                "--address, where the cluster's CPUs decide.")] = None,
+    address: Annotated[str | None, typer.Option("--address", help="Join this Ray cluster (host:port or "
+                                                "ray://host:port) instead of starting a local Ray. Every node "
+                                                "needs ilflow-hub installed, and --out must be on storage all "
+                                                "nodes see at the same path.")] = None,
+    gpus_per_trial: Annotated[float, typer.Option("--gpus-per-trial", min=0, help="GPUs Ray reserves per trial "
+                                                  "(default 0: trials train on the CPU).")] = 0.0,
+    as_json: JsonOpt = False,
+) -> None:
+    """Run a protocol's trials on Ray and write OUT/bench.json and OUT/bench.md; rerun to resume.
+
+    Without --address a local Ray starts with --workers CPUs, listening on 127.0.0.1 only, with
+    no dashboard and no job server. Demos and rewards are made once per (env, demo count, data
+    seed) and shared. A failed trial is retried once, then reported; the others go on, and the
+    command exits non-zero naming the failed ones.
+
+    Examples:
+      ilflow bench benchmarks/protocols/smoke.toml --out bench/smoke --workers 2
+      ilflow bench benchmarks/protocols/table1-cpu.toml --out bench/table1 --address head-node:6379
+    """
+    from ilflow_hub.bench import load_protocol, run_bench
+    from ilflow_hub.errors import IlflowError
+
+    summary = run_bench(load_protocol(protocol), out, workers=workers, address=address,
+                        gpus_per_trial=gpus_per_trial, on_event=None if as_json else _tell)
+    emit(summary, _summary_text(summary), as_json=as_json)
+    if summary["failed"]:
+        names = "; ".join(f"{f['id']} ({f['error']})" for f in summary["failed"])
+        raise IlflowError(f"{len(summary['failed'])} trial(s) failed: {names}; the others finished "
+                          f"(see {summary['report']})")
+
+
+@app.command("report")
+def report(
+    out: Annotated[Path, typer.Argument(help="A bench directory.")],
+    as_json: JsonOpt = False,
+) -> None:
+    """Rebuild OUT/bench.json and OUT/bench.md from the run directories.
+
+    Example: ilflow bench report bench/smoke
+    """
+    from ilflow_hub.bench import rebuild_report
+
+    result = rebuild_report(out)
+    emit(result, Path(result["markdown"]).read_text(), as_json=as_json)
+

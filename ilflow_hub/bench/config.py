@@ -1,0 +1,205 @@
+"""A bench protocol: the TOML file that names a grid of trials, read and checked in one place.
+
+A protocol holds the grid (``envs`` × ``methods`` × ``demos`` × ``seeds`` × ``steps`` ×
+``preset``) at the top level, or as several ``[[grid]]`` tables whose keys override the top
+level's (their trials are the union), and the settings every trial shares::
+
+    envs = ["Hopper-v5", "Walker2d-v5"]
+    methods = ["contrast", "sac-env"]
+    demos = [10]
+    seeds = [0, 1, 2]
+    steps = 300000
+    preset = "cpu"
+    eval_episodes = 10       # the settings: a rerun into the same --out must keep them
+    reward_epochs = 1000
+
+    [[data]]                 # optional: a cell's demos or reward by path or Hub id
+    env = "Hopper-v5"
+    demos = 10
+    dataset = "user/hopper-demos@main"
+
+Every mistake is one :class:`~ilflow_hub.errors.IlflowError` naming the file and the key,
+raised before anything is written.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ilflow_hub.errors import IlflowError
+
+SAC_ENV = "sac-env"  # the same SAC on the env's own reward: the ceiling at the same budget
+GRID_KEYS = ("envs", "methods", "demos", "seeds", "steps", "preset")
+SETTING_KEYS = ("eval_every", "eval_episodes", "reward_epochs", "data_seed")
+TOP_KEYS = ("name", *GRID_KEYS, *SETTING_KEYS, "grid", "data")
+DATA_KEYS = ("env", "demos", "dataset", "reward")
+
+
+def methods() -> tuple[str, ...]:
+    """The methods a protocol may name: the reward forms ``reward train`` fits the flows of, and ``sac-env``.
+
+    The research forms that read the reference flow (``ratio``, ``guarded``) are left out:
+    the bench fits rewards without it.
+    """
+    from ilflow_hub.reward.shaping import FORMS
+
+    return (*(name for name, form in FORMS.items() if not form.get("reference_weight")), SAC_ENV)
+
+
+@dataclass(frozen=True)
+class Grid:
+    """One block of the grid; its trials are the product of its lists."""
+
+    envs: tuple[str, ...]
+    methods: tuple[str, ...]
+    demos: tuple[int, ...]
+    seeds: tuple[int, ...]
+    steps: tuple[int, ...]
+    preset: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Settings:
+    """What every trial of a bench shares; recorded in ``OUT/protocol.json`` and kept by a rerun."""
+
+    eval_every: int | None = None  # None: each trial's steps // 10
+    eval_episodes: int = 10
+    reward_epochs: int = 1000  # the paper's
+    data_seed: int = 0  # demos of a cell reset with data_seed + i; its reward fits with this seed
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in SETTING_KEYS}
+
+
+@dataclass(frozen=True)
+class DataSource:
+    """A cell's demos or reward given by path or Hub id instead of collected and fitted here."""
+
+    env: str
+    demos: int
+    dataset: str | None = None
+    reward: str | None = None
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """A checked protocol: where it came from, its grid blocks, its settings and given data."""
+
+    path: Path
+    name: str
+    grids: tuple[Grid, ...]
+    settings: Settings = Settings()
+    data: tuple[DataSource, ...] = field(default_factory=tuple)
+
+    def source(self, env: str, demos: int) -> DataSource | None:
+        return next((d for d in self.data if d.env == env and d.demos == demos), None)
+
+
+class _Reader:
+    """Type checks that name the file and the key (``grid[2].seeds``)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def fail(self, key: str, message: str) -> IlflowError:
+        return IlflowError(f"{self.path}: {key}: {message}")
+
+    def unknown(self, table: dict, known: tuple[str, ...], where: str = "") -> None:
+        for key in table:
+            if key not in known:
+                raise IlflowError(f"{self.path}: unknown key {where}{key!r}; known keys: {', '.join(known)}")
+
+    def integer(self, key: str, value, low: int = 0) -> int:
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise self.fail(key, f"must be an integer >= {low}, got {value!r}")
+        return value
+
+    def string(self, key: str, value) -> str:
+        if not isinstance(value, str) or not value:
+            raise self.fail(key, f"must be a non-empty string, got {value!r}")
+        return value
+
+    def values(self, key: str, value, kind: str) -> tuple:
+        """A scalar or a non-empty list of ``kind`` (``str`` or ``int``), without repeats."""
+        items = value if isinstance(value, list) else [value]
+        if not items:
+            raise self.fail(key, "must not be empty")
+        low = 1 if key.endswith("steps") or key.endswith("demos") else 0
+        checked = tuple(self.string(key, v) if kind == "str" else self.integer(key, v, low) for v in items)
+        if len(set(checked)) != len(checked):
+            raise self.fail(key, f"lists a value twice: {list(checked)}")
+        return checked
+
+
+def load_protocol(path: str | Path) -> Protocol:
+    """Read and check the protocol at ``path`` (see the module docstring for its keys)."""
+    path = Path(path)
+    if not path.is_file():
+        raise IlflowError(f"{path}: no such protocol file")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise IlflowError(f"{path}: not a valid TOML file ({e})") from e
+    read = _Reader(path)
+    read.unknown(raw, TOP_KEYS)
+    known_methods = methods()
+    top = {k: raw[k] for k in GRID_KEYS if k in raw}
+    blocks = raw.get("grid", [{}])
+    if not isinstance(blocks, list) or not blocks or not all(isinstance(b, dict) for b in blocks):
+        raise read.fail("grid", "must be one or more [[grid]] tables")
+    grids = []
+    for i, block in enumerate(blocks):
+        where = f"grid[{i + 1}]." if "grid" in raw else ""
+        read.unknown(block, GRID_KEYS, where)
+        merged = {**top, **block}
+        missing = [k for k in GRID_KEYS if k not in merged and k != "preset"]
+        if missing:
+            raise read.fail(where + missing[0], "is required (at the top level or in every [[grid]])")
+        key = lambda k: (where if k in block else "") + k  # noqa: E731 - where the value came from
+        grid = Grid(envs=read.values(key("envs"), merged["envs"], "str"),
+                    methods=read.values(key("methods"), merged["methods"], "str"),
+                    demos=read.values(key("demos"), merged["demos"], "int"),
+                    seeds=read.values(key("seeds"), merged["seeds"], "int"),
+                    steps=read.values(key("steps"), merged["steps"], "int"),
+                    preset=read.values(key("preset"), merged.get("preset", "cpu"), "str"))
+        for method in grid.methods:
+            if method not in known_methods:
+                raise read.fail(key("methods"), f"unknown method {method!r}; choose from {', '.join(known_methods)}")
+        from ilflow_hub.sac.config import PRESETS
+
+        for preset in grid.preset:
+            if preset not in PRESETS:
+                raise read.fail(key("preset"), f"unknown SAC preset {preset!r}; choose from {', '.join(PRESETS)}")
+        for seed in grid.seeds:
+            if seed >= 2**32:
+                raise read.fail(key("seeds"), f"seeds are below 2**32, got {seed}")
+        grids.append(grid)
+    settings = Settings(
+        eval_every=read.integer("eval_every", raw["eval_every"], 1) if "eval_every" in raw else None,
+        eval_episodes=read.integer("eval_episodes", raw.get("eval_episodes", 10), 1),
+        reward_epochs=read.integer("reward_epochs", raw.get("reward_epochs", 1000), 1),
+        data_seed=read.integer("data_seed", raw.get("data_seed", 0)),
+    )
+    data = []
+    entries = raw.get("data", [])
+    if not isinstance(entries, list) or not all(isinstance(d, dict) for d in entries):
+        raise read.fail("data", "must be [[data]] tables")
+    for i, entry in enumerate(entries):
+        where = f"data[{i + 1}]."
+        read.unknown(entry, DATA_KEYS, where)
+        for k in ("env", "demos"):
+            if k not in entry:
+                raise read.fail(where + k, "is required")
+        source = DataSource(env=read.string(where + "env", entry["env"]),
+                            demos=read.integer(where + "demos", entry["demos"], 1),
+                            dataset=read.string(where + "dataset", entry["dataset"]) if "dataset" in entry else None,
+                            reward=read.string(where + "reward", entry["reward"]) if "reward" in entry else None)
+        if (source.dataset is None) == (source.reward is None):
+            raise read.fail(where + "dataset", "give a dataset or a reward (one of them)")
+        if any(d.env == source.env and d.demos == source.demos for d in data):
+            raise read.fail(where + "env", f"{source.env} with {source.demos} demos is given twice")
+        data.append(source)
+    name = read.string("name", raw["name"]) if "name" in raw else path.stem
+    return Protocol(path=path, name=name, grids=tuple(grids), settings=settings, data=tuple(data))

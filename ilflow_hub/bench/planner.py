@@ -1,0 +1,82 @@
+"""From a protocol to the work it names: data cells (demos + reward) and trials, each a directory.
+
+A bench directory::
+
+    protocol.toml, protocol.json   the protocol as given, and the settings a rerun must keep
+    data/ENV/demosN-seedS/         one cell per (env, demo count, data seed), shared by every
+        demos/ reward/ cell.json   method and seed that uses it; cell.json: the pins, once done
+    trials/ENV/METHOD/demosN/PRESET-STEPS/seedK/   an ordinary run directory (policy train's;
+                                   sac-env: expert train's); sac-env has no demosN level
+    attempts/ID.jsonl              each attempt of a trial or cell: started, failed
+    bench.json, bench.md           the report
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from ilflow_hub.bench.config import SAC_ENV, Protocol
+
+
+@dataclass(frozen=True)
+class DataCell:
+    """Demos collected and a reward fitted once, for every trial of (env, demo count, data seed)."""
+
+    env: str
+    demos: int
+    seed: int
+    dataset: str | None = None  # given by path or Hub id (else collected here)
+    reward: str | None = None  # given by path or Hub id (else fitted here)
+
+    @property
+    def id(self) -> str:
+        return f"data/{self.env}/demos{self.demos}-seed{self.seed}"
+
+    def root(self, out: Path) -> Path:
+        return Path(out) / self.id
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One run: a method on an env from a demo count (None for sac-env), a seed, a budget, a preset."""
+
+    env: str
+    method: str
+    demos: int | None
+    seed: int
+    steps: int
+    preset: str
+    data: DataCell | None
+
+    @property
+    def id(self) -> str:
+        demos = "" if self.demos is None else f"/demos{self.demos}"
+        return f"{self.env}/{self.method}{demos}/{self.preset}-{self.steps}/seed{self.seed}"
+
+    def root(self, out: Path) -> Path:
+        return Path(out) / "trials" / self.id
+
+    def label(self) -> str:
+        demos = "" if self.demos is None else f" demos {self.demos}"
+        return f"{self.env} {self.method}{demos} seed {self.seed} ({self.preset}, {self.steps} steps)"
+
+
+def plan(protocol: Protocol) -> list[Trial]:
+    """Every trial of the protocol once, in grid order (sac-env trials do not depend on demos)."""
+    trials: dict[str, Trial] = {}
+    seed = protocol.settings.data_seed
+    for grid in protocol.grids:
+        for env in grid.envs:
+            for demos in grid.demos:
+                given = protocol.source(env, demos)
+                cell = DataCell(env, demos, seed, dataset=given.dataset if given else None,
+                                reward=given.reward if given else None)
+                for method in grid.methods:
+                    for steps in grid.steps:
+                        for preset in grid.preset:
+                            for run_seed in grid.seeds:
+                                trial = Trial(env, method, None, run_seed, steps, preset, None) if method == SAC_ENV \
+                                    else Trial(env, method, demos, run_seed, steps, preset, cell)
+                                trials.setdefault(trial.id, trial)
+    return list(trials.values())

@@ -1,0 +1,279 @@
+"""Run a bench on Ray: data cells and trials as Ray tasks, resumable from their directories.
+
+Ray core tasks, not Ray Tune: a trial's state is our run directory (``run.json``,
+``checkpoint/``, the lock, ``--resume``'s rules), so what Tune adds (its own trial
+directories, experiment state and ``restore``) would be a second run-directory layout
+beside ours. What we need from the engine is scheduling (``num_cpus``/``num_gpus`` per
+task), dependencies (a trial waits for its data cell's object ref, and a sac-env trial for
+nothing) and retries (``max_retries=1`` covers a worker or node that dies,
+``retry_exceptions=True`` an error raised by the trial): core tasks give all three.
+
+A rerun of the same command finds what is done from the files (a trial is finished when its
+run directory says it ran to its steps; a cell when its ``cell.json`` exists), trains only
+the rest, and resumes an unfinished trial from its last checkpoint, so its numbers are those
+of an uninterrupted run wherever the trainer is bit-exact across a resume.
+
+On a cluster (``address``) every node needs ilflow-hub installed and ``out`` on storage
+all nodes see under the same path (trials read their cell's reward and write their run
+directory there; the driver reads them to build the report).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from ilflow_hub.atomic import atomic_write_text
+from ilflow_hub.bench.config import SAC_ENV, Protocol, Settings
+from ilflow_hub.bench.planner import DataCell, Trial, plan
+from ilflow_hub.bench.report import is_finished, trial_record, write_report
+from ilflow_hub.errors import IlflowError
+from ilflow_hub.jsonfile import read_json
+
+ATTEMPTS_DIR = "attempts"
+# Ray would otherwise advertise, and bind its gRPC servers to, the machine's outward address:
+# with this (Ray's switch for single-machine Windows/macOS installs) a local Ray takes
+# 127.0.0.1 as its node address and every server it starts listens there only. Ray reads
+# it once, when it is first imported.
+LOCAL_ONLY_ENV = ("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+
+
+def warmup_steps(steps: int) -> int:
+    """Uniform-random steps before the first update, the same for every method (policy train's rule)."""
+    return min(5_000, max(steps // 10, 256))
+
+
+def _attempt_log(out: Path, what: str, event: dict) -> None:
+    """Append to ``out/attempts/<what>.jsonl`` (beside the run directory, never inside it)."""
+    path = out / ATTEMPTS_DIR / (what.replace("/", "__") + ".jsonl")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        f.write(json.dumps({**event, "time": time.time(), "host": socket.gethostname(), "pid": os.getpid()}) + "\n")
+
+
+def attempts(out: str | Path, what: str) -> list[dict]:
+    """The attempts logged for a trial or cell id."""
+    path = Path(out) / ATTEMPTS_DIR / (what.replace("/", "__") + ".jsonl")
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
+
+
+def _logged(out: Path, what: str, work: Callable[[], dict]) -> dict:
+    _attempt_log(out, what, {"event": "started"})
+    try:
+        result = work()
+    except BaseException as e:
+        _attempt_log(out, what, {"event": "failed", "error": f"{type(e).__name__}: {e}"})
+        raise
+    _attempt_log(out, what, {"event": "finished"})
+    return result
+
+
+def run_cell(cell: DataCell, settings: Settings, out: str | Path) -> dict:
+    """Collect the cell's demos and fit its reward (each skipped when there); return its pins."""
+    out = Path(out)
+    done = cell.root(out) / "cell.json"
+    if done.is_file():
+        return read_json(done)
+
+    def work() -> dict:
+        from ilflow_hub.reward.model import load_reward
+
+        root = cell.root(out)
+        reward = cell.reward
+        if reward is None:
+            dataset = cell.dataset
+            if dataset is None:
+                dataset = str(root / "demos")
+                if not (root / "demos").is_dir():  # written atomically: there means complete
+                    from ilflow_hub.demos.collect import collect
+
+                    collect(cell.env, cell.demos, root / "demos", seed=cell.seed)
+            reward = str(root / "reward")
+            if not (root / "reward").is_dir():
+                from ilflow_hub.reward.fit import train_reward
+
+                train_reward(dataset, root / "reward", epochs=settings.reward_epochs, episodes=cell.demos,
+                             seed=cell.seed, device="cpu", calibrate_expert="none")
+        model, pin = load_reward(reward)
+        if model.config.get("env_id") != cell.env:
+            raise IlflowError(f"{cell.id}: the reward {reward} is for {model.config.get('env_id')}, not {cell.env}")
+        info = {"env": cell.env, "demos": cell.demos, "seed": cell.seed, "reward": pin,
+                "dataset": {k: model.config.get("dataset", {}).get(k)
+                            for k in ("source", "repo_id", "revision", "commit", "episodes")}}
+        atomic_write_text(done, json.dumps(info, indent=2) + "\n")
+        return info
+
+    return _logged(out, cell.id, work)
+
+
+def run_trial(trial: Trial, settings: Settings, out: str | Path, cell: dict | None, gpus: float = 0.0) -> dict:
+    """Train (or resume) the trial in its run directory to its steps; return its report record."""
+    out = Path(out)
+    if is_finished(trial, out):
+        return trial_record(trial, out)
+
+    def work() -> dict:
+        root = trial.root(out)
+        root.parent.mkdir(parents=True, exist_ok=True)
+        resume = (root / "run.json").is_file()
+        common = dict(seed=trial.seed, preset=trial.preset, resume=resume,
+                      eval_every=settings.eval_every or max(trial.steps // 10, 1), eval_episodes=settings.eval_episodes,
+                      learning_starts=warmup_steps(trial.steps), tensorboard=False,
+                      device="auto" if gpus else "cpu")  # no GPU unless Ray gave the task one
+        if trial.method == SAC_ENV:
+            from ilflow_hub.experts.train import train_expert
+
+            train_expert(trial.env, trial.steps, root, **common)
+        else:
+            from ilflow_hub.imitation.train import train_policy
+
+            train_policy(cell["reward"]["ref"], trial.env, trial.steps, root, form=trial.method, **common)
+        return trial_record(trial, out)
+
+    return _logged(out, trial.id, work)
+
+
+def _prepare(out: Path, protocol: Protocol) -> None:
+    """Make ``out`` a bench directory, or check that it is this protocol's (same settings and data)."""
+    record = {"format": "ilflow-bench", "format_version": 1, "settings": protocol.settings.to_dict(),
+              "data": [vars(d) for d in protocol.data]}
+    marker = out / "protocol.json"
+    if marker.is_file():
+        old = read_json(marker)
+        for key in ("settings", "data"):
+            if old.get(key) != record[key]:
+                raise IlflowError(f"{out}: was run with other {key} ({old.get(key)}); a rerun keeps them: restore "
+                                  f"them in {protocol.path} or choose another --out")
+    elif out.exists() and any(out.iterdir()):
+        raise IlflowError(f"{out}: exists and is not a bench directory (no protocol.json); choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(marker, json.dumps(record, indent=2) + "\n")
+    atomic_write_text(out / "protocol.toml", protocol.path.read_text())  # `bench report` re-plans from it
+
+
+def start_ray(address: str | None, workers: int):
+    """Join the cluster at ``address``, or start a local Ray of ``workers`` CPUs on 127.0.0.1:
+    no dashboard, no job server, Ray's logs in its session directory (not on our stdout)."""
+    if address is None:
+        os.environ[LOCAL_ONLY_ENV[0]] = LOCAL_ONLY_ENV[1]
+    import ray
+    from ray._private import ray_constants  # where Ray keeps the switch it read at import
+
+    if address is not None:
+        ray.init(address=address, log_to_driver=False, configure_logging=False)
+        return ray
+    if ray_constants.ENABLE_RAY_CLUSTER:
+        raise IlflowError("ray was imported before the bench could make it local-only; a local Ray would listen on "
+                          f"every interface (set {LOCAL_ONLY_ENV[0]}={LOCAL_ONLY_ENV[1]} before importing ray)")
+    ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False,
+             configure_logging=False, _node_ip_address="127.0.0.1")
+    return ray
+
+
+def _one_line(error: BaseException) -> str:
+    cause = getattr(error, "cause", None) or error  # a RayTaskError carries the trial's own exception
+    text = str(cause).strip().splitlines()
+    return f"{type(cause).__name__}: {text[0] if text else ''}".strip()
+
+
+def run_bench(protocol: Protocol, out: str | Path, *, workers: int | None = None, address: str | None = None,
+              gpus_per_trial: float = 0.0, on_event: Callable[[dict], None] | None = None) -> dict:
+    """Run every unfinished trial of ``protocol`` under ``out``; write the report; return a summary.
+
+    Args:
+        protocol: from :func:`~ilflow_hub.bench.config.load_protocol`.
+        out: the bench directory (new, or this protocol's from an earlier run: its finished
+            trials are skipped and its unfinished ones resumed).
+        workers: concurrent trials of a local Ray (default: the number of cores).
+        address: an existing Ray cluster to join instead (``ray://…`` or ``host:port``).
+        gpus_per_trial: GPUs Ray reserves for each trial (0: trials train on the CPU).
+        on_event: told ``{"kind": "skipped"|"done"|"failed"|"ray", ...}`` as the bench goes.
+    """
+    from ilflow_hub.checks import at_least
+
+    at_least("--workers", workers)
+    if gpus_per_trial < 0:
+        raise IlflowError(f"--gpus-per-trial must be >= 0, got {gpus_per_trial}")
+    out = Path(out)
+    tell = on_event or (lambda event: None)
+    trials = plan(protocol)
+    _prepare(out, protocol)
+    todo = []
+    for trial in trials:
+        if is_finished(trial, out):
+            tell({"kind": "skipped", "trial": trial.id, "label": trial.label()})
+        else:
+            todo.append(trial)
+    failed: list[dict] = []
+    if todo:
+        failed = _run_on_ray(todo, protocol.settings, out, workers=workers or os.cpu_count() or 1, address=address,
+                             gpus=gpus_per_trial, tell=tell)
+    report = write_report(protocol.name, trials, out, failed)
+    return {"out": str(out), "trials": len(trials), "ran": len(todo), "skipped": len(trials) - len(todo),
+            "failed": failed, "report": str(out / "bench.json"), "markdown": str(out / "bench.md"),
+            "aggregates": report["aggregates"]}
+
+
+def _run_on_ray(todo: list[Trial], settings: Settings, out: Path, *, workers: int, address: str | None,
+                gpus: float, tell: Callable[[dict], None]) -> list[dict]:
+    ray = start_ray(address, workers)
+    try:
+        tell({"kind": "ray", "message": f"Ray: {ray.cluster_resources().get('CPU', 0):g} CPUs"
+                                        + (f" at {address}" if address else " (local, 127.0.0.1 only)")})
+        retry = dict(max_retries=1, retry_exceptions=True)
+        cell_task = ray.remote(run_cell).options(num_cpus=1, **retry)
+        trial_task = ray.remote(run_trial).options(num_cpus=1, num_gpus=gpus, **retry)
+        cells = {}
+        for trial in todo:
+            if trial.data is not None and trial.data.id not in cells:
+                cells[trial.data.id] = cell_task.remote(trial.data, settings, str(out))
+        pending = {trial_task.remote(t, settings, str(out), cells[t.data.id] if t.data else None, gpus): t
+                   for t in todo}
+        started, finished, failed = time.monotonic(), 0, []
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            trial = pending.pop(ready[0])
+            finished += 1
+            elapsed = time.monotonic() - started
+            progress = {"done": finished, "total": len(todo), "elapsed_s": elapsed,
+                        "eta_s": elapsed / finished * (len(todo) - finished)}
+            try:
+                record = ray.get(ready[0])
+            except Exception as e:  # the trial, its retry, or its data cell failed
+                failure = {"id": trial.id, "label": trial.label(), "error": _one_line(e),
+                           "attempts": sum(a["event"] == "started" for a in attempts(out, trial.id))}
+                failed.append(failure)
+                tell({"kind": "failed", **failure, **progress})
+                continue
+            tell({"kind": "done", "trial": trial.id, "label": trial.label(), "record": record, **progress})
+        return failed
+    finally:
+        ray.shutdown()
+
+
+def rebuild_report(out: str | Path) -> dict:
+    """Rebuild ``bench.json`` and ``bench.md`` from ``out``'s run directories (``ilflow bench report``).
+
+    The trials are re-planned from ``out/protocol.toml``; an unfinished trial whose last attempt
+    failed is reported with that error.
+    """
+    from ilflow_hub.bench.config import load_protocol
+
+    out = Path(out)
+    if not (out / "protocol.toml").is_file():
+        raise IlflowError(f"{out}: not a bench directory (no protocol.toml)")
+    protocol = load_protocol(out / "protocol.toml")
+    trials = plan(protocol)
+    failed = []
+    for trial in trials:
+        tried = attempts(out, trial.id)
+        if tried and tried[-1]["event"] == "failed" and not is_finished(trial, out):
+            failed.append({"id": trial.id, "label": trial.label(), "error": tried[-1]["error"].splitlines()[0],
+                           "attempts": sum(a["event"] == "started" for a in tried)})
+    report = write_report(protocol.name, trials, out, failed)
+    return {"out": str(out), "trials": len(trials), "finished": len(report["trials"]), "failed": failed,
+            "report": str(out / "bench.json"), "markdown": str(out / "bench.md")}
