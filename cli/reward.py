@@ -9,6 +9,7 @@ from typing import Annotated
 import typer
 
 from ilflow_hub.cli.options import (
+    DeviceOpt,
     FitSeedOpt,
     JsonOpt,
     OverwriteOpt,
@@ -44,6 +45,7 @@ def train(
                                             help="Also fit the reference flow p_ref(s'|s) of uniform-random actions, "
                                                  "read only by the research forms ratio and guarded.")] = False,
     seed: FitSeedOpt = 0,
+    device: DeviceOpt = "auto",
     calibrate_with: Annotated[str, typer.Option("--calibrate-expert",
                                                 help="Expert for the calibration figure: builtin, a path, a Hub id, "
                                                      "or none.")] = "builtin",
@@ -70,7 +72,7 @@ def train(
 
         result = train_reward(dataset, out, epochs=epochs, h_max=h_max, noise=noise, episodes=episodes,
                               state_flow=state_flow, contrast=contrast, reference=reference, seed=seed,
-                              calibrate_expert=calibrate_with, overwrite=overwrite, progress=on_epoch,
+                              calibrate_expert=calibrate_with, overwrite=overwrite, progress=on_epoch, device=device,
                               stage=None if as_json else lambda msg: print(msg, file=sys.stderr, flush=True))
     if push:
         from ilflow_hub.cli.output import note_skipped
@@ -85,8 +87,10 @@ def train(
              f"fit {result['seconds']:.0f} s over {result['epochs_run']} epochs",
              "stages: " + ", ".join(f"{k} {v:.1f} s" for k, v in result["stage_seconds"].items())]
     if cal:
-        lines.append(f"calibration: expert > noisy > random: {cal.get('orders_expert_noisy_random')}, "
-                     f"noisy-set Spearman {cal.get('spearman_learned_return')}")
+        spearman = cal.get("spearman_learned_return")
+        lines.append(f"calibration ({cal.get('form')}): expert > noisy > random: "
+                     f"{cal.get('orders_expert_noisy_random')}, noisy-set Spearman "
+                     + ("n/a" if spearman is None else f"{spearman:.3f}"))
     margins = result.get("trap_margin") or {}
     if margins:
         lines.append("trap margin (1: doing little earns what random does; <= 0: it earns an expert's): "

@@ -261,3 +261,25 @@ def test_train_flow_on_the_cpu_is_the_default():
     assert {t.device.type for t in auto.state_dict().values()} == {"cpu"}
     with pytest.raises(IlflowError, match="^device must be one of auto, cpu, cuda or cuda:N, got 'tpu'$"):
         train_flow(s, s_next, config, device="tpu")
+
+
+def test_reward_train_takes_the_device_records_it_and_refuses_a_missing_one(tmp_path):
+    """`reward train --device`: cpu fits and is recorded; cuda on a CUDA-less machine is one line, nothing written."""
+    import torch
+
+    from ilflow_hub.demos.collect import collect
+
+    collect("Pendulum-v1", 3, tmp_path / "demos", seed=0)
+    base = [sys.executable, "-m", "ilflow_hub.cli.main", "reward", "train", "--dataset", str(tmp_path / "demos"),
+            "--epochs", "2", "--no-contrast", "--calibrate-expert", "none"]
+    proc = subprocess.run(base + ["--out", str(tmp_path / "r"), "--device", "cpu"], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    config = json.loads((tmp_path / "r" / "ilflow_reward.json").read_text())
+    assert config["training"]["device"] == "cpu"
+    if not torch.cuda.is_available():
+        proc = subprocess.run(base + ["--out", str(tmp_path / "g"), "--device", "cuda"], capture_output=True,
+                              text=True, timeout=600)
+        assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+        assert "--device cuda: CUDA is not available" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+        assert not (tmp_path / "g").exists()

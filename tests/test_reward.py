@@ -373,6 +373,7 @@ def test_side_flows_get_the_expert_flows_optimizer_steps_not_its_epochs():
     assert side_epochs(1000, 9_000, 4_500) == 1000  # never more epochs than the expert flow
     assert side_epochs(1000, 1_000, 10**7) == MIN_SIDE_EPOCHS
     assert side_epochs(2, 900, 90_000) == 2
+    assert side_epochs(1000, 9_000, 4_525, share=0.25) == 498  # the contrast flow on Hopper-v5's 10 demos
 
 
 @pytest.mark.parametrize("env_id", ["Hopper-v5", "Walker2d-v5", "HalfCheetah-v5"])

@@ -94,18 +94,24 @@ def _transitions(episodes) -> tuple[np.ndarray, np.ndarray]:
 
 
 MIN_SIDE_EPOCHS = 50
+# The contrast flow's optimizer steps as a share of the expert flow's. Measured on Hopper-v5
+# (10 demos, research/reward_train_speed.md): 1/4 of the steps left the `contrast` trap
+# margin at 0.998 (0.998 with all of them) and cut the fit from about half of the main fit's
+# time to about a seventh; the state density of degenerate behaviour needs less than the
+# expert's two flows.
+CONTRAST_STEP_SHARE = 0.25
 
 
-def side_epochs(epochs: int, n_demo: int, n_side: int) -> int:
-    """Epochs for the reference and contrast flows: the expert flow's optimizer steps, not its epochs.
+def side_epochs(epochs: int, n_demo: int, n_side: int, share: float = 1.0) -> int:
+    """Epochs for the reference and contrast flows: a share of the expert flow's optimizer steps.
 
     Their data come from env rollouts and can be many times the demos (HalfCheetah never
     terminates: 90 degenerate episodes are 90k states against 9k demo transitions), and
-    the same epoch count made ``reward train`` take hours there. With the same number of
-    optimizer steps as the expert flow (never more epochs than it, at least
-    :data:`MIN_SIDE_EPOCHS`), a side flow costs about what the expert flow costs.
+    the same epoch count made ``reward train`` take hours there. With ``share`` times the
+    optimizer steps of the expert flow (never more epochs than it, at least
+    :data:`MIN_SIDE_EPOCHS`), a side flow costs at most about what the expert flow costs.
     """
-    return int(min(epochs, max(MIN_SIDE_EPOCHS, math.ceil(epochs * n_demo / max(n_side, 1)))))
+    return int(min(epochs, max(MIN_SIDE_EPOCHS, math.ceil(share * epochs * n_demo / max(n_side, 1)))))
 
 
 def train_reward(
@@ -120,6 +126,7 @@ def train_reward(
     contrast: bool = True,
     reference: bool = False,
     seed: int = 0,
+    device: str = "cpu",
     calibrate_expert: str | None = "builtin",
     overwrite: bool = False,
     progress: Callable[[int, float, float | None], None] | None = None,
@@ -145,6 +152,9 @@ def train_reward(
     finite("--h-max", h_max, 0.0)
     at_least("--first-episodes", episodes)
     check_seed("--seed", seed)
+    from ilflow_hub.devices import resolve_device
+
+    device = resolve_device(device)  # before anything is read or written
     out = check_free(out, overwrite=overwrite, what="reward model",
                      inputs=[dataset] + ([calibrate_expert] if calibrate_expert not in (None, "none", "builtin") else []))
     demos = load_demos(dataset)
@@ -160,7 +170,7 @@ def train_reward(
     config = FlowConfig(epochs=epochs, h_max=h_max, noise=noise, state_flow=state_flow)
     stages = _Stages(stage)
     with stages("main flow"):
-        flow, history = train_flow(s, s_next, config, val=val, seed=seed, progress=progress)
+        flow, history = train_flow(s, s_next, config, val=val, seed=seed, progress=progress, device=device)
     reference_flow, reference_info = None, None
     if reference:
         from ilflow_hub.reward.reference import reference_transitions
@@ -169,7 +179,7 @@ def train_reward(
             s_ref, s_next_ref, reference_info = reference_transitions(demos.env_id, s)
             ref_config = FlowConfig(epochs=side_epochs(epochs, len(s), len(s_ref)), h_max=h_max, noise=noise,
                                     state_flow=False)
-            reference_flow, ref_history = train_flow(s_ref, s_next_ref, ref_config, seed=seed + 1)
+            reference_flow, ref_history = train_flow(s_ref, s_next_ref, ref_config, seed=seed + 1, device=device)
         reference_info = {"data": {**reference_info, "transitions": int(len(s_ref))},
                           "training": {"epochs_run": ref_history["epochs_run"], "seconds": ref_history["seconds"],
                                        "final_train_ll": ref_history["train_ll"][-1]}}
@@ -180,9 +190,11 @@ def train_reward(
         with stages("contrast flow", "contrast flow: states of uniform-random, zero and small actions from resets"):
             s_deg, s_next_deg, contrast_info = degenerate_states(demos.env_id)
             # Only its state density is read (form `contrast`): no transition flow to fit.
-            contrast_config = FlowConfig(epochs=side_epochs(epochs, len(s), len(s_deg)), h_max=h_max, noise=noise,
+            contrast_config = FlowConfig(epochs=side_epochs(epochs, len(s), len(s_deg), CONTRAST_STEP_SHARE),
+                                         h_max=h_max, noise=noise,
                                          state_flow=True, transition_flow=False)
-            contrast_flow, deg_history = train_flow(s_deg, s_next_deg, contrast_config, seed=seed + 2)
+            contrast_flow, deg_history = train_flow(s_deg, s_next_deg, contrast_config, seed=seed + 2,
+                                                    device=device)
         contrast_info = {"data": contrast_info,
                          "training": {"epochs_run": deg_history["epochs_run"], "seconds": deg_history["seconds"],
                                       "final_train_ll": deg_history["train_ll"][-1]}}
@@ -206,7 +218,7 @@ def train_reward(
                                       "stopped_early": history["stopped_early"], "best_epoch": history["best_epoch"],
                                       "seconds": history["seconds"], "final_train_ll": history["train_ll"][-1],
                                       "val_ll": history["val_ll"][-1] if history["val_ll"] else None,
-                                      "library_version": __version__},
+                                      "device": str(device), "library_version": __version__},
                             reference=reference_flow, reference_info=reference_info,
                             contrast=contrast_flow, contrast_info=contrast_info)
     s_cal, s_next_cal = val if val is not None else (s, s_next)
@@ -244,9 +256,14 @@ def train_reward(
         "stage_seconds": stages.seconds,
     }
     if figure_numbers:
-        sp = figure_numbers["conditional"].get("noisy_spearman", {})
+        from ilflow_hub.reward.calibrate import FIGURE_KEYS
+
+        form = figure_numbers.get("default_form", "paper")
+        default = figure_numbers[FIGURE_KEYS.get(form, form)]  # the form policy training uses
+        sp = default.get("noisy_spearman", {})
         summary["calibration_summary"] = {
-            "orders_expert_noisy_random": figure_numbers["conditional"].get("orders_expert_noisy_random"),
+            "form": form,
+            "orders_expert_noisy_random": default.get("orders_expert_noisy_random"),
             "spearman_learned_return": sp.get("learned_return"),
             "spearman_logp_mean": sp.get("logp_mean"),
         }
