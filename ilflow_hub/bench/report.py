@@ -102,11 +102,18 @@ def interval_estimates(scores: np.ndarray) -> dict:
     def aggregates(x):
         return np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])
 
-    with warnings.catch_warnings():  # rliable hands arch a RandomState, which arch has deprecated
-        warnings.simplefilter("ignore", FutureWarning)
-        point, interval = rly.get_interval_estimates({"s": np.asarray(scores, dtype=np.float64)}, aggregates,
-                                                     reps=BOOTSTRAP_REPS,
-                                                     random_state=np.random.RandomState(BOOTSTRAP_SEED))
+    # rliable 1.2's StratifiedBootstrap draws its resamples from numpy's global generator (its
+    # random_state only reaches arch, which does not draw them): seed that one, and put it back.
+    state = np.random.get_state()
+    np.random.seed(BOOTSTRAP_SEED)
+    try:
+        with warnings.catch_warnings():  # rliable hands arch a RandomState, which arch has deprecated
+            warnings.simplefilter("ignore", FutureWarning)
+            point, interval = rly.get_interval_estimates({"s": np.asarray(scores, dtype=np.float64)}, aggregates,
+                                                         reps=BOOTSTRAP_REPS,
+                                                         random_state=np.random.RandomState(BOOTSTRAP_SEED))
+    finally:
+        np.random.set_state(state)
     (iqm, mean), ci = point["s"], interval["s"]
     return {"iqm": float(iqm), "iqm_ci": [float(ci[0, 0]), float(ci[1, 0])],
             "mean": float(mean), "mean_ci": [float(ci[0, 1]), float(ci[1, 1])]}
