@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -22,7 +23,11 @@ class _RunByDefault(TyperGroup):
 
 
 app = typer.Typer(cls=_RunByDefault, no_args_is_help=True,
-                  help="Benchmark protocols: env × demos × seed × method trials on Ray, reported with CIs.")
+                  help="Benchmark protocols: env × method × demos × seed trials on Ray, reported with CIs.\n\n"
+                       "ilflow bench PROTOCOL.toml --out DIR [--workers N | --address ADDR] runs `bench run`: "
+                       "--workers N concurrent trials on a local Ray (default: the cores; 127.0.0.1 only, no "
+                       "dashboard), --address ADDR joins an existing Ray cluster instead (DIR on storage every "
+                       "node sees). Rerun the same command to resume.")
 
 
 def _summary_text(summary: dict) -> str:
@@ -38,9 +43,37 @@ def _duration(seconds: float) -> str:
     return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
 
 
+class _Progress:
+    """One line per finished (or failed, or skipped) trial with the count and an ETA, and on a
+    terminal an overall bar of the trials left (rich prints the lines above it)."""
+
+    def __init__(self):
+        self.bar = self.task = None
+
+    def __call__(self, event: dict) -> None:
+        if event["kind"] == "planned" and event["total"] and sys.stderr.isatty():
+            from rich.console import Console
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+                TimeRemainingColumn
+
+            self.bar = Progress(TextColumn("trials"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                                TextColumn("eta"), TimeRemainingColumn(), console=Console(stderr=True), transient=True)
+            self.bar.start()
+            self.task = self.bar.add_task("trials", total=event["total"])
+        _tell(event)
+        if self.bar is not None and event["kind"] in ("done", "failed"):
+            self.bar.update(self.task, completed=event["done"])
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+
+
 def _tell(event: dict) -> None:
-    """One line per finished (or failed, or skipped) trial, with the count and an ETA."""
+    """The line an event gets on stderr (none for ``planned``)."""
     kind = event["kind"]
+    if kind == "planned":
+        return
     if kind == "ray":
         note(event["message"])
         return
@@ -77,10 +110,7 @@ def run(
 ) -> None:
     """Run a protocol's trials on Ray and write OUT/bench.json and OUT/bench.md; rerun to resume.
 
-    Without --address a local Ray starts with --workers CPUs, listening on 127.0.0.1 only, with
-    no dashboard and no job server. Demos and rewards are made once per (env, demo count, data
-    seed) and shared. A failed trial is retried once, then reported; the others go on, and the
-    command exits non-zero naming the failed ones.
+    Without --address a local Ray starts with --workers CPUs, listening on 127.0.0.1 only, with no dashboard and no job server. Demos and rewards are made once per (env, demo count, data seed) and shared. A failed trial is retried once, then reported; the others go on, and the command exits non-zero naming the failed ones.
 
     Examples:
       ilflow bench benchmarks/protocols/smoke.toml --out bench/smoke --workers 2
@@ -89,8 +119,12 @@ def run(
     from ilflow_hub.bench import load_protocol, run_bench
     from ilflow_hub.errors import IlflowError
 
-    summary = run_bench(load_protocol(protocol), out, workers=workers, address=address,
-                        gpus_per_trial=gpus_per_trial, on_event=None if as_json else _tell)
+    progress = _Progress()
+    try:
+        summary = run_bench(load_protocol(protocol), out, workers=workers, address=address,
+                            gpus_per_trial=gpus_per_trial, on_event=None if as_json else progress)
+    finally:
+        progress.close()
     emit(summary, _summary_text(summary), as_json=as_json)
     if summary["failed"]:
         names = "; ".join(f"{f['id']} ({f['error']})" for f in summary["failed"])

@@ -292,6 +292,7 @@ def test_iqm_and_stratified_bootstrap_intervals_match_hand_computed_values():
     assert two["mean"] == pytest.approx(0.5) and two["mean_ci"] == pytest.approx([0.5, 0.5])
 
 
-def test_help_documents_address_and_workers():
-    proc = bench("run", "-h")
+@pytest.mark.parametrize("args", [("-h",), ("run", "-h")])
+def test_help_documents_address_and_workers(args):
+    proc = bench(*args)
     assert proc.returncode == 0 and "--address" in proc.stdout and "--workers" in proc.stdout

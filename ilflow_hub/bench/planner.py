@@ -63,7 +63,18 @@ class Trial:
 
 
 def plan(protocol: Protocol) -> list[Trial]:
-    """Every trial of the protocol once, in grid order (sac-env trials do not depend on demos)."""
+    r"""Every trial of the protocol once, in grid order (sac-env trials do not depend on demos).
+
+    Example:
+        >>> import tempfile
+        >>> from ilflow_hub.bench.config import load_protocol
+        >>> path = Path(tempfile.mkdtemp()) / "p.toml"
+        >>> _ = path.write_text('envs = "Pendulum-v1"\nmethods = ["contrast", "sac-env"]\ndemos = [3, 10]\n'
+        ...                     'seeds = 0\nsteps = 300\n')
+        >>> [t.id for t in plan(load_protocol(path))]  # doctest: +NORMALIZE_WHITESPACE
+        ['Pendulum-v1/contrast/demos3/cpu-300/seed0', 'Pendulum-v1/sac-env/cpu-300/seed0',
+         'Pendulum-v1/contrast/demos10/cpu-300/seed0']
+    """
     trials: dict[str, Trial] = {}
     seed = protocol.settings.data_seed
     for grid in protocol.grids:

@@ -191,14 +191,15 @@ def run_bench(protocol: Protocol, out: str | Path, *, workers: int | None = None
         workers: concurrent trials of a local Ray (default: the number of cores).
         address: an existing Ray cluster to join instead (``ray://…`` or ``host:port``).
         gpus_per_trial: GPUs Ray reserves for each trial (0: trials train on the CPU).
-        on_event: told ``{"kind": "skipped"|"done"|"failed"|"ray", ...}`` as the bench goes.
+        on_event: told ``{"kind": "skipped"|"planned"|"ray"|"done"|"failed", ...}`` as the bench goes
+            (``planned``: how many trials are left to run).
     """
     from ilflow_hub.checks import at_least
 
     at_least("--workers", workers)
     if gpus_per_trial < 0:
         raise IlflowError(f"--gpus-per-trial must be >= 0, got {gpus_per_trial}")
-    out = Path(out)
+    out = Path(out).absolute()  # the workers' working directory is not the driver's
     tell = on_event or (lambda event: None)
     trials = plan(protocol)
     _prepare(out, protocol)
@@ -209,6 +210,7 @@ def run_bench(protocol: Protocol, out: str | Path, *, workers: int | None = None
         else:
             todo.append(trial)
     failed: list[dict] = []
+    tell({"kind": "planned", "total": len(todo), "skipped": len(trials) - len(todo)})
     if todo:
         failed = _run_on_ray(todo, protocol.settings, out, workers=workers or os.cpu_count() or 1, address=address,
                              gpus=gpus_per_trial, tell=tell)
