@@ -109,7 +109,7 @@ def ilflow_row(run_dir: Path, expert: float) -> dict | None:
 
     best = max(ev, key=lambda e: e["learned_return_mean"])
     shaping = meta["shaping"]
-    # Until the fix (docs/locomotion.md, section 10) policy training ignored the shaping's cap;
+    # Until the fix (research/locomotion.md, section 10) policy training ignored the shaping's cap;
     # runs since record how the replay buffer was labelled.
     uncapped = shaping.get("cap") is not None and (meta.get("training_reward") or {}).get("cap") is not True \
         and run_dir.name not in STARTED_AFTER_THE_FIX

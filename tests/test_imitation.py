@@ -283,7 +283,7 @@ def test_the_discount_defaults_to_the_forms_measured_design(reward_dir, tmp_path
     from ilflow_hub.imitation import train_policy
     from ilflow_hub.reward import shaping
 
-    # contrast hops on Hopper-v5 with 0.99 (docs/locomotion.md, section 18); the paper's forms stay undiscounted
+    # contrast hops on Hopper-v5 with 0.99 (research/locomotion.md, section 18); the paper's forms stay undiscounted
     assert shaping.default_gamma("contrast") == 0.99 and shaping.default_gamma("paper") == 1.0
     monkeypatch.setitem(shaping.FORM_GAMMA, "state", 0.95)
     train_policy(str(reward_dir), ENV, 150, tmp_path / "a", form="state", eval_every=150, eval_episodes=2,

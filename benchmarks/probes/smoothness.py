@@ -14,7 +14,7 @@ reports per path (medians over PAIRS paths):
 - fine_over_coarse: total variation on POINTS points / on every 10th of them (1 = no
   structure finer than a tenth of the coarse grid's spacing; it grows with jaggedness).
 
-Writes nothing; prints a table (the numbers go into docs/locomotion.md).
+Writes nothing; prints a table (the numbers go into research/locomotion.md).
 """
 
 import sys

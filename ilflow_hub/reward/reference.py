@@ -2,7 +2,7 @@
 
 The conditional flow ``p̃(s'|s)`` fitted on expert transitions mostly learns what the
 dynamics allow from ``s`` (on Hopper-v5 it scores standing still as high as the expert:
-``docs/locomotion.md``). For deterministic dynamics ``s' = f(s, a)``,
+``research/locomotion.md``). For deterministic dynamics ``s' = f(s, a)``,
 ``log p_E(s'|s) − log p_ref(s'|s) = log π_E(a|s) − log π_ref(a|s)``: the Jacobian of ``f``
 cancels, and what remains is how much more likely the expert's choice is than the
 reference's. The reference here is uniform-random actions, taken
@@ -102,7 +102,7 @@ def degenerate_states(env_id: str, *, seed: int = CONTRAST_SEED) -> tuple[np.nda
     The `contrast` form divides the expert's state density by the density of these states,
     so that what an agent reaches by doing little (standing, lying, falling slowly, flailing)
     scores below what the expert reaches, while states near the expert's stay graded by how
-    much more expert-like than degenerate they are (``docs/locomotion.md``, section 16).
+    much more expert-like than degenerate they are (``research/locomotion.md``, section 16).
 
     Returns:
         ``s, s_next`` (float32, ``(M, d)``: the flow is fitted on transitions, its state

@@ -23,7 +23,7 @@ What is chosen here, and recorded in every run (``run.json``'s ``shaping``):
 ``floor`` and ``scale`` come from the reward model's own calibration numbers, recorded in
 its config at training time (``calibration`` in ilflow_reward.json), so every run of a reward
 is scored on the same scale. :data:`FORMS` names the forms this project measured
-(``docs/locomotion.md`` has the numbers).
+(``research/locomotion.md`` has the numbers).
 
 :class:`LearnedReward` (a reward model under one form) is the one reward every consumer
 computes: policy training's labels, evaluations, ``reward score`` and ``calibrate``, the
@@ -74,7 +74,7 @@ DEFAULT_FORM = "contrast"
 FALLBACK_FORM = "paper"  # the default for rewards without the contrast flow (or its calibration)
 # The discount ``policy train`` uses with a form when none is given: the paper's objective is
 # undiscounted (1.0); `contrast` was measured with 0.99 inside the horizon (the time feature
-# kept, no bootstrap past T), the design that hops on Hopper-v5 (docs/locomotion.md, section 18).
+# kept, no bootstrap past T), the design that hops on Hopper-v5 (research/locomotion.md, section 18).
 FORM_GAMMA = {"contrast": 0.99}
 
 
@@ -109,7 +109,7 @@ def shapings(model) -> dict[str, RewardShaping]:
 def default_form(model) -> str:
     """The form ``policy train`` and the wrapper use when none is named: ``contrast`` where
     the reward supports it (the only form measured to teach Hopper-v5 to hop,
-    ``docs/locomotion.md`` section 18), else the paper's."""
+    ``research/locomotion.md`` section 18), else the paper's."""
     return DEFAULT_FORM if DEFAULT_FORM in shapings(model) else FALLBACK_FORM
 
 
