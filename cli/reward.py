@@ -84,7 +84,7 @@ def train(
     cal = result.get("calibration_summary") or {}
     lines = [f"wrote {out}", f"held-out log-likelihood {result['val_ll']:.3f} per transition (h = 0)"
              if result.get("val_ll") is not None else "no held-out episodes",
-             f"fit {result['seconds']:.0f} s over {result['epochs_run']} epochs",
+             f"main flow fit {result['seconds']:.1f} s over {result['epochs_run']} epochs",
              "stages: " + ", ".join(f"{k} {v:.1f} s" for k, v in result["stage_seconds"].items())]
     if cal:
         spearman = cal.get("spearman_learned_return")
