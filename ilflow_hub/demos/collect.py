@@ -46,6 +46,13 @@ def resolve_expert(expert: str, env_id: str, env, *, deterministic: bool = True)
                           else None)
 
 
+def _with_noise(action: np.ndarray, level: float, rng: np.random.Generator, low: np.ndarray,
+                high: np.ndarray) -> np.ndarray:
+    """``action`` plus Gaussian noise of std ``level`` half-ranges of the bounds, clipped to them."""
+    half = (high - low) / 2
+    return np.clip(action + level * half * rng.standard_normal(action.shape).astype(np.float32), low, high)
+
+
 def collect_episodes(
     env_id: str,
     episodes: int,
@@ -79,7 +86,6 @@ def collect_episodes(
     own_env = env is None
     env = env or make_env(env_id)
     low, high = env.action_space.low.astype(np.float32), env.action_space.high.astype(np.float32)
-    half = (high - low) / 2
     rng = np.random.default_rng(seed)
     out = []
     try:
@@ -92,7 +98,7 @@ def collect_episodes(
                 a = rng.uniform(low, high).astype(np.float32) if policy.act is None else \
                     np.asarray(policy.act(obs, rng), np.float32)
                 if level:
-                    a = np.clip(a + level * half * rng.standard_normal(a.shape).astype(np.float32), low, high)
+                    a = _with_noise(a, level, rng, low, high)
                 return a
 
             ep = rollout(env, act, seed + i, action_noise=level)
@@ -136,7 +142,6 @@ def collect_episodes_batched(
     probe = make_env(env_id)
     low, high = probe.action_space.low.astype(np.float32), probe.action_space.high.astype(np.float32)
     probe.close()
-    half = (high - low) / 2
     rngs = [np.random.default_rng([seed, i]) for i in range(episodes)]
 
     def act_rows(obs: np.ndarray, rows: list[int]) -> np.ndarray:
@@ -148,8 +153,7 @@ def collect_episodes_batched(
             actions = np.stack([np.asarray(policy.act(o, rngs[i]), np.float32) for o, i in zip(obs, rows)])
         for j, i in enumerate(rows):
             if levels[i]:
-                noise = levels[i] * half * rngs[i].standard_normal(actions[j].shape).astype(np.float32)
-                actions[j] = np.clip(actions[j] + noise, low, high)
+                actions[j] = _with_noise(actions[j], levels[i], rngs[i], low, high)
         return actions
 
     noisy = noise_range is not None or bool(action_noise)
