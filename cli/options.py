@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+import os
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -28,6 +31,30 @@ def checked_by(check):
     return callback
 
 
+#: Multiplies every ``--steps`` and ``--epochs`` (at least 1 remains): a smoke run of a command as
+#: written, at a fraction of its budget (how the test suite runs the README's and the cards' commands).
+BUDGET_SCALE_ENV = "ILFLOW_BUDGET_SCALE"
+
+
+def scaled_budget(param: typer.CallbackParam, value):
+    """A budget option (``--steps``, ``--epochs``) times ``ILFLOW_BUDGET_SCALE`` (unset or empty: 1),
+    said on stderr when it changes the value; a scale outside ``(0, 1]`` is a usage error."""
+    raw = os.environ.get(BUDGET_SCALE_ENV, "").strip()
+    if value is None or not raw:
+        return value
+    try:
+        scale = float(raw)
+    except ValueError:
+        scale = math.nan
+    if not 0 < scale <= 1:
+        raise typer.BadParameter(f"{BUDGET_SCALE_ENV}={raw!r} must be a number in (0, 1] (unset it for the "
+                                 "full budget)", param=param)
+    scaled = max(1, round(value * scale))
+    if scaled != value:
+        print(f"note: {BUDGET_SCALE_ENV}={raw}: {max(param.opts, key=len)} {value} -> {scaled}", file=sys.stderr)
+    return scaled
+
+
 def seed_option(help: str):
     """``--seed`` under the one rule for seeds, ``0 <= seed < 2**32`` (:func:`ilflow_hub.checks.seed`)."""
     return typer.Option("--seed", callback=checked_by(checks.seed), help=f"{help} 0 <= seed < 2**32.")
@@ -51,7 +78,8 @@ MaxBytesOpt = Annotated[int | None, typer.Option("--max-bytes", min=1, help="Ref
 
 # Training runs (`expert train`, `policy train`): one meaning per option.
 RunOutOpt = Annotated[Path, typer.Option("--out", help="Run directory (never overwritten; see --resume).")]
-StepsOpt = Annotated[int, typer.Option("--steps", help="Total env steps (a resumed run continues to this total).")]
+StepsOpt = Annotated[int, typer.Option("--steps", callback=scaled_budget,
+                                        help="Total env steps (a resumed run continues to this total).")]
 RunSeedOpt = Annotated[int | None, seed_option("Run seed (default 0).")]
 PresetOpt = Annotated[str | None, typer.Option("--preset", help="SAC preset: cpu (default) or paper.")]
 ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its checkpoint; "
@@ -68,6 +96,7 @@ DeviceOpt = Annotated[str, typer.Option("--device", callback=checked_by(check_de
 # Reward models: one meaning per option.
 RewardOpt = Annotated[str, typer.Option("--reward", help="Reward model: a path or user/name[@rev].")]
 StateWeightOpt = Annotated[float, state_weight_option()]
+EpochsOpt = Annotated[int, typer.Option("--epochs", callback=scaled_budget, help="Passes over the transitions (paper: 1000).")]
 FitSeedOpt = Annotated[int, seed_option("Seed of the flows' initialization and batches.")]
 
 # Demo collection.

@@ -10,6 +10,7 @@ import typer
 
 from ilflow_hub.cli.options import (
     DeviceOpt,
+    EpochsOpt,
     FitSeedOpt,
     JsonOpt,
     OverwriteOpt,
@@ -30,7 +31,7 @@ app = typer.Typer(help="Flow reward models log p(s'|s,h): train, score, calibrat
 def train(
     dataset: Annotated[str, typer.Option("--dataset", help="Demo set: a path or user/name[@rev].")],
     out: Annotated[Path, typer.Option("--out", help="Artifact directory (must not exist).")],
-    epochs: Annotated[int, typer.Option("--epochs", help="Passes over the transitions (paper: 1000).")] = 1000,
+    epochs: EpochsOpt = 1000,
     h_max: Annotated[float, typer.Option("--h-max", help="Largest noise level, in state std units.")] = 4.5,
     noise: Annotated[str, typer.Option("--noise", help="normal or cauchy.")] = "normal",
     first_episodes: Annotated[int | None, typer.Option("--first-episodes",

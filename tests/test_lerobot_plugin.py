@@ -195,9 +195,17 @@ def test_bad_use_gives_one_line_errors(trained, tmp_path):
         _lerobot_reward(reward_dir, h=0.3)
 
 
-def test_plugin_package_is_lazy_and_lerobots_loader_registers_it():
-    lazy = "import sys, ilflow_hub, ilflow_hub.lerobot_plugin; assert 'lerobot' not in sys.modules, sorted(sys.modules)"
+def test_importing_the_plugin_registers_it_and_only_the_plugin_imports_lerobot():
+    """``import ilflow_hub.lerobot_plugin`` alone is what a LeRobot user writes (the README's snippet):
+    it must register the type; ``import ilflow_hub`` and the other subpackages must not import LeRobot."""
+    lazy = ("import sys, ilflow_hub, ilflow_hub.reward, ilflow_hub.hub, ilflow_hub.policy, ilflow_hub.demos; "
+            "assert 'lerobot' not in sys.modules, sorted(m for m in sys.modules if 'lerobot' in m)")
     proc = subprocess.run([sys.executable, "-c", lazy], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    registers = ("import ilflow_hub.lerobot_plugin\n"
+                 "from lerobot.configs.rewards import RewardModelConfig\n"
+                 "assert 'ilflow_flow' in RewardModelConfig.get_known_choices(), RewardModelConfig.get_known_choices()")
+    proc = subprocess.run([sys.executable, "-c", registers], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
 
     from lerobot.configs.parser import load_plugin

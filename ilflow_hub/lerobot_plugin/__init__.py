@@ -3,29 +3,33 @@
 LeRobot's triad: ``configuration_ilflow`` (:class:`IlflowFlowConfig`, registered with
 ``@RewardModelConfig.register_subclass("ilflow_flow")``), ``modeling_ilflow``
 (:class:`IlflowFlowRewardModel`, found by LeRobot's naming convention) and
-``processor_ilflow`` (``make_ilflow_flow_pre_post_processors``). Touching any name
-below registers the type, and so does LeRobot's ``--*.discover_packages_path=
+``processor_ilflow`` (``make_ilflow_flow_pre_post_processors``). Importing this package
+registers the type, and so does LeRobot's ``--*.discover_packages_path=
 ilflow_hub.lerobot_plugin`` (it imports every submodule)::
 
-    from lerobot.rewards import make_reward_model, make_reward_model_config
-    from ilflow_hub.lerobot_plugin import IlflowFlowConfig  # registers "ilflow_flow"
+    import ilflow_hub.lerobot_plugin  # registers "ilflow_flow"
+    from lerobot.configs.rewards import RewardModelConfig
+    from lerobot.rewards import make_reward_model
 
-    model = make_reward_model(make_reward_model_config("ilflow_flow", pretrained_path="rewards/pendulum"))
-    reward = model.compute_reward({"observation.state": states})  # states (B, 2, d): s, s'
-    # policy training's reward of the artifact's default form; form="paper" in the config for the seed's
+    config = RewardModelConfig.from_pretrained("rewards/pendulum")  # -> IlflowFlowConfig
+    config.pretrained_path = "rewards/pendulum"
+    reward = make_reward_model(config).compute_reward({"observation.state": states})  # (B, 2, d): s, s'
 
-Names are imported lazily so that importing this package does not import LeRobot.
+This package is the one place that imports LeRobot on import (the config class must be
+registered before LeRobot decodes a ``config.json``); ``import ilflow_hub`` and every other
+subpackage stay free of it. The model and processor classes load on first use.
 """
 
 from __future__ import annotations
 
 from ilflow_hub.lazy import lazy_exports
+from ilflow_hub.lerobot_plugin.configuration_ilflow import IlflowFlowConfig
 
 _EXPORTS = {
-    "IlflowFlowConfig": "ilflow_hub.lerobot_plugin.configuration_ilflow",
     "IlflowFlowRewardModel": "ilflow_hub.lerobot_plugin.modeling_ilflow",
     "make_ilflow_flow_pre_post_processors": "ilflow_hub.lerobot_plugin.processor_ilflow",
 }
 
-__getattr__, __all__ = lazy_exports(__name__, _EXPORTS)
-
+_lazy_getattr, _lazy_names = lazy_exports(__name__, _EXPORTS)
+__getattr__ = _lazy_getattr
+__all__ = sorted(["IlflowFlowConfig", *_lazy_names])
