@@ -11,21 +11,42 @@ import glob
 import os
 import shutil
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
 from ilflow_hub.errors import IlflowError
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
+_UMASK_LOCK = threading.Lock()
+
+
+def current_umask() -> int:
+    """The process's umask, read without changing it where the OS tells it (Linux's ``/proc``).
+
+    The only portable way to read it, ``os.umask(0)`` then back, sets it process-wide for a
+    moment: a file another thread creates meanwhile (TensorBoard's and Rerun's writers run
+    beside training) would be created world-writable. That fallback runs under a lock, so at
+    least our own callers never interleave.
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii", errors="replace") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with _UMASK_LOCK:
+        mask = os.umask(0o077)  # the safe value while it is out, should a thread create a file now
+        os.umask(mask)
     return mask
 
 
 def published_mode(directory: bool) -> int:
-    """The mode a plain ``open``/``mkdir`` would give (tempfile's are private: 0600/0700)."""
-    return (0o777 if directory else 0o666) & ~_umask()
+    """The mode a plain ``open``/``mkdir`` would give under the user's umask (0644/0755 under
+    022, 0600/0700 under 077), for outputs written through private temporaries (tempfile's
+    are 0600/0700 whatever the umask)."""
+    return (0o777 if directory else 0o666) & ~current_umask()
 
 
 def _temp_prefix(path: Path) -> str:

@@ -47,3 +47,86 @@ def test_temporaries_of_a_killed_writer_are_cleaned_by_the_next_one(tmp_path):
         (d / "x").write_text("1")
     atomic_write_text(tmp_path / "f.json", "{}")
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["out", "f.json", alive.name])
+
+
+def test_reading_the_umask_never_changes_it_for_other_threads(tmp_path):
+    """``published_mode`` runs beside writer threads (TensorBoard's, Rerun's): while it reads the
+    umask, a file created elsewhere still gets the user's mode, never a world-writable one."""
+    import threading
+
+    from ilflow_hub.atomic import current_umask, published_mode
+
+    old = os.umask(0o022)
+    stop = threading.Event()
+    created: list[Path] = []
+
+    def create_files() -> None:
+        while not stop.is_set() and len(created) < 2000:
+            p = tmp_path / f"f{len(created)}"
+            p.write_bytes(b"")
+            created.append(p)
+
+    writer = threading.Thread(target=create_files)
+    try:
+        writer.start()
+        for _ in range(2000):
+            assert published_mode(directory=False) == 0o644 and current_umask() == 0o022
+        stop.set()
+        writer.join()
+    finally:
+        stop.set()
+        os.umask(old)
+    modes = {stat.S_IMODE(p.stat().st_mode) for p in created}
+    assert created and modes == {0o644}
+
+
+@pytest.fixture(scope="module", params=[0o022, 0o077], ids=["umask 022", "umask 077"])
+def expert_run_under_umask(request, tmp_path_factory) -> tuple[Path, int]:
+    """A short expert run (policy weights, checkpoint, log, TensorBoard, curves, lock) and a Rerun
+    recording, written under one umask."""
+    import gymnasium as gym
+
+    from ilflow_hub.experts.train import train_expert
+    from ilflow_hub.viz import RolloutRecorder
+
+    mask = request.param
+    root = tmp_path_factory.mktemp(f"umask{mask:03o}")
+    before = os.umask(mask)
+    try:
+        train_expert("Pendulum-v1", 200, root / "run", eval_every=200, eval_episodes=1, learning_starts=100,
+                     tensorboard=True)
+        env = gym.make("Pendulum-v1")
+        with RolloutRecorder(root / "run" / "rollouts.rrd", "Pendulum-v1") as rec:
+            env.reset(seed=0)
+            rec.begin_episode(env, "eval_000200/ep_0")
+            rec.log_step(1, env, env_reward=env.step(env.action_space.sample())[1])
+        env.close()
+    finally:
+        os.umask(before)
+    return root / "run", mask
+
+
+def test_every_output_of_a_run_follows_the_umask(expert_run_under_umask):
+    """Issue 23 item 7: policy weights, the checkpoint, rollouts.rrd and everything else get
+    ``0666 & ~umask`` (``0777 & ~umask`` for directories), as a plain ``open`` would."""
+    run, mask = expert_run_under_umask
+    modes = {p.relative_to(run).as_posix(): stat.S_IMODE(p.stat().st_mode) for p in [run, *run.rglob("*")]}
+    assert {"best/model.safetensors", "policy/model.safetensors", "checkpoint/state.safetensors", "rollouts.rrd",
+            "metrics.jsonl", ".lock"} <= set(modes)
+    assert any(name.startswith("tensorboard/") for name in modes)
+    wrong = {name: oct(m) for name, m in modes.items()
+             if m != ((0o777 if (run / name).is_dir() else 0o666) & ~mask)}
+    assert not wrong, f"under umask {mask:03o}: {wrong}"
+
+
+def test_the_run_lock_follows_a_group_writable_umask(tmp_path):
+    """Under umask 002 (user-private groups) the lock is 0664 like the rest, not a fixed 0644."""
+    from ilflow_hub.runlog import LOCK_NAME, RunLock
+
+    before = os.umask(0o002)
+    try:
+        lock = RunLock(tmp_path).acquire()
+        lock.release()
+    finally:
+        os.umask(before)
+    assert stat.S_IMODE((tmp_path / LOCK_NAME).stat().st_mode) == 0o664
