@@ -1,5 +1,9 @@
 """Locomotion from 10 demos: IL-flOw per reward form against SAC on the env reward, same budget.
 
+The forms are the product's (``contrast``, the default, and ``paper``); the runs of the forms
+ruled out on the way are kept in ``research/results/locomotion_forms.json``. Its check:
+``.venv/bin/python -m pytest benchmarks`` (outside the product's test suite).
+
 Per env, through the CLI (each step skipped when its output exists, resumed when interrupted):
 
     ilflow demos collect --env ENV --episodes 10 --expert builtin --seed 0 --out WORK/ENV/demos
@@ -41,9 +45,6 @@ ILFLOW = [sys.executable, "-m", "ilflow_hub.cli.main"]
 ENVS = ("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5")
 EVAL_EVERY = 15_000
 PEER_DESIGN = "SAC on the env reward (cpu preset, gamma 0.99)"  # `expert train`'s classic mode
-# Started with the fixed trainer (the cap fix is in 8eb754e, 09:29) but before run.json
-# recorded how the buffer is labelled (b1dfe7b): capped, though run.json does not say so.
-STARTED_AFTER_THE_FIX = {"il_guarded_g99_s0"}
 
 
 def run(*args: str) -> None:
@@ -109,10 +110,6 @@ def ilflow_row(run_dir: Path, expert: float) -> dict | None:
 
     best = max(ev, key=lambda e: e["learned_return_mean"])
     shaping = meta["shaping"]
-    # Until the fix (research/locomotion.md, section 10) policy training ignored the shaping's cap;
-    # runs since record how the replay buffer was labelled.
-    uncapped = shaping.get("cap") is not None and (meta.get("training_reward") or {}).get("cap") is not True \
-        and run_dir.name not in STARTED_AFTER_THE_FIX
     reward = reward_config(Path(meta["reward"]["ref"])) if Path(meta["reward"]["ref"]).is_dir() else None
     form = shaping.get("form")
     margin = (reward or {}).get("audit", {}).get("forms", {}).get(form, {}).get("trap_margin")
@@ -120,9 +117,7 @@ def ilflow_row(run_dir: Path, expert: float) -> dict | None:
             "reward": meta["reward"]["ref"], "trap_margin": margin,
             "design": (shaping.get("form", "custom") if shaping.get("form") != "custom" or shaping.get("state_weight") != 1
                        else "paper, w=1") + (f", gamma {meta['gamma']:g}" if meta.get("gamma", 1.0) != 1.0 else "")
-            + sac_label(run_dir, meta.get("preset"))
-            + (", trained uncapped (before the fix)" if uncapped else ""),
-            "trained_with_cap": None if shaping.get("cap") is None else not uncapped,
+            + sac_label(run_dir, meta.get("preset")),
             "shaping": shaping, "gamma": meta.get("gamma", 1.0),
             "normalized_best": norm(best["return_mean"]), "best_step": best["step"],
             "normalized_last": norm(ev[-1]["return_mean"]), "return_best": best["return_mean"],
@@ -157,6 +152,15 @@ def bundled_peer(env: str, expert: float, random: float | None) -> dict | None:
             "normalized_max": (info["selection_return_mean"] - random) / (expert - random), "max_step": info["steps"],
             "source": "the bundled expert's training run (ilflow_hub/experts/bundled/manifest.json): its best "
                       "periodic evaluation, selected by the env return; no curve recorded"}
+
+
+def product_margins(reward_cfg: dict) -> dict[str, float]:
+    """The trap margins of the product's forms (``paper``, ``paper, w=1``, ``contrast``) in a reward's
+    audit; rewards of format 2 also audited forms that are no longer offered."""
+    from ilflow_hub.reward.shaping import FORMS
+
+    forms = reward_cfg.get("audit", {}).get("forms", {})
+    return {k: f["trap_margin"] for k, f in forms.items() if k.split(",")[0] in FORMS}
 
 
 def run_name(form: str, gamma: float, seed: int) -> str:
@@ -221,7 +225,7 @@ def main() -> None:
             continue
         expert = reward_cfg["dataset"]["return_mean"]
         entry = results["envs"].setdefault(env, {})
-        entry["trap_margin"] = {k: f["trap_margin"] for k, f in reward_cfg.get("audit", {}).get("forms", {}).items()}
+        entry["trap_margin"] = product_margins(reward_cfg)
         rows = [r for d in sorted(w.glob("il_*")) if (r := ilflow_row(d, expert)) is not None]
         random = rows[0]["random_return"] if rows else None
         peers = [r for d in sorted(w.glob("sac_env_s*"))

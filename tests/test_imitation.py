@@ -292,30 +292,3 @@ def test_the_discount_defaults_to_the_forms_measured_design(reward_dir, tmp_path
     train_policy(str(reward_dir), ENV, 150, tmp_path / "b", form="state", gamma=1.0, eval_every=150,
                  eval_episodes=2, learning_starts=100)  # given, it wins
     assert json.loads((tmp_path / "b" / "run.json").read_text())["gamma"] == 1.0
-
-
-def test_locomotion_benchmark_labels_runs_by_the_sac_settings_they_trained_with(tmp_path):
-    """benchmarks/locomotion.py keys its rows by design: a fixed-alpha run must not land on the learned-alpha row."""
-    import importlib.util
-
-    from ilflow_hub.sac.config import preset
-
-    path = Path(__file__).parents[1] / "benchmarks" / "locomotion.py"
-    spec = importlib.util.spec_from_file_location("locomotion_benchmark", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    (tmp_path / "checkpoint").mkdir()
-    state = tmp_path / "checkpoint" / "state.json"
-
-    def label(**changes):
-        state.write_text(json.dumps({"config": preset("cpu").replace(**changes).to_dict()}))
-        return bench.sac_label(tmp_path, "custom")
-
-    assert label(gamma=0.99, buffer_size=300_000, learning_starts=256) == ""  # set by policy train, labelled apart
-    assert label(alpha=0.5) == ""  # the start of a learned temperature
-    assert label(autotune_alpha=False, alpha=0.1) == ", alpha 0.1 fixed"
-    assert label(tau=0.01, batch_size=512) == ", batch_size 512, tau 0.01"
-    state.write_text(json.dumps({"config": preset("paper").replace(gamma=0.99).to_dict()}))
-    assert bench.sac_label(tmp_path, "paper") == ", preset paper"  # compared with its own preset
-    state.unlink()
-    assert bench.sac_label(tmp_path, "cpu") == "" and bench.sac_label(tmp_path, "paper") == ", preset paper"

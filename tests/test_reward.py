@@ -376,11 +376,12 @@ def test_side_flows_get_the_expert_flows_optimizer_steps_not_its_epochs():
     assert side_epochs(1000, 9_000, 4_525, share=0.25) == 498  # the contrast flow on Hopper-v5's 10 demos
 
 
-@pytest.mark.parametrize("env_id", ["Hopper-v5", "Walker2d-v5", "HalfCheetah-v5"])
-def test_benchmark_rewards_load_with_their_contrast_form(env_id):
-    """benchmarks/rewards/ holds the rewards benchmarks/locomotion.py reuses: they must stay loadable."""
+def test_a_format_2_reward_loads_with_its_contrast_form():
+    """A reward the release before format 3 wrote (tests/data: a reference flow, a contrast transition
+    flow nothing reads, the audit of forms no longer offered) loads and trains with `contrast`."""
     from ilflow_hub.reward.shaping import default_form
 
-    model = FlowRewardModel.from_pretrained(Path(__file__).parents[1] / "benchmarks" / "rewards" / env_id)
-    assert model.config["env_id"] == env_id and model.has_contrast and default_form(model) == "contrast"
+    model = FlowRewardModel.from_pretrained(Path(__file__).parent / "data" / "reward-format2-hopper")
+    assert model.config["format_version"] == 2 and model.config["env_id"] == "Hopper-v5"
+    assert model.has_contrast and default_form(model) == "contrast"
     assert model.config["audit"]["forms"]["contrast"]["trap_margin"] > 0.9

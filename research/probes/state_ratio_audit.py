@@ -8,7 +8,7 @@ uniform random, zero actions, 0.1 × random, and the states of the FIT runs' fin
 policies (held out from the reference: does the ratio generalize to adversaries it never saw?).
 Shaped: clip(r, 0, cap) / cap with cap = the expert's median ratio; return = sum over an episode.
 
-    FIT=run1,run2 TEST=run3,run4 EPOCHS=300 python benchmarks/probes/state_ratio_audit.py REWARD OUT
+    FIT=run1,run2 TEST=run3,run4 EPOCHS=300 python research/probes/state_ratio_audit.py REWARD OUT
 """
 
 import json
@@ -24,7 +24,7 @@ from ilflow_hub.envs.registry import make_env
 from ilflow_hub.envs.rollout import EVAL_SEED
 from ilflow_hub.flow import FlowConfig, train_flow
 from ilflow_hub.imitation.evaluate import rollout
-from ilflow_hub.imitation.run import RunFiles, load_run
+from research_forms import RunFiles, load_run
 from ilflow_hub.reward import FlowRewardModel
 from ilflow_hub.reward.audit import zero_policy
 

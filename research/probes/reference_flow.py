@@ -1,6 +1,6 @@
 """Probe (issue 8): fit a reference flow on non-expert behaviour (random, zero, small random) of ENV.
 
-    python benchmarks/probes/reference_flow.py ENV OUT EPOCHS
+    python research/probes/reference_flow.py ENV OUT EPOCHS
 
 Saved as a reward artifact so that its log-probs can be subtracted from a reward's (density ratio).
 """

@@ -11,7 +11,7 @@ Per k: the median and mean of log p_E over each behaviour's windows, and a shape
 return: clip((lp − floor) / (expert median − floor), 0, 1) summed over an episode, with
 floor = the zero-action median (a fall earns 0 afterwards, as in training).
 
-    K=1,8,25 EPOCHS=300 python benchmarks/probes/window_audit.py DEMOS RUN [RUN ...]
+    K=1,8,25 EPOCHS=300 python research/probes/window_audit.py DEMOS RUN [RUN ...]
 """
 
 import json
@@ -29,7 +29,7 @@ from ilflow_hub.envs.registry import make_env
 from ilflow_hub.envs.rollout import EVAL_SEED
 from ilflow_hub.flow import FlowConfig, train_flow
 from ilflow_hub.imitation.evaluate import rollout
-from ilflow_hub.imitation.run import RunFiles, load_run
+from research_forms import RunFiles, load_run
 from ilflow_hub.reward.audit import zero_policy
 
 torch.set_num_threads(1)

@@ -6,7 +6,7 @@ visits but a policy can hold by standing still. This probe scores, under a rewar
 flows, held-out-like expert states against (a) the mean expert state, (b) the mean pose
 with zero velocities (standing), and the transitions s -> s for both (holding still).
 
-    python benchmarks/probes/cycle_center.py REWARD_DIR DEMOS_DIR
+    python research/probes/cycle_center.py REWARD_DIR DEMOS_DIR
 """
 
 import json

@@ -1,6 +1,6 @@
 """Probe (issue 8): give an existing reward artifact the reference flow and recalibrate it.
 
-    python benchmarks/probes/attach_reference.py REWARD_DIR OUT_DIR [EPOCHS]
+    python research/probes/attach_reference.py REWARD_DIR OUT_DIR [EPOCHS]
 
 Fits ``p_ref(s'|s)`` on uniform-random actions from the reward's training demo states and
 from resets (:mod:`ilflow_hub.reward.reference`), recomputes the calibration numbers
@@ -14,12 +14,9 @@ import torch
 from ilflow_hub.atomic import atomic_dir
 from ilflow_hub.demos import load_demos
 from ilflow_hub.flow import FlowConfig, train_flow
-from ilflow_hub.reward import FlowRewardModel
-from ilflow_hub.reward.audit import run_audit
 from ilflow_hub.reward.card import write_card
-from ilflow_hub.reward.fit import shaping_numbers
-from ilflow_hub.reward.reference import reference_transitions
-from ilflow_hub.reward.shaping import RewardShaping, usable_forms
+from research_forms import (FlowRewardModel, RewardShaping, reference_transitions, run_audit, shaping_numbers,
+                            usable_forms)
 
 torch.set_num_threads(1)
 src, out = sys.argv[1], sys.argv[2]

@@ -11,7 +11,7 @@ Candidates (all at h = 0, floor 0 after the shift):
   ratio+hinge T ratio + w · min(log p(s') − T, 0), T = the expert's state median − M nats
   state         the `state` form (zero level random at h_max)
 
-    MARGINS=5,10 python benchmarks/probes/adversary_audit.py REWARD DEMOS RUN [RUN ...]
+    MARGINS=5,10 python research/probes/adversary_audit.py REWARD DEMOS RUN [RUN ...]
 """
 
 import json
@@ -26,10 +26,8 @@ from ilflow_hub.demos.collect import ResolvedPolicy, collect_episodes, resolve_e
 from ilflow_hub.envs.registry import make_env
 from ilflow_hub.envs.rollout import EVAL_SEED
 from ilflow_hub.imitation.evaluate import rollout
-from ilflow_hub.imitation.run import RunFiles, load_run
-from ilflow_hub.reward import FlowRewardModel
 from ilflow_hub.reward.audit import zero_policy
-from ilflow_hub.reward.shaping import RewardShaping
+from research_forms import FlowRewardModel, RewardShaping, RunFiles, load_run
 
 torch.set_num_threads(1)
 MARGINS = tuple(float(m) for m in os.environ.get("MARGINS", "5,10").split(","))

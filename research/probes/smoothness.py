@@ -1,6 +1,6 @@
 """Probe (issue 8): is the learned reward jagged between nearby transitions?
 
-    python benchmarks/probes/smoothness.py REWARD_DIR [PAIRS] [POINTS]
+    python research/probes/smoothness.py REWARD_DIR [PAIRS] [POINTS]
 
 The flows use sine activations with omega0 = 2 pi, which could make log p oscillate at a
 scale finer than the data. Along straight lines from a uniform-random transition to a

@@ -4,7 +4,7 @@ Rolls out a run's policy (2 evaluation episodes), and prints per state dimension
 agent's mean and the expert's mean/std (z-score of the agent's mean), plus the reward's
 state and conditional log-probs of the agent's states/transitions against the expert's.
 
-    python benchmarks/probes/agent_states.py RUN_DIR DEMOS_DIR
+    python research/probes/agent_states.py RUN_DIR DEMOS_DIR
 """
 
 import json
@@ -17,7 +17,7 @@ import torch
 from ilflow_hub.demos import load_demos
 from ilflow_hub.envs.rollout import EVAL_SEED
 from ilflow_hub.imitation.evaluate import rollout
-from ilflow_hub.imitation.run import RunFiles, load_run
+from research_forms import RunFiles, load_run
 
 torch.set_num_threads(1)
 setup = load_run(RunFiles(Path(sys.argv[1])))

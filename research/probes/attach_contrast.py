@@ -1,6 +1,6 @@
 """Probe (issue 8): give an existing reward artifact the flow of degenerate behaviour (form `contrast`).
 
-    python benchmarks/probes/attach_contrast.py REWARD_DIR OUT_DIR [EPOCHS]
+    python research/probes/attach_contrast.py REWARD_DIR OUT_DIR [EPOCHS]
 
 Fits ``p_D(s')`` on the states of uniform-random, zero and small actions from the resets
 (:func:`ilflow_hub.reward.reference.degenerate_states`, as ``reward train`` does), recomputes
@@ -14,12 +14,10 @@ import torch
 from ilflow_hub.atomic import atomic_dir
 from ilflow_hub.demos import load_demos
 from ilflow_hub.flow import FlowConfig, train_flow
-from ilflow_hub.reward import FlowRewardModel
-from ilflow_hub.reward.audit import audit_table, run_audit
+from ilflow_hub.reward.audit import audit_table
 from ilflow_hub.reward.card import write_card
-from ilflow_hub.reward.fit import shaping_numbers
-from ilflow_hub.reward.reference import degenerate_states
-from ilflow_hub.reward.shaping import RewardShaping, usable_forms
+from ilflow_hub.reward.degenerate import degenerate_states
+from research_forms import FlowRewardModel, RewardShaping, run_audit, shaping_numbers, usable_forms
 
 torch.set_num_threads(1)
 src, out = sys.argv[1], sys.argv[2]
