@@ -5,7 +5,7 @@ Runs (or, where its output directory already exists, reuses) the chain through t
     ilflow expert train  --env Hopper-v5 --steps 200000 --out WORK/sac_env        (the env-reward peer)
     ilflow demos collect --env Hopper-v5 --episodes 10 --expert builtin --out WORK/demos
     ilflow reward train  --dataset WORK/demos --out WORK/reward
-    ilflow policy train  --reward WORK/reward --env Hopper-v5 --steps 100000 --state-weight W --out WORK/il_wW
+    ilflow policy train  --reward WORK/reward --env Hopper-v5 --steps 100000 --form paper --state-weight W --out WORK/il_wW
 
 and prints, per evaluation step, the true env return (10 fixed seeds) of each run and its
 normalized return (agent - random) / (expert - random), with the expert's return taken from
@@ -66,7 +66,7 @@ def main() -> None:
                 "--resume")
         else:
             run("policy", "train", "--reward", str(w / "reward"), "--env", "Hopper-v5", "--steps", str(args.il_steps),
-                "--state-weight", f"{wt:g}", "--eval-every", "5000", "--out", str(w / name))
+                "--form", "paper", "--state-weight", f"{wt:g}", "--eval-every", "5000", "--out", str(w / name))
 
     runs = {"sac_env_reward": evals(w / "sac_env"), **{f"ilflow_w{wt:g}": evals(w / n) for wt, n in names.items()}}
     meta = json.loads((w / names[weights[0]] / "run.json").read_text())

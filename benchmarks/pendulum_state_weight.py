@@ -46,7 +46,7 @@ def main() -> None:
         for w in (float(x) for x in args.weights.split(",")):
             run = work / f"run_w{w:g}_s{seed}"
             t0 = time.perf_counter()
-            s = train_policy(str(reward), q.env_id, args.steps, run, seed=seed, state_weight=w,
+            s = train_policy(str(reward), q.env_id, args.steps, run, seed=seed, form="paper", state_weight=w,
                              config=q.sac_config(), resume=(run / "checkpoint").is_dir())
             results.append({"seed": seed, "state_weight": w, "normalized_return": s["normalized_return"],
                             "return_mean": s["return_mean"], "return_std": s["return_std"],

@@ -16,7 +16,7 @@ Implemented as an equivalent shift that needs no knowledge of t or T at reward t
 For every episode, ``Σ_t r'_t = (Σ_{t<k} max(r_t, floor) + floor · (T - k) - floor · T) / scale``:
 the absorbing-state return minus a constant (``floor · T``) divided by a positive
 constant, so both rank all policies identically. This is the "clip at a floor and shift"
-rule measured in DESIGN.md ("Measured so far"). Note that a very low floor is also an
+rule measured in ``research/locomotion.md`` (§1, §2). Note that a very low floor is also an
 alive bonus: validate imitation on an env where survival is not the task.
 """
 
