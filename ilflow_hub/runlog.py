@@ -65,9 +65,14 @@ def read_metrics(path: Path) -> list[dict]:
     return events
 
 
-# metrics.jsonl event kind → {event key: TensorBoard tag}
+# metrics.jsonl event kind → {event key: TensorBoard tag}. ``train`` is the SAC trainer's event
+# every ``log_every`` env steps (Trainer.training_event): the update's scalars under CleanRL's
+# names, averaged over the interval, and env steps/s (SB3's time/fps).
 TENSORBOARD_SCALARS = {
     "episode": {"return": "train/episode_return", "length": "train/episode_length"},
+    "train": {**{k: f"train/{k}" for k in ("qf_loss", "actor_loss", "alpha", "alpha_loss", "entropy", "qf1_value",
+                                           "qf2_value")},
+              "env_steps_per_s": "time/env_steps_per_s"},
     "eval": {"return_mean": "eval/return_mean", "learned_return_mean": "eval/learned_return_mean",
              "normalized_return": "eval/normalized_return", "h_mean": "eval/h_mean"},
     "final": {"return_mean": "final/return_mean"},

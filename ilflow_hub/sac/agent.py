@@ -15,6 +15,12 @@ from ilflow_hub.sac.buffer import Batch
 from ilflow_hub.sac.config import SACConfig
 from ilflow_hub.sac.networks import Actor, TwinCritic
 
+# What one update reports (:meth:`SAC.update`), in the names CleanRL logs them under: the twin
+# critics' summed TD loss, the actor's loss, α, α's loss (−α · (mean log π + target entropy),
+# reported with a fixed α too), the policy's entropy estimate −mean log π on the batch, and each
+# critic's mean Q on the batch's (s, a).
+UPDATE_SCALARS = ("qf_loss", "actor_loss", "alpha", "alpha_loss", "entropy", "qf1_value", "qf2_value")
+
 
 def bootstrap_mask(terminated: np.ndarray, truncated: np.ndarray, finite_horizon: bool) -> np.ndarray:
     """1.0 where the TD target may bootstrap from ``s'``, 0.0 where it must not.
@@ -81,7 +87,8 @@ class SAC:
         return self.actor.sample(obs, self._noise(len(obs)), self.actor_params)[0]
 
     def update(self, batch: Batch) -> dict[str, Tensor]:
-        """One gradient step on critics, actor and α; returns detached losses (no sync).
+        """One gradient step on critics, actor and α; returns its :data:`UPDATE_SCALARS` as
+        detached 0-dim tensors (no sync: the trainer averages them on its log interval).
 
         The gradients are written by the networks' own backward (:meth:`FlatMLP.backward`),
         not autograd: the same numbers (:meth:`update_autograd` is the oracle the tests compare
@@ -114,7 +121,7 @@ class SAC:
             self.actor.flat.grad = self._grad(self.actor.flat)
             self.actor.sample_backward(cache, grad_pi, (alpha / n).expand(n), actor, self.actor.flat.grad)
         self.actor_optimizer.step()
-        return self._finish(alpha, qf_loss, actor_loss, log_pi)
+        return self._finish(alpha, qf_values, qf_loss, actor_loss, log_pi)
 
     @torch.no_grad()
     def _next_q_value(self, batch: Batch, alpha: Tensor) -> Tensor:
@@ -128,19 +135,22 @@ class SAC:
         """The parameter's gradient buffer, reused from step to step (every entry is overwritten)."""
         return param.grad if param.grad is not None else torch.empty_like(param)
 
-    def _finish(self, alpha: Tensor, qf_loss: Tensor, actor_loss: Tensor, log_pi: Tensor) -> dict[str, Tensor]:
-        """α's step and Polyak averaging, after the critic and actor steps."""
-        losses = {"qf_loss": qf_loss.detach(), "actor_loss": actor_loss.detach(), "alpha": alpha}
+    def _finish(self, alpha: Tensor, qf_values: Tensor, qf_loss: Tensor, actor_loss: Tensor,
+                log_pi: Tensor) -> dict[str, Tensor]:
+        """α's step and Polyak averaging, after the critic and actor steps; the update's scalars."""
+        log_pi = log_pi.detach()
+        qf1_value, qf2_value = qf_values.detach().mean(dim=1).unbind()
+        # alpha_loss = -(exp(log_alpha) * (log_pi + target_entropy)).mean(); with a fixed α it is
+        # reported all the same (its value, not a step), so every run logs the same scalars.
+        alpha_loss = -alpha * (log_pi + self.target_entropy).mean()
         if self.alpha_optimizer is not None:
-            # alpha_loss = -(exp(log_alpha) * (log_pi + target_entropy)).mean(); its gradient
-            # in closed form, which spares an autograd pass for one scalar.
-            entropy_gap = (log_pi.detach() + self.target_entropy).mean()
-            self.log_alpha.grad = -alpha * entropy_gap
+            # its gradient in closed form (it equals the loss), which spares an autograd pass for one scalar
+            self.log_alpha.grad = alpha_loss.clone()
             self.alpha_optimizer.step()
-            losses["alpha_loss"] = -alpha * entropy_gap
 
         self.critic_target.lerp_(self.critic.flat.detach(), self.config.tau)
-        return losses
+        return {"qf_loss": qf_loss.detach(), "actor_loss": actor_loss.detach(), "alpha": alpha,
+                "alpha_loss": alpha_loss, "entropy": -log_pi.mean(), "qf1_value": qf1_value, "qf2_value": qf2_value}
 
     def update_autograd(self, batch: Batch) -> dict[str, Tensor]:
         """:meth:`update` with autograd's gradients: the reference its tests compare with."""
@@ -161,7 +171,7 @@ class SAC:
         self.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_optimizer.step()
-        return self._finish(alpha, qf_loss, actor_loss, log_pi)
+        return self._finish(alpha, qf_values, qf_loss, actor_loss, log_pi)
 
     def cpu_actor(self) -> Actor:
         """The actor on the CPU, for a policy artifact: the trained module itself on the CPU, else a copy."""

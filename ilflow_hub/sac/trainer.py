@@ -30,7 +30,7 @@ import torch
 
 from ilflow_hub.devices import resolve_device
 from ilflow_hub.errors import IlflowError
-from ilflow_hub.sac.agent import SAC, bootstrap_mask
+from ilflow_hub.sac.agent import SAC, UPDATE_SCALARS, bootstrap_mask
 from ilflow_hub.sac.buffer import ReplayBuffer, RewardFn
 from ilflow_hub.sac.config import CPU, SACConfig
 from ilflow_hub.threads import torch_threads
@@ -100,6 +100,9 @@ class Trainer:
         device: where the agent, the buffer and the generator live (``auto``, ``cpu``,
             ``cuda[:N]`` or a ``torch.device``; :func:`~ilflow_hub.devices.resolve_device`).
             ``reward_fn`` is called with tensors there.
+        log_every: env steps between ``kind="train"`` events to :meth:`train`'s callback
+            (:meth:`training_event`: the update's scalars averaged since the last one, and
+            env steps/s); 0: none.
     """
 
     def __init__(
@@ -112,8 +115,10 @@ class Trainer:
         reward_fn: RewardFn | None = None,
         eval_seed: int = 10_000,
         device: str | torch.device = "cpu",
+        log_every: int = 1_000,
     ):
         self.config, self.seed, self.num_envs = config, int(seed), int(num_envs)
+        self.log_every = int(log_every)
         self.device = resolve_device(device, option="device")
         self.make_env, self.reward_fn, self.eval_seed = make_env, reward_fn, int(eval_seed)
         self.envs = gym.vector.SyncVectorEnv(
@@ -139,7 +144,11 @@ class Trainer:
         self.ep_return = np.zeros(self.num_envs, dtype=np.float64)
         self.timers = {"reward_s": 0.0, "update_s": 0.0, "env_s": 0.0, "wall_s": 0.0}
         self.obs, _ = self.envs.reset(seed=[episode_seed(self.seed, j, 0) for j in range(self.num_envs)])
-        self.last_losses: dict[str, torch.Tensor] = {}
+        self.last_losses: dict[str, torch.Tensor] = {}  # the latest update's scalars (SAC.update)
+        # Since the last training event: the updates' scalars summed on the device (no sync per
+        # update), how many, and the env steps and seconds spent in step().
+        self._update_sums = torch.zeros(len(UPDATE_SCALARS), device=self.device)
+        self._interval = {"updates": 0, "env_steps": 0, "step_s": 0.0}
         self.resumed_from: torch.device | None = None  # the checkpoint's device, on a resume
         self.reseeded = False  # whether that resume had to start a new random stream (CPU <-> CUDA)
 
@@ -189,8 +198,30 @@ class Trainer:
             t0 = time.perf_counter()
             for _ in range(n * cfg.updates_per_step):
                 self.last_losses = self.agent.update(self.buffer.sample(cfg.batch_size, self.generator))
+                self._update_sums += torch.stack([self.last_losses[k] for k in UPDATE_SCALARS])
             self.updates += n * cfg.updates_per_step
+            self._interval["updates"] += n * cfg.updates_per_step
             self.timers["update_s"] += time.perf_counter() - t0
+
+    def training_event(self) -> dict:
+        """The ``kind="train"`` event: what SB3 and CleanRL log, since the last one; starts the next interval.
+
+        ``qf_loss``, ``actor_loss``, ``alpha``, ``alpha_loss``, ``entropy``, ``qf1_value`` and
+        ``qf2_value`` (:data:`~ilflow_hub.sac.agent.UPDATE_SCALARS`) are means over the
+        interval's updates (absent before learning starts); ``env_steps_per_s`` counts the
+        interval's env steps over the time spent in :meth:`step` (acting, the envs, labelling,
+        updates; evaluations and checkpoints left out); ``updates`` is the total so far. One
+        device sync per event, none per update.
+        """
+        interval, event = self._interval, {"kind": "train", "step": self.env_steps, "updates": self.updates}
+        if interval["updates"]:
+            means = (self._update_sums / interval["updates"]).tolist()
+            event.update(zip(UPDATE_SCALARS, means, strict=True))
+        if interval["step_s"] > 0:
+            event["env_steps_per_s"] = interval["env_steps"] / interval["step_s"]
+        self._update_sums.zero_()
+        self._interval = {"updates": 0, "env_steps": 0, "step_s": 0.0}
+        return event
 
     def _finish_episodes(self, done: np.ndarray, callback: Callback | None) -> None:
         for j in np.flatnonzero(done):
@@ -217,7 +248,8 @@ class Trainer:
 
         Every ``eval_every`` transitions a deterministic evaluation is reported to
         ``callback`` (``kind="eval"``); every ``checkpoint_every`` the state is saved to
-        ``checkpoint_dir`` (replaced atomically), and once more at the end. Torch runs on
+        ``checkpoint_dir`` (replaced atomically), and once more at the end; every
+        ``log_every`` a ``kind="train"`` event (:meth:`training_event`). Torch runs on
         ``config.num_threads`` threads meanwhile (the caller's setting is restored after).
         """
         with torch_threads(self.config.num_threads):
@@ -237,7 +269,12 @@ class Trainer:
             self.save_checkpoint(checkpoint_dir)
 
         while self.env_steps < total_steps:
+            t0 = time.perf_counter()
             self.step(callback)
+            self._interval["step_s"] += time.perf_counter() - t0
+            self._interval["env_steps"] += self.num_envs
+            if self.log_every and self.env_steps % self.log_every < self.num_envs and callback is not None:
+                callback(self.training_event())
             if eval_every and self.env_steps % eval_every < self.num_envs:
                 result = self.evaluate(eval_episodes)
                 tick()
