@@ -173,7 +173,7 @@ def _train_policy(files: RunFiles, lock: RunLock, reward, env_id, steps, *, seed
     selection.log({**session, "total": steps})  # where this session trains, in the log beside run.json's record
 
     def on_trainer_event(event: dict) -> None:
-        if event["kind"] == "episode":
+        if event["kind"] in ("episode", "train"):
             selection.log({**event, "total": steps})
 
     if trainer.env_steps > 0 and not selection.evaluated_at(trainer.env_steps):
