@@ -103,9 +103,11 @@ def run(
     address: Annotated[str | None, typer.Option("--address", help="Join this Ray cluster (host:port or "
                                                 "ray://host:port) instead of starting a local Ray. Every node "
                                                 "needs ilflow-hub installed, and --out must be on storage all "
-                                                "nodes see at the same path.")] = None,
-    gpus_per_trial: Annotated[float, typer.Option("--gpus-per-trial", min=0, help="GPUs Ray reserves per trial "
-                                                  "(default 0: trials train on the CPU).")] = 0.0,
+                                                "nodes see at the same path. 127.0.0.1:PORT joins a Ray on this "
+                                                "machine started with --node-ip-address 127.0.0.1.")] = None,
+    gpus_per_trial: Annotated[float, typer.Option("--gpus-per-trial", min=0, help="GPUs Ray reserves per trial: "
+                                                  "a fraction of one, or whole GPUs (default 0: trials train on "
+                                                  "the CPU). More than a node of the Ray has is refused.")] = 0.0,
     as_json: JsonOpt = False,
 ) -> None:
     """Run a protocol's trials on Ray and write OUT/bench.json and OUT/bench.md; rerun to resume.

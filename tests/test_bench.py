@@ -1,12 +1,16 @@
-"""`ilflow bench`: protocols checked, trials on a local Ray, resumed after a kill -9, failures reported."""
+"""`ilflow bench`: protocols checked, trials on a local Ray or a Ray head joined with --address,
+resumed after a kill -9, failures reported, data named by Hub id pinned, the report's statistics
+and plots."""
 
 from __future__ import annotations
 
 import json
 import os
 import signal
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -17,6 +21,7 @@ from ilflow_hub.errors import IlflowError
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = REPO / "benchmarks" / "protocols" / "smoke.toml"
+PNG = b"\x89PNG\r\n\x1a\n"
 
 
 def bench(*args: str, **kwargs) -> subprocess.CompletedProcess:
@@ -71,9 +76,21 @@ def _local_only(address: str) -> bool:
     return address in ("127.0.0.1", "::ffff:127.0.0.1") or address == "0" * 31 + "1"  # ::1
 
 
-def _run_watching(args: list[str], stop=None, timeout: float = 900) -> tuple[subprocess.Popen, set[str], str]:
-    """Run ``ilflow bench ARGS`` in its own process group, noting what its tree listens on;
-    ``stop()`` true kills the whole group with SIGKILL. Returns the process, the addresses, stderr."""
+def _names(pids: set[int]) -> set[str]:
+    names = set()
+    for pid in pids:
+        try:
+            names.add(Path(f"/proc/{pid}/comm").read_text().strip())
+        except OSError:
+            pass
+    return names
+
+
+def _run_watching(args: list[str], stop=None, timeout: float = 900,
+                  names: set[str] | None = None) -> tuple[subprocess.Popen, set[str], str]:
+    """Run ``ilflow bench ARGS`` in its own process group, noting what its tree listens on (and
+    the names of its processes, into ``names``); ``stop()`` true kills the whole group with
+    SIGKILL. Returns the process, the addresses, stderr."""
     err = Path(os.environ.get("TMPDIR", "/tmp")) / f"bench-{os.getpid()}-{time.monotonic_ns()}.err"
     with open(err, "w") as f:
         proc = subprocess.Popen([sys.executable, "-m", "ilflow_hub.cli.main", "bench", *args], stdout=subprocess.PIPE,
@@ -81,7 +98,10 @@ def _run_watching(args: list[str], stop=None, timeout: float = 900) -> tuple[sub
     addresses: set[str] = set()
     deadline = time.monotonic() + timeout
     while proc.poll() is None and time.monotonic() < deadline:
-        addresses |= _listening(_tree(proc.pid))
+        tree = _tree(proc.pid)
+        addresses |= _listening(tree)
+        if names is not None:
+            names |= _names(tree)
         if stop is not None and stop():
             os.killpg(proc.pid, signal.SIGKILL)
             break
@@ -143,8 +163,38 @@ def test_smoke_protocol_runs_end_to_end_on_local_ray(smoke):
     for g in groups:
         lo, hi = g["final"]["iqm_ci"]
         assert g["seeds"] == [0, 1] and lo <= g["final"]["iqm"] <= hi
+    # contrast's probability of improvement over sac-env, over the one env, with its CI
+    [poi] = report["aggregates"]["improvement"]
+    assert (poi["x"], poi["x_demos"], poi["y"], poi["y_demos"], poi["envs"], poi["runs"]) == \
+        ("contrast", 3, "sac-env", None, ["Pendulum-v1"], [2, 2])
+    for which in ("final", "best"):
+        lo, hi = poi[which]["ci"]
+        assert 0.0 <= lo <= poi[which]["probability"] <= hi <= 1.0
+    assert report["bootstrap"]["reps"] == 200  # smoke.toml's
+    # what trained each trial, as its run recorded it; sac-env's best/ re-evaluated on held-out seeds
+    for t in report["trials"]:
+        learner = t["learner"]
+        if t["method"] == "sac-env":
+            assert (learner["trainer"], learner["gamma"], learner["finite_horizon"]) == ("expert train", 0.99, False)
+            assert t["best"]["held_out"]["episodes"] >= 10 and t["best"]["held_out"]["normalized"] is not None
+        else:
+            assert (learner["trainer"], learner["finite_horizon"], learner["time_feature"]) == \
+                ("policy train", True, True)
+            # record_every = 300: the recording holds only the first and the last evaluation's policy
+            run = out / t["run"]
+            assert json.loads((run / "run.json").read_text())["record_every"] == 300
+            assert len(list((run / "snapshots").iterdir())) == 2
+    # the plots beside the report
+    assert report["plots"] == {"IQM per env and method": "iqm.png", "performance profile": "profile.png",
+                               "learning curves": "curves.png"}
+    for name in report["plots"].values():
+        assert (out / name).read_bytes()[:8] == PNG
     md = (out / "bench.md").read_text()
     assert "| Pendulum-v1 | contrast | 3 | 300 | cpu | 2 |" in md and "final / sac-env" in md
+    assert "`final`: the mean of the last 3 evaluations" in md and "`best`: the evaluation of the run's `best/`" in md
+    assert "| contrast (3 demos) | sac-env | Pendulum-v1 | 300 | cpu | 2, 2 |" in md
+    assert "- `sac-env`: `ilflow expert train`" in md and "γ = 0.99: discounted and infinite-horizon" in md
+    assert "![learning curves](curves.png)" in md and "200 resamples" in md
     assert "bench.md" in smoke["stdout"]
 
 
@@ -153,9 +203,10 @@ def test_report_rebuilds_the_same_files_from_the_run_directories(smoke):
     from ilflow_hub.bench import rebuild_report
 
     assert smoke["rc"] == 0
-    written = (smoke["out"] / "bench.json").read_text()
+    files = ("bench.json", "bench.md", "iqm.png", "profile.png", "curves.png")
+    written = {name: (smoke["out"] / name).read_bytes() for name in files}
     rebuild_report(smoke["out"])
-    assert (smoke["out"] / "bench.json").read_text() == written
+    assert {name: (smoke["out"] / name).read_bytes() for name in files} == written
 
 
 @pytest.mark.slow
@@ -190,17 +241,75 @@ def test_killed_bench_resumes_to_the_numbers_of_an_uninterrupted_run(smoke, tmp_
     assert _numbers(resumed) == _numbers(reference)
 
 
-@pytest.mark.slow
-def test_a_failing_trial_is_retried_once_then_reported_and_the_others_finish(tmp_path):
-    protocol = tmp_path / "bad-cell.toml"
+def _stop_group(pgid: int) -> None:
+    """SIGKILL the process group ``pgid`` (one this module started) and wait until it is gone."""
+    try:
+        os.killpg(pgid, signal.SIGKILL)
+    except ProcessLookupError:
+        return
+    for _ in range(200):
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+
+
+@pytest.fixture(scope="module")
+def ray_head():
+    """A Ray head on 127.0.0.1 (2 CPUs, no GPU), started as a user would for --address, killed after."""
+    from ilflow_hub.bench.runner import LOCAL_ONLY_ENV
+
+    temp = Path(tempfile.mkdtemp(prefix="rayh", dir="/tmp"))  # short: Ray's socket paths must fit in 107 bytes
+    log = temp.with_suffix(".log")
+    with open(log, "w") as f:
+        proc = subprocess.Popen([str(Path(sys.executable).parent / "ray"), "start", "--head", "--block",
+                                 "--node-ip-address", "127.0.0.1", "--port", "0", "--include-dashboard=false",
+                                 "--num-cpus", "2", "--num-gpus", "0", "--temp-dir", str(temp),
+                                 "--disable-usage-stats"], stdout=f, stderr=subprocess.STDOUT, start_new_session=True,
+                                env={**os.environ, LOCAL_ONLY_ENV[0]: LOCAL_ONLY_ENV[1]})
+    try:
+        deadline = time.monotonic() + 180
+        while "block forever" not in log.read_text():
+            assert proc.poll() is None and time.monotonic() < deadline, log.read_text()[-3000:]
+            time.sleep(0.5)
+        yield {"address": (temp / "ray_current_cluster").read_text().strip(), "pid": proc.pid}
+    finally:
+        _stop_group(proc.pid)
+        shutil.rmtree(temp, ignore_errors=True)
+        log.unlink(missing_ok=True)
+
+
+@pytest.fixture(scope="module")
+def joined(ray_head, tmp_path_factory):
+    """A bench joined to ``ray_head`` with --address: one sac-env trial that runs, one that cannot."""
+    work = tmp_path_factory.mktemp("joined")
+    protocol = work / "bad-cell.toml"
     protocol.write_text('envs = ["Pendulum-v1", "NoSuchEnv-v0"]\nmethods = ["sac-env"]\ndemos = [3]\nseeds = [0]\n'
-                        'steps = 300\neval_every = 100\neval_episodes = 1\n')
-    out = tmp_path / "out"
-    proc = bench(str(protocol), "--out", str(out), "--workers", "2")
-    assert proc.returncode == 1
-    last = proc.stderr.strip().splitlines()[-1]
+                        'steps = 300\neval_every = 100\neval_episodes = 1\nbootstrap_reps = 100\n')
+    names: set[str] = set()
+    proc, addresses, stderr = _run_watching([str(protocol), "--out", str(work / "out"), "--address",
+                                             ray_head["address"]], names=names)
+    return {"out": work / "out", "rc": proc.returncode, "stderr": stderr, "addresses": addresses, "names": names,
+            "head_addresses": _listening(_tree(ray_head["pid"]))}
+
+
+@pytest.mark.slow
+def test_address_joins_a_running_ray_and_nothing_listens_beyond_loopback(joined, ray_head):
+    assert f"Ray: 2 CPUs at {ray_head['address']}" in joined["stderr"], joined["stderr"][-3000:]
+    # the bench started no Ray of its own: the trials ran on the head's workers
+    assert not joined["names"] & {"raylet", "gcs_server"}, joined["names"]
+    assert joined["head_addresses"] and all(_local_only(a) for a in joined["head_addresses"]), joined["head_addresses"]
+    assert all(_local_only(a) for a in joined["addresses"]), joined["addresses"]
+
+
+@pytest.mark.slow
+def test_a_failing_trial_is_retried_once_then_reported_and_the_others_finish(joined):
+    out = joined["out"]
+    assert joined["rc"] == 1
+    last = joined["stderr"].strip().splitlines()[-1]
     assert last.startswith("error: 1 trial(s) failed: NoSuchEnv-v0/sac-env/cpu-300/seed0") and "NoSuchEnv" in last
-    assert "FAILED NoSuchEnv-v0 sac-env seed 0 (cpu, 300 steps) after 2 attempt(s)" in proc.stderr
+    assert "FAILED NoSuchEnv-v0 sac-env seed 0 (cpu, 300 steps) after 2 attempt(s)" in joined["stderr"]
     from ilflow_hub.bench.runner import attempts
 
     assert [a["event"] for a in attempts(out, "NoSuchEnv-v0/sac-env/cpu-300/seed0")] == ["started", "failed"] * 2
@@ -209,6 +318,67 @@ def test_a_failing_trial_is_retried_once_then_reported_and_the_others_finish(tmp
     assert [f["id"] for f in report["failed"]] == ["NoSuchEnv-v0/sac-env/cpu-300/seed0"]
     assert "NoSuchEnv" in report["failed"][0]["error"] and report["failed"][0]["attempts"] == 2
     assert "## Failed trials" in (out / "bench.md").read_text()
+
+
+@pytest.mark.slow
+def test_more_gpus_per_trial_than_the_ray_has_is_one_line_not_a_hang(ray_head, tmp_path):
+    protocol = tmp_path / "p.toml"
+    protocol.write_text('envs = ["Pendulum-v1"]\nmethods = ["sac-env"]\ndemos = [3]\nseeds = [0]\nsteps = 300\n')
+    started = time.monotonic()
+    proc = bench(str(protocol), "--out", str(tmp_path / "out"), "--address", ray_head["address"],
+                 "--gpus-per-trial", "1")
+    assert proc.returncode == 1 and time.monotonic() - started < 300
+    assert proc.stderr.strip().splitlines() == ["error: --gpus-per-trial 1: this Ray has no GPU, so no trial could "
+                                                "start; give 0 to train on the CPU, or join a cluster with GPUs "
+                                                "(--address)"], proc.stderr
+    assert not (tmp_path / "out" / "attempts").exists()  # no trial was started
+
+
+@pytest.mark.parametrize("gpus", [1.5, -1.0, float("nan")])
+def test_gpus_per_trial_is_a_fraction_or_whole_gpus(tmp_path, gpus):
+    from ilflow_hub.bench import load_protocol, run_bench
+
+    path = tmp_path / "p.toml"
+    path.write_text(GOOD)
+    with pytest.raises(IlflowError, match="--gpus-per-trial must be a fraction of one GPU or a whole number"):
+        run_bench(load_protocol(path), tmp_path / "out", gpus_per_trial=gpus)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow
+def test_data_named_by_hub_id_is_pinned_in_the_report_and_used_by_its_trials(smoke, hub_server, hub_env, tmp_path):
+    """The smoke bench's demos and reward pushed to the local Hub, then named in [[data]]."""
+    cell = smoke["out"] / "data" / "Pendulum-v1" / "demos3-seed0"
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", *args], capture_output=True, text=True,
+                              env=hub_env, cwd=tmp_path, timeout=900)
+
+    pushed = {}
+    for kind, folder, repo in (("demos", "demos", "alice/bench-demos"), ("reward", "reward", "alice/bench-flow")):
+        proc = cli(kind, "push", str(cell / folder), repo, "--json")
+        assert proc.returncode == 0, proc.stderr
+        pushed[kind] = json.loads(proc.stdout)["commit"]
+    protocol = tmp_path / "hub.toml"
+    protocol.write_text('envs = ["Pendulum-v1"]\nmethods = ["contrast"]\ndemos = [2, 3]\nseeds = [0]\nsteps = 300\n'
+                        'eval_every = 300\neval_episodes = 1\nreward_epochs = 2\nbootstrap_reps = 100\n'
+                        '[[data]]\nenv = "Pendulum-v1"\ndemos = 2\ndataset = "alice/bench-demos"\n'
+                        '[[data]]\nenv = "Pendulum-v1"\ndemos = 3\nreward = "alice/bench-flow"\n')
+    proc = cli("bench", str(protocol), "--out", "out", "--workers", "2")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = tmp_path / "out"
+    report = {t["demos"]: t for t in json.loads((out / "bench.json").read_text())["trials"]}
+    # demos named by Hub id: the reward fitted here on its first 2 episodes, at the pushed commit
+    dataset = report[2]["data"]["dataset"]
+    assert (dataset["repo_id"], dataset["commit"], dataset["episodes"]) == ("alice/bench-demos", pushed["demos"], 2)
+    assert report[2]["data"]["reward"]["ref"] == str(out / "data" / "Pendulum-v1" / "demos2-seed0" / "reward")
+    # a reward named by Hub id: pinned at the pushed commit, and the trial trained on that pin
+    pin = report[3]["data"]["reward"]
+    assert (pin["repo_id"], pin["commit"]) == ("alice/bench-flow", pushed["reward"])
+    assert report[3]["data"]["reward_pin"]["commit"] == pushed["reward"]
+    run = json.loads((out / report[3]["run"] / "run.json").read_text())
+    assert run["reward"]["ref"] == f"alice/bench-flow@{pushed['reward']}"
+    assert not (out / "data" / "Pendulum-v1" / "demos3-seed0" / "reward").exists()  # nothing fitted for it
 
 
 GOOD = 'envs = ["Pendulum-v1"]\nmethods = ["contrast"]\ndemos = [3]\nseeds = [0, 1]\nsteps = 300\n'
@@ -225,6 +395,9 @@ GOOD = 'envs = ["Pendulum-v1"]\nmethods = ["contrast"]\ndemos = [3]\nseeds = [0,
     (GOOD.replace("demos = [3]\n", ""), "demos: is required"),
     (GOOD + "[[data]]\nenv = 'Pendulum-v1'\ndemos = 3\n", "data[1].dataset: give a dataset or a reward"),
     ("envs = [", "not a valid TOML file"),
+    (GOOD.replace('"contrast"', '"state"'), "methods: unknown method 'state'; choose from contrast, paper, sac-env"),
+    (GOOD + "record_every = 0\n", "record_every: must be an integer >= 1, got 0"),
+    (GOOD + "bootstrap_reps = 10\n", "bootstrap_reps: must be an integer >= 100, got 10"),
 ])
 def test_a_bad_protocol_is_one_line_naming_the_file_and_the_key(tmp_path, text, message):
     from ilflow_hub.bench import load_protocol
@@ -256,6 +429,13 @@ def test_a_rerun_with_other_settings_is_refused(tmp_path):
     path.write_text(GOOD + "eval_episodes = 3\n")
     with pytest.raises(IlflowError, match="was run with other settings"):
         _prepare(tmp_path / "out", load_protocol(path))
+    # a bench written before a setting existed ran with its default: a rerun that keeps it is accepted
+    marker = tmp_path / "out" / "protocol.json"
+    old = json.loads(marker.read_text())
+    del old["settings"]["record_every"]
+    marker.write_text(json.dumps(old))
+    path.write_text(GOOD)
+    _prepare(tmp_path / "out", load_protocol(path))
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "notes.txt").write_text("mine")
     with pytest.raises(IlflowError, match="not a bench directory"):
@@ -275,21 +455,70 @@ def test_trials_share_one_data_cell_and_sac_env_needs_none(tmp_path):
 
 
 def test_iqm_and_stratified_bootstrap_intervals_match_hand_computed_values():
-    from ilflow_hub.bench.report import interval_estimates
+    from ilflow_hub.bench.stats import interval_estimates
 
     # 8 runs: the IQM drops the 2 lowest and 2 highest, the mean of 2, 3, 4, 5
     scores = np.array([[7.0], [0.0], [5.0], [1.0], [6.0], [2.0], [4.0], [3.0]])
-    est = interval_estimates(scores)
+    est = interval_estimates(scores, reps=200)
     assert est["iqm"] == pytest.approx(3.5) and est["mean"] == pytest.approx(3.5)
     assert est["iqm_ci"][0] < 3.5 < est["iqm_ci"][1] and 0.0 <= est["mean_ci"][0] < est["mean_ci"][1] <= 7.0
-    assert interval_estimates(scores) == est  # the resamples are seeded: a rebuilt report is the same
+    assert interval_estimates(scores, reps=200) == est  # the resamples are seeded: a rebuilt report is the same
     # every run alike: no spread to resample
-    flat = interval_estimates(np.full((3, 2), 0.25))
+    flat = interval_estimates(np.full((3, 2), 0.25), reps=200)
     assert flat["iqm_ci"] == pytest.approx([0.25, 0.25]) and flat["mean_ci"] == pytest.approx([0.25, 0.25])
     # two tasks are resampled each within itself (stratified): the mean's CI stays between
     # the tasks' own means' extremes, here [0, 1] for a task at 0 and one at 1
-    two = interval_estimates(np.array([[0.0, 1.0], [0.0, 1.0], [0.0, 1.0]]))
+    two = interval_estimates(np.array([[0.0, 1.0], [0.0, 1.0], [0.0, 1.0]]), reps=200)
     assert two["mean"] == pytest.approx(0.5) and two["mean_ci"] == pytest.approx([0.5, 0.5])
+
+
+def test_probability_of_improvement_matches_hand_counted_pairs():
+    from ilflow_hub.bench.stats import probability_of_improvement
+
+    # task 1: of the 9 pairs, X's run wins 6 (each of 1, 2, 3 beats both 0s, loses to 4): 2/3;
+    # task 2: equal runs, 1/2; averaged over the tasks: 7/12
+    x = np.array([[1.0, 5.0], [2.0, 5.0], [3.0, 5.0]])
+    y = np.array([[0.0, 5.0], [0.0, 5.0], [4.0, 5.0]])
+    est = probability_of_improvement(x, y, reps=200)
+    assert est["probability"] == pytest.approx(7 / 12)
+    assert 0.0 <= est["ci"][0] <= 7 / 12 <= est["ci"][1] <= 1.0
+    assert probability_of_improvement(x, y, reps=200) == est  # seeded resamples
+    assert probability_of_improvement(y, x, reps=200)["probability"] == pytest.approx(5 / 12)
+
+
+def _record(env: str, method: str, seed: int, level: float) -> dict:
+    """A finished trial as bench.json holds it, with a curve rising to ``level``."""
+    curve = [{"step": step, "return": 0.0, "normalized": level * step / 300 + 0.01 * seed, "learned": 0.0}
+             for step in (100, 200, 300)]
+    return {"id": f"{env}/{method}/seed{seed}", "env": env, "method": method, "seed": seed, "steps": 300,
+            "preset": "cpu", "demos": None if method == "sac-env" else 10,
+            "learner": {"gamma": 0.99, "h_action": method == "paper"}, "curve": curve,
+            "final": {"normalized": float(np.mean([p["normalized"] for p in curve]))}, "best": dict(curve[-1])}
+
+
+@pytest.mark.slow
+def test_report_compares_contrast_with_every_other_method_and_draws_the_plots(tmp_path):
+    from ilflow_hub.bench.plots import write_plots
+    from ilflow_hub.bench.report import aggregate, markdown
+    from ilflow_hub.bench.stats import group_runs
+
+    records = [_record(env, method, seed, level) for env in ("Hopper-v5", "Walker2d-v5")
+               for method, level in (("contrast", 0.7), ("sac-env", 0.9)) for seed in range(3)]
+    records += [_record("Hopper-v5", "paper", seed, 0.4) for seed in range(3)]
+    agg = aggregate(records, reps=100)
+    pairs = {(p["y"], p["y_demos"]): p for p in agg["improvement"]}
+    assert set(pairs) == {("paper", 10), ("sac-env", None)}  # contrast against each; never paper against sac-env
+    assert pairs["paper", 10]["envs"] == ["Hopper-v5"] and pairs["paper", 10]["final"]["probability"] == 1.0
+    assert pairs["sac-env", None]["envs"] == ["Hopper-v5", "Walker2d-v5"]
+    assert pairs["sac-env", None]["final"]["probability"] == 0.0
+    report = {"aggregates": agg, "bootstrap": {"reps": 100}, "trials": records, "failed": [], "unfinished": []}
+    report["plots"] = write_plots(agg, group_runs(records), tmp_path, reps=100)
+    for name in report["plots"].values():
+        assert (tmp_path / name).read_bytes()[:8] == PNG
+    md = markdown("synthetic", report)
+    assert "| contrast (10 demos) | paper (10 demos) | Hopper-v5 | 300 | cpu | 3, 3 | 1.00 [1.00, 1.00] |" in md
+    assert "| all (Hopper-v5, Walker2d-v5) | contrast | 10 |" in md
+    assert "- `paper`: `ilflow policy train --form paper`" in md and "picks the noise level h" in md
 
 
 @pytest.mark.parametrize("args", [("-h",), ("run", "-h")])

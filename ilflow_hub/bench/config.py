@@ -12,6 +12,7 @@ level's (their trials are the union), and the settings every trial shares::
     preset = "cpu"
     eval_episodes = 10       # the settings: a rerun into the same --out must keep them
     reward_epochs = 1000
+    bootstrap_reps = 2000    # the report's resamples per CI (a rebuilt report may change it)
 
     [[data]]                 # optional: a cell's demos or reward by path or Hub id
     env = "Hopper-v5"
@@ -28,24 +29,26 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ilflow_hub.bench.stats import BOOTSTRAP_REPS
 from ilflow_hub.errors import IlflowError
 
 SAC_ENV = "sac-env"  # the same SAC on the env's own reward: the ceiling at the same budget
+REWARD_METHODS = ("contrast", "paper")  # IL-flOw reward forms (policy train --form): ours, and the paper's
+OURS = "contrast"  # the method the report compares with every other (probability of improvement)
 GRID_KEYS = ("envs", "methods", "demos", "seeds", "steps", "preset")
-SETTING_KEYS = ("eval_every", "eval_episodes", "reward_epochs", "data_seed")
-TOP_KEYS = ("name", *GRID_KEYS, *SETTING_KEYS, "grid", "data")
+SETTING_KEYS = ("eval_every", "eval_episodes", "record_every", "reward_epochs", "data_seed")
+TOP_KEYS = ("name", *GRID_KEYS, *SETTING_KEYS, "bootstrap_reps", "grid", "data")
 DATA_KEYS = ("env", "demos", "dataset", "reward")
 
 
 def methods() -> tuple[str, ...]:
-    """The methods a protocol may name: the reward forms ``reward train`` fits the flows of, and ``sac-env``.
+    """The methods a protocol may name: :data:`REWARD_METHODS` and ``sac-env``.
 
-    The research forms that read the reference flow (``ratio``, ``guarded``) are left out:
-    the bench fits rewards without it.
+    Named here, not read from the reward package's list of forms: a bench fits its cells'
+    rewards with ``reward train``'s default flows, which these two forms read, and a
+    protocol must keep meaning what it meant when the forms beside them change.
     """
-    from ilflow_hub.reward.shaping import FORMS
-
-    return (*(name for name, form in FORMS.items() if not form.get("reference_weight")), SAC_ENV)
+    return (*REWARD_METHODS, SAC_ENV)
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,10 @@ class Settings:
 
     eval_every: int | None = None  # None: each trial's steps // 10
     eval_episodes: int = 10
+    # IL-flOw trials: env steps between the policies policy train records in rollouts.rrd
+    # (None: its default, steps // 5). It always records the first and the last evaluation's,
+    # so record_every = steps keeps the recording to those two.
+    record_every: int | None = None
     reward_epochs: int = 1000  # the paper's
     data_seed: int = 0  # demos of a cell reset with data_seed + i; its reward fits with this seed
 
@@ -92,6 +99,7 @@ class Protocol:
     grids: tuple[Grid, ...]
     settings: Settings = Settings()
     data: tuple[DataSource, ...] = field(default_factory=tuple)
+    bootstrap_reps: int = BOOTSTRAP_REPS
 
     def source(self, env: str, demos: int) -> DataSource | None:
         return next((d for d in self.data if d.env == env and d.demos == demos), None)
@@ -179,6 +187,7 @@ def load_protocol(path: str | Path) -> Protocol:
     settings = Settings(
         eval_every=read.integer("eval_every", raw["eval_every"], 1) if "eval_every" in raw else None,
         eval_episodes=read.integer("eval_episodes", raw.get("eval_episodes", 10), 1),
+        record_every=read.integer("record_every", raw["record_every"], 1) if "record_every" in raw else None,
         reward_epochs=read.integer("reward_epochs", raw.get("reward_epochs", 1000), 1),
         data_seed=read.integer("data_seed", raw.get("data_seed", 0)),
     )
@@ -202,4 +211,5 @@ def load_protocol(path: str | Path) -> Protocol:
             raise read.fail(where + "env", f"{source.env} with {source.demos} demos is given twice")
         data.append(source)
     name = read.string("name", raw["name"]) if "name" in raw else path.stem
-    return Protocol(path=path, name=name, grids=tuple(grids), settings=settings, data=tuple(data))
+    reps = read.integer("bootstrap_reps", raw.get("bootstrap_reps", BOOTSTRAP_REPS), 100)
+    return Protocol(path=path, name=name, grids=tuple(grids), settings=settings, data=tuple(data), bootstrap_reps=reps)

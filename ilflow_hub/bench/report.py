@@ -2,32 +2,31 @@
 
 Per trial: the curve (step, normalized true return, learned return), ``final`` (the mean of
 the last :data:`FINAL_EVALS` evaluations: what the run ends with) beside ``best`` (the
-evaluation a user could pick without the env's reward: by learned return for IL-flOw, as
-``best/`` is; by env return for sac-env, the ceiling), the trainer's wall time (summed over
-resumes) and the data's pins.
+evaluation of the run's ``best/`` policy, when it was picked: by learned return for IL-flOw,
+what a user can pick without the env's reward; by env return for sac-env, the ceiling), the
+learner (trainer, γ, horizon), the trainer's wall time (summed over resumes) and the data's pins.
 Per (env, method, demos, steps, preset) and over envs: IQM and mean with 95% stratified
-bootstrap CIs over seeds (rliable's ``get_interval_estimates``; Agarwal et al. 2021,
-"Deep Reinforcement Learning at the Edge of the Statistical Precipice", arXiv:2108.13264).
+bootstrap CIs over seeds; the probability that ``contrast`` improves on every other method;
+plots beside the report (:mod:`~ilflow_hub.bench.plots`). The statistics are rliable's
+(:mod:`~ilflow_hub.bench.stats`).
 """
 
 from __future__ import annotations
 
 import json
-import warnings
-from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
 from ilflow_hub.atomic import atomic_write_text
-from ilflow_hub.bench.config import SAC_ENV
+from ilflow_hub.bench.config import OURS, SAC_ENV
 from ilflow_hub.bench.planner import Trial
+from ilflow_hub.bench.stats import BOOTSTRAP_REPS, BOOTSTRAP_SEED, by_env, group_runs, interval_estimates, \
+    probability_of_improvement, score_matrix
 from ilflow_hub.jsonfile import read_json
 from ilflow_hub.runlog import read_metrics
 
 FINAL_EVALS = 3
-BOOTSTRAP_REPS = 2_000  # rliable's examples use 50k; arch resamples in a Python loop (~1 s per 1k here)
-BOOTSTRAP_SEED = 0  # a rebuilt report draws the same resamples
 
 
 def normalizer(env_id: str, run: dict | None = None) -> dict:
@@ -62,20 +61,38 @@ def is_finished(trial: Trial, out: Path) -> bool:
     return summary.is_file() and read_json(summary, nonfinite_ok=("$",)).get("steps", 0) >= trial.steps
 
 
+def _learner(trial: Trial, root: Path, run: dict) -> dict:
+    """What trained the trial: the command, its discount and how it treats the horizon (from the run)."""
+    if trial.method == SAC_ENV:
+        config = read_json(root / "best" / "config.json")["training"]["config"]
+        return {"trainer": "expert train", "reward": "env", "gamma": config["gamma"],
+                "finite_horizon": config["finite_horizon"], "time_feature": False, "h_action": False}
+    shaping = run["shaping"]
+    return {"trainer": "policy train", "reward": f"learned, form {shaping.get('form')}", "gamma": run.get("gamma"),
+            "finite_horizon": True, "time_feature": True, "h_action": bool(shaping.get("h_action"))}
+
+
 def trial_record(trial: Trial, out: Path) -> dict:
     """A finished trial as the report holds it (read from its run directory)."""
     root = trial.root(out)
     run = read_json(root / "run.json")
     norm = normalizer(trial.env, run)
-    evals = [e for e in read_metrics(root / "metrics.jsonl") if e.get("kind") == "eval" and e["step"] <= trial.steps]
+    metrics = read_metrics(root / "metrics.jsonl")
+    evals = [e for e in metrics if e.get("kind") == "eval" and e["step"] <= trial.steps]
     curve = [{"step": e["step"], "return": e["return_mean"], "normalized": _normalized(e["return_mean"], norm),
               "learned": e.get("learned_return_mean")} for e in evals]
     last = curve[-FINAL_EVALS:]
+    # best/ holds the first evaluation with the top score (a later tie does not replace it): max() picks that one
     by = "env return" if trial.method == SAC_ENV else "learned return"
-    best = max(curve, key=lambda p: p["return"] if trial.method == SAC_ENV else p["learned"])
+    best = {**max(curve, key=lambda p: p["return"] if trial.method == SAC_ENV else p["learned"]), "by": by}
     if trial.method == SAC_ENV:
         wall = read_json(root / "checkpoint" / "state.json")["timers"]["wall_s"]
         data = None
+        # expert train re-evaluates best/ at the end on seeds it was not picked on
+        final = next((e for e in reversed(metrics) if e.get("kind") == "final"), None)
+        if final is not None:
+            best["held_out"] = {"return": final["return_mean"], "normalized": _normalized(final["return_mean"], norm),
+                                "episodes": final.get("episodes")}
     else:
         wall = read_json(root / "summary.json", nonfinite_ok=("$",))["wall_s"]
         cell = trial.data.root(out) / "cell.json"
@@ -84,71 +101,66 @@ def trial_record(trial: Trial, out: Path) -> dict:
     return {
         "id": trial.id, "env": trial.env, "method": trial.method, "demos": trial.demos, "seed": trial.seed,
         "steps": trial.steps, "preset": trial.preset, "run": str(root.relative_to(out)),
+        "learner": _learner(trial, root, run),
         "curve": curve,
         "final": {"normalized": None if None in final_norm else float(np.mean(final_norm)),
                   "return": float(np.mean([p["return"] for p in last])), "evaluations": len(last)},
-        "best": {**best, "by": by},
+        "best": best,
         "wall_s": wall,
         "normalization": norm,
         "data": data,
     }
 
 
-def interval_estimates(scores: np.ndarray) -> dict:
-    """IQM and mean of ``scores`` ``(runs, tasks)`` with 95% stratified bootstrap CIs (rliable)."""
-    from rliable import library as rly
-    from rliable import metrics
-
-    def aggregates(x):
-        return np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])
-
-    # rliable 1.2's StratifiedBootstrap draws its resamples from numpy's global generator (its
-    # random_state only reaches arch, which does not draw them): seed that one, and put it back.
-    state = np.random.get_state()
-    np.random.seed(BOOTSTRAP_SEED)
-    try:
-        with warnings.catch_warnings():  # rliable hands arch a RandomState, which arch has deprecated
-            warnings.simplefilter("ignore", FutureWarning)
-            point, interval = rly.get_interval_estimates({"s": np.asarray(scores, dtype=np.float64)}, aggregates,
-                                                         reps=BOOTSTRAP_REPS,
-                                                         random_state=np.random.RandomState(BOOTSTRAP_SEED))
-    finally:
-        np.random.set_state(state)
-    (iqm, mean), ci = point["s"], interval["s"]
-    return {"iqm": float(iqm), "iqm_ci": [float(ci[0, 0]), float(ci[1, 0])],
-            "mean": float(mean), "mean_ci": [float(ci[0, 1]), float(ci[1, 1])]}
-
-
-def aggregate(records: list[dict]) -> dict:
+def aggregate(records: list[dict], reps: int = BOOTSTRAP_REPS) -> dict:
     """Per group ``(env, method, demos, steps, preset)`` over seeds, and per ``(method, demos,
-    steps, preset)`` over envs (stratified: each env keeps its own seeds; as many per env as the
-    env with fewest has), for ``final`` and ``best`` normalized returns."""
-    groups: dict[tuple, list[dict]] = defaultdict(list)
-    for r in records:
-        if r["final"]["normalized"] is not None:
-            groups[(r["env"], r["method"], r["demos"], r["steps"], r["preset"])].append(r)
-    per_env = []
-    for (env, method, demos, steps, preset), rs in sorted(groups.items(), key=lambda kv: str(kv[0])):
-        rs = sorted(rs, key=lambda r: r["seed"])
-        per_env.append({"env": env, "method": method, "demos": demos, "steps": steps, "preset": preset,
-                        "seeds": [r["seed"] for r in rs],
-                        **{which: interval_estimates(np.array([[r[which]["normalized"]] for r in rs]))
-                           for which in ("final", "best")}})
-    over: dict[tuple, dict[str, list[dict]]] = defaultdict(dict)
-    for (env, method, demos, steps, preset), rs in groups.items():
-        over[(method, demos, steps, preset)][env] = sorted(rs, key=lambda r: r["seed"])
+    steps, preset)`` over envs, IQM and mean of the ``final`` and ``best`` normalized returns;
+    and ``contrast``'s probability of improvement over every other method (:func:`improvements`)."""
+    groups = group_runs(records)
+    per_env = [{"env": env, "method": method, "demos": demos, "steps": steps, "preset": preset,
+                "seeds": [r["seed"] for r in rs],
+                **{which: interval_estimates(np.array([[r[which]["normalized"]] for r in rs]), reps)
+                   for which in ("final", "best")}}
+               for (env, method, demos, steps, preset), rs in groups.items()]
     over_envs = []
-    for (method, demos, steps, preset), by_env in sorted(over.items(), key=lambda kv: str(kv[0])):
-        if len(by_env) < 2:
+    for (method, demos, steps, preset), envs_runs in by_env(groups).items():
+        if len(envs_runs) < 2:
             continue
-        runs = min(len(rs) for rs in by_env.values())
-        envs = sorted(by_env)
+        envs = sorted(envs_runs)
         over_envs.append({"method": method, "demos": demos, "steps": steps, "preset": preset, "envs": envs,
-                          "runs_per_env": runs,
-                          **{which: interval_estimates(np.array([[by_env[e][i][which]["normalized"] for e in envs]
-                                                                 for i in range(runs)]))
+                          "runs_per_env": min(len(rs) for rs in envs_runs.values()),
+                          **{which: interval_estimates(score_matrix(envs_runs, envs, which), reps)
                              for which in ("final", "best")}})
-    return {"per_env": per_env, "over_envs": over_envs}
+    return {"per_env": per_env, "over_envs": over_envs, "improvement": improvements(groups, reps)}
+
+
+def improvements(groups: dict[tuple, list[dict]], reps: int = BOOTSTRAP_REPS) -> list[dict]:
+    """P(contrast > Y) for every other method Y of the grid, at the same steps and preset (and
+    demo count, where Y has one): over the envs both ran, for ``final`` and ``best``.
+
+    rliable's ``probability_of_improvement``: per env the Mann-Whitney U statistic over every
+    pair of runs, ``P(X > Y) + P(X = Y) / 2``, averaged over envs; its CI resamples each method's
+    runs within each env independently.
+    """
+    by_method = by_env(groups)
+    out = []
+    for (method, demos, steps, preset), ours in by_method.items():
+        if method != OURS:
+            continue
+        for (other, other_demos, other_steps, other_preset), theirs in by_method.items():
+            if other == OURS or (other_steps, other_preset) != (steps, preset) or other_demos not in (demos, None):
+                continue
+            envs = sorted(set(ours) & set(theirs))
+            if not envs:
+                continue
+            entry = {"x": method, "x_demos": demos, "y": other, "y_demos": other_demos, "steps": steps,
+                     "preset": preset, "envs": envs,
+                     "runs": [min(len(ours[e]) for e in envs), min(len(theirs[e]) for e in envs)]}
+            for which in ("final", "best"):
+                entry[which] = probability_of_improvement(score_matrix(ours, envs, which), score_matrix(theirs, envs, which),
+                                                          reps)
+            out.append(entry)
+    return out
 
 
 def _ratios(per_env: list[dict]) -> dict[tuple, float | None]:
@@ -167,14 +179,51 @@ def _cell(stat: dict) -> str:
     return f"{stat['iqm']:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
+def _probability(stat: dict) -> str:
+    lo, hi = stat["ci"]
+    return f"{stat['probability']:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _gammas(records: list[dict], method: str) -> str:
+    values = sorted({r["learner"]["gamma"] for r in records if r["method"] == method and r["learner"]["gamma"]})
+    return " and ".join(f"{g:g}" for g in values) or "unknown"
+
+
+def _methods(records: list[dict]) -> list[str]:
+    """What each method of the report is, read from its runs: so a reader knows what the ceiling is."""
+    lines = []
+    for method in sorted({r["method"] for r in records}):
+        gamma = _gammas(records, method)
+        if method == SAC_ENV:
+            lines.append(
+                f"- `{SAC_ENV}`: `ilflow expert train`, the same SAC (networks, optimizers and preset) in its classic "
+                f"mode on the env's own reward, γ = {gamma}: discounted and infinite-horizon, so a time-limit "
+                "truncation bootstraps from the next state (only a termination stops the bootstrap), with no "
+                "time-to-horizon feature and no h-action. It is not the finite-horizon learner the IL-flOw rows "
+                "use: it is a standard SAC's ceiling at the same budget, warm-up and evaluation seeds, not that "
+                "learner's on the true reward. Its `best` is picked by env return (an oracle's choice); bench.json "
+                "also holds that policy re-evaluated on seeds it was not picked on (`best.held_out`).")
+        else:
+            h = {r["learner"]["h_action"] for r in records if r["method"] == method}
+            lines.append(
+                f"- `{method}`: `ilflow policy train --form {method}`, finite-horizon SAC on the learned reward: "
+                f"time-to-horizon in the state and no bootstrap past the horizon T, γ = {gamma} inside it"
+                + (", the agent also picks the noise level h" if h == {True} else "") + "; its `best` is picked by "
+                "learned return, which a user can do without the env's reward.")
+    return lines
+
+
 def markdown(name: str, report: dict) -> str:
-    """``bench.md``: one row per group, final beside best, and the ratio to sac-env's final."""
+    """``bench.md``: one row per group, final beside best, the ratio to sac-env's final, the
+    probability of improvement, what each method is and the plots."""
     agg = report["aggregates"]
     ratios = _ratios(agg["per_env"])
+    reps = report["bootstrap"]["reps"]
     lines = [f"# Bench `{name}`", "",
              "Normalized true return, (agent − random) / (expert − random); IQM over seeds with 95% stratified "
-             f"bootstrap CIs (rliable, {BOOTSTRAP_REPS} resamples). `final`: mean of the last {FINAL_EVALS} "
-             "evaluations; `best`: the evaluation picked by learned return (IL-flOw) or env return (sac-env).", "",
+             f"bootstrap CIs (rliable, {reps} resamples). `final`: the mean of the last {FINAL_EVALS} "
+             "evaluations, what the run ends with. `best`: the evaluation of the run's `best/` policy when it was "
+             "picked, by learned return (IL-flOw) or by env return (sac-env).", "",
              "| env | method | demos | steps | preset | seeds | final IQM [95% CI] | best IQM [95% CI] | final / sac-env |",
              "|---|---|---|---|---|---|---|---|---|"]
     for g in agg["per_env"]:
@@ -186,6 +235,23 @@ def markdown(name: str, report: dict) -> str:
         lines.append(f"| all ({', '.join(g['envs'])}) | {g['method']} | {'—' if g['demos'] is None else g['demos']} | "
                      f"{g['steps']} | {g['preset']} | {g['runs_per_env']} per env | {_cell(g['final'])} | "
                      f"{_cell(g['best'])} | |")
+    if agg["improvement"]:
+        lines += ["", "## Probability of improvement", "",
+                  "P(X > Y): the chance that a run of X scores above a run of Y on the same env (ties count "
+                  "half), averaged over the envs both ran; 95% CIs from resampling each method's runs "
+                  "(rliable). Above 0.5: X tends to do better.", "",
+                  "| X | Y | envs | steps | preset | runs (X, Y) | P(X > Y), final [95% CI] | P(X > Y), best [95% CI] |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for p in agg["improvement"]:
+            x = p["x"] + ("" if p["x_demos"] is None else f" ({p['x_demos']} demos)")
+            y = p["y"] + ("" if p["y_demos"] is None else f" ({p['y_demos']} demos)")
+            lines.append(f"| {x} | {y} | {', '.join(p['envs'])} | {p['steps']} | {p['preset']} | "
+                         f"{p['runs'][0]}, {p['runs'][1]} | {_probability(p['final'])} | {_probability(p['best'])} |")
+    if report["trials"]:
+        lines += ["", "## Methods", "", *_methods(report["trials"])]
+    if report["plots"]:
+        lines += ["", "## Plots", ""]
+        lines += [f"![{what}]({path})" for what, path in report["plots"].items()]
     if report["failed"]:
         lines += ["", "## Failed trials", ""]
         lines += [f"- `{f['id']}`: {f['error']}" for f in report["failed"]]
@@ -194,8 +260,12 @@ def markdown(name: str, report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(name: str, trials: list[Trial], out: str | Path, failed: list[dict] | None = None) -> dict:
-    """Build ``bench.json`` and ``bench.md`` in ``out`` from the trials' run directories; return the report."""
+def write_report(name: str, trials: list[Trial], out: str | Path, failed: list[dict] | None = None, *,
+                 reps: int = BOOTSTRAP_REPS) -> dict:
+    """Build ``bench.json``, ``bench.md`` and the plots in ``out`` from the trials' run directories;
+    return the report. ``reps``: bootstrap resamples of every CI."""
+    from ilflow_hub.bench.plots import write_plots
+
     out = Path(out)
     failed = failed or []
     failed_ids = {f["id"] for f in failed}
@@ -206,8 +276,10 @@ def write_report(name: str, trials: list[Trial], out: str | Path, failed: list[d
         elif trial.id not in failed_ids:
             unfinished.append(trial.id)
     report = {"format": "ilflow-bench-report", "format_version": 1, "name": name,
+              "bootstrap": {"reps": reps, "seed": BOOTSTRAP_SEED, "confidence": 0.95},
               "trials": records, "failed": failed, "unfinished": unfinished,
-              "aggregates": aggregate(records)}
+              "aggregates": aggregate(records, reps)}
+    report["plots"] = write_plots(report["aggregates"], group_runs(records), out, reps)
     atomic_write_text(out / "bench.json", json.dumps(report, indent=2) + "\n")
     atomic_write_text(out / "bench.md", markdown(name, report))
     return report

@@ -20,6 +20,7 @@ directory there; the driver reads them to build the report).
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import os
 import socket
@@ -101,6 +102,10 @@ def run_cell(cell: DataCell, settings: Settings, out: str | Path) -> dict:
         model, pin = load_reward(reward)
         if model.config.get("env_id") != cell.env:
             raise IlflowError(f"{cell.id}: the reward {reward} is for {model.config.get('env_id')}, not {cell.env}")
+        fitted_on = model.config.get("dataset", {}).get("episodes")
+        if fitted_on is not None and fitted_on != cell.demos:  # its row of the table would name the wrong count
+            raise IlflowError(f"{cell.id}: the reward {reward} was fitted on {fitted_on} demos, not {cell.demos}; "
+                              f"name it in a [[data]] entry with demos = {fitted_on}")
         info = {"env": cell.env, "demos": cell.demos, "seed": cell.seed, "reward": pin,
                 "dataset": {k: model.config.get("dataset", {}).get(k)
                             for k in ("source", "repo_id", "revision", "commit", "episodes")}}
@@ -131,7 +136,8 @@ def run_trial(trial: Trial, settings: Settings, out: str | Path, cell: dict | No
         else:
             from ilflow_hub.imitation.train import train_policy
 
-            train_policy(cell["reward"]["ref"], trial.env, trial.steps, root, form=trial.method, **common)
+            train_policy(cell["reward"]["ref"], trial.env, trial.steps, root, form=trial.method,
+                         record_every=settings.record_every, **common)
         return trial_record(trial, out)
 
     return _logged(out, trial.id, work)
@@ -144,6 +150,8 @@ def _prepare(out: Path, protocol: Protocol) -> None:
     marker = out / "protocol.json"
     if marker.is_file():
         old = read_json(marker)
+        # a setting added since that bench ran was its default there
+        old["settings"] = {**Settings().to_dict(), **old.get("settings", {})}
         for key in ("settings", "data"):
             if old.get(key) != record[key]:
                 raise IlflowError(f"{out}: was run with other {key} ({old.get(key)}); a rerun keeps them: restore "
@@ -155,20 +163,36 @@ def _prepare(out: Path, protocol: Protocol) -> None:
     atomic_write_text(out / "protocol.toml", protocol.path.read_text())  # `bench report` re-plans from it
 
 
+def _loopback(address: str) -> bool:
+    """Whether ``host:port`` names this machine's loopback interface."""
+    host = address.rpartition(":")[0].strip("[]") or address
+    try:
+        return host == "localhost" or ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def start_ray(address: str | None, workers: int):
     """Join the cluster at ``address``, or start a local Ray of ``workers`` CPUs on 127.0.0.1:
-    no dashboard, no job server, Ray's logs in its session directory (not on our stdout)."""
-    if address is None:
+    no dashboard, no job server, Ray's logs in its session directory (not on our stdout).
+
+    A loopback ``address`` (``127.0.0.1:PORT``) is a Ray on this machine bound to 127.0.0.1
+    (``ray start --head --node-ip-address 127.0.0.1``): the driver stays local-only too, since
+    Ray would otherwise swap 127.0.0.1 for the machine's outward address and wait for a GCS
+    there forever.
+    """
+    local = address is None or (not address.startswith("ray://") and _loopback(address))
+    if local:
         os.environ[LOCAL_ONLY_ENV[0]] = LOCAL_ONLY_ENV[1]
     import ray
     from ray._private import ray_constants  # where Ray keeps the switch it read at import
 
+    if local and ray_constants.ENABLE_RAY_CLUSTER:
+        raise IlflowError("ray was imported before the bench could make it local-only; a local Ray would listen on "
+                          f"every interface (set {LOCAL_ONLY_ENV[0]}={LOCAL_ONLY_ENV[1]} before importing ray)")
     if address is not None:
         ray.init(address=address, log_to_driver=False, configure_logging=False)
         return ray
-    if ray_constants.ENABLE_RAY_CLUSTER:
-        raise IlflowError("ray was imported before the bench could make it local-only; a local Ray would listen on "
-                          f"every interface (set {LOCAL_ONLY_ENV[0]}={LOCAL_ONLY_ENV[1]} before importing ray)")
     ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False,
              configure_logging=False, _node_ip_address="127.0.0.1")
     return ray
@@ -197,8 +221,9 @@ def run_bench(protocol: Protocol, out: str | Path, *, workers: int | None = None
     from ilflow_hub.checks import at_least
 
     at_least("--workers", workers)
-    if gpus_per_trial < 0:
-        raise IlflowError(f"--gpus-per-trial must be >= 0, got {gpus_per_trial}")
+    if not gpus_per_trial >= 0 or (gpus_per_trial > 1 and gpus_per_trial != int(gpus_per_trial)):
+        raise IlflowError(f"--gpus-per-trial must be a fraction of one GPU or a whole number of GPUs, got "
+                          f"{gpus_per_trial:g}")
     out = Path(out).absolute()  # the workers' working directory is not the driver's
     tell = on_event or (lambda event: None)
     trials = plan(protocol)
@@ -214,16 +239,29 @@ def run_bench(protocol: Protocol, out: str | Path, *, workers: int | None = None
     if todo:
         failed = _run_on_ray(todo, protocol.settings, out, workers=workers or os.cpu_count() or 1, address=address,
                              gpus=gpus_per_trial, tell=tell)
-    report = write_report(protocol.name, trials, out, failed)
+    report = write_report(protocol.name, trials, out, failed, reps=protocol.bootstrap_reps)
     return {"out": str(out), "trials": len(trials), "ran": len(todo), "skipped": len(trials) - len(todo),
             "failed": failed, "report": str(out / "bench.json"), "markdown": str(out / "bench.md"),
             "aggregates": report["aggregates"]}
+
+
+def check_gpus(ray, gpus: float) -> None:
+    """Refuse ``gpus`` per trial when no node of the Ray has that many: Ray would hold the trials
+    as infeasible, waiting forever for a node that fits them."""
+    if not gpus:
+        return
+    most = max((node["Resources"].get("GPU", 0) for node in ray.nodes() if node["Alive"]), default=0)
+    if most < gpus:
+        has = "no GPU" if most == 0 else f"at most {most:g} GPUs on one node"
+        raise IlflowError(f"--gpus-per-trial {gpus:g}: this Ray has {has}, so no trial could start; give 0 to "
+                          "train on the CPU, or join a cluster with GPUs (--address)")
 
 
 def _run_on_ray(todo: list[Trial], settings: Settings, out: Path, *, workers: int, address: str | None,
                 gpus: float, tell: Callable[[dict], None]) -> list[dict]:
     ray = start_ray(address, workers)
     try:
+        check_gpus(ray, gpus)
         tell({"kind": "ray", "message": f"Ray: {ray.cluster_resources().get('CPU', 0):g} CPUs"
                                         + (f" at {address}" if address else " (local, 127.0.0.1 only)")})
         retry = dict(max_retries=1, retry_exceptions=True)
@@ -276,6 +314,6 @@ def rebuild_report(out: str | Path) -> dict:
         if tried and tried[-1]["event"] == "failed" and not is_finished(trial, out):
             failed.append({"id": trial.id, "label": trial.label(), "error": tried[-1]["error"].splitlines()[0],
                            "attempts": sum(a["event"] == "started" for a in tried)})
-    report = write_report(protocol.name, trials, out, failed)
+    report = write_report(protocol.name, trials, out, failed, reps=protocol.bootstrap_reps)
     return {"out": str(out), "trials": len(trials), "finished": len(report["trials"]), "failed": failed,
             "report": str(out / "bench.json"), "markdown": str(out / "bench.md")}
