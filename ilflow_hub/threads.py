@@ -13,13 +13,20 @@ from collections.abc import Iterator
 
 @contextlib.contextmanager
 def torch_threads(n: int | None) -> Iterator[None]:
-    """Run the block with ``torch.set_num_threads(n)`` (None: leave it alone), then restore it."""
+    """Run the block with ``torch.set_num_threads(n)`` (None: leave it alone), then restore it.
+
+    Cheap enough to wrap one small call (a gymnasium wrapper's step): when the setting is
+    ``n`` already, nothing is set.
+    """
     if n is None:
         yield
         return
     import torch
 
     previous = torch.get_num_threads()
+    if previous == int(n):
+        yield
+        return
     torch.set_num_threads(int(n))
     try:
         yield
