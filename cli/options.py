@@ -66,6 +66,31 @@ def state_weight_option(help: str = "Weight w of the state-density term."):
                         help=f"{help} 0 <= w <= 1000.")
 
 
+def check_form(name: str, value: str | None) -> str | None:
+    """``--form``: one of the reward forms (:data:`ilflow_hub.reward.shaping.FORMS`), or None for
+    the reward's default; another name is refused naming the forms (:func:`~ilflow_hub.reward.shaping.form_named`)."""
+    if value is None:
+        return None
+    from ilflow_hub.reward.shaping import form_named
+
+    return form_named(value).name
+
+
+def form_option(help: str):
+    """``--form``, checked as it is parsed: ``contrast`` or ``paper``."""
+    return typer.Option("--form", callback=checked_by(check_form), help=help)
+
+
+def paper_knob(ctx: typer.Context, state_weight: float | None, form: str | None) -> None:
+    """``--state-weight`` is the paper form's knob: without ``--form paper`` it is a usage error
+    (exit 2, before any work), never a switch of the form."""
+    if state_weight is not None and form != "paper":
+        given = f"here --form is {form}" if form else "without --form the reward's default form is used"
+        raise typer.BadParameter(f"{state_weight:g} is w of the form paper (log p(s'|s,h) + w·log p(s'|h)) and "
+                                 f"{given}; give --form paper with it, or leave --state-weight out", ctx=ctx,
+                                 param_hint="--state-weight")
+
+
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout instead of a summary.")]
 OverwriteOpt = Annotated[bool, typer.Option("--overwrite", help="Replace the output if it already exists.")]
 EnvOpt = Annotated[str, typer.Option("--env", help="Gymnasium env id, e.g. Hopper-v5.")]
@@ -95,6 +120,14 @@ DeviceOpt = Annotated[str, typer.Option("--device", callback=checked_by(check_de
 
 # Reward models: one meaning per option.
 RewardOpt = Annotated[str, typer.Option("--reward", help="Reward model: a path or user/name[@rev].")]
+FormOpt = Annotated[str | None, form_option(
+    "Reward form: contrast (the default where the reward has its flows: log p(s') - log p_D(s') at h = 0, p_D "
+    "the density of degenerate behaviour, zero level at uniform random, capped at the expert) or paper (IL-flOw "
+    "as published: log p(s'|s,h), the agent choosing h, zero level at uniform random scored at h_max; the "
+    "default for a reward without the contrast flow).")]
+PaperStateWeightOpt = Annotated[float | None, state_weight_option("Weight w of the state-density term "
+                                                                  "w·log p(s'|h), with --form paper only "
+                                                                  "(default 0).")]
 StateWeightOpt = Annotated[float, state_weight_option()]
 EpochsOpt = Annotated[int, typer.Option("--epochs", callback=scaled_budget, help="Passes over the transitions (paper: 1000).")]
 FitSeedOpt = Annotated[int, seed_option("Seed of the flows' initialization and batches.")]

@@ -10,7 +10,9 @@ import typer
 from ilflow_hub.cli.options import (
     DeviceOpt,
     EvalEveryOpt,
+    FormOpt,
     JsonOpt,
+    PaperStateWeightOpt,
     PresetOpt,
     PrivateOpt,
     RepoIdArg,
@@ -19,7 +21,7 @@ from ilflow_hub.cli.options import (
     RunSeedOpt,
     StepsOpt,
     TensorboardOpt,
-    state_weight_option,
+    paper_knob,
 )
 from ilflow_hub.cli.output import emit
 
@@ -49,6 +51,7 @@ def summary_text(s: dict) -> str:
 
 @app.command()
 def train(
+    ctx: typer.Context,
     out: RunOutOpt,
     steps: StepsOpt,
     reward: Annotated[str | None, typer.Option("--reward", help="Reward model: a path or user/name[@rev] "
@@ -60,21 +63,13 @@ def train(
     eval_every: EvalEveryOpt = None,
     record_every: Annotated[int | None, typer.Option("--record-every",
                                                      help="Env steps between recorded rollouts.")] = None,
-    form: Annotated[str | None, typer.Option("--form", help="Reward form: contrast (the default where the "
-                                             "reward has its flows), paper (log p(s'|s,h), h-action, alive-bonus "
-                                             "floor; the default otherwise, and with --state-weight), state (log "
-                                             "p(s') at h = 0), fixed "
-                                             "(state, no early termination), ratio (log p(s'|s) - log p_ref(s'|s)), "
-                                             "strict (both at h = 0, zero level at doing nothing), guarded (ratio "
-                                             "with a state-density hinge); contrast is log p(s') - log p_D(s') "
-                                             "(p_D: degenerate behaviour); see the README.")] = None,
-    state_weight: Annotated[float | None, state_weight_option("Weight w of the state-density term "
-                                                              "(default: the form's).")] = None,
+    form: FormOpt = None,
+    state_weight: PaperStateWeightOpt = None,
     buffer_size: Annotated[int | None, typer.Option("--buffer-size", help="Replay capacity in transitions "
                                                     "(default: --steps, at most 1M); a resume may grow it.")] = None,
     gamma: Annotated[float | None, typer.Option("--gamma", help="Discount inside the horizon (default: 0.99 "
                                                 "for contrast, the measured design; 1, the paper's undiscounted "
-                                                "objective, for the other forms).")] = None,
+                                                "objective, for paper).")] = None,
     tensorboard: TensorboardOpt = None,
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
@@ -84,8 +79,10 @@ def train(
     Examples:
       ilflow policy train --reward rewards/pendulum --env Pendulum-v1 --steps 20000 --out runs/pendulum
       ilflow policy train --reward user/hopper-flow@main --env Hopper-v5 --steps 300000 --out runs/hopper
+      ilflow policy train --reward rewards/pendulum --env Pendulum-v1 --steps 20000 --form paper --state-weight 1 --out runs/paper
       ilflow policy train --out runs/hopper --steps 400000 --resume --device cpu
     """
+    paper_knob(ctx, state_weight, form)
     from ilflow_hub.cli.output import note
     from ilflow_hub.cli.progress import step_progress
     from ilflow_hub.imitation import train_policy

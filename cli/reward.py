@@ -12,14 +12,16 @@ from ilflow_hub.cli.options import (
     DeviceOpt,
     EpochsOpt,
     FitSeedOpt,
+    FormOpt,
     JsonOpt,
     OverwriteOpt,
+    PaperStateWeightOpt,
     PrivateOpt,
     RefArg,
     RepoIdArg,
     RewardOpt,
+    paper_knob,
     renamed,
-    state_weight_option,
 )
 from ilflow_hub.cli.output import emit
 
@@ -42,9 +44,6 @@ def train(
     contrast: Annotated[bool, typer.Option("--contrast/--no-contrast",
                                            help="With the state flow, also fit the flow p_D(s') of degenerate "
                                                 "behaviour that the default form contrast reads.")] = True,
-    reference: Annotated[bool, typer.Option("--reference/--no-reference",
-                                            help="Also fit the reference flow p_ref(s'|s) of uniform-random actions, "
-                                                 "read only by the research forms ratio and guarded.")] = False,
     seed: FitSeedOpt = 0,
     device: DeviceOpt = "auto",
     calibrate_with: Annotated[str, typer.Option("--calibrate-expert",
@@ -72,7 +71,7 @@ def train(
             bar(epoch, **fields)
 
         result = train_reward(dataset, out, epochs=epochs, h_max=h_max, noise=noise, episodes=episodes,
-                              state_flow=state_flow, contrast=contrast, reference=reference, seed=seed,
+                              state_flow=state_flow, contrast=contrast, seed=seed,
                               calibrate_expert=calibrate_with, overwrite=overwrite, progress=on_epoch, device=device,
                               stage=None if as_json else lambda msg: print(msg, file=sys.stderr, flush=True))
     if push:
@@ -82,35 +81,55 @@ def train(
         pushed = push_model(out, push)
         note_skipped(out, pushed)
         result.update(repo_id=pushed.repo_id, commit=pushed.commit)
+    emit(result, train_summary(result), as_json=as_json)
+
+
+def _fmt3(v: float | None) -> str:
+    """A correlation as the summaries print it: three digits, n/a where undefined."""
+    return "n/a" if v is None else f"{v:.3f}"
+
+
+def train_summary(result: dict) -> str:
+    """``reward train``'s human summary of :func:`~ilflow_hub.reward.fit.train_reward`'s result."""
     cal = result.get("calibration_summary") or {}
-    lines = [f"wrote {out}", f"held-out log-likelihood {result['val_ll']:.3f} per transition (h = 0)"
+    lines = [f"wrote {result['path']}", f"held-out log-likelihood {result['val_ll']:.3f} per transition (h = 0)"
              if result.get("val_ll") is not None else "no held-out episodes",
              f"main flow fit {result['seconds']:.1f} s over {result['epochs_run']} epochs",
              "stages: " + ", ".join(f"{k} {v:.1f} s" for k, v in result["stage_seconds"].items())]
     if cal:
-        spearman = cal.get("spearman_learned_return")
         lines.append(f"calibration ({cal.get('form')}): expert > noisy > random: "
                      f"{cal.get('orders_expert_noisy_random')}, noisy-set Spearman "
-                     + ("n/a" if spearman is None else f"{spearman:.3f}"))
+                     f"{_fmt3(cal.get('spearman_learned_return'))}")
     margins = result.get("trap_margin") or {}
     if margins:
-        lines.append("trap margin (1: doing little earns what random does; <= 0: it earns an expert's): "
+        lines.append(f"trap margin over {result['trap_margin_basis']} (`reward calibrate` measures it again over "
+                     "fresh expert episodes; 1: doing little earns what random does, <= 0: it earns an expert's): "
                      + ", ".join(f"{k} {'n/a' if v is None else f'{v:.2f}'}" for k, v in margins.items()))
-    if push:
+    if result.get("repo_id"):
         lines.append(f"pushed to {result['repo_id']}@{result['commit']}")
-    emit(result, "\n".join(lines), as_json=as_json)
+    return "\n".join(lines)
 
 
-# The reward form `score` and `calibrate` score with, and the paper form's knob.
-FormOpt = Annotated[str | None, typer.Option("--form", help="Reward form: the reward's default (contrast where "
-                                             "it has the flows, what policy train uses) unless given; paper: the "
-                                             "seed's log p(s'|s,h).")]
-PaperStateWeightOpt = Annotated[float | None, state_weight_option("Weight w of the state-density term, with "
-                                                                  "--form paper only (default 0).")]
+def calibrate_summary(numbers: dict) -> str:
+    """``reward calibrate``'s human summary: the form, each set's returns, the ranks, the trap audit."""
+    from ilflow_hub.reward.audit import audit_table
+
+    sp = numbers.get("noisy_spearman", {})
+    text = [f"wrote {numbers['figure']}", f"form {numbers['form']}: ℓ = {numbers['formula']}"]
+    text += [f"{k:>7}: env return {v['env_return_mean']:.1f}, learned return {v['learned_return_mean']:.1f}"
+             for k, v in numbers["sets"].items()]
+    text.append(f"expert > noisy > random: {numbers.get('orders_expert_noisy_random')}; noisy-set Spearman "
+                f"learned return {_fmt3(sp.get('learned_return'))}, per-step mean {_fmt3(sp.get('logp_mean'))}")
+    card = numbers.get("card_trap_margin_basis")
+    against = f"; the card's, from reward train, over {card}" if card else ""
+    text += ["", f"trap audit over {numbers['trap_margin_basis']}{against}: full-horizon learned return per "
+             "behaviour and reward form", audit_table(numbers["audit"])]
+    return "\n".join(text)
 
 
 @app.command()
 def score(
+    ctx: typer.Context,
     reward: RewardOpt,
     dataset: Annotated[str, typer.Option("--dataset", help="Demo set to score.")],
     form: FormOpt = None,
@@ -125,6 +144,7 @@ def score(
       ilflow reward score --reward rewards/pendulum --dataset pendulum-noisy
       ilflow reward score --reward rewards/pendulum --dataset pendulum-noisy --form paper --state-weight 1
     """
+    paper_knob(ctx, state_weight, form)
     from ilflow_hub.demos import load_demos
     from ilflow_hub.reward.model import load_reward
     from ilflow_hub.reward.score import score_dataset
@@ -143,12 +163,8 @@ def score(
         rows.append(f"{r['episode']:>7}  {env_r:>10}  {r['learned_return']:>14.1f}  {r['logp_sum']:>9.1f}  "
                     f"{r['logp_mean']:>10.3f}  {noise:>5}")
     sp = result["spearman"]
-
-    def fmt(v):
-        return "n/a" if v is None else f"{v:.3f}"
-
-    rows.append(f"Spearman vs env return: learned return {fmt(sp['learned_return'])}, "
-                f"per-step mean {fmt(sp['logp_mean'])}, plain sum {fmt(sp['logp_sum'])}")
+    rows.append(f"Spearman vs env return: learned return {_fmt3(sp['learned_return'])}, "
+                f"per-step mean {_fmt3(sp['logp_mean'])}, plain sum {_fmt3(sp['logp_sum'])}")
     ps = result["per_step"]
     rows.append(f"ℓ per step: mean {ps['mean']:.3f}  std {ps['std']:.3f}  min {ps['min']:.3f}  max {ps['max']:.3f}")
     emit(result, "\n".join(rows), as_json=as_json)
@@ -156,6 +172,7 @@ def score(
 
 @app.command()
 def calibrate(
+    ctx: typer.Context,
     reward: RewardOpt,
     env: Annotated[str | None, typer.Option("--env", help="Env id (default: the reward's).")] = None,
     figure: Annotated[Path | None, typer.Option("--figure", help="Figure path (.png; default "
@@ -173,6 +190,7 @@ def calibrate(
       ilflow reward calibrate --reward rewards/pendulum --figure pendulum-calibration.png
       ilflow reward calibrate --reward rewards/pendulum --form paper --figure pendulum-paper.png
     """
+    paper_knob(ctx, state_weight, form)
     out = renamed(figure, out_old, new="--figure", old="--out") or Path("calibration.png")
     from ilflow_hub.reward.calibrate import check_figure
 
@@ -193,18 +211,16 @@ def calibrate(
     numbers = calibration_numbers(learned, sets)
     draw(learned, sets, out)
     numbers.update(figure=str(out), reward=pin)
-    from ilflow_hub.reward.audit import audit_table, run_audit
+    from ilflow_hub.reward.audit import margin_basis, run_audit
 
-    numbers["audit"] = run_audit(model, expert_episodes=sets["expert"], expert=expert,
+    numbers["audit"] = run_audit(model, expert_episodes=sets["expert"], expert_source="fresh expert episodes",
+                                 expert=expert,
                                  progress=None if as_json else lambda msg: print(msg, file=sys.stderr, flush=True))
-    sp = numbers.get("noisy_spearman", {})
-    text = [f"wrote {out}", f"form {numbers['form']}: ℓ = {numbers['formula']}"]
-    text += [f"{k:>7}: env return {v['env_return_mean']:.1f}, learned return {v['learned_return_mean']:.1f}"
-             for k, v in numbers["sets"].items()]
-    text.append(f"expert > noisy > random: {numbers.get('orders_expert_noisy_random')}; noisy-set Spearman "
-                f"learned return {sp.get('learned_return')}, per-step mean {sp.get('logp_mean')}")
-    text += ["", "trap audit: full-horizon learned return per behaviour and reward form", audit_table(numbers["audit"])]
-    emit(numbers, "\n".join(text), as_json=as_json)
+    # the margins differ from the card's for the expert episodes they are measured against: say which
+    numbers["trap_margin_basis"] = margin_basis(numbers["audit"])
+    if model.config.get("audit"):
+        numbers["card_trap_margin_basis"] = margin_basis(model.config["audit"])
+    emit(numbers, calibrate_summary(numbers), as_json=as_json)
 
 
 @app.command()

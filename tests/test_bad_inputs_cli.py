@@ -171,8 +171,8 @@ def test_state_weight_is_bounded_in_the_library(work, tmp_path):
 
     model, _ = load_reward(str(work / "reward"))
     with pytest.raises(IlflowError, match="--state-weight must be in"):
-        RewardShaping.for_model(model, 1e308)
-    assert np.isfinite(RewardShaping.for_model(model, 1000.0).floor)
+        RewardShaping.for_model(model, 1e308, form="paper")
+    assert np.isfinite(RewardShaping.for_model(model, 1000.0, form="paper").floor)
     with pytest.raises(IlflowError, match="--state-weight must be in"):  # the shaping, not its floor
         train_policy(str(work / "reward"), "Pendulum-v1", 100, tmp_path / "run", state_weight=1e308)
     assert not (tmp_path / "run").exists()

@@ -52,19 +52,64 @@ def test_version_lists_the_stack():
     assert f"torch {version('torch')}" in proc.stdout and f"typer {version('typer')}" in proc.stdout
 
 
-def test_policy_train_help_names_every_reward_form():
-    from ilflow_hub.reward.shaping import FORMS
+def test_policy_train_help_offers_exactly_the_product_forms():
+    import os
+    import re
 
-    proc = ilflow("policy", "train", "-h")
+    from ilflow_hub.reward.shaping import FORMS, RESEARCH_FORMS
+
+    proc = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", "policy", "train", "-h"], capture_output=True,
+                          text=True, timeout=120, env={**os.environ, "COLUMNS": "400"})
     assert proc.returncode == 0, proc.stderr
     text = " ".join(proc.stdout.replace("│", " ").split())
-    missing = [name for name in FORMS if f"{name} (" not in text]  # "contrast (the default ..." counts
-    assert not missing, f"--form help lacks {missing}"
+    form_help = text.split("--form <str>", 1)[1].split("--state-weight", 1)[0]  # the option, not an example
+    assert re.findall(r"(\w+) \(", form_help) == list(FORMS) == ["contrast", "paper"]  # "contrast (the default ..."
+    assert not [name for name in RESEARCH_FORMS if re.search(rf"\b{name}\b", form_help)], form_help
+    assert "--reference" not in ilflow("reward", "train", "-h").stdout
+
+
+@pytest.mark.parametrize("form", [None, "contrast"])
+def test_a_state_weight_without_the_paper_form_is_a_usage_error_and_writes_nothing(tmp_path, form):
+    """--state-weight is w of the paper's form: never a switch of the form, with the default form or another."""
+    out = tmp_path / "run"
+    proc = ilflow("policy", "train", "--reward", str(tmp_path / "reward"), "--env", "Pendulum-v1", "--steps", "100",
+                  "--out", str(out), "--state-weight", "1", *(["--form", form] if form else []))
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    assert "--state-weight: 1 is w of the form paper" in lines[0] and "give --form paper with it" in lines[0]
+    assert ("here --form is contrast" if form else "without --form the reward's default form is used") in lines[0]
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_reward_summaries_say_what_their_trap_margins_are_measured_against():
+    """`reward train` (the demos' held-out episodes) and `reward calibrate` (fresh expert episodes) measure the
+    margin against different experts; each says so, and correlations print with three digits."""
+    from ilflow_hub.cli.reward import calibrate_summary, train_summary
+
+    result = {"path": "r", "val_ll": 1.23456, "seconds": 2.0, "epochs_run": 3, "stage_seconds": {"main flow": 2.0},
+              "calibration_summary": {"form": "contrast", "orders_expert_noisy_random": True,
+                                      "spearman_learned_return": 0.912345678901234},
+              "trap_margin": {"paper": -0.0123, "contrast": 0.998}, "trap_margin_basis": "1 held-out demo episode"}
+    text = train_summary(result)
+    assert "noisy-set Spearman 0.912\n" in text + "\n"
+    assert ("trap margin over 1 held-out demo episode (`reward calibrate` measures it again over fresh expert "
+            "episodes;") in text and text.endswith("paper -0.01, contrast 1.00")
+    sets = {"expert": {"env_return_mean": -150.0, "learned_return_mean": 180.0}}
+    audit = {"forms": {"contrast": {"learned_return": {"expert (held out)": 180.0}, "trap_margin": 0.99}},
+             "behaviours": {"expert (held out)": {"episodes": 10, "length_mean": 200, "env_return_mean": -150.0}}}
+    numbers = {"figure": "fig.png", "form": "contrast", "formula": "log p(s'|h) − log p_D(s'|h)", "sets": sets,
+               "orders_expert_noisy_random": True,
+               "noisy_spearman": {"learned_return": 0.876543210987654, "logp_mean": None}, "audit": audit,
+               "trap_margin_basis": "10 fresh expert episodes", "card_trap_margin_basis": "1 held-out demo episode"}
+    text = calibrate_summary(numbers)
+    assert "noisy-set Spearman learned return 0.877, per-step mean n/a" in text
+    assert ("trap audit over 10 fresh expert episodes; the card's, from reward train, over 1 held-out demo episode:"
+            in text)
 
 
 def test_reward_train_reports_each_stage_after_the_fit(tmp_path):
-    """The bar covers the epochs; the contrast, audit and calibration stages say what they do (the
-    reference flow, read only by research forms, is fitted only under --reference)."""
+    """The bar covers the epochs; the contrast, audit and calibration stages say what they do; the summary says
+    what the trap margins were measured against."""
     from ilflow_hub.demos.collect import collect
 
     collect("Pendulum-v1", 3, tmp_path / "demos", seed=0)
@@ -75,10 +120,11 @@ def test_reward_train_reports_each_stage_after_the_fit(tmp_path):
     import re
 
     said = [line for line in proc.stderr.splitlines() if line.split(":")[0] in
-            ("main flow", "reference flow", "contrast flow", "shaping numbers", "trap audit")]
+            ("main flow", "contrast flow", "shaping numbers", "trap audit")]
     timed = [line.split(":")[0] for line in said if re.fullmatch(r"[a-z ]+: \d+\.\d s", line)]
     announced = [line.split(":")[0] for line in said if not re.fullmatch(r"[a-z ]+: \d+\.\d s", line)]
     assert announced == ["contrast flow", "trap audit", "trap audit"], proc.stderr[-2000:]
     # each stage's wall time as it ends, and all of them in the closing summary
     assert timed == ["main flow", "contrast flow", "shaping numbers", "trap audit"], proc.stderr[-2000:]
     assert re.search(r"^stages: main flow \d+\.\d s, contrast flow", proc.stdout, re.M), proc.stdout
+    assert re.search(r"^trap margin over 1 demo episode \(none held out", proc.stdout, re.M), proc.stdout

@@ -64,7 +64,7 @@ def training_labels(model, form, u, states: np.ndarray) -> torch.Tensor:
     shaping = RewardShaping.for_model(model, None, form=form)
     assert shaping.h_action == (u is not None)
     setup = RunSetup(None, {"env_id": ENV, "h_max": model.h_max if shaping.h_action else None}, model, shaping)
-    env = setup.make_train_env()
+    env = setup.make_env()
     try:
         reward_fn = setup.training_reward(env)
         action_dim = env.action_space.shape[0]
@@ -258,21 +258,28 @@ def _main(args, monkeypatch, capsys) -> tuple[int, str]:
     return done.value.code, capsys.readouterr().err
 
 
-@pytest.mark.parametrize("args, culprit", [
-    (("score", "--state-weight", "1"), "--state-weight 1: the state weight is a knob of the form paper"),
-    (("score", "--h", "0.5"), "--h 0.5: the form contrast is scored at h = 0"),
-    (("score", "--form", "bogus"), "'bogus': unknown"),
-    (("calibrate", "--state-weight", "1", "--figure", "{tmp}/fig.png"), "--state-weight 1"),
-    (("calibrate", "--form", "contrast", "--state-weight", "0", "--figure", "{tmp}/fig.png"), "--state-weight 0"),
+KNOB = "--state-weight: {w} is w of the form paper (log p(s'|s,h) + w·log p(s'|h)) and {given}; give --form paper"
+
+
+@pytest.mark.parametrize("args, culprit, code", [
+    (("score", "--state-weight", "1"), KNOB.format(w=1, given="without --form the reward's default form is used"), 2),
+    (("score", "--h", "0.5"), "--h 0.5: the form contrast is scored at h = 0", 1),
+    (("score", "--form", "bogus"), "'bogus': unknown; choose one of contrast, paper", 2),
+    (("score", "--form", "strict"), "'strict': a research form, no longer part of ilflow-hub", 2),
+    (("calibrate", "--state-weight", "1", "--figure", "{tmp}/fig.png"),
+     KNOB.format(w=1, given="without --form the reward's default form is used"), 2),
+    (("calibrate", "--form", "contrast", "--state-weight", "0", "--figure", "{tmp}/fig.png"),
+     KNOB.format(w=0, given="here --form is contrast"), 2),
 ])
-def test_a_knob_of_another_form_is_one_line_not_a_silent_switch(trained, args, culprit, monkeypatch, capsys,
+def test_a_knob_of_another_form_is_one_line_not_a_silent_switch(trained, args, culprit, code, monkeypatch, capsys,
                                                                  tmp_path):
+    """The state weight is the paper's knob: without --form paper it is a usage error naming both options."""
     command, *rest = args
     data = ["--dataset", str(trained[1])] if command == "score" else []
     rest = [a.replace("{tmp}", str(tmp_path)) for a in rest]
-    code, err = _main(["reward", command, "--reward", str(trained[0]), *data, *rest], monkeypatch, capsys)
+    got, err = _main(["reward", command, "--reward", str(trained[0]), *data, *rest], monkeypatch, capsys)
     lines = [line for line in err.splitlines() if line.strip()]
-    assert code != 0 and len(lines) == 1 and lines[0].startswith("error: ") and culprit in lines[0], err
+    assert got == code and len(lines) == 1 and lines[0].startswith("error: ") and culprit in lines[0], err
     assert not (tmp_path / "fig.png").exists()
 
 
@@ -291,8 +298,10 @@ def test_library_consumers_refuse_a_knob_of_another_form(trained, model, episode
         FlowReward(Replay(episode), model, state_weight=1.0)
     with pytest.raises(IlflowError, match="h 0.3: the form contrast is scored at h = 0"):
         FlowReward(Replay(episode), model, h=0.3)
-    with pytest.raises(IlflowError, match="ilflow_flow: state_weight 1: .* form here is contrast"):
+    with pytest.raises(IlflowError, match="ilflow_flow: state_weight 1: .* no form is chosen"):
         IlflowFlowRewardModel.from_pretrained(trained[0], config=IlflowFlowConfig(state_weight=1.0))
+    with pytest.raises(IlflowError, match="ilflow_flow: state_weight 1: .* the form here is contrast"):
+        IlflowFlowRewardModel.from_pretrained(trained[0], config=IlflowFlowConfig(form="contrast", state_weight=1.0))
     with pytest.raises(IlflowError, match="ilflow_flow: h 0.3: the form contrast"):
         IlflowFlowRewardModel.from_pretrained(trained[0], config=IlflowFlowConfig(h=0.3))
     with pytest.raises(IlflowError, match="'bogus': unknown"):

@@ -56,12 +56,13 @@ def test_train_run_files_recording_and_resume(reward_dir, tmp_path):
     from ilflow_hub.viz import read_recording
 
     run = tmp_path / "run"
-    summary = train_policy(str(reward_dir), ENV, 400, run, state_weight=1.0, eval_every=200, eval_episodes=10,
-                           config=small_config(), learning_starts=100)
+    summary = train_policy(str(reward_dir), ENV, 400, run, form="paper", state_weight=1.0, eval_every=200,
+                           eval_episodes=10, config=small_config(), learning_starts=100)
     assert summary["steps"] == 400 and summary["normalized_return"] is not None
     assert (run / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and summary["curves"] == str(run / "curves.png")
     meta = json.loads((run / "run.json").read_text())
     assert meta["reward"]["ref"] == str(reward_dir) and meta["shaping"]["state_weight"] == 1.0
+    assert meta["shaping"]["form"] == "paper"  # the paper's knob keeps the form's name
     assert meta["random"]["episodes"] == 10
     evals = [m for m in read_metrics(run / "metrics.jsonl") if m["kind"] == "eval"]
     assert [e["step"] for e in evals] == [200, 400]
@@ -157,11 +158,12 @@ def test_resume_refuses_conflicting_options_and_grows_the_replay_buffer(reward_d
     from ilflow_hub.sac.checkpoint import read_checkpoint
 
     run = tmp_path / "run"
-    train_policy(str(reward_dir), ENV, 300, run, state_weight=1.0, eval_every=300, eval_episodes=2,
+    train_policy(str(reward_dir), ENV, 300, run, form="paper", state_weight=1.0, eval_every=300, eval_episodes=2,
                  config=small_config(), learning_starts=100, buffer_size=300)
     assert json.loads((run / "run.json").read_text())["buffer_size"] == 300
-    conflicts = [({"state_weight": 0.0}, "--state-weight 0.0 conflicts"), ({"seed": 3}, "--seed 3 conflicts"),
-                 ({"preset": "paper"}, "--preset paper conflicts"), ({"form": "state"}, "--form state conflicts"),
+    conflicts = [({"form": "paper", "state_weight": 0.0}, "--state-weight 0.0 conflicts"),
+                 ({"state_weight": 1.0}, "--state-weight 1: .* no form is chosen"), ({"seed": 3}, "--seed 3 conflicts"),
+                 ({"preset": "paper"}, "--preset paper conflicts"), ({"form": "contrast"}, "--form contrast conflicts"),
                  ({"reward": str(tmp_path / "other")}, "is not the run's reward"),
                  ({"buffer_size": 100}, "can grow its replay buffer, not shrink")]
     for kwargs, message in conflicts:
@@ -169,7 +171,8 @@ def test_resume_refuses_conflicting_options_and_grows_the_replay_buffer(reward_d
             kwargs = dict(kwargs)
             train_policy(kwargs.pop("reward", None), None, 600, run, resume=True, **kwargs)
     # the same values as recorded are fine, and the buffer grows past the first --steps
-    summary = train_policy(str(reward_dir), ENV, 600, run, resume=True, state_weight=1.0, seed=0, buffer_size=1000)
+    summary = train_policy(str(reward_dir), ENV, 600, run, resume=True, form="paper", state_weight=1.0, seed=0,
+                           buffer_size=1000)
     assert summary["steps"] == 600
     meta, tensors = read_checkpoint(run / "checkpoint")
     assert meta["config"]["buffer_size"] == 1000 and meta["buffer"]["added"] == 600
@@ -183,27 +186,52 @@ def test_reward_forms_record_their_rule_in_the_run(reward_dir, tmp_path):
 
     model = FlowRewardModel.from_pretrained(reward_dir)
     paper = RewardShaping.for_model(model, form="paper")
-    state = RewardShaping.for_model(model, form="state")
-    strict = RewardShaping.for_model(model, form="strict")
+    contrast = RewardShaping.for_model(model, form="contrast")
     cal = model.config["calibration"]
     assert paper.floor == pytest.approx(cal["random"]["conditional_hmax"]) and paper.h_action
-    assert state.conditional_weight == 0 and not state.h_action
-    assert state.floor == pytest.approx(cal["random"]["state_hmax"])
-    zero = cal["zero_action"]["conditional_h0"] + cal["zero_action"]["state_h0"]
-    assert strict.floor == pytest.approx(zero) and not strict.h_action
-    assert strict.scale == pytest.approx(cal["expert"]["conditional_h0"] + cal["expert"]["state_h0"] - zero)
-    with pytest.raises(IlflowError, match="unknown; choose one of"):
+    assert paper.scale == pytest.approx(cal["expert"]["conditional_h0"] - cal["random"]["conditional_hmax"])
+    assert contrast.conditional_weight == 0 and not contrast.h_action
+    assert (contrast.floor, contrast.cap) == (cal["random"]["contrast_h0"], cal["expert"]["contrast_h0"])
+    with pytest.raises(IlflowError, match="unknown; choose one of contrast, paper"):
         RewardShaping.for_model(model, form="bogus")
     with pytest.raises(IlflowError, match="finite number"):
-        RewardShaping.for_model(model, float("nan"))
+        RewardShaping.for_model(model, float("nan"), form="paper")
     run = tmp_path / "run"
-    train_policy(str(reward_dir), ENV, 200, run, form="state", eval_every=200, eval_episodes=2,
-                 config=small_config(), learning_starts=100)
+    train_policy(str(reward_dir), ENV, 200, run, eval_every=200, eval_episodes=2, config=small_config(),
+                 learning_starts=100)
     meta = json.loads((run / "run.json").read_text())
-    assert meta["shaping"]["form"] == "state" and meta["h_max"] is None  # no h-action: h = 0
+    assert meta["shaping"]["form"] == "contrast" and meta["h_max"] is None  # the default; no h-action: h = 0
     from ilflow_hub.imitation.run import RunFiles, load_run
 
     assert load_run(RunFiles(run)).make_env().action_space.shape == (1,)  # Pendulum's torque only
+
+
+def test_a_run_of_a_research_form_is_refused_in_one_line_and_left_as_it_is(reward_dir, tmp_path):
+    """Runs trained while the research forms existed: a product form's run still reads, a research form's is
+    refused naming run.json, the form and the forms there are, by every command that reads run.json."""
+    from ilflow_hub.imitation import evaluate_run, train_policy
+
+    run = tmp_path / "run"
+    train_policy(str(reward_dir), ENV, 100, run, eval_every=100, eval_episodes=2, config=small_config(),
+                 learning_starts=50)
+    meta = json.loads((run / "run.json").read_text())
+    # as runs recorded a product form then: the research forms' fields at their neutral values
+    meta["shaping"].update(reference_weight=0.0, fixed_horizon=False, state_hinge=None)
+    (run / "run.json").write_text(json.dumps(meta))
+    assert evaluate_run(run, episodes=1)["episodes"] == 1
+    meta["shaping"].update(form="state", conditional_weight=0.0)
+    (run / "run.json").write_text(json.dumps(meta))
+    before = (run / "run.json").read_bytes()
+    expected = (f"{run / 'run.json'}: reward form 'state': a research form, no longer part of ilflow-hub "
+                "(research/ keeps its numbers); choose one of contrast, paper")
+    for attempt in (lambda: evaluate_run(run), lambda: train_policy(None, None, 200, run, resume=True)):
+        with pytest.raises(IlflowError) as info:
+            attempt()
+        assert str(info.value) == expected
+    proc = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", "policy", "eval", str(run)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1 and proc.stderr.strip() == f"error: {expected}", proc.stderr
+    assert (run / "run.json").read_bytes() == before
 
 
 def test_runs_that_die_before_their_first_checkpoint_do_not_dead_end(reward_dir, tmp_path):
@@ -279,16 +307,15 @@ def test_truncated_last_metrics_line_is_dropped_on_resume(reward_dir, tmp_path):
     assert train_policy(None, None, 200, run, resume=True)["steps"] == 200
 
 
-def test_the_discount_defaults_to_the_forms_measured_design(reward_dir, tmp_path, monkeypatch):
+def test_the_discount_defaults_to_the_forms_measured_design(reward_dir, tmp_path):
     from ilflow_hub.imitation import train_policy
     from ilflow_hub.reward import shaping
 
-    # contrast hops on Hopper-v5 with 0.99 (research/locomotion.md, section 18); the paper's forms stay undiscounted
+    # contrast hops on Hopper-v5 with 0.99 (research/locomotion.md, section 18); the paper's form stays undiscounted
     assert shaping.default_gamma("contrast") == 0.99 and shaping.default_gamma("paper") == 1.0
-    monkeypatch.setitem(shaping.FORM_GAMMA, "state", 0.95)
-    train_policy(str(reward_dir), ENV, 150, tmp_path / "a", form="state", eval_every=150, eval_episodes=2,
-                 learning_starts=100)
-    assert json.loads((tmp_path / "a" / "run.json").read_text())["gamma"] == 0.95
-    train_policy(str(reward_dir), ENV, 150, tmp_path / "b", form="state", gamma=1.0, eval_every=150,
+    assert shaping.default_gamma("custom") == 1.0
+    train_policy(str(reward_dir), ENV, 150, tmp_path / "a", eval_every=150, eval_episodes=2, learning_starts=100)
+    assert json.loads((tmp_path / "a" / "run.json").read_text())["gamma"] == 0.99
+    train_policy(str(reward_dir), ENV, 150, tmp_path / "b", form="paper", gamma=0.95, eval_every=150,
                  eval_episodes=2, learning_starts=100)  # given, it wins
-    assert json.loads((tmp_path / "b" / "run.json").read_text())["gamma"] == 1.0
+    assert json.loads((tmp_path / "b" / "run.json").read_text())["gamma"] == 0.95

@@ -131,8 +131,9 @@ def test_lerobot_config_from_pretrained_reads_the_reward_directory(trained, tmp_
     for loader in (RewardModelConfig, IlflowFlowConfig):
         config = loader.from_pretrained(reward_dir)
         assert isinstance(config, IlflowFlowConfig) and config.type == "ilflow_flow"
-        # the file ilflow writes names no form: the artifact's default
-        assert config.input_features["observation.state"].shape == (3,) and config.h == 0.0 and config.form is None
+        # the file ilflow writes names the artifact's default form, the one policy train uses
+        assert config.input_features["observation.state"].shape == (3,) and config.h == 0.0
+        assert config.form == "contrast" == ours.config["default_form"]
         config.pretrained_path = str(reward_dir)
         torch.testing.assert_close(make_reward_model(config).compute_reward(batch), LearnedReward.of(ours)(s, s_next),
                                    rtol=0, atol=0)
@@ -187,12 +188,37 @@ def test_bad_use_gives_one_line_errors(trained, tmp_path):
     flow = NoiseConditionedFlow(FlowConfig(state_flow=False), 3, dataset_statistics(s, s, increment=True))
     FlowRewardModel(flow, env_id=ENV, state_names=["a", "b", "c"]).save_pretrained(tmp_path / "no_state_flow")
     with pytest.raises(IlflowError, match="ilflow_flow: .*no state-density flow"):
-        _lerobot_reward(tmp_path / "no_state_flow", state_weight=1.0)  # its default form is the paper's
-    # a knob of the paper's form with another form: refused, never a switch of the form
+        _lerobot_reward(tmp_path / "no_state_flow", form="paper", state_weight=1.0)
+    # a knob of the paper's form without it: refused, never a switch of the form (even where the default is paper)
+    with pytest.raises(IlflowError, match="ilflow_flow: state_weight 1: .*no form is chosen"):
+        _lerobot_reward(tmp_path / "no_state_flow", state_weight=1.0)
     with pytest.raises(IlflowError, match="ilflow_flow: state_weight 1: .*form here is contrast"):
-        _lerobot_reward(reward_dir, state_weight=1.0)
+        _lerobot_reward(reward_dir, form="contrast", state_weight=1.0)
     with pytest.raises(IlflowError, match="ilflow_flow: h 0.3: the form contrast is scored at h = 0"):
         _lerobot_reward(reward_dir, h=0.3)
+
+
+def test_the_artifacts_config_names_its_default_form_and_a_research_form_is_refused(trained, tmp_path):
+    """LeRobot's config.json carries the form compute_reward scores with; one naming a research form (or an
+    unknown one) is refused in one line naming the file, the form and the forms there are."""
+    import shutil
+
+    from ilflow_hub.lerobot_plugin import IlflowFlowConfig, IlflowFlowRewardModel
+
+    reward_dir, _ = trained
+    saved = json.loads((reward_dir / "config.json").read_text())
+    assert saved["form"] == "contrast" == _lerobot_reward(reward_dir).form
+    for name, says in (("ratio", "a research form, no longer part of ilflow-hub"), ("bogus", "unknown")):
+        copy = tmp_path / name
+        shutil.copytree(reward_dir, copy)
+        (copy / "config.json").write_text(json.dumps({**saved, "form": name}))
+        with pytest.raises(IlflowError) as info:
+            IlflowFlowRewardModel.from_pretrained(copy)
+        message = str(info.value)
+        assert "\n" not in message and message.startswith(f"{copy / 'config.json'}: ")
+        assert f"ilflow_flow: reward form {name!r}: {says}" in message and "choose one of contrast, paper" in message
+    with pytest.raises(IlflowError, match="ilflow_flow: reward form 'guarded': a research form"):
+        IlflowFlowConfig(form="guarded")
 
 
 def test_importing_the_plugin_registers_it_and_only_the_plugin_imports_lerobot():

@@ -209,88 +209,80 @@ print("ok", min(rewards), np.mean(raw))
     assert proc.stdout.startswith("ok")
 
 
-def _reward_with_reference() -> FlowRewardModel:
-    model = _reward()
+def _with_reference_flow(path: Path) -> None:
+    """Make the artifact at ``path`` what ``reward train --reference`` wrote until the research forms left:
+    a reference flow's tensors under ``reference.`` and its config under ``reference``."""
     rng = np.random.default_rng(5)
     s = rng.normal(size=(100, DIM))
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(3)
         ref = NoiseConditionedFlow(FlowConfig(state_flow=False), DIM,
                                    dataset_statistics(s, s + rng.normal(size=s.shape), increment=True))
-        with torch.no_grad():
-            for p in [*ref.flows.out_weights, *ref.flows.out_biases]:
-                p.normal_(0, 0.05)
-    return FlowRewardModel(model.flow, env_id="Pendulum-v1", state_names=["cos", "sin", "omega"], reference=ref,
-                           reference_info={"data": {"behaviour": "uniform-random actions"}})
+    tensors = load_file(str(path / MODEL_FILE))
+    tensors.update({"reference." + k: v.contiguous() for k, v in ref.state_dict().items()})
+    save_file(tensors, str(path / MODEL_FILE), metadata={"format": "ilflow-flow-reward"})
+    config = json.loads((path / CONFIG_FILE).read_text())
+    config["reference"] = {"flow": ref.config.to_dict(), "data": {"behaviour": "uniform-random actions"},
+                           "training": {"seconds": float("nan")}}
+    config["calibration"] = {"expert": {"conditional_h0": 1.0, "state_h0": 0.0, "ratio_h0": 2.5}}
+    (path / CONFIG_FILE).write_text(json.dumps(config))
 
 
-def test_reference_flow_round_trips_and_the_ratio_is_expert_minus_reference(tmp_path):
-    model = _reward_with_reference()
-    model.save_pretrained(tmp_path / "r")
-    loaded = FlowRewardModel.from_pretrained(tmp_path / "r")
-    assert loaded.has_reference and loaded.config["reference"]["data"]["behaviour"] == "uniform-random actions"
+def test_an_older_reward_with_the_reference_flow_loads_without_it(saved, tmp_path):
+    """The reference flow only the research forms read: its tensors are checked like any other, then left out,
+    so the reward scores as it did and saves again as a reward of today's forms."""
+    original = FlowRewardModel.from_pretrained(saved)
+    _with_reference_flow(saved)
+    assert any(k.startswith("reference.") for k in load_file(str(saved / MODEL_FILE)))
+    loaded = FlowRewardModel.from_pretrained(saved)
+    assert not hasattr(loaded, "reference") and "reference" not in loaded.config
     s, s_next = _states(16)
-    h = torch.zeros(16)
-    ratio = loaded.reward(s, s_next, h, reference_weight=1.0)
-    assert torch.equal(ratio, model.reward(s, s_next, h, reference_weight=1.0))
-    assert torch.allclose(ratio, loaded.log_prob(s, s_next, h) - loaded.reference_log_prob(s, s_next, h))
-    # a reference tensor missing or of the wrong shape is refused like any other
-    tensors = load_file(str(tmp_path / "r" / MODEL_FILE))
+    torch.testing.assert_close(loaded.reward(s, s_next, 0.3, state_weight=1.0),
+                               original.reward(s, s_next, 0.3, state_weight=1.0), rtol=0, atol=0)
+    loaded.save_pretrained(tmp_path / "again")
+    assert not any(k.startswith("reference.") for k in load_file(str(tmp_path / "again" / MODEL_FILE)))
+    FlowRewardModel.from_pretrained(tmp_path / "again")
+    # a reference tensor missing is still refused like any other
+    tensors = load_file(str(saved / MODEL_FILE))
     key = next(k for k in tensors if k.startswith("reference."))
-    save_file({k: v for k, v in tensors.items() if k != key}, str(tmp_path / "r" / MODEL_FILE))
-    assert "weights do not match" in _load_error(tmp_path / "r")
+    save_file({k: v for k, v in tensors.items() if k != key}, str(saved / MODEL_FILE))
+    assert "weights do not match" in _load_error(saved)
 
 
-def test_ratio_form_needs_a_reference_and_its_calibration():
-    from ilflow_hub.reward.shaping import RewardShaping, usable_forms
+def test_the_product_forms_are_contrast_and_paper_and_a_research_form_is_refused_by_name():
+    from ilflow_hub.reward.shaping import FORMS, RESEARCH_FORMS, RewardShaping
 
-    plain = _reward()
-    assert "ratio" not in usable_forms(plain)
-    with pytest.raises(IlflowError, match="needs a reference flow"):
-        RewardShaping.for_model(plain, form="ratio")
-    model = _reward_with_reference()
-    with pytest.raises(IlflowError, match="density-ratio calibration"):
-        RewardShaping.for_model(model, form="ratio")
-    model.config["calibration"] = {"expert": {"conditional_h0": 1.0, "state_h0": 0.0, "ratio_h0": 2.5}}
-    shaping = RewardShaping.for_model(model, form="ratio")
-    assert (shaping.floor, shaping.scale, shaping.cap) == (0.0, 2.5, 2.5) and not shaping.h_action
-    assert shaping(np.array([-3.0, 1.25, 9.0])).tolist() == [0.0, 0.5, 1.0]  # clipped to [0, expert median]
+    assert list(FORMS) == ["contrast", "paper"]
+    model = _reward()
+    model.config["calibration"] = {"expert": {"conditional_h0": 1.0, "state_h0": 0.0},
+                                   "random": {"conditional_hmax": -3.0, "state_hmax": -5.0}}
+    for name in RESEARCH_FORMS:
+        with pytest.raises(IlflowError) as info:
+            RewardShaping.for_model(model, form=name)
+        assert str(info.value) == (f"reward form {name!r}: a research form, no longer part of ilflow-hub (research/ "
+                                   "keeps its numbers); choose one of contrast, paper")
+    paper = RewardShaping.for_model(model, form="paper")
+    assert (paper.floor, paper.scale, paper.cap, paper.h_action) == (-3.0, 4.0, None, True)
+    weighted = RewardShaping.for_model(model, 1.0, form="paper")
+    assert (weighted.form, weighted.floor, weighted.scale) == ("paper", -8.0, 9.0)  # the paper's knob keeps its name
 
 
-def test_guarded_form_is_the_ratio_inside_the_expert_states_and_falls_below_them(tmp_path):
+def test_a_recorded_shaping_of_a_research_form_is_refused_and_an_older_product_one_reads():
     from ilflow_hub.reward.shaping import RewardShaping
 
-    model = _reward_with_reference()
-    model.config["calibration"] = {"expert": {"conditional_h0": 1.0, "state_h0": 3.0, "ratio_h0": 0.25}}
-    guarded = RewardShaping.for_model(model, form="guarded")
-    ratio = RewardShaping.for_model(model, form="ratio")
-    assert guarded.state_hinge == 3.0 - 10.0 and guarded.cap == ratio.cap == 0.25
-    assert RewardShaping.from_dict(guarded.to_dict()) == guarded
-    s, s_next = _states(64)
-    h = torch.zeros(64)
-    state = model.state_log_prob(s_next, h)
-    lp_ratio, lp_guarded = ratio.log_prob(model, s, s_next, h), guarded.log_prob(model, s, s_next, h)
-    inside = state >= guarded.state_hinge
-    assert inside.any() and (~inside).any() and (lp_ratio > ratio.cap).any()  # every branch is exercised
-    assert torch.allclose(lp_guarded[inside], lp_ratio[inside])  # no penalty above the hinge
-    assert torch.allclose(lp_guarded[~inside], lp_ratio[~inside] + state[~inside] - guarded.state_hinge)
-    # the audit's combination of the three log-probs is the same number
-    cond, ref = model.log_prob(s, s_next, h), model.reference_log_prob(s, s_next, h)
-    assert torch.allclose(guarded.combine(cond, state, ref), lp_guarded, atol=1e-5)
-    # the training reward is capped and floored like every other use of the shaping
-    r = guarded.reward(model, s, s_next, h)
-    assert float(r.min()) >= 0.0 and float(r.max()) <= 1.0
-    # ... and policy training labels its replay buffer with exactly that reward (cap included)
-    from ilflow_hub.imitation.run import RunFiles, RunSetup
-
-    for shaping in (ratio, guarded):
-        setup = RunSetup(RunFiles(tmp_path), {"env_id": "Pendulum-v1", "h_max": None}, model, shaping)
-        env = setup.make_env()
-        reward_fn = setup.training_reward(env)
-        env.close()
-        t = torch.zeros(64, 1)  # the time-to-horizon feature the agent sees
-        labels = reward_fn(torch.cat([s, t], 1), torch.zeros(64, 1), torch.cat([s_next, t], 1))
-        assert torch.allclose(labels, shaping.reward(model, s, s_next, h)) and float(labels.max()) <= 1.0
+    # a contrast run's shaping as runs recorded it while the research forms existed
+    old = {"floor": -38.2, "scale": 123.5, "state_weight": 1.0, "conditional_weight": 0.0, "reference_weight": 0.0,
+           "cap": 85.3, "zero_level": "random-contrast", "h_action": False, "fixed_horizon": False,
+           "form": "contrast", "state_hinge": None, "contrast_weight": 1.0}
+    shaping = RewardShaping.from_dict(old)
+    assert shaping.form == "contrast" and RewardShaping.from_dict(shaping.to_dict()) == shaping
+    assert "reference_weight" not in shaping.to_dict()
+    with pytest.raises(IlflowError, match="reward form 'guarded': a research form.*choose one of contrast, paper"):
+        RewardShaping.from_dict({**old, "form": "guarded", "zero_level": "reference", "reference_weight": 1.0})
+    with pytest.raises(IlflowError, match="fixed_horizon belong to the research forms"):
+        RewardShaping.from_dict({**old, "form": "custom", "fixed_horizon": True})
+    with pytest.raises(IlflowError, match="zero level 'zero-action' is not one of"):
+        RewardShaping.from_dict({**old, "form": "custom", "zero_level": "zero-action"})
 
 
 def test_trained_reward_carries_the_trap_audit_in_config_and_card(tmp_path):
@@ -306,9 +298,11 @@ def test_trained_reward_carries_the_trap_audit_in_config_and_card(tmp_path):
     config = json.loads((tmp_path / "reward" / "ilflow_reward.json").read_text())
     audit = config["audit"]
     assert {"expert (held out)", "random", "zero action", "small random (0.1)"} <= set(audit["behaviours"])
-    # the flows a product form reads, and no reference flow unless asked (--reference)
-    assert {"paper", "paper, w=1", "state", "strict", "contrast"} <= set(audit["forms"])
-    assert "ratio" not in audit["forms"] and "reference" not in config and "contrast" in config
+    # the product forms (the paper's also with its state term), and the flows they read: no reference flow
+    assert list(audit["forms"]) == ["paper", "paper, w=1", "contrast"]
+    assert "reference" not in config and "contrast" in config and "zero_action" not in config["calibration"]
+    assert audit["expert_source"] == "demo episodes (none held out: the last, trained on)"  # 3 demos: none held out
+    assert summary["trap_margin_basis"] == "1 demo episode (none held out: the last, trained on)"
     assert set(summary["stage_seconds"]) == {"main flow", "contrast flow", "shaping numbers", "trap audit"}
     for name, form in audit["forms"].items():
         learned = form["learned_return"]
@@ -347,12 +341,16 @@ def _check_contrast_form(reward_dir, config):
     assert torch.allclose(shaping.log_prob(model, s, s_next, h), ratio)
     expected = (ratio.clamp(shaping.floor, shaping.cap) - shaping.floor) / shaping.scale
     assert torch.allclose(shaping.reward(model, s, s_next, h), expected)
-    with pytest.raises(IlflowError, match="overrides do not apply"):
+    with pytest.raises(IlflowError, match="state_weight 2: the state weight is a knob of the form paper .* and the "
+                                          "form here is contrast"):
         RewardShaping.for_model(model, 2.0, form="contrast")
-    # the default form: contrast where the reward has it, the paper's with a state weight or without it
+    # the default form: contrast where the reward has it; a state weight never chooses the form
     assert config["default_form"] == "contrast" and RewardShaping.for_model(model).form == "contrast"
-    paper_w1 = RewardShaping.for_model(model, 1.0)
+    with pytest.raises(IlflowError, match="state_weight 1: .* no form is chosen"):
+        RewardShaping.for_model(model, 1.0)
+    paper_w1 = RewardShaping.for_model(model, 1.0, form="paper")
     assert paper_w1.h_action and (paper_w1.conditional_weight, paper_w1.state_weight) == (1.0, 1.0)
+    assert paper_w1.form == "paper"
     from ilflow_hub.reward.shaping import default_form
 
     assert default_form(_reward()) == "paper"  # no contrast flow
@@ -379,9 +377,17 @@ def test_side_flows_get_the_expert_flows_optimizer_steps_not_its_epochs():
 def test_a_format_2_reward_loads_with_its_contrast_form():
     """A reward the release before format 3 wrote (tests/data: a reference flow, a contrast transition
     flow nothing reads, the audit of forms no longer offered) loads and trains with `contrast`."""
-    from ilflow_hub.reward.shaping import default_form
+    from ilflow_hub.reward.shaping import RewardShaping, default_form, shapings
 
-    model = FlowRewardModel.from_pretrained(Path(__file__).parent / "data" / "reward-format2-hopper")
+    path = Path(__file__).parent / "data" / "reward-format2-hopper"
+    assert any(k.startswith("reference.") for k in load_file(str(path / MODEL_FILE)))  # fitted with --reference
+    model = FlowRewardModel.from_pretrained(path)
     assert model.config["format_version"] == 2 and model.config["env_id"] == "Hopper-v5"
     assert model.has_contrast and default_form(model) == "contrast"
     assert model.config["audit"]["forms"]["contrast"]["trap_margin"] > 0.9
+    # the reference flow is left out, and the product forms' shapings are the ones recorded at training
+    assert not hasattr(model, "reference") and "reference" not in model.config
+    recorded = json.loads((path / CONFIG_FILE).read_text())["shaping"]
+    assert set(recorded) > set(shapings(model)) == {"contrast", "paper"}
+    for name, shaping in shapings(model).items():
+        assert shaping == RewardShaping.from_dict(recorded[name])

@@ -23,28 +23,12 @@ StateReward = Callable[[Tensor, Tensor, Tensor], Tensor]
 """``state_reward(s (N, d), h (N,), s_next (N, d)) -> r (N,)`` on raw env states."""
 
 
-def make_imitation_env(env_id: str, *, h_max: float | None = H_MAX, horizon: int | None = None,
-                       fixed_horizon: bool = False) -> gym.Env:
-    """``TimeToHorizon(NoiseLevelAction(make_env(env_id)))``; ``h_max=None`` leaves out the h-action.
-
-    ``fixed_horizon=True`` turns the env's early termination off where it has one
-    (MuJoCo walkers' ``terminate_when_unhealthy``): every episode lasts the full horizon
-    and a fallen body is scored by the reward like any other state.
-    """
-    env = make_env(env_id, **({"terminate_when_unhealthy": False} if fixed_horizon and can_disable_termination(env_id)
-                               else {}))
+def make_imitation_env(env_id: str, *, h_max: float | None = H_MAX, horizon: int | None = None) -> gym.Env:
+    """``TimeToHorizon(NoiseLevelAction(make_env(env_id)))``; ``h_max=None`` leaves out the h-action."""
+    env = make_env(env_id)
     if h_max is not None:
         env = NoiseLevelAction(env, h_max)
     return TimeToHorizon(env, horizon)
-
-
-def can_disable_termination(env_id: str) -> bool:
-    """Whether ``env_id`` has an early termination that ``terminate_when_unhealthy=False`` turns off."""
-    env = make_env(env_id)
-    try:
-        return hasattr(env.unwrapped, "_terminate_when_unhealthy")
-    finally:
-        env.close()
 
 
 def _find(env: gym.Env, kind: type) -> gym.Wrapper | None:

@@ -72,15 +72,10 @@ class RunSetup:
         return self.run["env_id"]
 
     def make_env(self):
+        """The run's env, for training and evaluation alike: time-to-horizon, and the h-action where the form has it."""
         from ilflow_hub.envs.imitation import make_imitation_env
 
         return make_imitation_env(self.env_id, h_max=self.run["h_max"])
-
-    def make_train_env(self):
-        """The training env: :meth:`make_env`, without early termination for fixed-horizon forms."""
-        from ilflow_hub.envs.imitation import make_imitation_env
-
-        return make_imitation_env(self.env_id, h_max=self.run["h_max"], fixed_horizon=self.shaping.fixed_horizon)
 
     def training_reward(self, env, device="cpu"):
         """The trainer's batched ``reward_fn(obs, action, next_obs)`` for ``env`` (built like
@@ -140,17 +135,27 @@ def reward_model_on(model, device):
     if torch.device(device).type == "cpu":
         return model
     moved = copy.copy(model)
-    for name in ("flow", "reference", "contrast"):
+    for name in ("flow", "contrast"):
         flow = getattr(model, name)
         setattr(moved, name, None if flow is None else copy.deepcopy(flow).to(device))
     return moved
 
 
+def run_shaping(files: RunFiles, run: dict) -> RewardShaping:
+    """The shaping ``run.json`` records; one line naming the file where it cannot be read
+    (a research form, no longer part of ilflow-hub, or a field of a newer release)."""
+    try:
+        return RewardShaping.from_dict(run["shaping"])
+    except IlflowError as e:
+        raise IlflowError(f"{files.run_json}: {e}") from e
+
+
 def load_run(files: RunFiles) -> RunSetup:
     """Rebuild a run's setup from its ``run.json`` (the reward is loaded at its pinned commit)."""
     run = files.read()
+    shaping = run_shaping(files, run)  # before the reward is fetched
     model, _ = load_reward(run["reward"]["ref"])
-    return RunSetup(files, run, model, RewardShaping.from_dict(run["shaping"]))
+    return RunSetup(files, run, model, shaping)
 
 
 def evaluate_run(run: str | Path, *, episodes: int = 10, record: bool = False, seed: int = EVAL_SEED) -> dict:

@@ -22,15 +22,15 @@ from ilflow_hub.atomic import atomic_write_text
 from ilflow_hub.devices import resolve_device
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, random_returns
-from ilflow_hub.imitation.run import RUN_FORMAT, RunFiles, RunSetup, load_run
+from ilflow_hub.imitation.run import RUN_FORMAT, RunFiles, RunSetup, load_run, run_shaping
 from ilflow_hub.reward.model import load_reward
-from ilflow_hub.reward.shaping import RewardShaping, default_gamma
+from ilflow_hub.reward.shaping import RewardShaping, check_paper_knob, default_gamma, form_named
 from ilflow_hub.runlog import RunLock, read_metrics
 from ilflow_hub.threads import torch_threads
 
 def _refuse_conflicts(files: RunFiles, run: dict, **given) -> None:
     """A resume continues the run as it was started: refuse options that would change it."""
-    shaping = RewardShaping.from_dict(run["shaping"])
+    shaping = run_shaping(files, run)
     files.refuse_conflicts([
         ("--env", given.get("env_id"), run["env_id"]),
         ("--seed", given.get("seed"), run.get("seed")),
@@ -91,8 +91,10 @@ def train_policy(
         record_every: env steps between recorded snapshots (default ``steps // 5``; kept
             on resume likewise).
         eval_episodes: deterministic evaluation episodes (fixed seeds).
-        state_weight: w of the state-density term (None: the form's).
-        form: the reward form (:data:`~ilflow_hub.reward.shaping.FORMS`; None: the default).
+        state_weight: w of the state-density term, the knob of ``form="paper"`` (refused with
+            another form or none: a weight never chooses the form).
+        form: the reward form, ``contrast`` or ``paper`` (:data:`~ilflow_hub.reward.shaping.FORMS`;
+            None: the reward's default, ``contrast`` where it has the flows).
         shaping: a full :class:`~ilflow_hub.reward.shaping.RewardShaping` instead of
             ``form`` and ``state_weight``.
         learning_starts: uniform-random warm-up steps (default: 10% of ``steps``, ≤ 5000).
@@ -123,6 +125,9 @@ def train_policy(
     at_least("--buffer-size", buffer_size)
     at_least("learning_starts", learning_starts, 0)
     check_state_weight("--state-weight", state_weight)
+    check_paper_knob(state_weight, form, "--state-weight")
+    if form is not None:
+        form_named(form)  # an unknown or research form fails here, before anything is written
     device = resolve_device(device)
     if gamma is not None and not (finite("--gamma", gamma) > 0 and gamma <= 1):
         raise IlflowError(f"--gamma must be in (0, 1], got {gamma}")
@@ -201,7 +206,7 @@ def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, r
         seed = old.get("seed") if seed is None else seed
         preset = old.get("preset") if preset is None and old.get("preset") != "custom" else preset
         if shaping is None and form is None and state_weight is None:
-            shaping = RewardShaping.from_dict(old["shaping"])
+            shaping = run_shaping(files, old)
         eval_every, record_every = eval_every or old.get("eval_every"), record_every or old.get("record_every")
         buffer_size = buffer_size or old.get("buffer_size")
         gamma = old.get("gamma") if gamma is None else gamma
@@ -220,7 +225,7 @@ def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, r
         files.grow_buffer(run, buffer_size)
         if buffer_size is not None or str(device) != run.get("device", "cpu"):
             # the env alone tells the widths: the reward is loaded once, later
-            widths = RunSetup(files, run, None, RewardShaping.from_dict(run["shaping"]))
+            widths = RunSetup(files, run, None, run_shaping(files, run))
             check_buffer_fits(run["buffer_size"], widths.make_env, device=device)
         files.write(run)
         return True
@@ -237,7 +242,7 @@ def _create_or_resume(files: RunFiles, reward, env_id, steps, *, seed, preset, r
     finally:
         probe.close()
     if shaping is None:
-        shaping = RewardShaping.for_model(model, state_weight, form=form)
+        shaping = RewardShaping.for_model(model, state_weight, form=form, option="--state-weight")
     run = {
         "format": RUN_FORMAT,
         "format_version": 1,
@@ -282,7 +287,7 @@ def _build_trainer(setup: RunSetup, resume: bool, steps: int, *, config, learnin
     reward_fn = setup.training_reward(probe, device=device)
     probe.close()
     if resume:
-        return Trainer.resume(setup.files.checkpoint, setup.make_train_env, reward_fn=reward_fn,
+        return Trainer.resume(setup.files.checkpoint, setup.make_env, reward_fn=reward_fn,
                               buffer_size=setup.run.get("buffer_size"), device=device)
     base = config if config is not None else sac_preset(setup.run["preset"])
     if not base.finite_horizon:
@@ -292,7 +297,7 @@ def _build_trainer(setup: RunSetup, resume: bool, steps: int, *, config, learnin
         buffer_size=setup.run["buffer_size"],
         gamma=setup.run.get("gamma", 1.0),
     )
-    return Trainer(setup.make_train_env, base, seed=setup.run["seed"], reward_fn=reward_fn, eval_seed=EVAL_SEED,
+    return Trainer(setup.make_env, base, seed=setup.run["seed"], reward_fn=reward_fn, eval_seed=EVAL_SEED,
                    device=device)
 
 

@@ -22,14 +22,17 @@ class IlflowFlowConfig(RewardModelConfig):
     returns it.
 
     Args:
-        form: the reward form (``contrast``, ``paper``, ...); ``None`` takes the artifact's
-            default form, the one ``ilflow policy train`` trains with. :meth:`compute_reward`
-            returns that form's training reward, the one ``FlowReward`` gives per step.
+        form: the reward form, ``contrast`` or ``paper``; ``None`` takes the artifact's
+            default form, the one ``ilflow policy train`` trains with (an artifact's own
+            ``config.json`` names it). :meth:`compute_reward` returns that form's training
+            reward, the one ``FlowReward`` gives per step. Another name (one of the research
+            forms that left ilflow-hub, say) is refused in one line.
         h: the noise level of the form ``paper`` (the one with the h-action), in ``[0, h_max]``
             of the artifact (0: the sharpest density); other forms are scored at h = 0 and
             refuse another.
-        state_weight: w of the state-density term, a knob of the form ``paper`` only
-            (``ℓ = log p̃(s'|s,h) + w · log p̃(s'|h)``); ``None`` is the form's own (0 for the paper).
+        state_weight: w of the state-density term, a knob of ``form="paper"`` only (refused
+            otherwise, also without a form: ``ℓ = log p̃(s'|s,h) + w · log p̃(s'|h)``); ``None`` is
+            the form's own (0 for the paper).
         device: only ``"cpu"``: ilflow's flow evaluates on CPU tensors.
         pad_reward: the reward of a padded frame (``observation.state_is_pad``: s' lies past
             the episode's end, so there is no transition to score); 0 by default, so that
@@ -50,9 +53,16 @@ class IlflowFlowConfig(RewardModelConfig):
             raise IlflowError(f"ilflow_flow: h = {self.h} must be a finite noise level >= 0")
         if not math.isfinite(self.pad_reward):
             raise IlflowError(f"ilflow_flow: pad_reward = {self.pad_reward} must be finite")
-        if self.form is not None and not (isinstance(self.form, str) and self.form):
-            raise IlflowError(f"ilflow_flow: form = {self.form!r} must be the name of a reward form, or null for "
-                              "the reward's default")
+        if self.form is not None:
+            from ilflow_hub.reward.shaping import form_named
+
+            if not (isinstance(self.form, str) and self.form):
+                raise IlflowError(f"ilflow_flow: form = {self.form!r} must be the name of a reward form, or null for "
+                                  "the reward's default")
+            try:
+                form_named(self.form)
+            except IlflowError as e:
+                raise IlflowError(f"ilflow_flow: {e}") from e
         if self.state_weight is not None and not math.isfinite(self.state_weight):
             raise IlflowError(f"ilflow_flow: state_weight = {self.state_weight} must be finite")
 

@@ -1,7 +1,7 @@
 """The trap audit: can this reward be gamed by doing little?
 
 A learned reward can rank expert, noisy and random episodes perfectly and still teach
-an agent to stand still (DESIGN.md, "Measured so far"): what matters is whether some
+an agent to stand still (``research/locomotion.md``): what matters is whether some
 *easy* behaviour collects most of an expert's learned return under the rule policy
 training uses. The audit scores fixed behaviours with a reward form
 (:class:`~ilflow_hub.reward.shaping.RewardShaping`): held-out expert episodes,
@@ -14,7 +14,10 @@ HalfCheetah lies still) — at each noise level h of a grid and at the best h pe
 Headline: the **trap margin** ``(expert − best do-little) / (expert − random)`` in
 full-horizon learned return (each fall scores the zero level for every step it did not
 live). 1 means doing little earns what random flailing does; 0 or less means the agent
-can collect an expert's return without imitating.
+can collect an expert's return without imitating. The margin depends on the expert
+episodes it is measured against: ``reward train`` uses the demo set's held-out episodes
+(one of ten demos), ``reward calibrate`` ten fresh expert rollouts; the audit records which
+(``expert_source``), and both commands say so beside the margins.
 """
 
 from __future__ import annotations
@@ -116,7 +119,7 @@ def audit_behaviours(env_id: str, *, expert_episodes=None, expert=None, seed: in
 
 
 def _log_prob_grid(model, episodes, hs) -> list[np.ndarray]:
-    """Per episode ``(H, 4, T)``: conditional, state, reference and contrast log-probs at every h (0 where absent)."""
+    """Per episode ``(H, 3, T)``: conditional, state and contrast log-probs at every h (0 where absent)."""
     out = []
     for ep in episodes:
         s = torch.from_numpy(np.ascontiguousarray(ep.states[:-1], np.float32))
@@ -126,11 +129,9 @@ def _log_prob_grid(model, episodes, hs) -> list[np.ndarray]:
             for h in hs:
                 lp = model.flow.log_probs(s, s_next, float(h)).double().numpy()
                 state = lp[1] if len(lp) > 1 else np.zeros_like(lp[0])
-                ref = model.reference_log_prob(s, s_next, float(h)).double().numpy() if model.has_reference \
+                deg = model.contrast_log_prob(s_next, float(h)).double().numpy() if model.has_contrast \
                     else np.zeros_like(lp[0])
-                deg = model.contrast_log_prob(s_next, float(h)).double().numpy() \
-                    if getattr(model, "has_contrast", False) else np.zeros_like(lp[0])
-                rows.append(np.stack([lp[0], state, ref, deg]))
+                rows.append(np.stack([lp[0], state, deg]))
         out.append(np.stack(rows))
     return out
 
@@ -152,7 +153,7 @@ def trap_audit(model, forms: dict, sets: dict, *, h_grid=H_GRID) -> dict:
     for form_name, shaping in forms.items():
         per_h, best_h, learned = {}, {}, {}
         for name, grid in grids.items():
-            shaped = [shaping(shaping.combine(g[:, 0], g[:, 1], g[:, 2], g[:, 3])) for g in grid]  # (H, T) each
+            shaped = [shaping(shaping.combine(g[:, 0], g[:, 1], g[:, 2])) for g in grid]  # (H, T) each
             pooled = np.concatenate(shaped, axis=1)
             per_h[name] = [float(np.median(row)) for row in pooled]
             best_h[name] = float(pooled.max(0).mean())
@@ -194,21 +195,24 @@ SMALL_MARGIN = 0.5  # below this the card warns that doing little pays
 
 
 def standard_forms(model) -> dict:
-    """The forms every reward is audited under: the paper's, the paper's with the state term, and ours."""
-    from ilflow_hub.reward.shaping import RewardShaping, shapings
+    """The forms every reward is audited under: the paper's, the paper's with the state term, and `contrast`."""
+    from ilflow_hub.reward.shaping import PAPER, RewardShaping, shapings
 
-    forms = {"paper": RewardShaping.for_model(model, form="paper")}
+    forms = {PAPER: RewardShaping.for_model(model, form=PAPER)}
     if model.has_state_flow:
-        forms["paper, w=1"] = RewardShaping.for_model(model, 1.0, form="paper")
-    forms.update({name: shaping for name, shaping in shapings(model).items() if name != "paper"})
+        forms["paper, w=1"] = RewardShaping.for_model(model, 1.0, form=PAPER)
+    forms.update({name: shaping for name, shaping in shapings(model).items() if name != PAPER})
     return forms
 
 
-def run_audit(model, *, expert_episodes=None, expert: str | None = "builtin", progress=None) -> dict:
+def run_audit(model, *, expert_episodes=None, expert_source: str = "held-out demo episodes",
+              expert: str | None = "builtin", progress=None) -> dict:
     """Collect the audit's behaviours for ``model``'s env and score them under :func:`standard_forms`.
 
-    ``expert`` (builtin, a path or Hub id; None to skip) rolls out the noisy-expert
-    behaviours; without an expert for the env they are left out with a note.
+    ``expert_episodes`` are the expert's side of the margin, ``expert_source`` says what
+    they are (recorded with the audit). ``expert`` (builtin, a path or Hub id; None to
+    skip) rolls out the noisy-expert behaviours; without an expert for the env they are
+    left out with a note.
     """
     import sys
 
@@ -234,5 +238,15 @@ def run_audit(model, *, expert_episodes=None, expert: str | None = "builtin", pr
         progress("trap audit: scoring")
     audit = trap_audit(model, standard_forms(model), sets)
     audit["expert"] = expert if policy is not None else None
+    audit["expert_source"] = expert_source
     audit["seed"] = AUDIT_SEED
     return audit
+
+
+def margin_basis(audit: dict) -> str:
+    """What ``audit``'s trap margins were measured against, e.g. ``1 held-out demo episode``."""
+    count = (audit.get("behaviours") or {}).get("expert (held out)", {}).get("episodes")
+    source = audit.get("expert_source", "held-out demo episodes")  # audits before the field: reward train's
+    if count is None:
+        return "no expert episodes"
+    return f"{count} {source.replace('episodes', 'episode', 1) if count == 1 else source}"

@@ -81,13 +81,13 @@ def calibrate_forms(model, sets: dict, directory: str | Path) -> dict:
     Returns ``calibration.figure`` of ilflow_reward.json: ``default_form``, and per form
     (under :data:`FIGURE_KEYS`) its :func:`calibration_numbers` with the figure's file name.
     """
-    from ilflow_hub.reward.shaping import FALLBACK_FORM, LearnedReward
+    from ilflow_hub.reward.shaping import PAPER, LearnedReward
 
     default = LearnedReward.of(model)
     rewards = {default.form: default}
-    rewards.setdefault(FALLBACK_FORM, LearnedReward.of(model, FALLBACK_FORM))
+    rewards.setdefault(PAPER, LearnedReward.of(model, PAPER))
     if model.has_state_flow:
-        rewards["paper, w=1"] = LearnedReward.of(model, FALLBACK_FORM, state_weight=1.0)
+        rewards["paper, w=1"] = LearnedReward.of(model, PAPER, state_weight=1.0)
     env_id = model.config.get("env_id", "")
     out = {"default_form": default.form}
     for label, reward in rewards.items():

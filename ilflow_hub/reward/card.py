@@ -127,14 +127,16 @@ def card_text(model) -> str:
         lines += [f"![calibration, form {label}]({png})", ""]
     audit = cfg.get("audit")
     if audit and audit.get("forms"):
-        from ilflow_hub.reward.audit import SMALL_MARGIN, audit_table
+        from ilflow_hub.reward.audit import SMALL_MARGIN, audit_table, margin_basis
 
         lines += ["## Trap audit: can this reward be gamed by doing little?", "",
                   "Full-horizon learned return (the rule policy training uses; a fall scores the zero level for "
                   "every step it did not live) of fixed behaviours, per reward form (`ilflow policy train --form`). "
                   "Trap margin = (expert − best do-little behaviour) / (expert − random): 1 means doing little "
                   "earns what random flailing does, 0 or less that an agent can collect an expert's return "
-                  "without imitating.", "", audit_table(audit), ""]
+                  f"without imitating. Measured against {margin_basis(audit)} (`ilflow reward calibrate` measures "
+                  "it again against fresh expert episodes, so its margins differ a little).", "",
+                  audit_table(audit), ""]
         for name, f in audit["forms"].items():
             m = f.get("trap_margin")
             if m is not None and m < SMALL_MARGIN:

@@ -3,7 +3,8 @@
 Steps: load the demo set (pinned to its commit when it comes from the Hub), hold out
 episodes for validation, fit the noise-conditioned flow (:func:`ilflow_hub.flow.train_flow`),
 measure the calibration numbers that policy training's shaping reads (median log-prob of
-held-out expert transitions at h = 0 and of uniform-random rollouts at h = h_max), draw
+held-out expert transitions at h = 0 and of uniform-random rollouts at h = h_max, and
+both sets' median contrast), draw
 the paper's Figure 2 when an expert is available to roll out, and publish the directory
 atomically with its model card.
 """
@@ -25,8 +26,6 @@ from ilflow_hub.errors import IlflowError
 
 RANDOM_SEED = 90_000  # reset seeds of the random rollouts used for the floor
 RANDOM_EPISODES = 10
-ZERO_ACTION_SEED = 91_000  # reset seeds of the zero-action rollouts (the "zero-action" zero level)
-ZERO_ACTION_EPISODES = 10
 
 
 def validation_split(episodes: int) -> tuple[list[int], list[int]]:
@@ -47,37 +46,20 @@ def _medians(model, s: np.ndarray, s_next: np.ndarray, h: float) -> dict:
 def shaping_numbers(model, s_expert: np.ndarray, s_next_expert: np.ndarray, env_id: str) -> dict:
     """The numbers :class:`~ilflow_hub.reward.shaping.RewardShaping` reads from the config."""
     from ilflow_hub.demos.collect import collect_episodes
-    from ilflow_hub.reward.audit import random_policy, zero_policy
+    from ilflow_hub.reward.audit import random_policy
 
     h_max = float(model.config["h_max"])
     expert = _medians(model, s_expert, s_next_expert, 0.0)
-    if model.has_reference:
-        with torch.no_grad():
-            ratio = (model.flow.log_prob(torch.from_numpy(s_expert), torch.from_numpy(s_next_expert), 0.0)
-                     - model.reference_log_prob(torch.from_numpy(s_expert), torch.from_numpy(s_next_expert), 0.0))
-        expert["ratio"] = float(np.median(ratio.double().numpy()))
     random_eps = collect_episodes(env_id, RANDOM_EPISODES, random_policy(), seed=RANDOM_SEED)
     random = _medians(model, *_transitions(random_eps), h_max)
     if model.has_contrast:
         expert["contrast"] = _contrast_median(model, s_next_expert)
         random["contrast"] = _contrast_median(model, _transitions(random_eps)[1])
-    from ilflow_hub.envs.registry import make_env
-
-    env = make_env(env_id)
-    try:
-        zero_eps = collect_episodes(env_id, ZERO_ACTION_EPISODES, zero_policy(int(np.prod(env.action_space.shape))),
-                                    seed=ZERO_ACTION_SEED, env=env)
-    finally:
-        env.close()
-    zero = _medians(model, *_transitions(zero_eps), 0.0)
     return {
         "expert": {"conditional_h0": expert["conditional"], "state_h0": expert.get("state"),
-                   "ratio_h0": expert.get("ratio"), "contrast_h0": expert.get("contrast"),
-                   "transitions": int(len(s_expert))},
+                   "contrast_h0": expert.get("contrast"), "transitions": int(len(s_expert))},
         "random": {"conditional_hmax": random["conditional"], "state_hmax": random.get("state"),
                    "contrast_h0": random.get("contrast"), "episodes": RANDOM_EPISODES, "seed": RANDOM_SEED},
-        "zero_action": {"conditional_h0": zero["conditional"], "state_h0": zero.get("state"),
-                        "episodes": ZERO_ACTION_EPISODES, "seed": ZERO_ACTION_SEED},
     }
 
 
@@ -103,13 +85,13 @@ CONTRAST_STEP_SHARE = 0.25
 
 
 def side_epochs(epochs: int, n_demo: int, n_side: int, share: float = 1.0) -> int:
-    """Epochs for the reference and contrast flows: a share of the expert flow's optimizer steps.
+    """Epochs for the contrast flow: a share of the expert flow's optimizer steps.
 
-    Their data come from env rollouts and can be many times the demos (HalfCheetah never
+    Its data come from env rollouts and can be many times the demos (HalfCheetah never
     terminates: 90 degenerate episodes are 90k states against 9k demo transitions), and
     the same epoch count made ``reward train`` take hours there. With ``share`` times the
     optimizer steps of the expert flow (never more epochs than it, at least
-    :data:`MIN_SIDE_EPOCHS`), a side flow costs at most about what the expert flow costs.
+    :data:`MIN_SIDE_EPOCHS`), it costs at most about what the expert flow costs.
     """
     return int(min(epochs, max(MIN_SIDE_EPOCHS, math.ceil(share * epochs * n_demo / max(n_side, 1)))))
 
@@ -124,7 +106,6 @@ def train_reward(
     episodes: int | None = None,
     state_flow: bool = True,
     contrast: bool = True,
-    reference: bool = False,
     seed: int = 0,
     device: str = "cpu",
     calibrate_expert: str | None = "builtin",
@@ -137,9 +118,7 @@ def train_reward(
     The flows fitted are the ones a form reads: the noise-conditioned transition flow
     (``paper``) and, with ``state_flow``, the state flow; with ``contrast`` (and the state
     flow) the state flow of degenerate behaviour that the default form ``contrast``
-    divides by. ``reference`` adds the reference flow of uniform-random actions, read only
-    by the research forms ``ratio`` and ``guarded`` (off by default: it cost as much as
-    the contrast flow and no product form reads it).
+    divides by.
     """
     from ilflow_hub.demos import load_demos
     from ilflow_hub.flow import FlowConfig, train_flow
@@ -171,21 +150,9 @@ def train_reward(
     stages = _Stages(stage)
     with stages("main flow"):
         flow, history = train_flow(s, s_next, config, val=val, seed=seed, progress=progress, device=device)
-    reference_flow, reference_info = None, None
-    if reference:
-        from ilflow_hub.reward.reference import reference_transitions
-
-        with stages("reference flow", "reference flow: uniform-random actions from the demo states and from resets"):
-            s_ref, s_next_ref, reference_info = reference_transitions(demos.env_id, s)
-            ref_config = FlowConfig(epochs=side_epochs(epochs, len(s), len(s_ref)), h_max=h_max, noise=noise,
-                                    state_flow=False)
-            reference_flow, ref_history = train_flow(s_ref, s_next_ref, ref_config, seed=seed + 1, device=device)
-        reference_info = {"data": {**reference_info, "transitions": int(len(s_ref))},
-                          "training": {"epochs_run": ref_history["epochs_run"], "seconds": ref_history["seconds"],
-                                       "final_train_ll": ref_history["train_ll"][-1]}}
     contrast_flow, contrast_info = None, None
     if contrast and state_flow:
-        from ilflow_hub.reward.reference import degenerate_states
+        from ilflow_hub.reward.degenerate import degenerate_states
 
         with stages("contrast flow", "contrast flow: states of uniform-random, zero and small actions from resets"):
             s_deg, s_next_deg, contrast_info = degenerate_states(demos.env_id)
@@ -219,12 +186,11 @@ def train_reward(
                                       "seconds": history["seconds"], "final_train_ll": history["train_ll"][-1],
                                       "val_ll": history["val_ll"][-1] if history["val_ll"] else None,
                                       "device": str(device), "library_version": __version__},
-                            reference=reference_flow, reference_info=reference_info,
                             contrast=contrast_flow, contrast_info=contrast_info)
     s_cal, s_next_cal = val if val is not None else (s, s_next)
     with stages("shaping numbers"):
         model.config["calibration"] = shaping_numbers(model, s_cal, s_next_cal, demos.env_id)
-    from ilflow_hub.reward.audit import run_audit
+    from ilflow_hub.reward.audit import margin_basis, run_audit
     from ilflow_hub.reward.shaping import default_form, shapings
 
     # The shaping of every named form, under stable keys, for readers that do not run our code.
@@ -233,6 +199,8 @@ def train_reward(
 
     with stages("trap audit"):
         model.config["audit"] = run_audit(model, expert_episodes=[eps[i] for i in val_idx] or eps[-1:],
+                                          expert_source="held-out demo episodes" if val_idx else
+                                          "demo episodes (none held out: the last, trained on)",
                                           expert=calibrate_expert, progress=stage)
 
     figure_numbers = None
@@ -253,6 +221,7 @@ def train_reward(
         "val_ll": history["val_ll"][-1] if history["val_ll"] else None,
         "calibration": model.config["calibration"],
         "trap_margin": {name: f["trap_margin"] for name, f in model.config["audit"]["forms"].items()},
+        "trap_margin_basis": margin_basis(model.config["audit"]),
         "stage_seconds": stages.seconds,
     }
     if figure_numbers:

@@ -6,7 +6,9 @@ From format 2 on, ``config.json`` is LeRobot's reward-model config (``"type":
 reads it, and ilflow's own config (the flow, the data, the calibration, the audit)
 lives in ``ilflow_reward.json``. Format 3 lets the contrast flow be a state-only flow
 (``transition_flow: false``: format 2 also fitted a conditional flow nothing read).
-Format-1 and format-2 artifacts still load.
+Format-1 and format-2 artifacts still load, and so do rewards trained with the research
+forms' reference flow (``reference.`` tensors, ``--reference`` until it left): checked
+like every tensor, then left out (no product form reads it).
 Loading reads safetensors and JSON only (never a pickle) and checks everything before
 it builds anything: the format version, that no pickle-capable file sits beside the
 weights, that every tensor the config implies is there with its shape and finite.
@@ -34,7 +36,7 @@ CONFIG_FILE = "ilflow_reward.json"  # ilflow's config (format 2 on)
 LEROBOT_CONFIG_FILE = "config.json"  # LeRobot's reward-model config (format 2 on); ilflow's in format 1
 LEROBOT_TYPE = "ilflow_flow"
 NORMALIZATION_KEYS = ("state_mean", "state_std")
-REFERENCE_PREFIX = "reference."  # tensors of the optional reference flow in model.safetensors
+REFERENCE_PREFIX = "reference."  # the research forms' reference flow in older artifacts: checked, never built
 CONTRAST_PREFIX = "contrast."  # tensors of the optional flow of degenerate behaviour (form `contrast`)
 MAX_STATE_DIM = 1 << 20
 
@@ -60,7 +62,7 @@ def _config_schema() -> dict:
             "has_state_flow": {"type": "boolean"},
             "default_state_weight": {"type": "number"},
             "flow": FLOW_CONFIG_SCHEMA,
-            "reference": side_flow,
+            "reference": side_flow,  # older artifacts only
             "contrast": side_flow,
             "normalization": {"type": "object", "properties": {
                 k: {"type": "array", "items": {"type": "number"}} for k in NORMALIZATION_KEYS}},
@@ -77,13 +79,15 @@ def _config_schema() -> dict:
 
 CONFIG_SCHEMA = _config_schema()
 # Records of how a reward was made: NaN may stand in them (a Spearman correlation of a
-# constant sequence); everywhere else ilflow_reward.json holds finite numbers only.
+# constant sequence); everywhere else ilflow_reward.json holds finite numbers only. (The
+# reference flow's records are those of older artifacts.)
 DESCRIPTIVE = ("$.dataset", "$.training", "$.calibration.figure", "$.audit", "$.reference.training",
                "$.contrast.training", "$.reference.data", "$.contrast.data")
 
 
 class FlowRewardModel:
-    """IL-flOw's reward: ``log p̃(s'|s,h)`` (+ ``w · log p̃(s'|h)`` with the state flow).
+    """IL-flOw's reward: ``log p̃(s'|s,h)``, with the state flow ``log p̃(s'|h)`` and the flow
+    of degenerate behaviour ``log p̃_D(s'|h)`` that the default form ``contrast`` reads.
 
     Args:
         flow: the trained :class:`~ilflow_hub.flow.NoiseConditionedFlow`.
@@ -92,14 +96,15 @@ class FlowRewardModel:
         dataset: where the training transitions came from (id, commit, episodes, returns).
         training: how it was fitted (epochs, seconds, log-likelihoods).
         calibration: the numbers policy training's shaping reads, and the figure's.
+        contrast: the state flow of degenerate behaviour (form ``contrast``), or None.
+        contrast_info: what it was fitted on, and how.
     """
 
     def __init__(self, flow, *, env_id: str, state_names: list[str], dataset: dict | None = None,
                  training: dict | None = None, calibration: dict | None = None, source: str | None = None,
-                 reference=None, reference_info: dict | None = None, contrast=None, contrast_info: dict | None = None):
+                 contrast=None, contrast_info: dict | None = None):
         self.flow = flow.eval()
         self.flow.requires_grad_(False)
-        self.reference = reference.eval().requires_grad_(False) if reference is not None else None
         self.contrast = contrast.eval().requires_grad_(False) if contrast is not None else None
         self.config = {
             "format": FORMAT,
@@ -119,8 +124,6 @@ class FlowRewardModel:
             "training": training or {},
             "calibration": calibration or {},
         }
-        if reference is not None:
-            self.config["reference"] = {"flow": reference.config.to_dict(), **(reference_info or {})}
         if contrast is not None:
             self.config["contrast"] = {"flow": contrast.config.to_dict(), **(contrast_info or {})}
         self.source = source
@@ -144,17 +147,6 @@ class FlowRewardModel:
             return self.flow.state_log_prob(s_next, h)
 
     @property
-    def has_reference(self) -> bool:
-        return self.reference is not None
-
-    def reference_log_prob(self, s, s_next, h) -> Tensor:
-        """``log p̃_ref(s'|s,h)`` of the reference flow (non-expert behaviour), shape ``(N,)``."""
-        if self.reference is None:
-            raise IlflowError(f"reward {self.source or ''}: has no reference flow; retrain it with --reference")
-        with torch.no_grad():
-            return self.reference.log_prob(s, s_next, h)
-
-    @property
     def has_contrast(self) -> bool:
         return self.contrast is not None
 
@@ -163,27 +155,21 @@ class FlowRewardModel:
         small actions from the resets), shape ``(N,)``."""
         if self.contrast is None:
             raise IlflowError(f"reward {self.source or ''}: has no flow of degenerate behaviour (form `contrast`); "
-                              "retrain it with `ilflow reward train` (--reference)")
+                              "retrain it with `ilflow reward train`")
         with torch.no_grad():
             return self.contrast.state_log_prob(s_next, h)
 
     def reward(self, s, s_next, h, state_weight: float = 0.0, conditional_weight: float = 1.0,
-               reference_weight: float = 0.0, contrast_weight: float = 0.0) -> Tensor:
-        """``c · log p̃(s'|s,h) + w · log p̃(s'|h) − r · log p̃_ref(s'|s,h) − k · log p̃_D(s'|h)``; ``(N,)``.
+               contrast_weight: float = 0.0) -> Tensor:
+        """``c · log p̃(s'|s,h) + w · log p̃(s'|h) − k · log p̃_D(s'|h)``; ``(N,)``.
 
-        ``c = 1, w = 0, r = 0`` is the paper's reward; ``c = 0`` keeps the state term alone;
-        ``c = r = 1`` is the log density ratio of expert to reference transitions, in which
-        what the dynamics allow from ``s`` cancels and what the expert chooses remains;
+        ``c = 1, w = 0`` is the paper's reward (``w > 0`` adds its state-density term);
         ``c = 0, w = k = 1`` is the log density ratio of expert states to states of
         degenerate behaviour (form ``contrast``).
         """
         if contrast_weight:
-            base = self.reward(s, s_next, h, state_weight, conditional_weight, reference_weight)
+            base = self.reward(s, s_next, h, state_weight, conditional_weight)
             return base - contrast_weight * self.contrast_log_prob(s_next, h)
-        if reference_weight:
-            base = self.reward(s, s_next, h, state_weight, conditional_weight) if (state_weight or conditional_weight) \
-                else 0.0
-            return base - reference_weight * self.reference_log_prob(s, s_next, h)
         if not state_weight:  # the paper's reward: skip the state flow's half of the work
             return conditional_weight * self.log_prob(s, s_next, h)
         if not self.has_state_flow:
@@ -198,12 +184,13 @@ class FlowRewardModel:
 
     def lerobot_config(self) -> dict:
         """LeRobot's ``config.json``: what ``RewardModelConfig.from_pretrained`` decodes
-        (the ``ilflow_flow`` type at its defaults, with this reward's feature shapes)."""
+        (the ``ilflow_flow`` type with this reward's default form and feature shapes)."""
         return {
             "type": LEROBOT_TYPE,
             "input_features": {"observation.state": {"type": "STATE", "shape": [int(self.config["state_dim"])]}},
             "output_features": {"reward": {"type": "REWARD", "shape": [1]}},
             "device": "cpu",
+            "form": self.config.get("default_form"),  # the form compute_reward scores with, named
             "h": 0.0,
             "state_weight": None,
             "pad_reward": 0.0,
@@ -217,9 +204,6 @@ class FlowRewardModel:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         tensors = {k: v.detach().contiguous().clone() for k, v in self.flow.state_dict().items()}
-        if self.reference is not None:
-            tensors.update({REFERENCE_PREFIX + k: v.detach().contiguous().clone()
-                            for k, v in self.reference.state_dict().items()})
         if self.contrast is not None:
             tensors.update({CONTRAST_PREFIX + k: v.detach().contiguous().clone()
                             for k, v in self.contrast.state_dict().items()})
@@ -260,7 +244,7 @@ class FlowRewardModel:
             raise IlflowError(f"{config_file}: {len(names)} state_names for state_dim {dim}")
 
         def side_config(key: str) -> FlowConfig | None:
-            """The reference or contrast flow's config (None where it has none)."""
+            """The contrast (or an older artifact's reference) flow's config (None where it has none)."""
             if cfg.get(key) is None:
                 return None
             try:
@@ -271,8 +255,6 @@ class FlowRewardModel:
         reference_config, contrast_config = side_config("reference"), side_config("contrast")
         if not flow_config.transition_flow:
             raise IlflowError(f"{config_file}: the reward's flow has no transition flow (transition_flow false)")
-        if reference_config is not None and not reference_config.transition_flow:
-            raise IlflowError(f"{config_file}: the reference flow has no transition flow")
         if contrast_config is not None and not contrast_config.state_flow:
             raise IlflowError(f"{config_file}: the contrast flow has no state-density flow")
         if bool(cfg.get("has_state_flow", flow_config.state_flow)) != flow_config.state_flow:
@@ -303,8 +285,11 @@ class FlowRewardModel:
 
         model = cls.__new__(cls)
         model.flow = built(flow_config, "")
-        model.reference = built(reference_config, REFERENCE_PREFIX)
         model.contrast = built(contrast_config, CONTRAST_PREFIX)
+        # An older artifact's reference flow (read only by the research forms) is checked
+        # above and left out here; so is its config, so that saving this model again names
+        # only the tensors it writes.
+        cfg.pop("reference", None)
         model.config = cfg
         model.source = str(directory)
         return model

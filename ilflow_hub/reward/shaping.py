@@ -2,28 +2,34 @@
 
 A policy is trained on
 
-    r = (max(ℓ, floor) − floor) / scale,   ℓ = c · log p̃(s'|s,h) + w · log p̃(s'|h)
+    r = (max(min(ℓ, cap), floor) − floor) / scale,
+    ℓ = c · log p̃(s'|s,h) + w · log p̃(s'|h) − k · log p̃_D(s'|h)
 
 and 0 after a termination (the absorbing state of :mod:`ilflow_hub.envs.absorbing`).
 Summed over the horizon this is the absorbing-state return (``floor`` per step left
 after a fall) up to a positive affine map, so falling never beats surviving.
 
-What is chosen here, and recorded in every run (``run.json``'s ``shaping``):
+A **form** (:class:`Form`; the two of the product are :data:`FORMS`) fixes the weights,
+the **zero level** ``floor`` (the log-prob worth exactly as much as being dead), whether
+ℓ is capped at the expert's level, and whether the agent chooses the noise level h as an
+extra action:
 
-- the weights ``c`` (conditional flow) and ``w`` (state flow); the paper is c = 1, w = 0;
-- the **zero level** (``floor``): the log-prob that is worth exactly as much as being
-  dead. ``random-hmax`` (the first release's rule) puts it at uniformly random behaviour
-  scored at ``h_max``, far below anything an agent does while alive, so every surviving
-  step pays like an alive bonus: on Hopper-v5 standing still then earns 60–100% of an
-  expert step. ``zero-action`` puts it at what doing nothing (zero actions) scores at
-  h = 0, so doing nothing is worth no more than falling and only expert-like steps pay;
-- whether the agent picks the noise level h as an extra action (the paper) or the
-  reward is scored at h = 0.
+- ``contrast``, the default: ``log p̃(s') − log p̃_D(s')`` at h = 0, with ``p̃_D`` the state
+  flow of degenerate behaviour (uniform-random, zero and small actions from the resets)
+  that ``reward train`` fits beside the expert's. Doing little scores below the expert by
+  construction; the zero level is uniform random's median and ℓ is capped at the
+  held-out expert's median.
+- ``paper``, IL-flOw as published: ``log p̃(s'|s,h)``, the agent chooses h, the zero level
+  at uniform-random behaviour scored at h_max (far below anything an agent does while
+  alive, so on terminating envs every surviving step also pays like an alive bonus). Its
+  one knob is ``w`` of an added state-density term ``w · log p̃(s'|h)`` (0: the paper).
 
-``floor`` and ``scale`` come from the reward model's own calibration numbers, recorded in
-its config at training time (``calibration`` in ilflow_reward.json), so every run of a reward
-is scored on the same scale. :data:`FORMS` names the forms this project measured
-(``research/locomotion.md`` has the numbers).
+``floor`` and ``scale`` come from the reward model's calibration medians, measured by
+``reward train`` and recorded in its config (``calibration`` in ilflow_reward.json), so
+every run of a reward is scored on the same scale; every run records its
+:class:`RewardShaping` (``run.json``'s ``shaping``). The five research forms measured on
+the way there (:data:`RESEARCH_FORMS`; ``research/`` keeps their numbers) are not part of
+the product: a run or a config that names one is refused (:func:`form_named`).
 
 :class:`LearnedReward` (a reward model under one form) is the one reward every consumer
 computes: policy training's labels, evaluations, ``reward score`` and ``calibrate``, the
@@ -37,167 +43,219 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-ZERO_LEVELS = ("random-hmax", "zero-action", "reference", "random-contrast")
+from ilflow_hub.errors import IlflowError
 
-FORMS: dict[str, dict] = {
-    # IL-flOw as published: log p(s'|s,h), the agent chooses h, an alive-bonus floor.
-    "paper": {"conditional_weight": 1.0, "state_weight": 0.0, "zero_level": "random-hmax", "h_action": True},
-    # The state density alone, scored at h = 0; the paper's floor (a graded reward down to
-    # random behaviour, still an alive bonus, but standing still scores 0.12 of an expert).
-    "state": {"conditional_weight": 0.0, "state_weight": 1.0, "zero_level": "random-hmax", "h_action": False},
-    # The state density at h = 0 over a fixed horizon: no early termination in training, so
-    # no step is paid for surviving; a fallen body scores what the density says.
-    "fixed": {"conditional_weight": 0.0, "state_weight": 1.0, "zero_level": "random-hmax", "h_action": False,
-              "fixed_horizon": True},
-    # The log density ratio of expert to reference transitions, log p(s'|s) − log p_ref(s'|s),
-    # at h = 0: what the dynamics allow from s cancels, what the expert does remains. Zero
-    # level 0 (as likely under non-expert behaviour), capped at the expert's median.
-    "ratio": {"conditional_weight": 1.0, "state_weight": 0.0, "reference_weight": 1.0, "zero_level": "reference",
-              "h_action": False},
-    # Both densities at h = 0, zero level at doing nothing: only expert-like steps pay.
-    "strict": {"conditional_weight": 1.0, "state_weight": 1.0, "zero_level": "zero-action", "h_action": False},
-    # The ratio, guarded by the state density: ℓ = ratio + w · min(log p(s') − T, 0), with T the
-    # held-out expert's median log p(s') minus HINGE_MARGIN nats. Inside the expert's states
-    # it is the ratio; off them (where two extrapolating densities can fool the ratio: the
-    # standing and lunging gaits RL found) it falls to the zero level, nat for nat.
-    "guarded": {"conditional_weight": 1.0, "state_weight": 1.0, "reference_weight": 1.0, "zero_level": "reference",
-                "h_action": False, "hinge_margin": 10.0},
-    # The log density ratio of expert states to states of degenerate behaviour (uniform
-    # random, zero and small actions from the resets), log p(s') − log p_D(s'), at h = 0.
-    # Doing little scores below the expert by construction, and near-expert states stay
-    # graded (a noisy hop above a stance). Zero level: uniform random's median; capped at
-    # the expert's median.
-    "contrast": {"conditional_weight": 0.0, "state_weight": 1.0, "contrast_weight": 1.0,
-                 "zero_level": "random-contrast", "h_action": False},
+# Where each zero level reads its floor: (calibration set, suffix of the medians in it).
+ZERO_LEVELS = {
+    "random-hmax": ("random", "hmax"),  # uniform-random rollouts scored at h = h_max (the paper's)
+    "random-contrast": ("random", "h0"),  # uniform-random rollouts' contrast at h = 0
 }
+PAPER = "paper"
 DEFAULT_FORM = "contrast"
-FALLBACK_FORM = "paper"  # the default for rewards without the contrast flow (or its calibration)
-# The discount ``policy train`` uses with a form when none is given: the paper's objective is
-# undiscounted (1.0); `contrast` was measured with 0.99 inside the horizon (the time feature
-# kept, no bootstrap past T), the design that hops on Hopper-v5 (research/locomotion.md, section 18).
-FORM_GAMMA = {"contrast": 0.99}
+# Measured on the way to `contrast` (research/ keeps their numbers and the probes' own copy);
+# not part of the product since: named in a run.json or a LeRobot config, they are refused.
+RESEARCH_FORMS = ("state", "fixed", "ratio", "strict", "guarded")
+
+
+@dataclass(frozen=True)
+class Form:
+    """One reward form: the weights of ℓ, where its zero level sits, what the agent controls.
+
+    Args:
+        name: how ``--form``, ``run.json`` and the LeRobot config name it.
+        conditional_weight: c, the weight of ``log p̃(s'|s,h)``.
+        state_weight: w, the weight of ``log p̃(s'|h)`` (the default of the knob where ``tunable``).
+        contrast_weight: k, the weight of ``−log p̃_D(s'|h)``.
+        medians: the floor and the expert level are ``Σ weight · median`` over these
+            ``(median, weight field)`` pairs: ``f"{median}_h0"`` of the calibration's
+            ``expert`` set, and of the zero level's set with its suffix (:data:`ZERO_LEVELS`).
+        zero_level: which calibration set is worth exactly as much as being dead.
+        capped: ℓ is clipped above at the expert level (and must lie above the floor).
+        h_action: the agent chooses h; otherwise the reward is scored at h = 0.
+        tunable: the state weight is a knob of this form.
+        gamma: the discount of the form's measured design inside the horizon.
+    """
+
+    name: str
+    conditional_weight: float
+    state_weight: float
+    contrast_weight: float
+    medians: tuple[tuple[str, str], ...]
+    zero_level: str
+    capped: bool
+    h_action: bool
+    tunable: bool
+    gamma: float
+
+    def shaping(self, model, state_weight: float | None = None, *, option: str = "state_weight") -> RewardShaping:
+        """This form's :class:`RewardShaping` of ``model``: its weights (``state_weight`` for
+        the tunable form), then floor, scale and cap from the reward's calibration medians."""
+        from ilflow_hub.checks import state_weight as check_state_weight
+
+        check_paper_knob(state_weight, self.name, option)
+        w = self.state_weight if state_weight is None else check_state_weight("--state-weight", state_weight)
+        weights = {"conditional_weight": self.conditional_weight, "state_weight": w,
+                   "contrast_weight": self.contrast_weight}
+        source = model.source or model.config.get("source") or ""
+        missing = [flow for flow, needed, has in (("state-density flow", w, model.has_state_flow),
+                                                  ("flow of degenerate behaviour", self.contrast_weight,
+                                                   model.has_contrast)) if needed and not has]
+        if missing:
+            raise IlflowError(f"reward {source}: has no {' and no '.join(missing)}, which the form {self.name} "
+                              "reads; retrain it with `ilflow reward train`")
+        cal = model.config.get("calibration") or {}
+        zero_set, suffix = ZERO_LEVELS[self.zero_level]
+
+        def median_sum(where: str, at: str) -> float:
+            return sum(weights[field] * float(cal[where][f"{median}_{at}"]) for median, field in self.medians
+                       if weights[field])
+
+        try:
+            floor, level = median_sum(zero_set, suffix), median_sum("expert", "h0")
+        except (KeyError, TypeError, ValueError) as e:
+            raise IlflowError(f"reward {source}: ilflow_reward.json lacks the calibration of the form {self.name} "
+                              f"({e}); retrain it with `ilflow reward train`") from e
+        if self.capped and not level > floor:
+            raise IlflowError(f"reward {source}: under the form {self.name} held-out expert transitions score no "
+                              f"higher than its zero level (medians {level:.2f} vs {floor:.2f})")
+        return RewardShaping(floor=floor, scale=level - floor if self.capped else max(level - floor, 1e-3),
+                             cap=level if self.capped else None, zero_level=self.zero_level, h_action=self.h_action,
+                             form=self.name, **weights)
+
+
+FORMS: dict[str, Form] = {
+    # The log density ratio of expert states to states of degenerate behaviour at h = 0; its
+    # calibration medians are of that ratio itself. Measured with γ = 0.99 inside the horizon
+    # (the time feature kept, no bootstrap past T): the design that hops on Hopper-v5
+    # (research/locomotion.md, section 18).
+    "contrast": Form("contrast", conditional_weight=0.0, state_weight=1.0, contrast_weight=1.0,
+                     medians=(("contrast", "contrast_weight"),), zero_level="random-contrast", capped=True,
+                     h_action=False, tunable=False, gamma=0.99),
+    # IL-flOw as published (undiscounted), with the optional state-density term w · log p(s'|h).
+    "paper": Form("paper", conditional_weight=1.0, state_weight=0.0, contrast_weight=0.0,
+                  medians=(("conditional", "conditional_weight"), ("state", "state_weight")),
+                  zero_level="random-hmax", capped=False, h_action=True, tunable=True, gamma=1.0),
+}
+
+
+def form_named(name: str) -> Form:
+    """The :class:`Form` called ``name``; a research form or an unknown name is one line naming the forms."""
+    if name in FORMS:
+        return FORMS[name]
+    choose = f"choose one of {', '.join(FORMS)}"
+    if name in RESEARCH_FORMS:
+        raise IlflowError(f"reward form {name!r}: a research form, no longer part of ilflow-hub (research/ keeps "
+                          f"its numbers); {choose}")
+    raise IlflowError(f"reward form {name!r}: unknown; {choose}")
 
 
 def default_gamma(form: str) -> float:
-    """The discount of the measured design of ``form`` (1.0: the paper's, where none was measured)."""
-    return FORM_GAMMA.get(form, 1.0)
-
-
-def usable_forms(model) -> list[str]:
-    """The names of :data:`FORMS` that ``model`` has the flows for."""
-    return [name for name, spec in FORMS.items()
-            if (not spec["state_weight"] or model.has_state_flow)
-            and (not spec.get("reference_weight") or model.has_reference)
-            and (not spec.get("contrast_weight") or getattr(model, "has_contrast", False))]
+    """The discount of the measured design of ``form`` (1.0, the paper's, for a custom shaping)."""
+    return FORMS[form].gamma if form in FORMS else 1.0
 
 
 def shapings(model) -> dict[str, RewardShaping]:
     """The shaping of every form ``model`` can be trained with: its flows are there and its
     calibration is usable (a reward fitted for a few epochs may rank the expert below
-    random under a ratio form, which is then left out)."""
-    from ilflow_hub.errors import IlflowError
-
+    random under `contrast`, which is then left out)."""
     out = {}
-    for name in usable_forms(model):
+    for name, form in FORMS.items():
         try:
-            out[name] = RewardShaping.for_model(model, form=name)
+            out[name] = form.shaping(model)
         except IlflowError:
             continue
     return out
 
 
 def default_form(model) -> str:
-    """The form ``policy train`` and the wrapper use when none is named: ``contrast`` where
+    """The form ``policy train`` and every consumer use when none is named: ``contrast`` where
     the reward supports it (the only form measured to teach Hopper-v5 to hop,
     ``research/locomotion.md`` section 18), else the paper's."""
-    return DEFAULT_FORM if DEFAULT_FORM in shapings(model) else FALLBACK_FORM
+    return DEFAULT_FORM if DEFAULT_FORM in shapings(model) else PAPER
 
 
-def _hinge(state, hinge):
-    """``min(state − hinge, 0)`` for numpy arrays or torch tensors."""
-    d = state - hinge
-    return d.clamp(max=0.0) if hasattr(d, "clamp") else np.minimum(d, 0.0)
+def _spelled(option: str) -> str:
+    """How the caller that spelled a knob ``option`` chooses the paper's form (a CLI option or a keyword)."""
+    return " (--form paper)" if option.startswith("--") else " (form='paper')"
 
 
-# A shaping as run.json and ilflow_reward.json hold it (RewardShaping.to_dict)
+def check_paper_knob(state_weight: float | None, form: str | None, option: str = "state_weight") -> None:
+    """Refuse a state weight unless the form is ``paper``, chosen by name: a weight never chooses the form.
+
+    ``option`` is how the caller spells the weight, for the message.
+    """
+    if state_weight is None or form == PAPER:
+        return
+    here = f"the form here is {form}" if form else "no form is chosen (the reward's default is used)"
+    raise IlflowError(f"{option} {state_weight:g}: the state weight is a knob of the form {PAPER} (log p(s'|s,h) + "
+                      f"w·log p(s'|h)) and {here}; choose the form {PAPER}{_spelled(option)} with it, or leave the "
+                      "state weight out")
+
+
+# A shaping as run.json and ilflow_reward.json hold it (RewardShaping.to_dict). Records
+# written before the research forms left also hold reference_weight, state_hinge and
+# fixed_horizon (RewardShaping.from_dict reads them).
 SHAPING_SCHEMA = {
     "type": "object",
     "required": ["floor", "scale"],
     "properties": {
-        **{k: {"type": "number"} for k in ("floor", "scale", "state_weight", "conditional_weight", "reference_weight",
-                                           "contrast_weight")},
+        **{k: {"type": "number"} for k in ("floor", "scale", "state_weight", "conditional_weight", "contrast_weight")},
         "cap": {"type": ["number", "null"]},
-        "state_hinge": {"type": ["number", "null"]},
         "zero_level": {"type": "string"},
         "form": {"type": "string"},
         "h_action": {"type": "boolean"},
-        "fixed_horizon": {"type": "boolean"},
     },
 }
+# The research forms' fields, at the values every product shaping had while they existed.
+RETIRED_FIELDS = {"reference_weight": 0.0, "state_hinge": None, "fixed_horizon": False}
 
 
 @dataclass(frozen=True)
 class RewardShaping:
-    """How a flow reward is turned into the training reward: weights, zero level, h-action.
+    """How a flow reward is turned into the training reward: weights, zero level, cap, h-action.
 
     Args:
         floor: the zero level in log-prob units (an absorbing step is worth this).
         scale: positive divisor: an expert step is worth about 1.
         state_weight: w, the weight of ``log p̃(s'|h)``.
         conditional_weight: c, the weight of ``log p̃(s'|s,h)``.
-        reference_weight: r, the weight of ``−log p̃_ref(s'|s,h)`` (the reference flow).
         contrast_weight: k, the weight of ``−log p̃_D(s'|h)`` (the flow of degenerate behaviour).
         cap: ``ℓ`` is clipped above at this value (None: not at all).
-        zero_level: which calibration number set ``floor`` (one of :data:`ZERO_LEVELS`).
+        zero_level: which calibration set gave ``floor`` (one of :data:`ZERO_LEVELS`).
         h_action: whether the agent chooses h (otherwise h = 0).
-        fixed_horizon: train without the env's early termination (Hopper, Walker2d): every
-            step of the horizon is scored by the reward, so the zero level cannot act as
-            an alive bonus (it only bounds the reward below). Evaluation keeps the env's rule.
-        form: the name of the form in :data:`FORMS`, or ``custom``.
-        state_hinge: if set, the state term is ``w · min(log p̃(s'|h) − state_hinge, 0)``
-            (a penalty below this log-prob, nothing above) instead of ``w · log p̃(s'|h)``.
+        form: the name of the form in :data:`FORMS`, or ``custom`` for one made by hand.
     """
 
     floor: float
     scale: float
     state_weight: float = 0.0
     conditional_weight: float = 1.0
-    reference_weight: float = 0.0
+    contrast_weight: float = 0.0
     cap: float | None = None
     zero_level: str = "random-hmax"
     h_action: bool = True
-    fixed_horizon: bool = False
     form: str = "custom"
-    state_hinge: float | None = None
-    contrast_weight: float = 0.0
 
     def __post_init__(self) -> None:
-        from ilflow_hub.errors import IlflowError
-
-        for name in ("floor", "scale", "state_weight", "conditional_weight", "reference_weight", "contrast_weight"):
+        for name in ("floor", "scale", "state_weight", "conditional_weight", "contrast_weight"):
             if not math.isfinite(getattr(self, name)):
                 raise IlflowError(f"reward shaping: {name} must be a finite number, got {getattr(self, name)}")
         if self.scale <= 0:
             raise IlflowError(f"reward shaping: scale must be positive, got {self.scale}")
         if self.cap is not None and not (math.isfinite(self.cap) and self.cap > self.floor):
             raise IlflowError(f"reward shaping: cap must be a finite number above the floor, got {self.cap}")
-        if min(self.state_weight, self.conditional_weight, self.reference_weight, self.contrast_weight) < 0:
+        if min(self.state_weight, self.conditional_weight, self.contrast_weight) < 0:
             raise IlflowError(f"reward shaping: weights must be >= 0, got c={self.conditional_weight}, "
-                              f"w={self.state_weight}")
-        if self.state_hinge is not None and not math.isfinite(self.state_hinge):
-            raise IlflowError(f"reward shaping: state_hinge must be a finite number, got {self.state_hinge}")
+                              f"w={self.state_weight}, k={self.contrast_weight}")
         if self.zero_level not in ZERO_LEVELS:
             raise IlflowError(f"reward shaping: zero level {self.zero_level!r} is not one of {', '.join(ZERO_LEVELS)}")
+        if self.form != "custom":
+            form_named(self.form)
 
     def log_prob(self, model, s, s_next, h):
         """``ℓ`` (:meth:`combine`) of ``model`` for transitions (N, d); (N,)."""
-        if self.state_hinge is None:
-            return model.reward(s, s_next, h, state_weight=self.state_weight,
-                                conditional_weight=self.conditional_weight, reference_weight=self.reference_weight,
-                                contrast_weight=self.contrast_weight)
-        base = model.reward(s, s_next, h, conditional_weight=self.conditional_weight,
-                            reference_weight=self.reference_weight)
-        return base + self.state_weight * _hinge(model.state_log_prob(s_next, h), self.state_hinge)
+        return model.reward(s, s_next, h, state_weight=self.state_weight, conditional_weight=self.conditional_weight,
+                            contrast_weight=self.contrast_weight)
 
     def reward(self, model, s, s_next, h):
         """The training reward of ``model`` for transitions (N, d): :meth:`__call__` of
@@ -205,16 +263,12 @@ class RewardShaping:
         evaluation, scoring and the gymnasium wrapper all go through this."""
         return self(self.log_prob(model, s, s_next, h))
 
-    def combine(self, conditional, state, reference, contrast=0.0):
-        """``ℓ = c · conditional + w · state' − r · reference − k · contrast`` from the four
-        log-probs (any array type), with ``state' = min(state − state_hinge, 0)`` when the
-        hinge is set."""
-        state_term = state if self.state_hinge is None else _hinge(state, self.state_hinge)
-        return (self.conditional_weight * conditional + self.state_weight * state_term
-                - self.reference_weight * reference - self.contrast_weight * contrast)
+    def combine(self, conditional, state, contrast):
+        """``ℓ = c · conditional + w · state − k · contrast`` from the three log-probs (any array type)."""
+        return self.conditional_weight * conditional + self.state_weight * state - self.contrast_weight * contrast
 
     def __call__(self, log_prob):
-        """``(max(ℓ, floor) − floor) / scale`` for numpy arrays or torch tensors."""
+        """``(max(min(ℓ, cap), floor) − floor) / scale`` for numpy arrays or torch tensors."""
         from ilflow_hub.envs.absorbing import absorbing_reward
 
         if self.cap is not None:
@@ -235,136 +289,33 @@ class RewardShaping:
 
     @classmethod
     def from_dict(cls, d: dict) -> RewardShaping:
-        """Inverse of :meth:`to_dict`; runs written before a field existed get its old default."""
-        from ilflow_hub.errors import IlflowError
-
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names)
+        """Inverse of :meth:`to_dict`. A record of a research form, or one that uses a field
+        only the research forms had (:data:`RETIRED_FIELDS`), is refused in one line."""
+        d = dict(d)
+        if d.get("form", "custom") != "custom":
+            form_named(d["form"])
+        retired = sorted(k for k, neutral in RETIRED_FIELDS.items() if d.pop(k, neutral) != neutral)
+        if retired:
+            raise IlflowError(f"reward shaping: {', '.join(retired)} belong to the research forms (reference flow, "
+                              f"state hinge, fixed horizon), no longer part of ilflow-hub; the reward forms are "
+                              f"{', '.join(FORMS)}")
+        unknown = sorted(set(d) - {f.name for f in fields(cls)})
         if unknown:
             raise IlflowError(f"reward shaping: unknown fields {unknown}; written by a newer ilflow-hub?")
         return cls(**d)
 
     @classmethod
     def for_model(cls, model, state_weight: float | None = None, *, form: str | None = None,
-                  conditional_weight: float | None = None, zero_level: str | None = None,
-                  h_action: bool | None = None) -> RewardShaping:
-        """The shaping of ``model`` for a named ``form``, with overrides.
+                  option: str = "state_weight") -> RewardShaping:
+        """The shaping of ``model`` under ``form`` (None: :func:`default_form`, ``contrast`` where
+        the reward supports it).
 
-        Without a form: :func:`default_form` (``contrast`` where the reward supports it),
-        except that a ``state_weight`` alone selects the paper's form with that weight (the
-        knob of ``ℓ = log p(s'|s,h) + w · log p(s'|h)``).
-
-        ``calibration`` in the model's config holds medians per component: ``expert``
-        (held-out expert transitions at h = 0: ``conditional_h0``, ``state_h0``), ``random``
-        (uniform-random rollouts at h = h_max: ``conditional_hmax``, ``state_hmax``) and
-        ``zero_action`` (zero-action rollouts at h = 0: ``conditional_h0``, ``state_h0``).
-        The floor is ``c · conditional + w · state`` of the zero level's set, the expert
-        level the same of the expert set, and the scale their difference.
+        ``state_weight`` is w of the paper's ``ℓ = log p̃(s'|s,h) + w · log p̃(s'|h)``: taken
+        with ``form="paper"`` only, refused otherwise (``option`` names it in the message),
+        so that a weight never chooses the form.
         """
-        from ilflow_hub.checks import state_weight as check_state_weight
-        from ilflow_hub.errors import IlflowError
-
-        name = form or (FALLBACK_FORM if state_weight is not None or conditional_weight is not None
-                        else default_form(model))
-        if name not in FORMS:
-            raise IlflowError(f"reward form {name!r}: unknown; choose one of {', '.join(FORMS)}")
-        spec = dict(FORMS[name])
-        spec.setdefault("fixed_horizon", False)
-        spec.setdefault("reference_weight", 0.0)
-        spec.setdefault("contrast_weight", 0.0)
-        margin = spec.pop("hinge_margin", None)
-        overrides = {"state_weight": state_weight, "conditional_weight": conditional_weight,
-                     "zero_level": zero_level, "h_action": h_action}
-        changed = {k: v for k, v in overrides.items() if v is not None and v != spec[k]}
-        spec.update(changed)
-        c, w, r = float(spec["conditional_weight"]), float(spec["state_weight"]), float(spec["reference_weight"])
-        check_state_weight("--state-weight", w)  # bounded, so the floor and scale below stay finite
-        if r and not model.has_reference:
-            raise IlflowError(f"reward {model.source or ''}: form {name!r} needs a reference flow, which this reward "
-                              "lacks; retrain it with `ilflow reward train --reference`")
-        hinge = None
-        if margin is not None and w:
-            if not model.has_state_flow:
-                raise IlflowError(f"reward {model.source or ''}: form {name!r} needs a state-density flow")
-            try:
-                hinge = float((model.config.get("calibration") or {})["expert"]["state_h0"]) - float(margin)
-            except (KeyError, TypeError) as e:
-                raise IlflowError(f"reward {model.source or ''}: ilflow_reward.json lacks the expert's state-density "
-                                  "calibration; retrain it with `ilflow reward train`") from e
-        if spec["zero_level"] == "random-contrast" or spec["contrast_weight"]:
-            return cls._contrast(model, spec, name, changed)
-        if spec["zero_level"] == "reference":
-            if not (r and c == r and (w == 0 or hinge is not None)):
-                raise IlflowError("reward form: the 'reference' zero level is for the log density ratio (c = r, and "
-                                  "w = 0 unless the state term is a hinge)")
-            try:
-                level = c * float((model.config.get("calibration") or {})["expert"]["ratio_h0"])
-            except (KeyError, TypeError) as e:
-                raise IlflowError(f"reward {model.source or ''}: ilflow_reward.json lacks the expert's density-ratio "
-                                  "calibration; retrain it with `ilflow reward train --reference`") from e
-            if not level > 0:
-                raise IlflowError(f"reward {model.source or ''}: held-out expert transitions are not more likely "
-                                  f"under the expert flow than the reference (median log ratio {level:.2f})")
-            return cls(floor=0.0, scale=level, state_weight=w, conditional_weight=c, reference_weight=r, cap=level,
-                       zero_level="reference", h_action=bool(spec["h_action"]),
-                       fixed_horizon=bool(spec["fixed_horizon"]), form=name if not changed else "custom",
-                       state_hinge=hinge)
-        for label, v in (("--state-weight", w), ("conditional weight", c)):
-            if not (math.isfinite(v) and v >= 0):
-                raise IlflowError(f"{label} must be a finite number >= 0, got {v}")
-        if c == 0 and w == 0:
-            raise IlflowError("reward form: both weights are 0; the reward would be constant")
-        if w and not model.has_state_flow:
-            raise IlflowError(f"reward {model.source or ''}: has no state-density flow; a state weight needs one "
-                              "(train it with --state-flow)")
-        cal = model.config.get("calibration") or {}
-        zero_key = {"random-hmax": ("random", "conditional_hmax", "state_hmax"),
-                    "zero-action": ("zero_action", "conditional_h0", "state_h0")}[spec["zero_level"]]
-        try:
-            expert, zero = cal["expert"], cal[zero_key[0]]
-            floor = c * float(zero[zero_key[1]]) + (w * float(zero[zero_key[2]]) if w else 0.0)
-            level = c * float(expert["conditional_h0"]) + (w * float(expert["state_h0"]) if w else 0.0)
-        except (KeyError, TypeError) as e:
-            raise IlflowError(
-                f"reward {model.config.get('source', '') or model.source or ''}: ilflow_reward.json lacks the calibration "
-                f"numbers of zero level {spec['zero_level']!r} ({e}); retrain it with `ilflow reward train`"
-            ) from e
-        scale = max(level - floor, 1e-3)
-        return cls(floor=floor, scale=scale, state_weight=w, conditional_weight=c, zero_level=spec["zero_level"],
-                   h_action=bool(spec["h_action"]), fixed_horizon=bool(spec["fixed_horizon"]),
-                   form=name if not changed else "custom")
-
-    @classmethod
-    def _contrast(cls, model, spec: dict, name: str, changed: dict) -> RewardShaping:
-        """The `contrast` form: ``ℓ = log p̃(s') − log p̃_D(s')`` at h = 0, floor at uniform
-        random's median, capped (and scaled) at the held-out expert's median."""
-        from ilflow_hub.errors import IlflowError
-
-        if not (spec["zero_level"] == "random-contrast" and spec["contrast_weight"] == spec["state_weight"] == 1.0
-                and not spec["conditional_weight"] and not spec.get("reference_weight") and not spec["h_action"]):
-            raise IlflowError("reward form 'contrast': it is log p(s') − log p_D(s') at h = 0 with its own zero "
-                              "level; --state-weight and the other overrides do not apply")
-        if not getattr(model, "has_contrast", False) or not model.has_state_flow:
-            raise IlflowError(f"reward {model.source or ''}: form 'contrast' needs the state flow and the flow of "
-                              "degenerate behaviour, which this reward lacks; retrain it with `ilflow reward train`")
-        cal = model.config.get("calibration") or {}
-        try:
-            level = float(cal["expert"]["contrast_h0"])
-            floor = float(cal["random"]["contrast_h0"])
-        except (KeyError, TypeError, ValueError) as e:
-            raise IlflowError(f"reward {model.source or ''}: ilflow_reward.json lacks the contrast calibration; "
-                              "retrain it with `ilflow reward train`") from e
-        if not level > floor:
-            raise IlflowError(f"reward {model.source or ''}: held-out expert states are not more expert-like than "
-                              f"uniform random ones under the contrast (medians {level:.2f} vs {floor:.2f})")
-        return cls(floor=floor, scale=level - floor, state_weight=1.0, conditional_weight=0.0, contrast_weight=1.0,
-                   cap=level, zero_level="random-contrast", h_action=False,
-                   fixed_horizon=bool(spec["fixed_horizon"]), form=name if not changed else "custom")
-
-
-def _spelled(option: str) -> str:
-    """How the caller that spelled a knob ``option`` chooses the paper's form (a CLI option or a keyword)."""
-    return " (--form paper)" if option.startswith("--") else " (form='paper')"
+        check_paper_knob(state_weight, form, option)
+        return form_named(form or default_form(model)).shaping(model, state_weight, option=option)
 
 
 @dataclass(frozen=True)
@@ -380,8 +331,7 @@ class LearnedReward:
     Args:
         model: a :class:`~ilflow_hub.reward.FlowRewardModel`.
         shaping: the form's :class:`RewardShaping` (weights, floor, scale, cap, h-action).
-        form: the form's name as chosen (the paper's form with a state weight stays ``paper``;
-            its shaping says ``custom``).
+        form: the form's name (``shaping.form``).
 
     Example::
 
@@ -400,29 +350,19 @@ class LearnedReward:
            option: str = "state_weight") -> LearnedReward:
         """``model``'s reward under ``form`` (None: :func:`default_form`, what ``policy train`` uses).
 
-        ``state_weight`` is the knob of the paper's form (w in ``ℓ = log p(s'|s,h) + w · log
-        p(s'|h)``); with another form it is refused, naming it as ``option``: a weight never
-        chooses the form.
+        ``state_weight`` is the knob of the paper's form, taken with ``form="paper"`` only
+        (:meth:`RewardShaping.for_model`; ``option`` names it in the message).
         """
-        from ilflow_hub.errors import IlflowError
-
-        name = form or default_form(model)
-        if state_weight is not None and name != FALLBACK_FORM:
-            whose = "" if form else " (this reward's default)"
-            raise IlflowError(f"{option} {state_weight:g}: the state weight is a knob of the form {FALLBACK_FORM} "
-                              f"(log p(s'|s,h) + w·log p(s'|h)), and the form here is {name}{whose}; choose the "
-                              f"form {FALLBACK_FORM}{_spelled(option)}, or leave the state weight out")
-        return cls(model, RewardShaping.for_model(model, state_weight, form=name), name)
+        shaping = RewardShaping.for_model(model, state_weight, form=form, option=option)
+        return cls(model, shaping, shaping.form)
 
     def check_h(self, h: float, option: str = "h") -> float:
         """``h`` as a fixed noise level to score at: refused unless 0 for a form without the
         h-action (it is scored at h = 0, as policy training scores it)."""
-        from ilflow_hub.errors import IlflowError
-
         if h and not self.shaping.h_action:
             raise IlflowError(f"{option} {h:g}: the form {self.form} is scored at h = 0 (only a form with the "
-                              f"h-action, such as {FALLBACK_FORM}, reads h); choose the form "
-                              f"{FALLBACK_FORM}{_spelled(option)}, or leave h at 0")
+                              f"h-action, such as {PAPER}, reads h); choose the form {PAPER}{_spelled(option)}, or "
+                              "leave h at 0")
         return h
 
     def log_prob(self, s, s_next, h=0.0):
@@ -451,9 +391,8 @@ class LearnedReward:
     def formula(self, h: str = "h") -> str:
         """``ℓ`` in symbols for labels and titles, e.g. ``log p(s'|h=0) − log p_D(s'|h=0)`` with ``h="h=0"``."""
         sh = self.shaping
-        state = f"log p(s'|{h})" if sh.state_hinge is None else f"min(log p(s'|{h}) − {sh.state_hinge:.1f}, 0)"
-        terms = [(sh.conditional_weight, f"log p(s'|s,{h})", "+"), (sh.state_weight, state, "+"),
-                 (sh.reference_weight, f"log p_ref(s'|s,{h})", "−"), (sh.contrast_weight, f"log p_D(s'|{h})", "−")]
+        terms = [(sh.conditional_weight, f"log p(s'|s,{h})", "+"), (sh.state_weight, f"log p(s'|{h})", "+"),
+                 (sh.contrast_weight, f"log p_D(s'|{h})", "−")]
         text = ""
         for weight, term, sign in terms:
             if not weight:

@@ -18,7 +18,7 @@ from ilflow_hub.flow import FlowConfig, train_flow
 from ilflow_hub.reward import FlowRewardModel
 from ilflow_hub.reward.audit import audit_behaviours, trap_audit
 from ilflow_hub.reward.fit import _contrast_median, _transitions, shaping_numbers, validation_split
-from ilflow_hub.reward.reference import degenerate_states
+from ilflow_hub.reward.degenerate import degenerate_states
 from ilflow_hub.reward.shaping import RewardShaping
 
 parser = argparse.ArgumentParser()
