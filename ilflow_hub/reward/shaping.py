@@ -64,7 +64,7 @@ class Form:
     Args:
         name: how ``--form``, ``run.json`` and the LeRobot config name it.
         conditional_weight: c, the weight of ``log p̃(s'|s,h)``.
-        state_weight: w, the weight of ``log p̃(s'|h)`` (the default of the knob where ``tunable``).
+        state_weight: w, the weight of ``log p̃(s'|h)`` (for ``paper``, the default of its knob).
         contrast_weight: k, the weight of ``−log p̃_D(s'|h)``.
         medians: the floor and the expert level are ``Σ weight · median`` over these
             ``(median, weight field)`` pairs: ``f"{median}_h0"`` of the calibration's
@@ -72,7 +72,6 @@ class Form:
         zero_level: which calibration set is worth exactly as much as being dead.
         capped: ℓ is clipped above at the expert level (and must lie above the floor).
         h_action: the agent chooses h; otherwise the reward is scored at h = 0.
-        tunable: the state weight is a knob of this form.
         gamma: the discount of the form's measured design inside the horizon.
     """
 
@@ -84,12 +83,12 @@ class Form:
     zero_level: str
     capped: bool
     h_action: bool
-    tunable: bool
     gamma: float
 
     def shaping(self, model, state_weight: float | None = None, *, option: str = "state_weight") -> RewardShaping:
-        """This form's :class:`RewardShaping` of ``model``: its weights (``state_weight`` for
-        the tunable form), then floor, scale and cap from the reward's calibration medians."""
+        """This form's :class:`RewardShaping` of ``model``: its weights (``state_weight``, the
+        paper's knob, refused with another form), then floor, scale and cap from the reward's
+        calibration medians."""
         from ilflow_hub.checks import state_weight as check_state_weight
 
         check_paper_knob(state_weight, self.name, option)
@@ -130,16 +129,24 @@ FORMS: dict[str, Form] = {
     # (research/locomotion.md, section 18).
     "contrast": Form("contrast", conditional_weight=0.0, state_weight=1.0, contrast_weight=1.0,
                      medians=(("contrast", "contrast_weight"),), zero_level="random-contrast", capped=True,
-                     h_action=False, tunable=False, gamma=0.99),
+                     h_action=False, gamma=0.99),
     # IL-flOw as published (undiscounted), with the optional state-density term w · log p(s'|h).
     "paper": Form("paper", conditional_weight=1.0, state_weight=0.0, contrast_weight=0.0,
                   medians=(("conditional", "conditional_weight"), ("state", "state_weight")),
-                  zero_level="random-hmax", capped=False, h_action=True, tunable=True, gamma=1.0),
+                  zero_level="random-hmax", capped=False, h_action=True, gamma=1.0),
 }
 
 
 def form_named(name: str) -> Form:
-    """The :class:`Form` called ``name``; a research form or an unknown name is one line naming the forms."""
+    """The :class:`Form` called ``name``; a research form or an unknown name is one line naming the forms.
+
+    >>> form_named("paper").h_action, form_named("contrast").gamma
+    (True, 0.99)
+    >>> form_named("ratio")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    ilflow_hub.errors.IlflowError: reward form 'ratio': a research form, ...; choose one of contrast, paper
+    """
     if name in FORMS:
         return FORMS[name]
     choose = f"choose one of {', '.join(FORMS)}"
