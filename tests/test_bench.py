@@ -241,18 +241,21 @@ def test_killed_bench_resumes_to_the_numbers_of_an_uninterrupted_run(smoke, tmp_
     assert _numbers(resumed) == _numbers(reference)
 
 
-def _stop_group(pgid: int) -> None:
-    """SIGKILL the process group ``pgid`` (one this module started) and wait until it is gone."""
+def _stop_group(proc: subprocess.Popen) -> None:
+    """SIGKILL the process group that ``proc`` (started here, in a session of its own) leads,
+    and wait until every process of it is gone."""
     try:
-        os.killpg(pgid, signal.SIGKILL)
+        os.killpg(proc.pid, signal.SIGKILL)
     except ProcessLookupError:
         return
+    proc.wait(timeout=60)  # the leader reaped; its children go to init, which reaps them
     for _ in range(200):
         try:
-            os.killpg(pgid, 0)
+            os.killpg(proc.pid, 0)
         except ProcessLookupError:
             return
         time.sleep(0.1)
+    pytest.fail(f"processes of group {proc.pid} outlived SIGKILL: {sorted(_names(_tree(proc.pid)))}")
 
 
 @pytest.fixture(scope="module")
@@ -275,7 +278,7 @@ def ray_head():
             time.sleep(0.5)
         yield {"address": (temp / "ray_current_cluster").read_text().strip(), "pid": proc.pid}
     finally:
-        _stop_group(proc.pid)
+        _stop_group(proc)
         shutil.rmtree(temp, ignore_errors=True)
         log.unlink(missing_ok=True)
 

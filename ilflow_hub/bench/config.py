@@ -12,7 +12,8 @@ level's (their trials are the union), and the settings every trial shares::
     preset = "cpu"
     eval_episodes = 10       # the settings: a rerun into the same --out must keep them
     reward_epochs = 1000
-    bootstrap_reps = 2000    # the report's resamples per CI (a rebuilt report may change it)
+    record_every = 300000    # policy train's recording: the first and last evaluation's policies only
+    bootstrap_reps = 2000    # the report's resamples per CI (not a setting: a rerun may change it)
 
     [[data]]                 # optional: a cell's demos or reward by path or Hub id
     env = "Hopper-v5"
@@ -32,7 +33,7 @@ from pathlib import Path
 from ilflow_hub.bench.stats import BOOTSTRAP_REPS
 from ilflow_hub.errors import IlflowError
 
-SAC_ENV = "sac-env"  # the same SAC on the env's own reward: the ceiling at the same budget
+SAC_ENV = "sac-env"  # expert train's SAC (classic: discounted, infinite-horizon) on the env's reward: the ceiling
 REWARD_METHODS = ("contrast", "paper")  # IL-flOw reward forms (policy train --form): ours, and the paper's
 OURS = "contrast"  # the method the report compares with every other (probability of improvement)
 GRID_KEYS = ("envs", "methods", "demos", "seeds", "steps", "preset")

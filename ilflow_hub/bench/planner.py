@@ -9,6 +9,7 @@ A bench directory::
                                    sac-env: expert train's); sac-env has no demosN level
     attempts/ID.jsonl              each attempt of a trial or cell: started, failed
     bench.json, bench.md           the report
+    iqm.png, profile.png, curves.png   its plots
 """
 
 from __future__ import annotations
