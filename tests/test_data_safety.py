@@ -80,7 +80,7 @@ def ilflow(work: Path, *args: str) -> subprocess.CompletedProcess:
 
 
 def one_line_error(proc: subprocess.CompletedProcess, culprit: str) -> None:
-    assert proc.returncode == 1, proc.stderr
+    assert proc.returncode in (1, 2), proc.stderr  # 2: a usage error, refused as the option is parsed
     assert "Traceback" not in proc.stderr, proc.stderr
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
