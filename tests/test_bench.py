@@ -522,6 +522,13 @@ def test_report_compares_contrast_with_every_other_method_and_draws_the_plots(tm
     assert "| contrast (10 demos) | paper (10 demos) | Hopper-v5 | 300 | cpu | 3, 3 | 1.00 [1.00, 1.00] |" in md
     assert "| all (Hopper-v5, Walker2d-v5) | contrast | 10 |" in md
     assert "- `paper`: `ilflow policy train --form paper`" in md and "picks the noise level h" in md
+    # final: the curve's mean, 2/3 of its level, + 0.01 per seed: 0.4767 for contrast over 0.61 for sac-env
+    assert "| Hopper-v5 | contrast | 10 | 300 | cpu | 3 | 0.48 [0.47, 0.49] | 0.71 [0.70, 0.72] | 0.78 |" in md
+    # a ceiling no better than random gives no ratio
+    below = [_record("Hopper-v5", "contrast", 0, 0.5), _record("Hopper-v5", "sac-env", 0, -0.3)]
+    below_md = markdown("below", {**report, "aggregates": aggregate(below, reps=100), "trials": below, "plots": {}})
+    [row] = [line for line in below_md.splitlines() if line.startswith("| Hopper-v5 | contrast |")]
+    assert row.endswith("| — |")
 
 
 @pytest.mark.parametrize("args", [("-h",), ("run", "-h")])

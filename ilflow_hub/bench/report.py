@@ -164,13 +164,14 @@ def improvements(groups: dict[tuple, list[dict]], reps: int = BOOTSTRAP_REPS) ->
 
 
 def _ratios(per_env: list[dict]) -> dict[tuple, float | None]:
-    """Each group's final IQM over sac-env's at the same env, steps and preset."""
+    """Each group's final IQM over sac-env's at the same env, steps and preset; None where
+    sac-env's is no better than random (0), where the ratio would say nothing."""
     ceiling = {(g["env"], g["steps"], g["preset"]): g["final"]["iqm"] for g in per_env if g["method"] == SAC_ENV}
     out = {}
     for g in per_env:
         c = ceiling.get((g["env"], g["steps"], g["preset"]))
         out[(g["env"], g["method"], g["demos"], g["steps"], g["preset"])] = \
-            None if c is None or g["method"] == SAC_ENV or abs(c) < 1e-12 else g["final"]["iqm"] / c
+            None if c is None or g["method"] == SAC_ENV or c <= 0 else g["final"]["iqm"] / c
     return out
 
 
@@ -223,7 +224,8 @@ def markdown(name: str, report: dict) -> str:
              "Normalized true return, (agent − random) / (expert − random); IQM over seeds with 95% stratified "
              f"bootstrap CIs (rliable, {reps} resamples). `final`: the mean of the last {FINAL_EVALS} "
              "evaluations, what the run ends with. `best`: the evaluation of the run's `best/` policy when it was "
-             "picked, by learned return (IL-flOw) or by env return (sac-env).", "",
+             "picked, by learned return (IL-flOw) or by env return (sac-env). `final / sac-env`: the ratio of final "
+             "IQMs at the same env, steps and preset, where sac-env's is above random.", "",
              "| env | method | demos | steps | preset | seeds | final IQM [95% CI] | best IQM [95% CI] | final / sac-env |",
              "|---|---|---|---|---|---|---|---|---|"]
     for g in agg["per_env"]:
