@@ -2,7 +2,8 @@
 
 On Pendulum-v1 (swing-up: success is not mere survival, so an alive bonus cannot fake
 it) with the bundled expert: collect 10 expert demos, fit the noise-conditioned flow
-reward (with its state-density term), train finite-horizon SAC against it, and report
+reward with the flows its default form ``contrast`` reads (the state density and the
+density of degenerate behaviour), train finite-horizon SAC against that reward, and report
 the normalized return of the true env reward. Each stage's output is kept under the
 output directory and reused when the command is run again; an unfinished policy run
 is resumed.
@@ -19,14 +20,13 @@ from ilflow_hub.envs.budgets import POLICY_STEPS
 
 @dataclass(frozen=True)
 class QuickstartConfig:
-    """The quickstart's settings (chosen from the measurements in the README)."""
+    """The quickstart's settings (measured in research/quickstart.md)."""
 
     env_id: str = "Pendulum-v1"
     demos: int = 10
     reward_epochs: int = 300
     state_flow: bool = True
-    form: str = "paper"
-    state_weight: float = 1.0
+    form: str = "contrast"  # the reward's default form, what a user who trains gets
     policy_steps: int = POLICY_STEPS["Pendulum-v1"]
     sac_hidden: tuple[int, ...] = (64, 64)
     seed: int = 0
@@ -66,8 +66,8 @@ def run(out: str | Path = "quickstart", config: QuickstartConfig = QuickstartCon
         return read_json(policy / "summary.json", {"type": "object"}, nonfinite_ok=("$",))
     resume = (policy / "checkpoint").is_dir()
     note(f"[3/3] policy: {'resuming' if resume else 'training'} finite-horizon SAC for {config.policy_steps} steps "
-         f"(reward form {config.form}, state weight {config.state_weight})")
+         f"(reward form {config.form})")
     if resume:  # the run keeps the reward form and SAC config it was started with
         return train_policy(None, None, config.policy_steps, policy, resume=True)
     return train_policy(str(reward), config.env_id, config.policy_steps, policy, seed=config.seed,
-                        form=config.form, state_weight=config.state_weight, config=config.sac_config())
+                        form=config.form, config=config.sac_config())

@@ -315,7 +315,7 @@ def test_trained_reward_carries_the_trap_audit_in_config_and_card(tmp_path):
     assert results["Trap margin, form paper"] == pytest.approx(audit["forms"]["paper"]["trap_margin"], abs=1e-4)
     assert "## Trap audit" in card.text
     # the suggested budget is the one this project measured (the quickstart's on Pendulum), not a guess
-    assert "--env Pendulum-v1 --steps 20000 " in card.text
+    assert "--env Pendulum-v1 --steps 10000 " in card.text
     _check_contrast_form(tmp_path / "reward", config)
 
 

@@ -6,10 +6,11 @@ One table read by the quickstart (its default budget) and by the reward card (th
 
 from __future__ import annotations
 
-# Pendulum-v1: the quickstart's budget (1.02 normalized, paper form, w = 1).
+# Pendulum-v1: the quickstart's budget; with the default form (contrast) every seed of 3 was
+# >= 0.95 normalized from 8k steps on (research/quickstart.md).
 # The MuJoCo locomotion envs: benchmarks/locomotion.py's default budget, within which the
 # contrast form reached >= 0.8 normalized (README, "Locomotion").
 POLICY_STEPS: dict[str, int] = {
-    "Pendulum-v1": 20_000,
+    "Pendulum-v1": 10_000,
     **dict.fromkeys(("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5"), 300_000),
 }
