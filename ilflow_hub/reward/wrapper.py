@@ -92,7 +92,9 @@ class _Scorer:
         """The rewards and ``ℓ`` ``(N,)`` (float32) of transitions ``s → s_next`` ``(N, d)`` at ``h``
         (a number, or ``(N,)``)."""
         h = float(h) if np.ndim(h) == 0 else torch.from_numpy(np.asarray(h, np.float32))
-        with torch_threads(self.num_threads):
+        # inference mode, not only the model's no_grad: a call of one transition is ~200 small ops,
+        # and each skips autograd's dispatch (benchmarks/wrapper_speed.py, "flow call alone")
+        with torch_threads(self.num_threads), torch.inference_mode():
             log_prob = self.learned.log_prob(torch.from_numpy(s), torch.from_numpy(s_next), h)
             reward = log_prob if self.raw else self.learned.shaping(log_prob)
         return reward.numpy(), log_prob.numpy()
