@@ -23,7 +23,7 @@ subpackage stay free of it. The model and processor classes load on first use.
 from __future__ import annotations
 
 from ilflow_hub.lazy import lazy_exports
-from ilflow_hub.lerobot_plugin.configuration_ilflow import IlflowFlowConfig
+from ilflow_hub.lerobot_plugin.configuration_ilflow import IlflowFlowConfig  # noqa: F401  (registers the type)
 
 _EXPORTS = {
     "IlflowFlowRewardModel": "ilflow_hub.lerobot_plugin.modeling_ilflow",

@@ -39,13 +39,16 @@ def policy_card_text(config: dict) -> str:
         "## Use",
         "",
         "```bash",
-        f"ilflow demos collect --env {env_id} --expert <this repo id> --episodes 10 --out demos"
-        if not wrappers else f"ilflow policy eval <run>   # observations carry the wrappers {wrappers}",
+        f"ilflow demos collect --env {env_id} --expert . --episodes 10 --out ../{env_id}-demos  # in this folder; "
+        "from elsewhere give --expert its path or Hub id" if not (wrappers or imitation) else
+        "ilflow policy eval ..  # in RUN/policy or RUN/best: the run's true-reward evaluation (the policy acts in "
+        "the run's env as `policy train` wrapped it)",
         "```",
         "",
         "```python",
         "from ilflow_hub.policy import load_policy",
-        "policy = load_policy('<local dir>')   # policy.act(obs) -> action",
+        "policy = load_policy('.')  # this folder, or a path; safetensors + JSON, never unpickled",
+        "action = policy.act(policy.observation_space.sample())  # obs as the env (with its wrappers) gives it",
         "```",
         "",
         "## Evaluation",
@@ -56,7 +59,7 @@ def policy_card_text(config: dict) -> str:
         "",
         "## Training",
         "",
-        f"```json\n{json.dumps(training, indent=1)[:4000]}\n```",
+        f"```json\n{json.dumps(training, indent=1)}\n```",
         "",
     ]
     return "\n".join(lines)
