@@ -33,6 +33,7 @@ from ilflow_hub.errors import IlflowError
 from ilflow_hub.jsonfile import check, read_json
 from ilflow_hub.sac.buffer import RewardFn
 from ilflow_hub.sac.config import SACConfig
+from ilflow_hub.sac.episodes import episode_seed
 from ilflow_hub.tensorfile import save_safetensors
 
 CHECKPOINT_FORMAT = "ilflow-sac-checkpoint"
@@ -141,8 +142,6 @@ def resume_trainer(cls, directory: str | Path, make_env: Callable[[], gym.Env], 
 
 def _replay_episode(trainer, j: int) -> np.ndarray:
     """Put env ``j`` back mid-episode: reset with its seed, re-apply the stored actions."""
-    from ilflow_hub.sac.trainer import episode_seed
-
     env = trainer.envs.envs[j]
     obs, _ = env.reset(seed=int(episode_seed(trainer.seed, j, trainer.ep_index[j])))
     length = int(trainer.vec_steps - trainer.ep_start[j])

@@ -32,7 +32,9 @@ from ilflow_hub.devices import resolve_device
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.sac.agent import SAC, UPDATE_SCALARS, bootstrap_mask
 from ilflow_hub.sac.buffer import ReplayBuffer, RewardFn
+from ilflow_hub.sac.checkpoint import resume_trainer, save_checkpoint
 from ilflow_hub.sac.config import CPU, SACConfig
+from ilflow_hub.sac.episodes import episode_seed, to_env_action
 from ilflow_hub.threads import torch_threads
 
 Callback = Callable[[dict], None]
@@ -64,11 +66,6 @@ class EvalResult:
         if self.mean_h is not None:
             d["mean_h"] = self.mean_h
         return d
-
-
-def episode_seed(seed: int, env_index: int, episode: int) -> int:
-    """The reset seed of episode ``episode`` of env ``env_index`` in a run seeded ``seed``."""
-    return int(np.random.SeedSequence([seed, env_index, episode]).generate_state(1)[0])
 
 
 def box_spaces(env: gym.Env) -> tuple[gym.spaces.Box, gym.spaces.Box]:
@@ -162,8 +159,8 @@ class Trainer:
         return torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
 
     def to_env_action(self, action: np.ndarray) -> np.ndarray:
-        """Map agent actions in [-1, 1] to the env's bounds."""
-        return self.action_low + (action + 1.0) * self.action_scale
+        """Map agent actions in [-1, 1] to the env's bounds (:func:`~ilflow_hub.sac.episodes.to_env_action`)."""
+        return to_env_action(action, self.action_low, self.action_scale)
 
     def step(self, callback: Callback | None = None) -> None:
         """One vector step: act, store, reset finished envs, label, update."""
@@ -334,8 +331,6 @@ class Trainer:
 
     def save_checkpoint(self, directory: str | Path) -> Path:
         """Write networks, optimizers, buffer, the generator's state and counters to ``directory`` atomically."""
-        from ilflow_hub.sac.checkpoint import save_checkpoint
-
         return save_checkpoint(self, directory)
 
     @classmethod
@@ -356,6 +351,4 @@ class Trainer:
         checkpoint's device and ``reseeded`` says whether the random stream had to change
         (between CPU and CUDA; :func:`~ilflow_hub.sac.checkpoint.resume_trainer`).
         """
-        from ilflow_hub.sac.checkpoint import resume_trainer
-
         return resume_trainer(cls, directory, make_env, reward_fn=reward_fn, buffer_size=buffer_size, device=device)
