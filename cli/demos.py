@@ -27,7 +27,7 @@ app = typer.Typer(help="State-only demo sets (LeRobot v3.0 datasets): collect, c
 
 def _summary_lines(info: dict) -> str:
     r = info.get("return_stats")
-    ret = f"{r['mean']:.1f} ± {r['std']:.1f} (min {r['min']:.1f}, max {r['max']:.1f})" if r else "unknown"
+    ret = f"{r['mean']:.1f} ± {r['std']:.1f} (min {r['min']:.1f}, max {r['max']:.1f})" if r else "no rewards recorded"
     lines = [
         f"dataset   {info['path']}",
         f"env       {info['env_id']}",

@@ -176,6 +176,18 @@ def _click_exception_classes() -> dict[str, tuple[type, ...]]:
             for name in ("NoArgsIsHelpError", "UsageError", "ClickException", "Abort", "Exit")}
 
 
+def _no_such_option_message(e: Exception) -> str:
+    """click's message, suggesting only options spelled nearly alike: click's own cut-off (difflib's 0.6)
+    offers ``--env`` for ``--device``."""
+    name, offered = getattr(e, "option_name", None), getattr(e, "possibilities", None)
+    if not name or offered is None:
+        return e.format_message()
+    import difflib
+
+    close = difflib.get_close_matches(name, offered, cutoff=0.8)
+    return f"No such option: {name}" + (f" (did you mean {', '.join(close)}?)" if close else "")
+
+
 def _click_exit(e: Exception) -> int | None:
     """Show a click/typer exception the project's way and return its exit code (None: not one)."""
     kinds = _click_exception_classes()
@@ -184,7 +196,7 @@ def _click_exit(e: Exception) -> int | None:
         return 2
     if kinds["UsageError"] and isinstance(e, kinds["UsageError"]):
         where = e.ctx.command_path if e.ctx is not None else "ilflow"
-        message = " ".join(e.format_message().split())
+        message = " ".join(_no_such_option_message(e).split())
         print(f"error: {message} (see `{where} --help`)", file=sys.stderr)
         return 2
     if kinds["ClickException"] and isinstance(e, kinds["ClickException"]):

@@ -29,6 +29,15 @@ def test_usage_errors_are_one_line_exit_2_and_name_the_culprit(args, culprit):
     assert "--help" in lines[0]  # the hint
 
 
+@pytest.mark.parametrize("args, says", [
+    (("demos", "collect", "--device", "cpu"), "No such option: --device (see"),  # click offered --env
+    (("demos", "collect", "--episode", "3"), "No such option: --episode (did you mean --episodes?)"),
+])
+def test_an_unknown_option_suggests_only_options_spelled_nearly_alike(args, says):
+    proc = ilflow(*args)
+    assert proc.returncode == 2 and says in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
 @pytest.mark.parametrize("args", [("-h",), ("--help",), ("reward", "-h"), ("policy", "train", "-h")])
 def test_short_help_works_like_long_help(args):
     proc = ilflow(*args)

@@ -140,8 +140,9 @@ def test_minari_dataset_converts_bit_exact(tmp_path, monkeypatch):
     demos = read_local(out)
     assert [ep.transitions for ep in demos.episodes] == [len(x) - 1 for x in states]
     assert dataset_violations(out) == []
-    with pytest.raises(IlflowError, match="not available locally"):
+    with pytest.raises(IlflowError, match="not available locally") as refused:
         convert("ip/missing-v0", "minari", ENV, tmp_path / "out2")
+    assert "download=True" not in str(refused.value)  # Minari's advice cannot work offline
     assert not (tmp_path / "out2").exists()
 
 

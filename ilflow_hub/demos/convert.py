@@ -269,8 +269,12 @@ def _read_minari(dataset_id: str) -> tuple[list[Episode], dict]:
         raise IlflowError("the minari format needs the optional extra: pip install 'ilflow-hub[minari]'") from e
     try:
         ds = minari.load_dataset(str(dataset_id), download=False)
-    except Exception as e:
-        raise IlflowError(f"Minari dataset {dataset_id!r} is not available locally: {e}") from e
+    except Exception as e:  # Minari's own text says "Use download=True", which cannot work offline
+        from minari.storage.datasets_root_dir import get_dataset_path
+
+        raise IlflowError(f"Minari dataset {dataset_id!r} is not available locally (looked under "
+                          f"{get_dataset_path()}; set MINARI_DATASETS_PATH, or fetch it first where a network "
+                          "is reachable: minari download ID)") from e
     try:
         seeds = {int(m["id"]): m.get("seed") for m in ds.storage.get_episode_metadata(ds.episode_indices)}
     except Exception:  # older layouts without per-episode metadata: no seeds
