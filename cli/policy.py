@@ -85,7 +85,7 @@ def train(
     paper_knob(ctx, state_weight, form)
     from ilflow_hub.cli.output import note
     from ilflow_hub.cli.progress import step_progress
-    from ilflow_hub.imitation import train_policy
+    from ilflow_hub.imitation import PolicyRunConfig, run_policy
 
     last: dict = {}
     with step_progress(steps, f"IL-flOw on {env or out}", quiet=as_json) as bar:
@@ -96,10 +96,10 @@ def train(
                 last.update(ret=event["return_mean"], h=event["h_mean"])
             bar(event["step"], **last)
 
-        summary = train_policy(reward, env, steps, out, seed=seed, preset=preset, resume=resume,
-                               eval_every=eval_every, record_every=record_every, state_weight=state_weight,
-                               form=form, buffer_size=buffer_size, gamma=gamma, progress=on_event,
-                               tensorboard=tensorboard, device=device)
+        config = PolicyRunConfig(steps=steps, reward=reward, env_id=env, seed=seed, preset=preset, form=form,
+                                 state_weight=state_weight, eval_every=eval_every, record_every=record_every,
+                                 buffer_size=buffer_size, gamma=gamma, device=device)
+        summary = run_policy(config, out, resume=resume, progress=on_event, tensorboard=tensorboard)
     emit(summary, summary_text(summary), as_json=as_json)
 
 

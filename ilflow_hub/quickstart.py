@@ -43,7 +43,7 @@ def run(out: str | Path = "quickstart", config: QuickstartConfig = QuickstartCon
     """Run (or finish) the chain under ``out``; returns the policy run's summary."""
     from ilflow_hub.demos.collect import collect
     from ilflow_hub.demos.spec import dataset_violations
-    from ilflow_hub.imitation import train_policy
+    from ilflow_hub.imitation import PolicyRunConfig, run_policy
     from ilflow_hub.reward.fit import train_reward
 
     out = Path(out)
@@ -68,6 +68,6 @@ def run(out: str | Path = "quickstart", config: QuickstartConfig = QuickstartCon
     note(f"[3/3] policy: {'resuming' if resume else 'training'} finite-horizon SAC for {config.policy_steps} steps "
          f"(reward form {config.form})")
     if resume:  # the run keeps the reward form and SAC config it was started with
-        return train_policy(None, None, config.policy_steps, policy, resume=True)
-    return train_policy(str(reward), config.env_id, config.policy_steps, policy, seed=config.seed,
-                        form=config.form, config=config.sac_config())
+        return run_policy(PolicyRunConfig(steps=config.policy_steps), policy, resume=True)
+    return run_policy(PolicyRunConfig(steps=config.policy_steps, reward=str(reward), env_id=config.env_id,
+                                      seed=config.seed, form=config.form, sac=config.sac_config()), policy)

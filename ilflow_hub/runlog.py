@@ -132,6 +132,40 @@ def trim_metrics(path: Path, step: int) -> list[dict]:
     return kept
 
 
+def grown_buffer(recorded: int | None, size: int | None, option: str = "--buffer-size") -> int | None:
+    """A resume's replay capacity: ``size`` if it grows the ``recorded`` one, the recorded one if ``size`` is None;
+    a shrink is refused."""
+    if size is None:
+        return recorded
+    if size < (recorded or 0):
+        raise IlflowError(f"{option} {size}: a resumed run can grow its replay buffer, not shrink it "
+                          f"(it holds {recorded})")
+    return size
+
+
+def device_session(device, *, step: int = 0, resumed_from=None, reseeded: bool = False) -> tuple[dict, dict | None]:
+    """The ``kind="device"`` event of a session on ``device``, and the change a run records (None: none).
+
+    A resume (``resumed_from``: the checkpoint's device) onto another device is a change: the
+    step, the checkpoint's device and whether the random stream had to be reseeded (CPU ↔ CUDA).
+    """
+    device = str(device)
+    event = {"kind": "device", "step": step, "device": device, "resumed_from": None, "reseeded": reseeded,
+             "message": f"training on {device}"}
+    if resumed_from is None:
+        return event, None
+    previous = str(resumed_from)
+    event.update(resumed_from=previous, message=f"resuming on {device}")
+    if previous == device:
+        return event, None
+    stream = "reseeded" if reseeded else "continued"
+    event["message"] += f" (the checkpoint was written on {previous}; " + (
+        f"the random stream changed: a {previous} generator's state cannot continue on {device}, so the run "
+        f"goes on from its checkpoint, but not bit for bit as it would have on {previous})" if reseeded
+        else "the random stream continues)")
+    return event, {"step": step, "from": previous, "to": device, "random_stream": stream}
+
+
 class RunDir:
     """A training run's directory; one layout for expert runs and IL-flOw runs::
 
@@ -249,38 +283,20 @@ class RunDir:
 
     def grow_buffer(self, run: dict, size: int | None, option: str = "--buffer-size") -> None:
         """Record a resume's replay capacity in ``run``: it may grow, never shrink (None: keep it)."""
-        if size is None:
-            return
-        if size < run.get("buffer_size", 0):
-            raise IlflowError(f"{option} {size}: a resumed run can grow its replay buffer, not shrink it "
-                              f"(it holds {run['buffer_size']})")
-        run["buffer_size"] = size
+        if size is not None:
+            run["buffer_size"] = grown_buffer(run.get("buffer_size"), size, option)
 
     def record_device(self, run: dict, device, *, step: int = 0, resumed_from=None, reseeded: bool = False) -> dict:
         """Record in ``run`` the device this session trains on; return the event that tells the user.
 
         A resume may move the run (it is not a conflict): ``run["device"]`` becomes this
-        session's and ``run["device_changes"]`` gains the step, the checkpoint's device
-        (``resumed_from``) and whether the random stream had to be reseeded (CPU ↔ CUDA).
+        session's and ``run["device_changes"]`` gains the change (:func:`device_session`).
         The caller writes ``run``.
         """
-        device = str(device)
-        run["device"] = device
-        event = {"kind": "device", "step": step, "device": device, "resumed_from": None, "reseeded": reseeded,
-                 "message": f"training on {device}"}
-        if resumed_from is None:
-            return event
-        previous = str(resumed_from)
-        event.update(resumed_from=previous, message=f"resuming on {device}")
-        if previous == device:
-            return event
-        stream = "reseeded" if reseeded else "continued"
-        run.setdefault("device_changes", []).append({"step": step, "from": previous, "to": device,
-                                                     "random_stream": stream})
-        event["message"] += f" (the checkpoint was written on {previous}; " + (
-            f"the random stream changed: a {previous} generator's state cannot continue on {device}, so the run "
-            f"goes on from its checkpoint, but not bit for bit as it would have on {previous})" if reseeded
-            else "the random stream continues)")
+        event, change = device_session(device, step=step, resumed_from=resumed_from, reseeded=reseeded)
+        run["device"] = event["device"]
+        if change is not None:
+            run.setdefault("device_changes", []).append(change)
         return event
 
     def create(self, run: dict) -> None:
@@ -350,6 +366,27 @@ class RunDir:
         if created_root:
             with contextlib.suppress(OSError):
                 self.root.rmdir()
+
+    @contextlib.contextmanager
+    def training(self):
+        """Hold the directory for one training session: locked (an existing directory before anything
+        in it is read; a new one once :meth:`create` makes it), the TensorBoard writer closed at the
+        end, and, when a new run fails before its first checkpoint, what it wrote removed
+        (:meth:`discard_if_unstarted`: nothing was trained, so nothing is lost)."""
+        new_root = not self.root.exists()
+        if not new_root:
+            self.lock.acquire()  # before anything in it is read or changed
+        new_run = not self.run_json.is_file()
+        try:
+            yield self
+        except BaseException:
+            self.close()
+            if new_run:
+                self.discard_if_unstarted(new_root)
+            raise
+        finally:
+            self.close()
+            self.lock.release()
 
     def resume_to(self, step: int) -> list[dict]:
         """Cut the log and the snapshots back to env step ``step``; return the events kept."""

@@ -185,3 +185,28 @@ def test_policy_push_pull_and_collect_from_a_shared_policy(tmp_path, hub_server,
     assert commit in json.dumps(meta["collection"])  # provenance pins the shared policy's commit
     proc = cli("policy", "push", "demos", "alice/not-a-policy")
     assert proc.returncode == 1 and "neither a policy artifact" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_a_resumed_expert_run_logs_and_selects_what_an_uninterrupted_one_does(tmp_path):
+    """The run loop an expert shares with policy training: evaluations, checkpoints and best/ across a resume."""
+    from ilflow_hub.runlog import read_metrics
+
+    tiny = CPU.replace(actor_hidden=(16, 16), critic_hidden=(16, 16), batch_size=32)
+    kwargs = dict(config=tiny, eval_every=100, eval_episodes=2, learning_starts=50, checkpoint_every=150,
+                  buffer_size=300, tensorboard=False)
+    straight, resumed = tmp_path / "straight", tmp_path / "resumed"
+    train_expert("Pendulum-v1", 300, straight, **kwargs)
+    train_expert("Pendulum-v1", 200, resumed, **kwargs)
+    train_expert("Pendulum-v1", 300, resumed, resume=True, **kwargs)
+
+    def logged(run):
+        clock = {"total", "wall_s", "env_steps_per_s", "path"}
+        return [{k: v for k, v in e.items() if k not in clock} for e in read_metrics(run / "metrics.jsonl")
+                if e["kind"] in ("episode", "train", "eval", "checkpoint")]
+
+    resumed_log = logged(resumed)
+    # the first session's end (200) is a checkpoint off the cadence, not logged as one
+    assert [(e["kind"], e["step"]) for e in resumed_log if e["kind"] in ("eval", "checkpoint")] == \
+        [("eval", 100), ("checkpoint", 150), ("eval", 200), ("eval", 300), ("checkpoint", 300)]
+    assert resumed_log == logged(straight)
+    assert (resumed / "best" / "model.safetensors").read_bytes() == (straight / "best" / "model.safetensors").read_bytes()

@@ -319,3 +319,61 @@ def test_the_discount_defaults_to_the_forms_measured_design(reward_dir, tmp_path
     train_policy(str(reward_dir), ENV, 150, tmp_path / "b", form="paper", gamma=0.95, eval_every=150,
                  eval_episodes=2, learning_starts=100)  # given, it wins
     assert json.loads((tmp_path / "b" / "run.json").read_text())["gamma"] == 0.95
+
+
+def _logged(run: Path, kinds=("episode", "train", "eval")) -> list[dict]:
+    """The run's events of ``kinds`` without what depends on the clock or on the session's total."""
+    from ilflow_hub.runlog import read_metrics
+
+    clock = {"total", "wall_s", "reward_share", "env_steps_per_s"}
+    return [{k: v for k, v in e.items() if k not in clock} for e in read_metrics(run / "metrics.jsonl")
+            if e["kind"] in kinds]
+
+
+def test_a_resumed_run_logs_and_selects_what_an_uninterrupted_one_does(reward_dir, tmp_path):
+    from ilflow_hub.imitation import train_policy
+
+    kwargs = dict(eval_every=100, record_every=100, eval_episodes=2, config=small_config(), learning_starts=50,
+                  buffer_size=300, tensorboard=False)
+    straight, resumed = tmp_path / "straight", tmp_path / "resumed"
+    train_policy(str(reward_dir), ENV, 300, straight, **kwargs)
+    train_policy(str(reward_dir), ENV, 200, resumed, **kwargs)
+    train_policy(None, None, 300, resumed, resume=True, tensorboard=False)
+    assert [e["step"] for e in _logged(resumed, ("eval",))] == [100, 200, 300]
+    assert _logged(resumed) == _logged(straight)  # episodes, training scalars, evaluations and their best flags
+    for slot in ("best", "policy", "snapshots/step_000000300"):
+        assert (resumed / slot / "model.safetensors").read_bytes() == (straight / slot / "model.safetensors").read_bytes()
+
+
+def test_run_json_reads_back_typed_and_a_run_of_an_earlier_version_resumes(reward_dir, tmp_path):
+    """run.json is a PolicyRun; one written before a field was recorded reads with its default and resumes."""
+    from ilflow_hub.imitation import PolicyRun, train_policy
+    from ilflow_hub.imitation.run import RewardPin, RunFiles
+
+    run = tmp_path / "run"
+    train_policy(str(reward_dir), ENV, 100, run, form="paper", eval_every=100, eval_episodes=2,
+                 config=small_config(), learning_starts=50, tensorboard=False)
+    typed = RunFiles(run).read_run()
+    assert isinstance(typed.reward, RewardPin) and typed.reward.ref == str(reward_dir)
+    assert isinstance(typed.shaping, RewardShaping) and typed.shaping.form == "paper"
+    assert (typed.steps, typed.eval_every, typed.record_every, typed.buffer_size, typed.gamma, typed.device) == \
+        (100, 100, 100, 100, 1.0, "cpu")
+    written = json.loads((run / "run.json").read_text())
+    assert {"format": "ilflow-imitation-run", **typed.to_json()} == written  # the same file, key for key
+    assert list(written) == ["format", *typed.to_json()]
+
+    # as an earlier version wrote it: no discount, cadence, buffer size, device, labelling rule or versions
+    lacking = ("gamma", "eval_every", "record_every", "buffer_size", "device", "training_reward", "eval_seed",
+               "format_version", "tool")
+    old = {k: v for k, v in written.items() if k not in lacking}
+    old["written_by_a_newer_field"] = {"kept": True}
+    (run / "run.json").write_text(json.dumps(old))
+    typed = RunFiles(run).read_run()
+    assert (typed.gamma, typed.eval_every, typed.record_every, typed.buffer_size, typed.device, typed.eval_seed,
+            typed.training_reward) == (1.0, None, None, None, "cpu", 10_000, None)
+    assert PolicyRun.from_json(typed.to_json(), "run.json") == typed
+    summary = train_policy(None, None, 200, run, resume=True, eval_every=100, tensorboard=False)
+    assert summary["steps"] == 200 and [e["step"] for e in _logged(run, ("eval",))] == [100, 200]
+    rewritten = json.loads((run / "run.json").read_text())
+    assert rewritten["steps"] == 200 and rewritten["written_by_a_newer_field"] == {"kept": True}
+    assert "buffer_size" not in rewritten and "eval_every" not in rewritten  # never recorded: not made up

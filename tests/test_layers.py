@@ -15,7 +15,7 @@ RANK = {
     "errors": 0,
     "pickles": 1, "atomic": 1, "checks": 1, "devices": 1, "jsonfile": 1, "lazy": 1, "threads": 1, "__init__": 1,
     "runlog": 2, "safeload": 2, "tensorfile": 2,
-    "hub": 3, "envs": 3, "flow": 3,
+    "hub": 3, "envs": 3, "flow": 3, "runloop": 3,
     "sac": 4,
     "policy": 5, "viz": 5,
     "experts": 6,

@@ -23,6 +23,7 @@ from ilflow_hub.errors import IlflowError
 from ilflow_hub.jsonfile import read_json
 from ilflow_hub.policy.artifact import evaluate_policy, load_policy, policy_config, save_policy
 from ilflow_hub.runlog import RunDir
+from ilflow_hub.runloop import RunLoop
 from ilflow_hub.sac.buffer import check_buffer_fits
 from ilflow_hub.sac.config import SACConfig
 from ilflow_hub.sac.config import preset as sac_preset
@@ -108,23 +109,11 @@ def train_expert(
     make_env(env_id).close()  # fail fast, with a one-line error, on an unknown id
     if preset is not None and config is None:
         sac_preset(preset)  # an unknown preset fails before anything is written
-    new_root = not run_dir.root.exists()
-    if not new_root:
-        run_dir.lock.acquire()  # before anything in it is read or changed
-    new_run = not run_dir.run_json.is_file()
-    try:
+    with run_dir.training():
         return _train_expert(run_dir, env_id, steps, seed=seed, preset=preset, resume=resume, config=config,
                              progress=progress, eval_every=eval_every, eval_episodes=eval_episodes,
                              checkpoint_every=checkpoint_every, learning_starts=learning_starts,
                              buffer_size=buffer_size, num_envs=num_envs, device=device)
-    except BaseException:
-        run_dir.close()
-        if new_run:  # failed before its first checkpoint: nothing was trained, so nothing is left
-            run_dir.discard_if_unstarted(new_root)
-        raise
-    finally:
-        run_dir.close()
-        run_dir.lock.release()
 
 
 def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, config, progress, eval_every,
@@ -180,62 +169,29 @@ def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, confi
             run_dir.clear_dead()  # every input is checked by now
         run_dir.create(run)
         logged = []
-    policy_dir, best_dir = run_dir.policy, run_dir.best
-
+    best_dir = run_dir.best
     best = -math.inf
     if (best_dir / "config.json").is_file():
         best = read_json(best_dir / "config.json", _SELECTION_SCHEMA)["training"]["selection"]["return_mean"]
 
-    def training_info(selection: dict) -> dict:
-        return {"algorithm": "SAC (ilflow_hub.sac, classic mode: discounted, env reward)",
-                "preset": run["preset"], "config": trainer.config.to_dict(), "seed": trainer.seed,
-                "steps": trainer.env_steps, "total_steps": steps, "wall_time_s": round(trainer.timers["wall_s"], 1),
-                "selection": selection}
-
-    def save_slots(evaluation: dict) -> bool:
-        """Save the latest policy; also as the best if it beats the best so far (True)."""
-        nonlocal best
+    def save(where: Path, evaluation: dict) -> None:
         actor = trainer.agent.cpu_actor()
-        artifact = policy_config(trainer.envs.envs[0], actor, env_id=env_id,
-                                 evaluation=evaluation, training=training_info(evaluation))
-        save_policy(policy_dir, actor, artifact, overwrite=True)
-        if evaluation["return_mean"] > best:
-            best = evaluation["return_mean"]
-            save_policy(best_dir, actor, artifact, overwrite=True)
-            return True
-        return False
+        training = {"algorithm": "SAC (ilflow_hub.sac, classic mode: discounted, env reward)",
+                    "preset": run["preset"], "config": trainer.config.to_dict(), "seed": trainer.seed,
+                    "steps": trainer.env_steps, "total_steps": steps,
+                    "wall_time_s": round(trainer.timers["wall_s"], 1), "selection": evaluation}
+        artifact = policy_config(trainer.envs.envs[0], actor, env_id=env_id, evaluation=evaluation, training=training)
+        save_policy(where, actor, artifact, overwrite=True)
 
-    def on_event(event: dict) -> None:
-        event = dict(event, total=steps)
-        if event["kind"] == "eval":
-            if not run_dir.started:
-                # A slot is never saved before a checkpoint: a run without one holds nothing to miss
-                # (RunDir.is_dead). Killed before this evaluation is logged, the resume redoes it.
-                trainer.save_checkpoint(run_dir.checkpoint)
-            event["saved"] = save_slots({k: event[k] for k in ("episodes", "return_mean", "return_std", "returns",
-                                                               "seeds")})
-        run_dir.log(event)
-        if progress is not None:
-            progress(event)
-
-    on_event(session)  # where this session trains, in the log beside run.json's record
-    at = trainer.env_steps
-    if 0 < at <= steps and at % run["eval_every"] < num_envs and \
-            not any(e.get("kind") == "eval" and e.get("step") == at for e in logged):
-        # checkpointed at an evaluation that was killed before it was logged: redo it
-        on_event({"kind": "eval", "step": at, **trainer.evaluate(eval_episodes).to_dict()})
-    trainer.train(
-        steps,
-        checkpoint_dir=run_dir.checkpoint,
-        checkpoint_every=checkpoint_every or max(steps // 10, 1),
-        eval_every=run["eval_every"],
-        eval_episodes=eval_episodes,
-        callback=on_event,
-    )
+    # An expert is selected by its env return (what it is trained on).
+    loop = RunLoop(run_dir, trainer, steps, eval_every=run["eval_every"],
+                   evaluate=lambda: trainer.evaluate(eval_episodes).to_dict(), save=save, score="return_mean",
+                   flag="saved", best=best, logged=logged, progress=progress,
+                   checkpoint_every=checkpoint_every or max(steps // 10, 1), evaluate_at_end=False)
+    loop.run(session)
     # The policy as training ended (also after a resume that had nothing left to train);
     # not logged, as it may repeat the last evaluation.
-    last = trainer.evaluate(eval_episodes).to_dict()
-    save_slots({k: last[k] for k in ("episodes", "return_mean", "return_std", "returns", "seeds")})
+    loop.save_slots(trainer.evaluate(eval_episodes).to_dict())
 
     env = make_env(env_id)
     policy = load_policy(best_dir, env)
@@ -243,7 +199,7 @@ def _train_expert(run_dir: RunDir, env_id, steps, *, seed, preset, resume, confi
         final = evaluate_policy(policy, env, max(eval_episodes, 10), seed=FINAL_SEED)
     env.close()
     save_policy(best_dir, policy.actor, dict(policy.config, evaluation=final), overwrite=True)
-    on_event({"kind": "final", "step": trainer.env_steps, **final})
+    loop.log({"kind": "final", "step": trainer.env_steps, **final, "total": steps})
     from ilflow_hub.viz.curves import write_curves
 
     write_curves(run_dir.metrics, run_dir.curves, title=f"SAC on the env reward, {env_id}")

@@ -19,7 +19,8 @@ A run directory holds::
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from ilflow_hub.errors import IlflowError
@@ -57,25 +58,168 @@ class RunFiles(RunDir):
     def recording(self) -> Path:
         return self.root / "rollouts.rrd"
 
+    def read_run(self) -> PolicyRun:
+        """``run.json``, checked and typed; a shaping this version cannot read (a research form,
+        no longer part of ilflow-hub, or a field of a newer release) is one line naming the file."""
+        return PolicyRun.from_json(self.read(), self.run_json)
+
+    def write_run(self, run: PolicyRun) -> None:
+        """Replace ``run.json`` with ``run`` (atomically)."""
+        self.write({"format": self.fmt, **run.to_json()})
+
+    def create_run(self, run: PolicyRun) -> None:
+        """Start a new run with ``run`` as its ``run.json`` (:meth:`~ilflow_hub.runlog.RunDir.create`)."""
+        self.create({"format": self.fmt, **run.to_json()})
+
+
+@dataclass(frozen=True)
+class RewardPin:
+    """The reward a run trains against, pinned: ``ref`` as given, and for a Hub reward the commit it resolved."""
+
+    ref: str
+    commit: str | None = None
+    repo_id: str | None = None
+    revision: str | None = None
+
+    @classmethod
+    def from_dict(cls, pin: dict) -> RewardPin:
+        return cls(pin["ref"], pin.get("commit"), pin.get("repo_id"), pin.get("revision"))
+
+    def to_dict(self) -> dict:
+        """As :meth:`~ilflow_hub.hub.ref.Ref.pin` writes it (a local reward: ``ref`` and ``commit`` only)."""
+        if self.repo_id is None and self.revision is None:
+            return {"ref": self.ref, "commit": self.commit}
+        return {"ref": self.ref, "repo_id": self.repo_id, "revision": self.revision, "commit": self.commit}
+
+
+# run.json's keys in the order a run writes them; the fields of PolicyRun, each under its own name
+_RUN_KEYS = ("format_version", "tool", "env_id", "reward", "h_max", "shaping", "preset", "seed", "steps",
+             "eval_episodes", "eval_seed", "eval_every", "expert_return", "record_every", "buffer_size", "gamma",
+             "training_reward", "device", "device_changes", "random")
+# recorded only by the runs that resolved them (older runs: None, and left out when written back)
+_OMITTED_WHEN_NONE = frozenset({"eval_every", "record_every", "buffer_size", "training_reward", "device_changes"})
+
+
+@dataclass(frozen=True)
+class PolicyRun:
+    """``run.json`` of an IL-flOw run, typed: the settings it resolved and what it measured.
+
+    Read with :meth:`from_json` (a run written by an earlier version gets the defaults below
+    for the fields it lacks; keys this version does not know are kept in ``extra`` and written
+    back as they were), written with :meth:`to_json`.
+
+    Args:
+        env_id: the gymnasium env.
+        reward: the pinned reward.
+        shaping: the reward form with its floor and scale.
+        random: the uniform-random policy's returns (``return_mean`` and the rest).
+        h_max: the h-action's bound (None: the form has no h-action).
+        preset: SAC preset name, or ``custom`` for a given SAC config.
+        seed: run seed.
+        steps: the total env steps asked for last.
+        eval_episodes, eval_seed: evaluation episodes and their first reset seed.
+        eval_every, record_every: the cadence the run started with (None in runs from before
+            it was recorded: ``steps // 10`` and ``steps // 5`` of the session).
+        expert_return: the demos' mean return (the normalization's 1), if known.
+        buffer_size: replay capacity (None in runs from before it was recorded: the checkpoint's).
+        gamma: discount inside the horizon (runs from before it was recorded: 1, undiscounted).
+        training_reward: how the replay buffer is labelled (None: before the cap, see
+            :meth:`~ilflow_hub.reward.shaping.RewardShaping.reward`).
+        device: where the latest session trained (runs from before devices: the CPU).
+        device_changes: each resume that moved the run (:meth:`~ilflow_hub.runlog.RunDir.record_device`).
+        format_version, tool: the file's version and the release that wrote it.
+    """
+
+    env_id: str
+    reward: RewardPin
+    shaping: RewardShaping
+    random: dict
+    h_max: float | None = None
+    preset: str = "cpu"
+    seed: int = 0
+    steps: int = 1
+    eval_episodes: int = 10
+    eval_seed: int = EVAL_SEED
+    eval_every: int | None = None
+    record_every: int | None = None
+    expert_return: float | None = None
+    buffer_size: int | None = None
+    gamma: float = 1.0
+    training_reward: dict | None = None
+    device: str = "cpu"
+    device_changes: tuple[dict, ...] | None = None
+    format_version: int = 1
+    tool: str | None = None
+    extra: dict = field(default_factory=dict, compare=False)
+
+    @property
+    def random_return(self) -> float:
+        return self.random["return_mean"]
+
+    def replace(self, **changes) -> PolicyRun:
+        return dataclasses.replace(self, **changes)
+
+    def on_device(self, device: str, change: dict | None) -> PolicyRun:
+        """This run as trained on ``device`` from now on; ``change``: the move to record
+        (:func:`~ilflow_hub.runlog.device_session`), or None."""
+        changes = self.device_changes if change is None else (*(self.device_changes or ()), change)
+        return self.replace(device=device, device_changes=changes)
+
+    def to_json(self) -> dict:
+        """The JSON object ``run.json`` holds (without ``format``, which :class:`RunFiles` adds)."""
+        d = {}
+        for key in _RUN_KEYS:
+            value = getattr(self, key)
+            if value is None and key in _OMITTED_WHEN_NONE:
+                continue
+            if key == "reward":
+                value = value.to_dict()
+            elif key == "shaping":
+                value = value.to_dict()
+            elif key == "device_changes":
+                value = [dict(c) for c in value]
+            d[key] = value
+        return {**d, **self.extra}
+
+    @classmethod
+    def from_json(cls, run: dict, where) -> PolicyRun:
+        """The typed form of ``run`` (checked against :data:`IMITATION_RUN_SCHEMA` by the caller);
+        a shaping this version cannot read is one line naming ``where``."""
+        try:
+            shaping = RewardShaping.from_dict(run["shaping"])
+        except IlflowError as e:
+            raise IlflowError(f"{where}: {e}") from e
+        known = {f.name for f in dataclasses.fields(cls)} - {"extra"}
+        values = {k: v for k, v in run.items() if k in known}
+        values.update(reward=RewardPin.from_dict(run["reward"]), shaping=shaping)
+        if values.get("device_changes") is not None:
+            values["device_changes"] = tuple(dict(c) for c in values["device_changes"])
+        if "random" not in values:
+            raise IlflowError(f"{where}: no random-policy returns (random); not a complete IL-flOw run")
+        return cls(**values, extra={k: v for k, v in run.items() if k not in known and k != "format"})
+
 
 @dataclass
 class RunSetup:
     """Everything rebuilt from ``run.json``: the reward, its shaping, the env factory."""
 
     files: RunFiles
-    run: dict
+    run: PolicyRun
     model: object
-    shaping: RewardShaping
 
     @property
     def env_id(self) -> str:
-        return self.run["env_id"]
+        return self.run.env_id
+
+    @property
+    def shaping(self) -> RewardShaping:
+        return self.run.shaping
 
     def make_env(self):
         """The run's env, for training and evaluation alike: time-to-horizon, and the h-action where the form has it."""
         from ilflow_hub.envs.imitation import make_imitation_env
 
-        return make_imitation_env(self.env_id, h_max=self.run["h_max"])
+        return make_imitation_env(self.env_id, h_max=self.run.h_max)
 
     def training_reward(self, env, device="cpu"):
         """The trainer's batched ``reward_fn(obs, action, next_obs)`` for ``env`` (built like
@@ -141,21 +285,11 @@ def reward_model_on(model, device):
     return moved
 
 
-def run_shaping(files: RunFiles, run: dict) -> RewardShaping:
-    """The shaping ``run.json`` records; one line naming the file where it cannot be read
-    (a research form, no longer part of ilflow-hub, or a field of a newer release)."""
-    try:
-        return RewardShaping.from_dict(run["shaping"])
-    except IlflowError as e:
-        raise IlflowError(f"{files.run_json}: {e}") from e
-
-
 def load_run(files: RunFiles) -> RunSetup:
     """Rebuild a run's setup from its ``run.json`` (the reward is loaded at its pinned commit)."""
-    run = files.read()
-    shaping = run_shaping(files, run)  # before the reward is fetched
-    model, _ = load_reward(run["reward"]["ref"])
-    return RunSetup(files, run, model, shaping)
+    run = files.read_run()  # its shaping is checked before the reward is fetched
+    model, _ = load_reward(run.reward.ref)
+    return RunSetup(files, run, model)
 
 
 def evaluate_run(run: str | Path, *, episodes: int = 10, record: bool = False, seed: int = EVAL_SEED) -> dict:
@@ -168,8 +302,7 @@ def evaluate_run(run: str | Path, *, episodes: int = 10, record: bool = False, s
     policy = setup.load_policy()
     result = evaluate(setup.make_env, lambda obs: policy.act(obs), setup.model, setup.shaping, episodes=episodes,
                       seed=seed)
-    result["normalized_return"] = normalized(result["return_mean"], setup.run["random"]["return_mean"],
-                                             setup.run.get("expert_return"))
+    result["normalized_return"] = normalized(result["return_mean"], setup.run.random_return, setup.run.expert_return)
     if record:
         result["recording"] = str(setup.build_recording())
     return result
