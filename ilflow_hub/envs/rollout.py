@@ -7,7 +7,7 @@ random baselines and the bundled experts' manifest all step an env through
 Seeds: an episode starts from ``env.reset(seed=seed)``; random actions and action noise
 come from the caller's ``rng``. Evaluations of trained policies use reset seeds
 ``EVAL_SEED + i`` (:data:`EVAL_SEED`, the one such constant), which no training episode
-uses (training resets are seeded from the run seed, :func:`ilflow_hub.sac.trainer.episode_seed`).
+uses (training resets are seeded from the run seed, :func:`ilflow_hub.sac.episodes.episode_seed`).
 """
 
 from __future__ import annotations
