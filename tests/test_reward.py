@@ -163,50 +163,35 @@ def test_states_of_the_wrong_dimension(saved):
     assert f"{DIM}-dim" in str(info.value) and "\n" not in str(info.value)
 
 
-def _readme_snippet() -> str:
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    section = readme.split("### Using a pulled reward from any RL library", 1)[1]
-    return section.split("```python\n", 1)[1].split("```", 1)[0]
-
-
-def test_readme_rl_library_snippet_runs_and_never_rewards_falling(tmp_path, hub_server, hub_env):
-    """The README's snippet, as written (a short SB3 run), against a Hopper reward on the local Hub."""
-    import subprocess
-    import sys
+def test_the_wrapper_never_rewards_falling_on_hopper(tmp_path):
+    """FlowReward on Hopper-v5 (the README's Stable-Baselines3 block runs as written in test_snippets):
+    random actions fall over, and no step alive pays less than falling, where raw log-probabilities would."""
+    import gymnasium as gym
 
     from ilflow_hub.demos.collect import collect
+    from ilflow_hub.reward import FlowReward, FlowRewardModel
     from ilflow_hub.reward.fit import train_reward
 
     collect("Hopper-v5", 2, tmp_path / "demos", seed=0)
     train_reward(str(tmp_path / "demos"), tmp_path / "reward", epochs=3, calibrate_expert="none")
     config = json.loads((tmp_path / "reward" / "ilflow_reward.json").read_text())
     assert {"floor", "scale", "state_weight", "zero_level", "h_action"} <= set(config["shaping"]["paper"])
-    snippet = _readme_snippet()
-    assert 'pull_model("user/hopper-flow")' in snippet and ".learn(300_000)" in snippet
-    check = '''
-import numpy as np
-rewards, raw, lengths = [], [], []
-for seed in range(5):
-    obs, _ = env.reset(seed=seed)
-    done, n = False, 0
-    while not done:
-        obs, r, terminated, truncated, info = env.step(env.action_space.sample())
-        rewards.append(r); raw.append(info["log_prob"]); n += 1
-        done = terminated or truncated
-    lengths.append(n)
-assert min(lengths) < 1000, lengths  # random actions fall over
-assert min(rewards) >= 0.0, min(rewards)  # a step alive is never worth less than falling
-assert min(raw) < 0.0  # the raw log-probabilities would have paid for falling
-print("ok", min(rewards), np.mean(raw))
-'''
-    code = snippet.replace(".learn(300_000)", ".learn(300)") + check
-    push = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", "reward", "push", str(tmp_path / "reward"),
-                           "user/hopper-flow"], capture_output=True, text=True, env=hub_env, timeout=300)
-    assert push.returncode == 0, push.stderr
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=hub_env, cwd=tmp_path,
-                          timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert proc.stdout.startswith("ok")
+    env = FlowReward(gym.make("Hopper-v5"), FlowRewardModel.from_pretrained(tmp_path / "reward"))
+    env.action_space.seed(0)
+    rewards, raw, lengths = [], [], []
+    for seed in range(5):
+        env.reset(seed=seed)
+        done, n = False, 0
+        while not done:
+            _, r, terminated, truncated, info = env.step(env.action_space.sample())
+            rewards.append(r)
+            raw.append(info["log_prob"])
+            n += 1
+            done = terminated or truncated
+        lengths.append(n)
+    assert min(lengths) < 1000, lengths  # random actions fall over
+    assert min(rewards) >= 0.0, min(rewards)  # a step alive is never worth less than falling
+    assert min(raw) < 0.0  # the raw log-probabilities would have paid for falling
 
 
 def _with_reference_flow(path: Path) -> None:
