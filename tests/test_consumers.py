@@ -58,12 +58,14 @@ def training_labels(model, form, u, states: np.ndarray) -> torch.Tensor:
     """What ``policy train`` labels the transitions of ``states`` with: the run's shaping
     (``RewardShaping.for_model(model, state_weight, form=form)``, as ``train_policy`` builds it)
     and ``RunSetup.training_reward`` on replay-buffer rows (time feature, h-action coordinate ``u``)."""
-    from ilflow_hub.imitation.run import RunSetup
+    from ilflow_hub.imitation.run import PolicyRun, RewardPin, RunSetup
     from ilflow_hub.reward.shaping import RewardShaping
 
     shaping = RewardShaping.for_model(model, None, form=form)
     assert shaping.h_action == (u is not None)
-    setup = RunSetup(None, {"env_id": ENV, "h_max": model.h_max if shaping.h_action else None}, model, shaping)
+    run = PolicyRun(env_id=ENV, reward=RewardPin("reward"), shaping=shaping, random={"return_mean": 0.0},
+                    h_max=model.h_max if shaping.h_action else None)
+    setup = RunSetup(None, run, model)
     env = setup.make_env()
     try:
         reward_fn = setup.training_reward(env)

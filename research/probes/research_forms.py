@@ -29,6 +29,7 @@ import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -442,7 +443,9 @@ def load_run(files: RunFiles) -> RunSetup:
 
     run = files.read()
     model = FlowRewardModel.from_pretrained(resolve(run["reward"]["ref"], kind="model").path)
-    return RunSetup(files, run, model, RewardShaping.from_dict(run["shaping"]))
+    # RunSetup reads env_id, h_max and shaping off its run; a research form's run.json is not a PolicyRun
+    typed = SimpleNamespace(env_id=run["env_id"], h_max=run.get("h_max"), shaping=RewardShaping.from_dict(run["shaping"]))
+    return RunSetup(files, typed, model)
 
 
 # ── the reference flow's data ──────────────────────────────────────────
