@@ -115,8 +115,9 @@ def ilflow_row(run_dir: Path, expert: float) -> dict | None:
     margin = (reward or {}).get("audit", {}).get("forms", {}).get(form, {}).get("trap_margin")
     return {"seed": meta["seed"], "steps": ev[-1]["step"], "planned_steps": meta["steps"],
             "reward": meta["reward"]["ref"], "trap_margin": margin,
-            "design": (shaping.get("form", "custom") if shaping.get("form") != "custom" or shaping.get("state_weight") != 1
-                       else "paper, w=1") + (f", gamma {meta['gamma']:g}" if meta.get("gamma", 1.0) != 1.0 else "")
+            # the paper form at state weight 1 (recorded as "custom" by runs before forms were typed)
+            "design": ("paper, w=1" if shaping.get("form") in ("custom", "paper") and shaping.get("state_weight") == 1
+                       else shaping.get("form", "custom")) + (f", gamma {meta['gamma']:g}" if meta.get("gamma", 1.0) != 1.0 else "")
             + sac_label(run_dir, meta.get("preset")),
             "shaping": shaping, "gamma": meta.get("gamma", 1.0),
             "normalized_best": norm(best["return_mean"]), "best_step": best["step"],

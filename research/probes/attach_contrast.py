@@ -3,7 +3,7 @@
     python research/probes/attach_contrast.py REWARD_DIR OUT_DIR [EPOCHS]
 
 Fits ``p_D(s')`` on the states of uniform-random, zero and small actions from the resets
-(:func:`ilflow_hub.reward.reference.degenerate_states`, as ``reward train`` does), recomputes
+(:func:`ilflow_hub.reward.degenerate.degenerate_states`, as ``reward train`` does), recomputes
 the calibration numbers and the trap audit, and writes a new artifact, so the `contrast`
 form can be tried on the same expert flows as earlier runs.
 """

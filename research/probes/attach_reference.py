@@ -3,7 +3,7 @@
     python research/probes/attach_reference.py REWARD_DIR OUT_DIR [EPOCHS]
 
 Fits ``p_ref(s'|s)`` on uniform-random actions from the reward's training demo states and
-from resets (:mod:`ilflow_hub.reward.reference`), recomputes the calibration numbers
+from resets (``research_forms.reference_transitions``), recomputes the calibration numbers
 (expert ratio, zero-action level) and the trap audit, and writes a new artifact, so a
 density-ratio form can be tried without refitting the expert flows.
 """
