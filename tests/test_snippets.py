@@ -152,8 +152,6 @@ def test_an_imitation_policys_card_blocks_run_as_written(chain):
     assert run_card(card, smoke_env(), only={"python", "json"}) == ["bash", "python", "json"]
 
 
-@pytest.mark.xfail(strict=True, reason="run.json records a local reward by the path it was given, relative to "
-                   "where `policy train` ran, so `ilflow policy eval ..` from RUN/best cannot find it")
 def test_an_imitation_policys_card_evaluates_its_run_as_written(chain):
     run_card(chain / "run" / "best" / "README.md", smoke_env(), only={"bash"})
 

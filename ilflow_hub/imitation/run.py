@@ -20,6 +20,7 @@ A run directory holds::
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -80,16 +81,33 @@ class RewardPin:
     commit: str | None = None
     repo_id: str | None = None
     revision: str | None = None
+    # a local reward's folder relative to the run directory, so the run finds it from any working
+    # directory (runs from before it was recorded: None, and ``ref`` is read relative to the cwd)
+    path: str | None = None
 
     @classmethod
     def from_dict(cls, pin: dict) -> RewardPin:
-        return cls(pin["ref"], pin.get("commit"), pin.get("repo_id"), pin.get("revision"))
+        return cls(pin["ref"], pin.get("commit"), pin.get("repo_id"), pin.get("revision"), pin.get("path"))
 
     def to_dict(self) -> dict:
-        """As :meth:`~ilflow_hub.hub.ref.Ref.pin` writes it (a local reward: ``ref`` and ``commit`` only)."""
+        """As :meth:`~ilflow_hub.hub.ref.Ref.pin` writes it (a local reward: ``ref``, ``commit`` and ``path``)."""
         if self.repo_id is None and self.revision is None:
-            return {"ref": self.ref, "commit": self.commit}
+            local = {"ref": self.ref, "commit": self.commit}
+            return local if self.path is None else {**local, "path": self.path}
         return {"ref": self.ref, "repo_id": self.repo_id, "revision": self.revision, "commit": self.commit}
+
+    def located(self, run_dir: Path) -> RewardPin:
+        """This pin with a local reward's folder recorded relative to ``run_dir`` (a Hub pin: itself)."""
+        if self.repo_id is not None or not Path(self.ref).is_dir():
+            return self
+        return dataclasses.replace(self, path=os.path.relpath(Path(self.ref).resolve(), Path(run_dir).resolve()))
+
+    def source(self, run_dir: Path) -> str:
+        """What to load: a local reward by its folder relative to ``run_dir`` where that was
+        recorded and still exists, else ``ref`` as given (a Hub id, or a path from the cwd)."""
+        if self.path is not None and (Path(run_dir) / self.path).is_dir():
+            return str(Path(run_dir) / self.path)
+        return self.ref
 
 
 # run.json's keys in the order a run writes them; the fields of PolicyRun, each under its own name
@@ -288,7 +306,7 @@ def reward_model_on(model, device):
 def load_run(files: RunFiles) -> RunSetup:
     """Rebuild a run's setup from its ``run.json`` (the reward is loaded at its pinned commit)."""
     run = files.read_run()  # its shaping is checked before the reward is fetched
-    model, _ = load_reward(run.reward.ref)
+    model, _ = load_reward(run.reward.source(files.root))
     return RunSetup(files, run, model)
 
 

@@ -161,6 +161,7 @@ def _create_or_resume(files: RunFiles, config: PolicyRunConfig, resume: bool) ->
     if not dead:
         files.refuse_existing()  # before the reward is loaded
     run = _new_run(config)
+    run = run.replace(reward=run.reward.located(files.root))  # found from any working directory
     if dead:
         files.clear_dead()  # every input is checked by now
     files.create_run(run)
