@@ -11,12 +11,17 @@ from ilflow_hub.cli.options import (
     CollectSeedOpt,
     EnvOpt,
     JsonOpt,
+    LocalDirOpt,
     MaxBytesOpt,
     OutDirOpt,
     OverwriteOpt,
     PrivateOpt,
+    PullRefArg,
+    PushRepoArg,
     RefArg,
-    RepoIdArg,
+    RevisionOpt,
+    pull_ref,
+    push_target,
     renamed,
 )
 from ilflow_hub.cli.output import emit
@@ -163,37 +168,41 @@ def validate(ref: RefArg, as_json: JsonOpt = False) -> None:
 
 @app.command()
 def push(
-    path: Annotated[Path, typer.Argument(help="Local demo set directory.")],
-    repo_id: RepoIdArg,
+    repo: PushRepoArg,
+    path: Annotated[str, typer.Argument(metavar="PATH", help="Local demo set directory.")],
     private: PrivateOpt = False,
     as_json: JsonOpt = False,
 ) -> None:
-    """Upload a demo set to the Hub with LeRobot's own push (tagged v3.0).
+    """Upload a demo set to the Hub with LeRobot's own push (to main, tagged v3.0), its card naming the repo.
 
-    Example: ilflow demos push hopper-demos user/hopper-demos
+    Example: ilflow demos push user/hopper-demos hopper-demos
     """
+    repo_id, _, folder, deprecation = push_target("ilflow demos push", repo, path, branches=False)
+    from ilflow_hub.cli.output import report_pushed
     from ilflow_hub.demos.card import push_demos
     from ilflow_hub.demos.spec import check_dataset
 
-    check_dataset(path)
-    pushed = push_demos(path, repo_id, private=private)
-    data = {"repo_id": pushed.repo_id, "commit": pushed.commit, "url": pushed.url}
-    emit(data, f"pushed {path} to {pushed.repo_id} at {pushed.commit}", as_json=as_json)
+    check_dataset(folder)
+    report_pushed(folder, push_demos(folder, repo_id, private=private), deprecation=deprecation, as_json=as_json)
 
 
 @app.command()
 def pull(
-    ref: Annotated[str, typer.Argument(help="Hub repo id `user/name[@revision]`.")],
-    local_dir: Annotated[Path | None, typer.Option("--local-dir", help="Download into this directory, updated in "
-                                                                       "place by later pulls (default: the "
-                                                                       "cache).")] = None,
+    ref: PullRefArg,
+    revision: RevisionOpt = None,
+    local_dir: LocalDirOpt = None,
     out_old: Annotated[Path | None, typer.Option("--out", hidden=True)] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Download a demo set with LeRobot's loader and record the commit it resolved.
 
-    Example: ilflow demos pull user/hopper-demos --local-dir hopper-demos
+    Without a revision, LeRobot's rule picks the commit its v3.0 tag points to.
+
+    Examples:
+      ilflow demos pull user/hopper-demos --local-dir hopper-demos
+      ilflow demos pull user/hopper-demos --revision main
     """
+    ref = pull_ref(ref, revision)
     out = renamed(local_dir, out_old, new="--local-dir", old="--out")
     from ilflow_hub.demos.spec import check_dataset
     from ilflow_hub.hub import resolve

@@ -96,7 +96,16 @@ OverwriteOpt = Annotated[bool, typer.Option("--overwrite", help="Replace the out
 EnvOpt = Annotated[str, typer.Option("--env", help="Gymnasium env id, e.g. Hopper-v5.")]
 OutDirOpt = Annotated[Path, typer.Option("--out", help="Output directory (must not exist).")]
 RefArg = Annotated[str, typer.Argument(help="A local directory, or a Hub repo id `user/name[@revision]`.")]
-RepoIdArg = Annotated[str, typer.Argument(help="Hub repo id `user/name`.")]
+PullRefArg = Annotated[str, typer.Argument(metavar="REPO", help="Hub repo id `user/name[@revision]`.")]
+# A push takes `REPO PATH`, as `hf upload` does; `PATH REPO` (the order before) still works for one release.
+PushRepoArg = Annotated[str, typer.Argument(metavar="REPO", help="Hub repo id `user/name` (the order PATH REPO "
+                                                                 "still works, deprecated).")]
+RevisionOpt = Annotated[str | None, typer.Option("--revision", help="Branch, tag or commit id; the same as "
+                                                                    "REPO@revision (both given must agree).")]
+PushRevisionOpt = Annotated[str | None, typer.Option("--revision", help="Branch to commit to (created from main if "
+                                                                        "missing); the same as REPO@branch.")]
+LocalDirOpt = Annotated[Path | None, typer.Option("--local-dir", help="Download into this directory, updated in "
+                                                                      "place by later pulls (default: the cache).")]
 PrivateOpt = Annotated[bool, typer.Option("--private", help="Create the Hub repo as private.")]
 MaxBytesOpt = Annotated[int | None, typer.Option("--max-bytes", min=1, help="Refuse an npz archive that decompresses to more "
                                           "than this many bytes in all (default 2000000000: 2 GB).")]
@@ -150,3 +159,56 @@ def renamed(value, old_value, *, new: str, old: str):
         raise typer.BadParameter(f"give {new} (the new name of {old}), not both")
     print(f"note: {old} is now {new} here; the old name goes away in the next release", file=sys.stderr)
     return old_value
+
+
+def _usage_error(error: IlflowError, hint: str) -> typer.BadParameter:
+    return typer.BadParameter(str(error), param_hint=hint)
+
+
+def pull_ref(ref: str, revision: str | None) -> str:
+    """A pull's ``REPO`` with ``--revision`` folded in (:func:`ilflow_hub.hub.with_revision`);
+    two different revisions are a usage error (exit 2)."""
+    from ilflow_hub.hub import with_revision
+
+    try:
+        return with_revision(ref, revision)
+    except IlflowError as e:
+        raise _usage_error(e, "REPO / --revision") from None
+
+
+def push_target(command: str, first: str, second: str, revision: str | None = None, *, branches: bool = True):
+    """A push's two arguments as ``(repo_id, revision, path, note)``: ``REPO PATH``, or the deprecated
+    ``PATH REPO`` (:func:`ilflow_hub.hub.push_target` tells them apart), whose ``note`` the command
+    prints on stderr once the push is done (an error stays one line); None for ``REPO PATH``.
+
+    Args:
+        command: the command, for the note (``ilflow reward push``).
+        first, second: the arguments as given.
+        revision: ``--revision``; it and ``REPO@revision`` must agree.
+        branches: whether the artifact can go to a branch; if not, a revision is a usage error.
+
+    A missing directory, an ambiguous pair or two different revisions is a usage error (exit 2).
+    """
+    from ilflow_hub.hub import push_target as read
+
+    try:
+        target = read(first, second)
+    except IlflowError as e:
+        raise _usage_error(e, "REPO PATH") from None
+    if revision is not None and target.revision not in (None, revision):
+        raise typer.BadParameter(f"{target.repo_id}@{target.revision} and --revision {revision} name two "
+                                 "revisions; give one", param_hint="REPO / --revision")
+    revision = revision or target.revision
+    if revision is not None:
+        from ilflow_hub.hub.ref import check_revision
+
+        try:
+            check_revision(revision)
+        except IlflowError as e:
+            raise _usage_error(e, "--revision") from None
+    if revision is not None and not branches:
+        raise typer.BadParameter(f"{target.repo_id}@{revision}: {command} pushes to main (LeRobot moves the v3.0 "
+                                 "tag there); leave out the revision", param_hint="REPO")
+    note = (f"note: `{command} PATH REPO` is now `{command} REPO PATH` (as `hf upload`); the old order goes away "
+            "in the next release") if target.old_order else None
+    return target.repo_id, revision, target.path, note

@@ -19,15 +19,16 @@ def note(message: str) -> None:
     sys.stderr.write(message.rstrip("\n") + "\n")
 
 
-def push_and_report(folder, repo_id: str, *, private: bool, check, as_json: bool) -> None:
-    """Check a local artifact with ``check(folder)`` (refuse to publish a broken one), push it, print the commit."""
-    from ilflow_hub.hub import push_model
-
-    check(folder)
-    pushed = push_model(folder, repo_id, private=private)
+def report_pushed(folder, pushed, *, revision: str | None = None, deprecation: str | None = None,
+                  as_json: bool) -> None:
+    """Print a push's outcome: the commit (on ``revision``, if a branch); on stderr what was left out and
+    the ``deprecation`` note of the arguments' old order, if any."""
     note_skipped(folder, pushed)
-    emit({"repo_id": pushed.repo_id, "commit": pushed.commit, "url": pushed.url, "path": str(folder)},
-         f"pushed {folder} to {pushed.repo_id} at {pushed.commit}", as_json=as_json)
+    where = pushed.repo_id if revision in (None, "main") else f"{pushed.repo_id}@{revision}"
+    emit({"repo_id": pushed.repo_id, "revision": revision, "commit": pushed.commit, "url": pushed.url,
+          "path": str(folder)}, f"pushed {folder} to {where} at {pushed.commit}", as_json=as_json)
+    if deprecation:
+        note(deprecation)
 
 
 def note_skipped(folder, pushed) -> None:
@@ -36,11 +37,12 @@ def note_skipped(folder, pushed) -> None:
         note(f"warning: {folder}: not pushed (not artifact files): {', '.join(pushed.skipped)}")
 
 
-def pull_and_report(ref: str, *, load, as_json: bool) -> None:
-    """Pull ``ref`` (safetensors and JSON only), check it with ``load(path)``, print the pinned commit."""
+def pull_and_report(ref: str, *, load, as_json: bool, local_dir=None) -> None:
+    """Pull ``ref`` (safetensors and JSON only; into ``local_dir`` if given, else the cache), check it
+    with ``load(path)``, print the pinned commit."""
     from ilflow_hub.hub import resolve
 
-    pulled = resolve(ref, kind="model")
+    pulled = resolve(ref, kind="model", root=local_dir)
     extra = load(pulled.path) or {}
     emit({"path": str(pulled.path), "repo_id": pulled.repo_id, "revision": pulled.revision, "commit": pulled.commit,
           **extra}, f"pulled {pulled.repo_id}@{pulled.commit} to {pulled.path}", as_json=as_json)

@@ -12,16 +12,22 @@ from ilflow_hub.cli.options import (
     EvalEveryOpt,
     FormOpt,
     JsonOpt,
+    LocalDirOpt,
     PaperStateWeightOpt,
     PresetOpt,
     PrivateOpt,
-    RepoIdArg,
+    PullRefArg,
+    PushRepoArg,
+    PushRevisionOpt,
     ResumeOpt,
+    RevisionOpt,
     RunOutOpt,
     RunSeedOpt,
     StepsOpt,
     TensorboardOpt,
     paper_knob,
+    pull_ref,
+    push_target,
 )
 from ilflow_hub.cli.output import emit
 
@@ -115,34 +121,47 @@ def _policy_dir(path: Path) -> Path:
 
 @app.command()
 def push(
-    path: Annotated[Path, typer.Argument(help="A policy directory, or a run directory (its best/ is pushed).")],
-    repo_id: RepoIdArg,
+    repo: PushRepoArg,
+    path: Annotated[str, typer.Argument(metavar="PATH", help="A policy directory, or a run directory (its best/ "
+                                                             "is pushed).")],
+    revision: PushRevisionOpt = None,
     private: PrivateOpt = False,
     as_json: JsonOpt = False,
 ) -> None:
-    """Upload a policy (safetensors, config.json, model card) to the Hub.
+    """Upload a policy (safetensors, config.json, a model card that pulls and evaluates it) to the Hub.
 
-    Example: ilflow policy push runs/hopper user/hopper-ilflow
+    Examples:
+      ilflow policy push user/hopper-ilflow runs/hopper
+      ilflow policy push user/hopper-ilflow runs/hopper/policy --revision latest
     """
-    from ilflow_hub.cli.output import push_and_report
-    from ilflow_hub.policy import load_policy
+    repo_id, revision, folder, deprecation = push_target("ilflow policy push", repo, path, revision)
+    from ilflow_hub.cli.output import report_pushed
+    from ilflow_hub.policy.card import push_policy
 
-    push_and_report(_policy_dir(path), repo_id, private=private, check=load_policy, as_json=as_json)
+    folder = _policy_dir(folder)
+    report_pushed(folder, push_policy(folder, repo_id, revision=revision, private=private), revision=revision,
+                  deprecation=deprecation, as_json=as_json)
 
 
 @app.command()
 def pull(
-    ref: Annotated[str, typer.Argument(help="Hub repo id `user/name[@revision]`.")],
+    ref: PullRefArg,
+    revision: RevisionOpt = None,
+    local_dir: LocalDirOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Download a policy (safetensors and JSON only) and record the commit it resolved.
 
-    Example: ilflow policy pull user/hopper-expert@main
+    Examples:
+      ilflow policy pull user/hopper-expert
+      ilflow policy pull user/hopper-expert --revision v1 --local-dir hopper-expert
     """
+    ref = pull_ref(ref, revision)
     from ilflow_hub.cli.output import pull_and_report
     from ilflow_hub.policy import load_policy
 
-    pull_and_report(ref, load=lambda path: {"env_id": load_policy(path).env_id}, as_json=as_json)
+    pull_and_report(ref, load=lambda path: {"env_id": load_policy(path).env_id}, local_dir=local_dir,
+                    as_json=as_json)
 
 
 @app.command("eval")

@@ -14,13 +14,19 @@ from ilflow_hub.cli.options import (
     FitSeedOpt,
     FormOpt,
     JsonOpt,
+    LocalDirOpt,
     OverwriteOpt,
     PaperStateWeightOpt,
     PrivateOpt,
+    PullRefArg,
+    PushRepoArg,
+    PushRevisionOpt,
     RefArg,
-    RepoIdArg,
+    RevisionOpt,
     RewardOpt,
     paper_knob,
+    pull_ref,
+    push_target,
     renamed,
 )
 from ilflow_hub.cli.output import emit
@@ -245,34 +251,45 @@ def info(ref: RefArg, as_json: JsonOpt = False) -> None:
 
 @app.command()
 def push(
-    path: Annotated[Path, typer.Argument(help="Reward model directory.")],
-    repo_id: RepoIdArg,
+    repo: PushRepoArg,
+    path: Annotated[str, typer.Argument(metavar="PATH", help="Reward model directory.")],
+    revision: PushRevisionOpt = None,
     private: PrivateOpt = False,
     as_json: JsonOpt = False,
 ) -> None:
-    """Upload a reward model to the Hub (safetensors, ilflow_reward.json, LeRobot config.json, model card, figures).
+    """Upload a reward model to the Hub (safetensors, ilflow_reward.json, LeRobot config.json, figures, and a
+    model card that pulls it).
 
-    Example: ilflow reward push rewards/pendulum user/pendulum-flow
+    Examples:
+      ilflow reward push user/pendulum-flow rewards/pendulum
+      ilflow reward push user/pendulum-flow rewards/pendulum --revision wider-h
     """
-    from ilflow_hub.cli.output import push_and_report
-    from ilflow_hub.reward import FlowRewardModel
+    repo_id, revision, folder, deprecation = push_target("ilflow reward push", repo, path, revision)
+    from ilflow_hub.cli.output import report_pushed
+    from ilflow_hub.reward.card import push_reward
 
-    push_and_report(path, repo_id, private=private, check=FlowRewardModel.from_pretrained, as_json=as_json)
+    report_pushed(folder, push_reward(folder, repo_id, revision=revision, private=private), revision=revision,
+                  deprecation=deprecation, as_json=as_json)
 
 
 @app.command()
 def pull(
-    ref: Annotated[str, typer.Argument(help="Hub repo id `user/name[@revision]`.")],
+    ref: PullRefArg,
+    revision: RevisionOpt = None,
+    local_dir: LocalDirOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Download a reward model (safetensors and JSON only) and record the commit it resolved.
 
-    Example: ilflow reward pull user/pendulum-flow@main
+    Examples:
+      ilflow reward pull user/pendulum-flow
+      ilflow reward pull user/pendulum-flow --revision main --local-dir pendulum-flow
     """
+    ref = pull_ref(ref, revision)
     from ilflow_hub.cli.output import pull_and_report
     from ilflow_hub.reward import FlowRewardModel
 
     def check(path) -> None:
         FlowRewardModel.from_pretrained(path)  # safetensors + JSON, validated
 
-    pull_and_report(ref, load=check, as_json=as_json)
+    pull_and_report(ref, load=check, local_dir=local_dir, as_json=as_json)

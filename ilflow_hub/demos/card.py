@@ -4,10 +4,13 @@ with what ``meta/ilflow.json`` records instead of "More Information Needed".
 :func:`card_fields` returns the tags and the template fields LeRobot's
 ``create_lerobot_dataset_card`` fills (``dataset_description``, ``paper``,
 ``citation_bibtex``, ``url``), so the card stays LeRobot's format and the Hub viewer keeps
-working.
+working. :func:`write_card` puts the card into the dataset folder when the set is written
+(``demos collect``, ``demos convert``); the card a push uploads names the repo.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 PAPER = ("IL-flOw: Imitation Learning from Observation using Normalizing Flows (Chang, Gamboa Higuera, Fujimoto, "
          "Meger, Dudek; NeurIPS 2021 Workshop on Robot Learning)")
@@ -19,8 +22,14 @@ CITATION = """@inproceedings{chang2021ilflow,
 }"""
 
 
-def card_fields(demos, repo_id: str) -> dict:
-    """``tags`` and LeRobot card-template fields for the demo set ``demos`` (a DemoSet)."""
+def card_fields(demos, repo_id: str | None = None) -> dict:
+    """``tags`` and LeRobot card-template fields for the demo set ``demos`` (a DemoSet).
+
+    Args:
+        demos: the demo set.
+        repo_id: the Hub repo the card is pushed to (its blocks pull from there); None for
+            the card on disk, whose blocks use its own folder.
+    """
     meta = demos.meta
     collection = meta.get("collection") or {}
     stats = meta.get("return_stats")
@@ -50,16 +59,33 @@ def card_fields(demos, repo_id: str) -> dict:
         "",
         "```python",
         "from lerobot.datasets.lerobot_dataset import LeRobotDataset",
-        f'ds = LeRobotDataset("{repo_id}")',
+        f'ds = LeRobotDataset("{repo_id}")' if repo_id else
+        f'ds = LeRobotDataset("local/{demos.env_id}-demos", root=".")  # this folder, or a path',
         "```",
         "",
         "```bash",
-        f"ilflow reward train --dataset {repo_id} --out reward",
+        *([f"ilflow demos pull {repo_id} --local-dir {repo_id.split('/')[-1]}  # pinned to the commit it resolved",
+           f"ilflow reward train --dataset {repo_id} --out reward"] if repo_id else
+          ["# in this folder; from elsewhere give --dataset its path or Hub id (user/name[@revision])",
+           f"ilflow reward train --dataset . --out ../{demos.env_id}-reward"]),
         "```",
     ]
     tags = ["imitation-learning", "state-only", "learning-from-observation", "ilflow-hub", demos.env_id]
     return {"tags": tags, "dataset_description": "\n".join(lines), "paper": PAPER, "citation_bibtex": CITATION,
             "url": "made with ilflow-hub (`ilflow demos info` prints these facts from `meta/ilflow.json`)"}
+
+
+def write_card(root, demos) -> Path:
+    """Write the demo set's card, as LeRobot's push would (its template, its info block), to ``root/README.md``."""
+    from lerobot.datasets.io_utils import load_info
+    from lerobot.datasets.utils import create_lerobot_dataset_card
+
+    fields = card_fields(demos)
+    path = Path(root) / "README.md"
+    card = create_lerobot_dataset_card(tags=fields.pop("tags"), dataset_info=load_info(Path(root)),
+                                       license="apache-2.0", **fields)
+    path.write_text(str(card))
+    return path
 
 
 def push_demos(root, repo_id: str, *, private: bool = False):

@@ -13,18 +13,21 @@ The client libraries are imported inside the functions, so importing this is che
 
 from ilflow_hub.hub.datasets import pull_dataset, push_dataset
 from ilflow_hub.hub.models import PICKLE_SUFFIXES, pull_model, push_model
-from ilflow_hub.hub.ref import ArtifactRef, Pulled, Pushed, parse_ref
+from ilflow_hub.hub.ref import ArtifactRef, Pulled, Pushed, PushTarget, parse_ref, push_target, with_revision
 from ilflow_hub.hub.resolve import resolve
 
 __all__ = [
     "PICKLE_SUFFIXES",
     "ArtifactRef",
     "Pulled",
+    "PushTarget",
     "Pushed",
     "parse_ref",
     "pull_dataset",
     "pull_model",
     "push_dataset",
     "push_model",
+    "push_target",
     "resolve",
+    "with_revision",
 ]

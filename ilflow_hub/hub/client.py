@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
+from pathlib import Path
 
-from ilflow_hub.errors import HubError
+from ilflow_hub.errors import HubError, IlflowError
 
 PUBLIC_ENDPOINT = "https://huggingface.co"
 
@@ -86,6 +87,27 @@ def cards_validated_on_endpoint() -> Iterator[None]:
 
     with mock.patch.object(RepoCard, "validate", lambda self, repo_type=None: None):
         yield
+
+
+def local_dir_commit(root: Path, filename: str) -> str | None:
+    """The commit huggingface_hub recorded when it downloaded ``filename`` into the local dir
+    ``root`` (``.cache/huggingface/download/<file>.metadata``: commit, etag, time); None if there
+    is no record or the file changed since."""
+    record = root / ".cache" / "huggingface" / "download" / f"{filename}.metadata"
+    try:
+        commit, _etag, timestamp = record.read_text().splitlines()[:3]
+        if (root / filename).stat().st_mtime - 1 > float(timestamp):  # the same 1 s slack huggingface_hub allows
+            return None
+    except (OSError, ValueError):
+        return None
+    return commit.strip() or None
+
+
+def check_local_dir(root: Path | None, filename: str, *, what: str) -> None:
+    """Refuse to pull into ``root`` if it holds files that no earlier pull put there (checked by
+    ``filename``'s download record), so a pull never mixes a download into someone's folder."""
+    if root is not None and root.is_dir() and any(root.iterdir()) and local_dir_commit(root, filename) is None:
+        raise IlflowError(f"{root}: exists and is not an earlier pull of a Hub {what}; choose another directory")
 
 
 def not_cached(what: str) -> HubError:

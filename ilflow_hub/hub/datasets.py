@@ -14,10 +14,12 @@ from pathlib import Path
 from ilflow_hub.errors import HubError, IlflowError
 from ilflow_hub.hub.client import (
     cards_validated_on_endpoint,
+    check_local_dir,
     endpoint,
     first_line,
     hub_errors,
     is_offline,
+    local_dir_commit,
     local_read,
     not_cached,
 )
@@ -44,8 +46,7 @@ def pull_dataset(ref: str | os.PathLike, *, root: str | os.PathLike | None = Non
     import httpx
 
     root = Path(root) if root is not None else None
-    if root is not None and root.is_dir() and any(root.iterdir()) and _download_commit(root) is None:
-        raise IlflowError(f"{root}: exists and is not an earlier pull of a Hub dataset; choose another root")
+    check_local_dir(root, "meta/info.json", what="dataset")
     created = root is not None and not root.exists()
     try:
         with hub_errors(ref.repo_id, kind="dataset", revision=ref.revision):
@@ -132,18 +133,8 @@ def _commit_of(path: Path, root: Path | None) -> str | None:
 
 
 def _download_commit(root: Path) -> str | None:
-    """The commit huggingface_hub recorded when it downloaded ``meta/info.json`` into
-    ``root`` (``.cache/huggingface/download/<file>.metadata``: commit, etag, time);
-    None if there is no record or the file changed since."""
-    record = root / ".cache" / "huggingface" / "download" / "meta" / "info.json.metadata"
-    info = root / "meta" / "info.json"
-    try:
-        commit, _etag, timestamp = record.read_text().splitlines()[:3]
-        if info.stat().st_mtime - 1 > float(timestamp):  # the same 1 s slack huggingface_hub allows
-            return None
-    except (OSError, ValueError):
-        return None
-    return commit.strip() or None
+    """The commit huggingface_hub recorded when it downloaded ``meta/info.json`` into ``root``."""
+    return local_dir_commit(root, "meta/info.json")
 
 
 def push_dataset(root: str | os.PathLike, repo_id: str, *, private: bool = False, card: dict | None = None) -> Pushed:

@@ -6,42 +6,60 @@ can carry a pickle, and refuse a repo that has one.
 
 from __future__ import annotations
 
-import glob
 import os
+import shutil
 from pathlib import Path
 
 from ilflow_hub.errors import HubError, IlflowError
-from ilflow_hub.hub.client import hub_errors, is_offline
+from ilflow_hub.hub.client import check_local_dir, hub_errors, is_offline, local_dir_commit
 from ilflow_hub.hub.ref import Pulled, Pushed, parse_ref, require_hub_id
 from ilflow_hub.hub.upload import MODEL_FILE_PATTERNS, check_tree, known_files
 from ilflow_hub.pickles import PICKLE_SUFFIXES  # file kinds torch/pickle can run code from (one list)
 
 DEFAULT_ALLOW_PATTERNS = MODEL_FILE_PATTERNS
+CARD_FILE = "README.md"
 
 
 def _pickle_files(paths) -> list[str]:
     return sorted(p for p in paths if p.lower().endswith(PICKLE_SUFFIXES))
 
 
-def pull_model(ref: str | os.PathLike, *, allow_patterns=DEFAULT_ALLOW_PATTERNS) -> Pulled:
+def pull_model(ref: str | os.PathLike, *, allow_patterns=DEFAULT_ALLOW_PATTERNS,
+               local_dir: str | os.PathLike | None = None) -> Pulled:
     """Make the model at ``ref`` available locally; a Hub pull is pinned to its commit.
 
     Args:
         ref: a local folder, or ``user/name[@revision]`` on the Hub.
         allow_patterns: glob patterns of the repo files to download.
+        local_dir: download into this folder (``hf download --local-dir``'s layout, updated in
+            place by later pulls); if None, into the Hub cache. A folder that holds files no
+            earlier pull put there is refused.
 
     A local folder is returned as is. On the Hub the repo's file list is checked first
     and a repo with pickle-capable files is refused; offline (or with the Hub
-    unreachable) the local cache answers.
+    unreachable) the local cache, or an earlier pull into ``local_dir``, answers.
     """
     ref = parse_ref(ref)
     if ref.is_local:
         return Pulled(path=ref.local_path)
 
+    local_dir = Path(local_dir).expanduser() if local_dir is not None else None
+    check_local_dir(local_dir, "config.json", what="model")
+    created = local_dir is not None and not local_dir.exists()
+    try:
+        path, commit = _download(ref.repo_id, ref.revision, allow_patterns, local_dir)
+    except BaseException:
+        if created:
+            shutil.rmtree(local_dir, ignore_errors=True)
+        raise
+    return Pulled(path=path, repo_id=ref.repo_id, revision=ref.revision, commit=commit)
+
+
+def _download(repo_id: str, revision: str | None, allow_patterns, local_dir: Path | None) -> tuple[Path, str | None]:
+    """Check the repo's file list, download the allowed files; ``(folder, commit)``."""
     import httpx
     from huggingface_hub import HfApi, snapshot_download
 
-    repo_id, revision = ref.repo_id, ref.revision
     with hub_errors(repo_id, kind="model", revision=revision):
         if not is_offline():
             try:
@@ -49,29 +67,36 @@ def pull_model(ref: str | os.PathLike, *, allow_patterns=DEFAULT_ALLOW_PATTERNS)
             except httpx.TransportError:
                 info = None  # unreachable: the cache may still have it
             if info is not None:
-                names = [s.rfilename for s in info.siblings or []]
-                unsafe = [n for n in names if n.startswith("/") or "\\" in n or ":" in n
-                          or any(part in ("", ".", "..") for part in n.split("/"))]
-                if unsafe:
-                    raise IlflowError(f"Hub model {repo_id}: refusing a repo whose file names leave its folder "
-                                      f"({', '.join(map(repr, unsafe[:3]))})")
-                pickles = _pickle_files(names)
-                if pickles:
-                    raise IlflowError(
-                        f"Hub model {repo_id}: refusing a repo with pickle-capable files ({', '.join(pickles)}); "
-                        "ilflow loads safetensors only"
-                    )
+                _check_file_names(repo_id, [s.rfilename for s in info.siblings or []])
         path = Path(
             snapshot_download(
                 repo_id,
                 revision=revision,
                 allow_patterns=list(allow_patterns),
                 ignore_patterns=[f"*{s}" for s in PICKLE_SUFFIXES],  # never on disk, whatever the patterns
+                local_dir=local_dir,
             )
         )
-    if not path.is_dir() or not any(path.iterdir()):
+    if not path.is_dir() or not any(p.name != ".cache" for p in path.iterdir()):
         raise HubError(f"Hub model {repo_id} has no files matching {', '.join(allow_patterns)}")
-    return Pulled(path=path, repo_id=repo_id, revision=revision, commit=path.name)
+    if local_dir is None:
+        return path, path.name  # .../snapshots/<commit>
+    return local_dir, local_dir_commit(local_dir, "config.json")
+
+
+def _check_file_names(repo_id: str, names: list[str]) -> None:
+    """Refuse a repo whose file names leave its folder or that holds pickle-capable files."""
+    unsafe = [n for n in names if n.startswith("/") or "\\" in n or ":" in n
+              or any(part in ("", ".", "..") for part in n.split("/"))]
+    if unsafe:
+        raise IlflowError(f"Hub model {repo_id}: refusing a repo whose file names leave its folder "
+                          f"({', '.join(map(repr, unsafe[:3]))})")
+    pickles = _pickle_files(names)
+    if pickles:
+        raise IlflowError(
+            f"Hub model {repo_id}: refusing a repo with pickle-capable files ({', '.join(pickles)}); "
+            "ilflow loads safetensors only"
+        )
 
 
 def push_model(
@@ -81,6 +106,7 @@ def push_model(
     revision: str | None = None,
     private: bool = False,
     commit_message: str | None = None,
+    card: str | None = None,
 ) -> Pushed:
     """Upload the model ``folder`` to the Hub repo ``repo_id`` (created if missing).
 
@@ -90,6 +116,8 @@ def push_model(
         revision: the branch to commit to (created from ``main`` if missing); ``main`` if None.
         private: create the repo private (an existing repo keeps its visibility).
         commit_message: defaults to "Upload <folder name> with ilflow-hub".
+        card: the ``README.md`` to upload in place of the folder's own (the folder is not
+            changed), e.g. a model card that names ``repo_id``; None uploads the folder's.
 
     Only the artifact's known files are uploaded: the top-level ``*.safetensors``,
     ``*.json``, ``*.md`` and ``*.png`` (:data:`~ilflow_hub.hub.upload.MODEL_FILE_PATTERNS`,
@@ -112,8 +140,12 @@ def push_model(
     if not uploaded:
         raise IlflowError(f"{folder}: no model files to push (none of {', '.join(MODEL_FILE_PATTERNS)})")
 
-    from huggingface_hub import HfApi
+    from huggingface_hub import CommitOperationAdd, HfApi
 
+    operations = [CommitOperationAdd(path_in_repo=f, path_or_fileobj=str(folder / f)) for f in uploaded
+                  if not (card is not None and f == CARD_FILE)]
+    if card is not None:
+        operations.append(CommitOperationAdd(path_in_repo=CARD_FILE, path_or_fileobj=card.encode()))
     api = HfApi()
     with hub_errors(repo_id, kind="model", revision=revision, pushing=True):
         if is_offline():
@@ -121,11 +153,10 @@ def push_model(
         url = api.create_repo(repo_id, private=private, exist_ok=True)
         if revision not in (None, "main"):
             api.create_branch(repo_id, branch=revision, exist_ok=True)
-        commit = api.upload_folder(
-            folder_path=folder,
-            repo_id=repo_id,
+        commit = api.create_commit(  # exactly the files checked above; unchanged ones are not sent again
+            repo_id,
+            operations,
             revision=revision,
             commit_message=commit_message or f"Upload {folder.name} with ilflow-hub",
-            allow_patterns=[glob.escape(f) for f in uploaded],  # exactly the files checked above
         )
     return Pushed(repo_id=repo_id, commit=commit.oid, url=str(url), skipped=tuple(skipped))

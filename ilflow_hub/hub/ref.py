@@ -103,3 +103,85 @@ def require_hub_id(repo_id: str) -> str:
     if match is None or match["revision"] is not None or "/" not in repo_id:
         raise IlflowError(f"{repo_id!r}: not a Hub repo id; expected user/name (no @revision)")
     return repo_id
+
+
+def check_revision(revision: str) -> str:
+    """Check that ``revision`` (a ``--revision``) is a branch, tag or commit id that stays in the cache."""
+    if re.fullmatch(_REVISION, revision) is None:
+        raise IlflowError(f"--revision {revision!r}: not a branch, tag or commit id")
+    return revision
+
+
+def with_revision(ref: str, revision: str | None) -> str:
+    """``ref`` with a ``--revision`` folded in as ``@revision``, the one spelling the resolver reads.
+
+    Args:
+        ref: a Hub id ``user/name`` or ``user/name@revision``.
+        revision: a branch, tag or commit id, or None (``ref`` is returned as is).
+
+    A ref whose own ``@revision`` differs from ``revision``, or a local path, is refused
+    with one line.
+    """
+    if revision is None:
+        return ref
+    check_revision(revision)
+    if Path(ref).expanduser().exists():
+        raise IlflowError(f"{ref}: a local directory has no revision; --revision {revision} is for a Hub id")
+    match = _HUB_ID.fullmatch(ref)
+    if match is None:
+        raise IlflowError(f"{ref!r}: not a Hub id (expected user/name[@revision])")
+    if match["revision"] not in (None, revision):
+        raise IlflowError(f"{ref} names revision {match['revision']!r} and --revision says {revision!r}; give one")
+    return f"{match['repo_id']}@{revision}"
+
+
+@dataclass(frozen=True)
+class PushTarget:
+    """Where a push goes: ``repo_id`` (and the ``revision`` its ``@`` named), from the folder ``path``.
+
+    ``old_order`` is True when the arguments came as ``PATH REPO`` (the order before
+    ``REPO PATH``, kept for one release).
+    """
+
+    repo_id: str
+    revision: str | None
+    path: Path
+    old_order: bool = False
+
+
+def _is_repo_id(text: str) -> bool:
+    match = _HUB_ID.fullmatch(text)
+    return match is not None and "/" in match["repo_id"]
+
+
+def push_target(first: str, second: str) -> PushTarget:
+    """Read a push's two arguments: ``REPO PATH`` (as ``hf upload``), or the deprecated ``PATH REPO``.
+
+    Args:
+        first, second: the arguments as given. ``REPO`` is a full Hub id
+            ``user/name[@revision]``; ``PATH`` an existing local directory.
+
+    The order is the one under which both fit. Where both orders fit (two existing
+    directories, each also spelled like a repo id) the call is refused as ambiguous, with
+    the way out: ``./`` before the directory, which no repo id starts with.
+    """
+    def is_dir(text: str) -> bool:
+        return bool(text) and Path(text).expanduser().is_dir()
+
+    new = _is_repo_id(first) and is_dir(second)
+    old = is_dir(first) and _is_repo_id(second)
+    if new and old:
+        raise IlflowError(f"{first!r} and {second!r} are each a local directory and a Hub repo id: write the "
+                          f"directory as ./{second} (REPO PATH)")
+    if new or old:
+        repo, path = (first, second) if new else (second, first)
+        match = _HUB_ID.fullmatch(repo)
+        return PushTarget(match["repo_id"], match["revision"], Path(path).expanduser(), old_order=old)
+    if is_dir(second):
+        raise IlflowError(f"{first!r}: not a Hub repo id; expected REPO PATH, REPO as user/name")
+    if is_dir(first) and not _is_repo_id(second):
+        raise IlflowError(f"{second!r}: not a Hub repo id; expected REPO PATH, REPO as user/name")
+    if _is_repo_id(first):
+        raise IlflowError(f"{second}: no such directory (expected REPO PATH: a Hub repo id, then a local directory)")
+    raise IlflowError(f"neither {first!r} nor {second!r} is a local directory (expected REPO PATH: a Hub repo id "
+                      "user/name, then a local directory)")

@@ -22,18 +22,17 @@ def resolve(ref: str | os.PathLike, *, kind: Literal["model", "dataset"], root: 
         ref: a local folder, or ``user/name[@revision]`` on the Hub.
         kind: ``model`` (reward models and policies, through ``huggingface_hub``) or
             ``dataset`` (LeRobot datasets, through LeRobot's loader).
-        root: datasets only: download into this folder instead of LeRobot's cache.
+        root: download into this folder (updated in place by later pulls) instead of the
+            cache (models: the Hub cache; datasets: LeRobot's).
 
     Returns:
         :class:`Pulled`: ``path``; for a Hub pull also ``repo_id``, ``revision`` and
         ``commit``; ``label`` and ``pin()`` say how to record it.
     """
     if kind == "model":
-        if root is not None:
-            raise ValueError("root is for datasets only")
         from ilflow_hub.hub.models import pull_model
 
-        return pull_model(ref)
+        return pull_model(ref, local_dir=root)
     if kind == "dataset":
         from ilflow_hub.hub.datasets import pull_dataset
 

@@ -9,12 +9,19 @@ from __future__ import annotations
 import json
 
 
-def policy_card_text(config: dict) -> str:
-    """The model card of a policy artifact described by its ``config.json``."""
+def policy_card_text(config: dict, hub_ref: str | None = None) -> str:
+    """The model card of a policy artifact described by its ``config.json``.
+
+    Args:
+        config: the artifact's ``config.json``.
+        hub_ref: the ``user/name[@revision]`` the card is pushed to: its blocks pull the policy
+            from there and evaluate it; None for the card on disk, whose blocks use its folder.
+    """
     env_id = config.get("env_id", "")
     training = config.get("training") or {}
     algorithm = str(training.get("algorithm", "SAC"))
     imitation = "IL-flOw" in algorithm
+    folder = "." if hub_ref is None else hub_ref.split("@")[0].split("/")[-1]
     tags = ["reinforcement-learning", "sac", env_id, "ilflow-hub"] + (["imitation-learning",
                                                                         "learning-from-observation"] if imitation else [])
     meta: dict = {"library_name": "ilflow-hub", "tags": [t for t in tags if t], "license": "apache-2.0"}
@@ -39,16 +46,12 @@ def policy_card_text(config: dict) -> str:
         "## Use",
         "",
         "```bash",
-        f"ilflow demos collect --env {env_id} --expert . --episodes 10 --out ../{env_id}-demos  # in this folder; "
-        "from elsewhere give --expert its path or Hub id" if not (wrappers or imitation) else
-        "ilflow policy eval ..  # in RUN/policy or RUN/best: the run's true-reward evaluation (the policy acts in "
-        "the run's env as `policy train` wrapped it)",
+        *_shell_lines(env_id, hub_ref, folder, expert=not (wrappers or imitation)),
         "```",
         "",
         "```python",
-        "from ilflow_hub.policy import load_policy",
-        "policy = load_policy('.')  # this folder, or a path; safetensors + JSON, never unpickled",
-        "action = policy.act(policy.observation_space.sample())  # obs as the env (with its wrappers) gives it",
+        *_evaluate_lines(env_id, folder, ev, imitation=imitation, h_action=bool((training.get("shaping") or {})
+                                                                                .get("h_action"))),
         "```",
         "",
         "## Evaluation",
@@ -63,3 +66,55 @@ def policy_card_text(config: dict) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _shell_lines(env_id: str, hub_ref: str | None, folder: str, *, expert: bool) -> list[str]:
+    """The card's shell block: on disk, what to do in this folder; pushed, the pull into ``folder``."""
+    if hub_ref is None:
+        if expert:
+            return [f"ilflow demos collect --env {env_id} --expert . --episodes 10 --out ../{env_id}-demos  # in this "
+                    "folder; from elsewhere give --expert its path or Hub id"]
+        return ["ilflow policy eval ..  # in RUN/policy or RUN/best: the run's true-reward evaluation (the policy acts "
+                "in the run's env as `policy train` wrapped it)"]
+    lines = [f"ilflow policy pull {hub_ref} --local-dir {folder}  # safetensors + JSON only, pinned to the commit it "
+             "resolved"]
+    if expert:
+        lines.append(f"ilflow demos collect --env {env_id} --expert {folder} --episodes 10 --out {env_id}-demos")
+    return lines
+
+
+def _evaluate_lines(env_id: str, folder: str, ev: dict, *, imitation: bool, h_action: bool) -> list[str]:
+    """The card's Python block: load the policy from ``folder`` and measure its deterministic true return
+    in the env it acts in (an imitation policy's: time-to-horizon feature, and the h-action of ``paper``)."""
+    if imitation:
+        env = ("from ilflow_hub.envs.imitation import make_imitation_env",
+               f"env = make_imitation_env({env_id!r}{'' if h_action else ', h_max=None'})  # as `policy train` "
+               f"wrapped it: time-to-horizon feature{', h-action' if h_action else ''}")
+    else:
+        env = ("import gymnasium as gym", f"env = gym.make({env_id!r})")
+    where = "this folder, or a path" if folder == "." else "the folder `ilflow policy pull` wrote"
+    seed = (ev.get("seeds") or [0])[0]
+    return [
+        env[0],
+        "from ilflow_hub.policy import evaluate_policy, load_policy",
+        f"policy = load_policy({folder!r})  # {where}; safetensors + JSON, never unpickled",
+        env[1],
+        f"result = evaluate_policy(policy, env, episodes={ev.get('episodes') or 10}, seed={seed})  # deterministic, "
+        "fixed seeds",
+        "print(f\"true env return {result['return_mean']:.1f} ± {result['return_std']:.1f}\")",
+    ]
+
+
+def push_policy(folder, repo_id: str, *, revision: str | None = None, private: bool = False):
+    """Push the policy artifact at ``folder`` with a card whose blocks pull it from ``repo_id``.
+
+    The policy is loaded first (a broken one is never published); the folder's own card is
+    left as it is. Returns :class:`~ilflow_hub.hub.Pushed`.
+    """
+    from ilflow_hub.hub import push_model
+    from ilflow_hub.policy.artifact import load_policy
+
+    policy = load_policy(folder)
+    hub_ref = repo_id if revision in (None, "main") else f"{repo_id}@{revision}"
+    return push_model(folder, repo_id, revision=revision, private=private,
+                      card=policy_card_text(policy.config, hub_ref))

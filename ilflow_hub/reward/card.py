@@ -16,8 +16,19 @@ def _fmt(v, digits: int = 3) -> str:
     return str(v)
 
 
-def card_text(model) -> str:
-    """The model card of ``model`` (a :class:`~ilflow_hub.reward.FlowRewardModel`) as Markdown."""
+def pulled_name(hub_ref: str) -> str:
+    """The folder a card's pull command writes: the repo's name (``user/name@rev`` → ``name``)."""
+    return hub_ref.split("@")[0].split("/")[-1]
+
+
+def card_text(model, hub_ref: str | None = None) -> str:
+    """The model card of ``model`` (a :class:`~ilflow_hub.reward.FlowRewardModel`) as Markdown.
+
+    Args:
+        model: the reward model.
+        hub_ref: the ``user/name[@revision]`` the card is pushed to: its blocks pull from there;
+            None for the card on disk, whose blocks use its own folder.
+    """
     cfg = model.config
     env_id = cfg.get("env_id", "")
     ds = cfg.get("dataset") or {}
@@ -48,6 +59,8 @@ def card_text(model) -> str:
     front = "---\n" + "\n".join(f"{k}: {json.dumps(v)}" for k, v in meta.items()) + "\n---\n"
     cal = cfg.get("calibration") or {}
     fig = cal.get("figure") or {}
+    folder = "." if hub_ref is None else pulled_name(hub_ref)
+    where = "this folder, or a reward's path" if hub_ref is None else "the folder `ilflow reward pull` wrote"
     lines = [
         front,
         f"# IL-flOw reward for {env_id}",
@@ -64,9 +77,7 @@ def card_text(model) -> str:
         "## Use",
         "",
         "```bash",
-        "# in this reward's folder; from elsewhere give --reward its path or Hub id (user/name[@revision])",
-        f"ilflow policy train --reward . --env {env_id} --steps {POLICY_STEPS.get(env_id, 100_000)} "
-        f"--out ../{env_id}-policy",
+        *_use_commands(env_id, hub_ref),
         "```",
         "",
         *([f"{POLICY_STEPS[env_id]:,} env steps is what this project trained {env_id} with (`ilflow quickstart` "
@@ -76,7 +87,7 @@ def card_text(model) -> str:
         "```python",
         "import gymnasium as gym",
         "from ilflow_hub.reward import FlowReward, FlowRewardModel",
-        "model = FlowRewardModel.from_pretrained('.')  # this folder, or its Hub id; safetensors + JSON, never unpickled",
+        f"model = FlowRewardModel.from_pretrained({folder!r})  # {where}; safetensors + JSON, never unpickled",
         f"env = FlowReward(gym.make('{env_id}'), model)  # policy training's reward (default form): falling never pays",
         "obs, info = env.reset(seed=0)",
         "obs, reward, terminated, truncated, info = env.step(env.action_space.sample())",
@@ -90,7 +101,7 @@ def card_text(model) -> str:
         "from lerobot.configs.rewards import RewardModelConfig",
         "from lerobot.rewards import make_reward_model",
         "import ilflow_hub.lerobot_plugin  # registers the type",
-        "config = RewardModelConfig.from_pretrained('.'); config.pretrained_path = '.'  # this folder, or its Hub id",
+        f"config = RewardModelConfig.from_pretrained({folder!r}); config.pretrained_path = {folder!r}  # {where}",
         f"states = torch.zeros(4, 2, {cfg.get('state_dim')})  # observation.state at delta indices [0, 1]: (B, 2, d) = (s, s')",
         "reward = make_reward_model(config).compute_reward({'observation.state': states})  # (B,)",
         "# the default form's training reward, as FlowReward gives it; config.form = 'paper' for the seed's",
@@ -189,8 +200,34 @@ def _shaping_lines(model) -> list[str]:
             "under `shaping`.", ""]
 
 
+def _use_commands(env_id: str, hub_ref: str | None) -> list[str]:
+    """The card's shell block: policy training on this reward, run from the card's folder
+    (on disk) or anywhere (pushed: pull, then train against the Hub id, pinned to its commit)."""
+    steps = POLICY_STEPS.get(env_id, 100_000)
+    if hub_ref is None:
+        return ["# in this reward's folder; from elsewhere give --reward its path or Hub id (user/name[@revision])",
+                f"ilflow policy train --reward . --env {env_id} --steps {steps} --out ../{env_id}-policy"]
+    return [f"ilflow reward pull {hub_ref} --local-dir {pulled_name(hub_ref)}  # safetensors + JSON only, "
+            "pinned to the commit it resolved",
+            f"ilflow policy train --reward {hub_ref} --env {env_id} --steps {steps} --out {env_id}-policy"]
+
+
 def write_card(directory: str | Path, model) -> Path:
     """Write ``README.md`` into ``directory``."""
     path = Path(directory) / "README.md"
     path.write_text(card_text(model))
     return path
+
+
+def push_reward(folder: str | Path, repo_id: str, *, revision: str | None = None, private: bool = False):
+    """Push the reward model at ``folder`` with a card whose blocks pull it from ``repo_id``.
+
+    The model is loaded first (a broken one is never published); the folder's own card
+    is left as it is. Returns :class:`~ilflow_hub.hub.Pushed`.
+    """
+    from ilflow_hub.hub import push_model
+    from ilflow_hub.reward.model import FlowRewardModel
+
+    model = FlowRewardModel.from_pretrained(folder)
+    hub_ref = repo_id if revision in (None, "main") else f"{repo_id}@{revision}"
+    return push_model(folder, repo_id, revision=revision, private=private, card=card_text(model, hub_ref))
