@@ -63,7 +63,10 @@ def collect(
     env: EnvOpt,
     episodes: Annotated[int, typer.Option("--episodes", help="Number of episodes.")],
     out: OutDirOpt,
-    expert: Annotated[str, typer.Option("--expert", help="builtin, a policy directory, or a Hub id.")] = "builtin",
+    expert: Annotated[str, typer.Option("--expert", help=(
+        "builtin, a policy directory, a Hub id, or a Stable-Baselines3 model.zip (MlpPolicy of SAC, TD3/DDPG or "
+        "PPO/A2C; weights read without unpickling; activation from the zip, else SB3's default: ReLU for "
+        "SAC/TD3/DDPG, Tanh for PPO/A2C; no VecNormalize)."))] = "builtin",
     policy: Annotated[str, typer.Option("--policy", help="expert (default) or random (uniform actions).")] = "expert",
     seed: CollectSeedOpt = 0,
     deterministic: Annotated[bool, typer.Option("--deterministic/--stochastic",
@@ -81,6 +84,7 @@ def collect(
     Examples:
       ilflow demos collect --env InvertedPendulum-v5 --episodes 10 --out ip-demos
       ilflow demos collect --env Hopper-v5 --episodes 100 --noise-range 0,1.5 --out hopper-noisy
+      ilflow demos collect --env Pendulum-v1 --episodes 10 --expert sac_pendulum.zip --out sb3-demos
     """
     from ilflow_hub.cli.progress import episode_progress
     from ilflow_hub.demos.collect import collect as run

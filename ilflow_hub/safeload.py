@@ -145,7 +145,6 @@ def check_tensors(model_file: Path, header: dict, expected: dict[str, tuple], co
 
 def load_tensors(model_file: Path) -> dict:
     """The tensors of ``model_file`` (after :func:`check_tensors`), refusing NaN and inf."""
-    import torch
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 
@@ -153,7 +152,14 @@ def load_tensors(model_file: Path) -> dict:
         tensors = load_file(str(model_file))
     except (SafetensorError, OSError, ValueError) as e:
         raise IlflowError(f"{model_file}: corrupt safetensors file ({e})") from e
+    check_finite(tensors, model_file)
+    return tensors
+
+
+def check_finite(tensors: dict, where: str | Path) -> None:
+    """Refuse ``tensors`` (``{name: torch.Tensor}``) if a floating-point one holds NaN or inf."""
+    import torch
+
     bad = sorted(k for k, v in tensors.items() if v.is_floating_point() and not torch.isfinite(v).all())
     if bad:
-        raise IlflowError(f"{model_file}: tensors {bad[:3]} hold NaN or inf")
-    return tensors
+        raise IlflowError(f"{where}: tensors {bad[:3]} hold NaN or inf")

@@ -210,3 +210,225 @@ def test_a_resumed_expert_run_logs_and_selects_what_an_uninterrupted_one_does(tm
         [("eval", 100), ("checkpoint", 150), ("eval", 200), ("eval", 300), ("checkpoint", 300)]
     assert resumed_log == logged(straight)
     assert (resumed / "best" / "model.safetensors").read_bytes() == (straight / "best" / "model.safetensors").read_bytes()
+
+
+# ── Stable-Baselines3 experts: a model.save() .zip, read without unpickling ──
+
+def _sb3(algo: str, **kwargs):
+    import stable_baselines3
+
+    return getattr(stable_baselines3, algo)("MlpPolicy", "Pendulum-v1", seed=0, device="cpu", **kwargs)
+
+
+@pytest.fixture(scope="module")
+def sb3_zips(tmp_path_factory):
+    """SB3 SAC and PPO (default MlpPolicy) trained a few hundred steps on Pendulum-v1, saved by model.save()."""
+    out = tmp_path_factory.mktemp("sb3")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        _sb3("SAC", learning_starts=100).learn(300).save(out / "sac.zip")
+        _sb3("PPO", n_steps=128, batch_size=64, n_epochs=2).learn(256).save(out / "ppo.zip")
+    finally:
+        torch.set_num_threads(threads)
+    return {"SAC": out / "sac.zip", "PPO": out / "ppo.zip"}
+
+
+def _collect_cli(cwd, *args):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", "demos", "collect", *args],
+                          capture_output=True, text=True, cwd=cwd, timeout=600)
+
+
+@pytest.mark.parametrize("algo", ["SAC", "PPO"])
+def test_demos_collected_from_an_sb3_zip_act_as_sb3_predicts(algo, sb3_zips, tmp_path):
+    """The check a user relies on: each recorded action is SB3's model.predict(obs, deterministic=True)."""
+    import stable_baselines3
+
+    from ilflow_hub.demos.dataset import read_local
+
+    proc = _collect_cli(tmp_path, "--env", "Pendulum-v1", "--episodes", "2", "--expert", str(sb3_zips[algo]),
+                        "--out", "demos", "--json")
+    assert proc.returncode == 0, proc.stderr
+    demos = read_local(tmp_path / "demos")
+    assert f"Stable-Baselines3 {stable_baselines3.__version__}" in demos.meta["collection"]["policy"]
+    model = getattr(stable_baselines3, algo).load(sb3_zips[algo], device="cpu")
+    for ep in demos.episodes:
+        expected = np.stack([model.predict(obs, deterministic=True)[0] for obs in ep.states[:-1]])
+        np.testing.assert_array_equal(ep.actions.reshape(expected.shape), expected)
+
+
+@pytest.mark.parametrize("algo, kwargs", [
+    ("TD3", {"learning_starts": 50, "policy_kwargs": {"net_arch": [32, 32]}}),
+    ("DDPG", {"learning_starts": 50, "policy_kwargs": {"net_arch": [16]}}),
+    ("A2C", {"n_steps": 16}),
+    ("PPO", {"n_steps": 64, "batch_size": 32, "n_epochs": 1,
+             "policy_kwargs": {"net_arch": [24], "activation_fn": torch.nn.ReLU}}),
+    ("SAC", {"learning_starts": 50, "policy_kwargs": {"net_arch": [], "activation_fn": torch.nn.Tanh}}),
+])
+def test_sb3_policies_act_as_predict_for_one_observation_and_for_a_batch(algo, kwargs, tmp_path):
+    from ilflow_hub.experts import load_sb3_policy
+
+    model = _sb3(algo, **kwargs).learn(100)
+    model.save(tmp_path / "model.zip")
+    env = make_env("Pendulum-v1")
+    policy = load_sb3_policy(tmp_path / "model.zip", env)
+    activation = kwargs.get("policy_kwargs", {}).get("activation_fn")
+    assert policy.activation == (activation.__name__ if activation else "Tanh" if algo in ("A2C", "PPO") else "ReLU")
+    obs = np.stack([env.observation_space.sample() for _ in range(64)]) * 3  # also beyond the bounds PPO clips to
+    np.testing.assert_allclose(policy.act(obs), model.predict(obs, deterministic=True)[0], rtol=0, atol=1e-6)
+    for o in obs[:8]:
+        np.testing.assert_array_equal(policy.act(o), model.predict(o, deterministic=True)[0])
+
+
+def test_a_pickle_bomb_zip_is_refused_and_its_payload_never_runs(sb3_zips, tmp_path):
+    import io
+    import os
+    import zipfile
+
+    marker = tmp_path / "payload-ran"
+
+    class Bomb:
+        def __reduce__(self):
+            return os.mkdir, (str(marker),)
+
+    buf = io.BytesIO()
+    torch.save({"actor.mu.weight": Bomb()}, buf)
+    _rewrite_zip(sb3_zips["SAC"], tmp_path / "bomb.zip", {"policy.pth": buf.getvalue()})
+    proc = _collect_cli(tmp_path, "--env", "Pendulum-v1", "--episodes", "1", "--expert", "bomb.zip", "--out", "demos")
+    assert proc.returncode == 1 and proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert "bomb.zip:policy.pth: holds pickled objects other than tensors" in proc.stderr
+    assert not marker.exists() and not (tmp_path / "demos").exists()
+    torch.load(io.BytesIO(buf.getvalue()), weights_only=False)  # the control: unpickled, the payload runs
+    assert marker.is_dir()
+
+
+def test_an_sb3_expert_for_another_env_is_refused_in_one_line(sb3_zips, tmp_path):
+    proc = _collect_cli(tmp_path, "--env", "InvertedPendulum-v5", "--episodes", "1", "--expert",
+                        str(sb3_zips["SAC"]), "--out", "demos")
+    assert proc.returncode == 1 and proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert f"{sb3_zips['SAC']}: trained on observations of shape (3,), the env's are (4,); this expert is for " \
+           "another env" in proc.stderr
+    assert not (tmp_path / "demos").exists()
+
+
+def _rewrite_zip(src, dst, replace=None, drop=()):
+    """A copy of the zip ``src`` with members replaced (name → bytes) or dropped."""
+    import zipfile
+
+    replace = replace or {}
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for name in zin.namelist():
+            if name not in drop:
+                zout.writestr(name, replace.get(name, zin.read(name)))
+    return dst
+
+
+def _saved(state: dict) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    return buf.getvalue()
+
+
+def _edited_data(src, edit) -> bytes:
+    import zipfile
+
+    data = json.loads(zipfile.ZipFile(src).read("data"))
+    edit(data)
+    return json.dumps(data).encode()
+
+
+def _sac_state(src) -> dict:
+    import io
+    import zipfile
+
+    return torch.load(io.BytesIO(zipfile.ZipFile(src).read("policy.pth")), weights_only=True)
+
+
+@pytest.mark.parametrize("case, message", [
+    ("not a zip", "not a readable zip archive"),
+    ("no policy.pth", "no policy.pth inside; not a Stable-Baselines3 model.save() file"),
+    ("cnn", "policy.pth: has a CNN or custom features extractor (actor.features_extractor.cnn.0.weight)"),
+    ("dqn", "policy.pth: not the weights of an SB3 MlpPolicy of SAC, TD3/DDPG or PPO/A2C"),
+    ("extra layer", "policy.pth: unexpected tensors ['actor.extra.weight']"),
+    ("layer norm", "policy.pth: actor.latent_pi is not a chain of Linear layers with activations between "
+                   "(layers at [0, 1, 2])"),
+    ("nan", "policy.pth: tensors ['actor.mu.weight'] hold NaN or inf"),
+    ("gsde", "trained with gSDE (use_sde=True); not supported"),
+    ("activation", "activation_fn <class 'mymodule.Swish'> is not supported"),
+    ("contrib", "its policy class is from sb3_contrib.tqc.policies"),
+    ("dict obs", "its observation_space is <class 'gymnasium.spaces.dict.Dict'>; only flat Box spaces"),
+    ("bounds", "trained with action bounds low=[-1.], the env's are [-2.]"),
+    ("weights only", "policy.pth: actor.latent_pi.0 takes 3 inputs where 4 arrive"),
+    ("vecnormalize", "vecnormalize.pkl: VecNormalize statistics beside model.zip are a pickle and are not supported"),
+])
+def test_what_is_not_an_sb3_mlp_policy_is_refused_in_one_line(case, message, sb3_zips, tmp_path):
+    from ilflow_hub.experts import load_sb3_policy
+
+    src, path, env = sb3_zips["SAC"], tmp_path / "model.zip", make_env("Pendulum-v1")
+    state = _sac_state(src)
+
+    def data_edit(edit):
+        return _rewrite_zip(src, path, {"data": _edited_data(src, edit)})
+
+    if case == "not a zip":
+        path.write_text("hello")
+    elif case == "no policy.pth":
+        _rewrite_zip(src, path, drop=("policy.pth",))
+    elif case == "cnn":
+        _rewrite_zip(src, path, {"policy.pth": _saved({**state, "actor.features_extractor.cnn.0.weight":
+                                                       torch.zeros(32, 3, 8, 8)})})
+    elif case == "dqn":
+        _rewrite_zip(src, path, {"policy.pth": _saved({"q_net.q_net.0.weight": torch.zeros(64, 3)})})
+    elif case == "extra layer":
+        _rewrite_zip(src, path, {"policy.pth": _saved({**state, "actor.extra.weight": torch.zeros(1)})})
+    elif case == "layer norm":
+        _rewrite_zip(src, path, {"policy.pth": _saved({**state, "actor.latent_pi.1.weight": torch.ones(256),
+                                                       "actor.latent_pi.1.bias": torch.zeros(256)})})
+    elif case == "nan":
+        _rewrite_zip(src, path, {"policy.pth": _saved({**state, "actor.mu.weight": state["actor.mu.weight"] * np.nan})})
+    elif case == "gsde":
+        data_edit(lambda d: d.update(use_sde=True))
+    elif case == "activation":
+        data_edit(lambda d: d.update(policy_kwargs={":type:": "<class 'dict'>", ":serialized:": "gAR9lC4=",
+                                                    "activation_fn": "<class 'mymodule.Swish'>"}))
+    elif case == "contrib":
+        data_edit(lambda d: d["policy_class"].update(__module__="sb3_contrib.tqc.policies"))
+    elif case == "dict obs":
+        data_edit(lambda d: d["observation_space"].update({":type:": "<class 'gymnasium.spaces.dict.Dict'>"}))
+    elif case == "bounds":
+        data_edit(lambda d: d["action_space"].update(low="[-1.]", high="[1.]"))
+    elif case == "weights only":  # no spaces in data: the weights' shapes still say which env
+        data_edit(lambda d: [d.pop(k) for k in ("observation_space", "action_space")])
+        env = make_env("InvertedPendulum-v5")
+    elif case == "vecnormalize":
+        _rewrite_zip(src, path)
+        (tmp_path / "vecnormalize.pkl").write_bytes(b"\x80\x04N.")
+    with pytest.raises(IlflowError) as e:
+        load_sb3_policy(path, env)
+    assert message in str(e.value) and "\n" not in str(e.value)
+    assert str(path if case != "vecnormalize" else tmp_path / "vecnormalize.pkl") in str(e.value)
+
+
+def test_a_td3_expert_cannot_act_stochastically(tmp_path):
+    from ilflow_hub.demos.collect import resolve_expert
+
+    _sb3("TD3", learning_starts=50, policy_kwargs={"net_arch": [8]}).learn(60).save(tmp_path / "td3.zip")
+    with pytest.raises(IlflowError, match="td3.zip: a TD3/DDPG policy is deterministic; drop --stochastic"):
+        resolve_expert(str(tmp_path / "td3.zip"), "Pendulum-v1", make_env("Pendulum-v1"), deterministic=False)
+
+
+def test_a_stochastic_sb3_expert_draws_within_the_bounds(sb3_zips):
+    from ilflow_hub.experts import load_sb3_policy
+
+    env = make_env("Pendulum-v1")
+    obs = np.stack([env.observation_space.sample() for _ in range(32)])
+    for path in sb3_zips.values():
+        policy = load_sb3_policy(path, env)
+        a = policy.act(obs, deterministic=False, rng=np.random.default_rng(0))
+        assert a.shape == (32, 1) and np.all(np.abs(a) <= 2.0) and not np.allclose(a, policy.act(obs))
+        np.testing.assert_array_equal(a, policy.act(obs, deterministic=False, rng=np.random.default_rng(0)))

@@ -26,21 +26,29 @@ class ResolvedPolicy:
 
 
 def resolve_expert(expert: str, env_id: str, env, *, deterministic: bool = True) -> ResolvedPolicy:
-    """``builtin``, a local policy artifact directory, or a Hub id ``user/name[@rev]``."""
+    """``builtin``, a local policy artifact directory, a Hub id ``user/name[@rev]``, or a
+    Stable-Baselines3 ``.zip`` (:func:`~ilflow_hub.experts.sb3.load_sb3_policy`)."""
     from ilflow_hub.experts import builtin_expert
+    from ilflow_hub.experts.sb3 import is_sb3_zip, load_sb3_policy
     from ilflow_hub.policy import load_policy
 
     commit = None
-    if expert == "builtin":
-        path, name = builtin_expert(env_id), f"builtin:{env_id}"
+    if is_sb3_zip(expert):
+        policy = load_sb3_policy(expert, env)
+        if not deterministic and policy.deterministic_only:
+            raise IlflowError(f"{expert}: a {policy.family.name} policy is deterministic; drop --stochastic")
+        name = policy.name
     else:
-        from ilflow_hub.hub import resolve
+        if expert == "builtin":
+            path, name = builtin_expert(env_id), f"builtin:{env_id}"
+        else:
+            from ilflow_hub.hub import resolve
 
-        pulled = resolve(expert, kind="model")
-        path, name, commit = pulled.path, pulled.label if pulled.repo_id else str(expert), pulled.commit
-    policy = load_policy(path, env=env)
-    if policy.env_id != env_id:
-        raise IlflowError(f"expert {name} was trained on {policy.env_id}, not {env_id}")
+            pulled = resolve(expert, kind="model")
+            path, name, commit = pulled.path, pulled.label if pulled.repo_id else str(expert), pulled.commit
+        policy = load_policy(path, env=env)
+        if policy.env_id != env_id:
+            raise IlflowError(f"expert {name} was trained on {policy.env_id}, not {env_id}")
     return ResolvedPolicy(act=lambda obs, rng: policy.act(obs, deterministic=deterministic, rng=rng), name=name,
                           commit=commit, act_batch=(lambda obs: policy.act(obs, deterministic=True)) if deterministic
                           else None)

@@ -1,7 +1,8 @@
-"""Expert policies: training with SAC on the env reward, and the bundled experts.
+"""Expert policies: training with SAC on the env reward, the bundled experts, SB3 experts.
 
 ``train_expert`` (classic SAC on the env reward), ``builtin_expert`` / ``manifest`` (what
-ships). The artifact an expert is saved as lives in :mod:`ilflow_hub.policy` (its names
+ships), ``load_sb3_policy`` (a Stable-Baselines3 ``.zip``, read without unpickling). The
+artifact an expert is saved as lives in :mod:`ilflow_hub.policy` (its names
 are re-exported here). Importing this package imports no torch; its names do.
 """
 
@@ -19,6 +20,8 @@ _EXPORTS = {
     "builtin_expert": "bundled",
     "manifest": "bundled",
     "add_to_bundle": "bundled",
+    "SB3Policy": "sb3",
+    "load_sb3_policy": "sb3",
 }
 
 __getattr__, __all__ = lazy_exports(__name__, _EXPORTS)
