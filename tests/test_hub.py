@@ -8,6 +8,7 @@ environment. Tests that need no server run in-process, offline (see conftest.py)
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import socket
 import subprocess
@@ -449,3 +450,132 @@ def test_ordinary_hub_refs_parse(ref):
 
     parsed = parse_ref(ref)
     assert parsed.repo_id and not parsed.is_local
+
+
+# ── the commands, as `hf` orders and names things ─────────────────────
+
+REPO_ROOT = TESTS.parent
+PLACEHOLDER = re.compile(r"<[^<>\n]*>")  # `<this repo id>`, `<local dir>`: no pushed card may keep one
+
+
+def ilflow(env: dict, cwd: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", *args], env=env, cwd=cwd,
+                          capture_output=True, text=True, timeout=600)
+
+
+def ok(proc: subprocess.CompletedProcess) -> dict:
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert "Traceback" not in proc.stderr
+    return json.loads(proc.stdout)
+
+
+def one_line_usage_error(proc: subprocess.CompletedProcess, *needles: str) -> str:
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    assert all(n in lines[0] for n in needles), lines[0]
+    return lines[0]
+
+
+def test_push_arguments_are_told_apart_by_what_exists(tmp_path, monkeypatch):
+    from ilflow_hub.hub import push_target, with_revision
+
+    monkeypatch.chdir(tmp_path)
+    for d in ("reward", "alice/a", "alice/b"):
+        (tmp_path / d).mkdir(parents=True)
+    new, old = push_target("alice/flow@exp", "reward"), push_target("reward", "alice/flow")
+    assert (new.repo_id, new.revision, new.path, new.old_order) == ("alice/flow", "exp", Path("reward"), False)
+    assert (old.repo_id, old.revision, old.path, old.old_order) == ("alice/flow", None, Path("reward"), True)
+    assert push_target("alice/a", "./alice/b").path == Path("alice/b")  # the way out of the ambiguity
+    for args, message in ((("alice/a", "alice/b"), r"each a local directory and a Hub repo id: write the "
+                                                   r"directory as \./alice/b"),
+                          (("alice/flow", "missing"), "missing: no such directory"),
+                          (("reward", "flow"), "'flow': not a Hub repo id"),
+                          (("flow", "reward"), "'flow': not a Hub repo id"),
+                          (("x", "y"), "neither 'x' nor 'y' is a local directory")):
+        with pytest.raises(IlflowError, match=message):
+            push_target(*args)
+    assert with_revision("alice/flow", "exp") == with_revision("alice/flow@exp", "exp") == "alice/flow@exp"
+    assert with_revision("alice/flow@exp", None) == "alice/flow@exp"
+    with pytest.raises(IlflowError, match="names revision 'exp' and --revision says 'main'; give one"):
+        with_revision("alice/flow@exp", "main")
+    with pytest.raises(IlflowError, match="not a branch, tag or commit id"):
+        with_revision("alice/flow", "../x")
+
+
+def test_model_push_and_pull_commands_follow_hf(hub_server, hub_env, tmp_path):
+    """`reward push REPO PATH` (and the old PATH REPO, with a note), `--revision` beside `@rev`,
+    `reward pull --local-dir`; the pushed card names the repo, the folder's own card is left alone."""
+    reward = tmp_path / "reward"
+    shutil.copytree(TESTS / "data" / "reward-format2-hopper", reward)
+    local_card = (reward / "README.md").read_bytes()
+
+    first = ok(ilflow(hub_env, tmp_path, "reward", "push", "alice/flow", "reward", "--json"))
+    head = hub_server.head("alice/flow")
+    assert first["commit"] == head and first["revision"] is None
+    old = ilflow(hub_env, tmp_path, "reward", "push", "reward", "alice/flow-old", "--json")
+    assert ok(old)["commit"] == hub_server.head("alice/flow-old")
+    assert "`ilflow reward push PATH REPO` is now `ilflow reward push REPO PATH`" in old.stderr
+    for d in ("alice/x", "alice/y"):  # both orders fit
+        shutil.copytree(reward, tmp_path / d)
+    one_line_usage_error(ilflow(hub_env, tmp_path, "reward", "push", "alice/x", "alice/y"),
+                         "write the directory as ./alice/y")
+    assert not {("model", "alice/x"), ("model", "alice/y")} & set(hub_server.repos)
+
+    card = hub_server.file_bytes("alice/flow", "README.md").decode()
+    assert "ilflow reward pull alice/flow --local-dir flow" in card and "--reward alice/flow " in card
+    assert "from_pretrained('flow')" in card and "'.'" not in card and not PLACEHOLDER.findall(card)
+    assert (reward / "README.md").read_bytes() == local_card, "the push rewrote the folder's own card"
+
+    branch = ok(ilflow(hub_env, tmp_path, "reward", "push", "alice/flow", "reward", "--revision", "exp", "--json"))
+    assert branch["commit"] == hub_server.head("alice/flow", revision="exp") != head
+    assert "ilflow reward pull alice/flow@exp --local-dir flow" in hub_server.file_bytes(
+        "alice/flow", "README.md", revision="exp").decode()
+    one_line_usage_error(ilflow(hub_env, tmp_path, "reward", "push", "alice/flow@exp", "reward", "--revision", "v2"),
+                         "alice/flow@exp and --revision v2 name two revisions")
+
+    pulled = ok(ilflow(hub_env, tmp_path, "reward", "pull", "alice/flow", "--revision", "exp", "--local-dir",
+                       "pulled", "--json"))
+    assert pulled["path"] == "pulled" and pulled["commit"] == branch["commit"]  # the directory as given
+    assert (tmp_path / "pulled" / "model.safetensors").read_bytes() == (reward / "model.safetensors").read_bytes()
+    assert "alice/flow@exp" in (tmp_path / "pulled" / "README.md").read_text()
+    again = ok(ilflow(hub_env, tmp_path, "reward", "pull", "alice/flow@exp", "--revision", "exp", "--local-dir",
+                      "pulled", "--json"))  # updated in place, same pin
+    assert again["commit"] == branch["commit"] and again["revision"] == "exp"
+    one_line_usage_error(ilflow(hub_env, tmp_path, "reward", "pull", "alice/flow@exp", "--revision", "main"),
+                         "names revision 'exp' and --revision says 'main'")
+    (tmp_path / "someones").mkdir()
+    (tmp_path / "someones" / "notes.txt").write_text("mine")
+    refused = ilflow(hub_env, tmp_path, "reward", "pull", "alice/flow", "--local-dir", "someones")
+    assert refused.returncode == 1 and "is not an earlier pull" in refused.stderr
+    assert sorted(p.name for p in (tmp_path / "someones").iterdir()) == ["notes.txt"]
+
+    expert = tmp_path / "expert"
+    shutil.copytree(REPO_ROOT / "ilflow_hub" / "experts" / "bundled" / "Pendulum-v1", expert)
+    ok(ilflow(hub_env, tmp_path, "policy", "push", "alice/pendulum-expert", "expert", "--json"))
+    policy = ok(ilflow(hub_env, tmp_path, "policy", "pull", "alice/pendulum-expert", "--local-dir", "pe", "--json"))
+    assert policy["commit"] == hub_server.head("alice/pendulum-expert") and policy["env_id"] == "Pendulum-v1"
+    card = (tmp_path / "pe" / "README.md").read_text()
+    assert "ilflow policy pull alice/pendulum-expert --local-dir pendulum-expert" in card
+    assert "evaluate_policy(policy, env" in card and not PLACEHOLDER.findall(card)
+
+
+def test_a_demo_set_carries_its_card_and_its_push_names_the_repo(hub_server, hub_env, tmp_path):
+    from ilflow_hub.demos.collect import collect
+
+    collect("Pendulum-v1", 2, tmp_path / "demos")
+    on_disk = (tmp_path / "demos" / "README.md").read_text()
+    assert "State-only demonstrations of **Pendulum-v1**" in on_disk and "More Information Needed" not in on_disk
+    assert "ilflow reward train --dataset . --out ../Pendulum-v1-reward" in on_disk
+
+    old = ilflow(hub_env, tmp_path, "demos", "push", "demos", "alice/demos", "--json")
+    assert ok(old)["commit"] == hub_server.repo("alice/demos", "dataset").tags["v3.0"]
+    assert "`ilflow demos push PATH REPO` is now `ilflow demos push REPO PATH`" in old.stderr
+    one_line_usage_error(ilflow(hub_env, tmp_path, "demos", "push", "alice/demos@exp", "demos"),
+                         "alice/demos@exp", "pushes to main")
+    pushed = ok(ilflow(hub_env, tmp_path, "demos", "push", "alice/demos", "demos", "--json"))
+    card = hub_server.file_bytes("alice/demos", "README.md", "dataset", revision="v3.0").decode()
+    assert 'LeRobotDataset("alice/demos")' in card and "ilflow demos pull alice/demos --local-dir demos" in card
+    assert "More Information Needed" not in card and "'.'" not in card and "root=" not in card
+    pulled = ok(ilflow(hub_env, tmp_path, "demos", "pull", "alice/demos", "--revision", "v3.0", "--local-dir",
+                       "pulled", "--json"))
+    assert pulled["commit"] == pushed["commit"] and pulled["revision"] == "v3.0"
