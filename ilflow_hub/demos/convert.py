@@ -227,21 +227,11 @@ def _split_per_transition(src, key: str, a: np.ndarray, lengths: np.ndarray, tra
 
 def read_firl(src: Path) -> list[Episode]:
     """Episodes from an f-IRL expert tensor ``(episodes, T, obs_dim)`` (no start state)."""
-    import pickle
-    import warnings
-
     import torch
 
-    try:
-        with warnings.catch_warnings():  # torch warns about the pickle protocol before refusing
-            warnings.simplefilter("ignore", UserWarning)
-            data = torch.load(src, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as e:
-        raise IlflowError(
-            f"{src}: not a plain tensor file; it holds other pickled objects, which are never unpickled"
-        ) from e
-    except (RuntimeError, EOFError, OSError, zipfile.BadZipFile) as e:
-        raise IlflowError(f"{src}: not a readable torch tensor file (corrupt or truncated): {e}") from e
+    from ilflow_hub.pickles import load_weights_only
+
+    data = load_weights_only(src, src)
     if isinstance(data, np.ndarray):
         data = torch.from_numpy(data)
     if not isinstance(data, torch.Tensor):
