@@ -124,7 +124,7 @@ def run(
     progress = _Progress()
     try:
         summary = run_bench(load_protocol(protocol), out, workers=workers, address=address,
-                            gpus_per_trial=gpus_per_trial, on_event=None if as_json else progress)
+                            gpus_per_trial=gpus_per_trial, on_event=progress)
     finally:
         progress.close()
     emit(summary, _summary_text(summary), as_json=as_json)

@@ -93,7 +93,7 @@ def collect(
 
     if policy not in ("expert", "random"):
         raise IlflowError(f"--policy must be expert or random, got {policy!r}")
-    with episode_progress(episodes, f"collecting {env}", quiet=as_json) as progress:
+    with episode_progress(episodes, f"collecting {env}") as progress:
         path = run(env, episodes, out, expert=expert, random_policy=policy == "random", seed=seed,
                    deterministic=deterministic, action_noise=action_noise, noise_range=_parse_range(noise_range),
                    overwrite=overwrite, progress=progress)

@@ -46,7 +46,7 @@ def train(
     from ilflow_hub.policy import load_policy
 
     last: dict = {}
-    with step_progress(steps, f"SAC on {env}", quiet=as_json) as bar:
+    with step_progress(steps, f"SAC on {env}") as bar:
         def on_event(event: dict) -> None:
             if event["kind"] == "device":
                 note(event["message"])

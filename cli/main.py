@@ -129,32 +129,50 @@ def main() -> None:
     # training run more threads oversubscribe the cores (flow training measured 10x slower).
     # Commands that want more (SAC's num_threads) set it explicitly; the user's setting wins.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    as_json = json_requested(sys.argv[1:])
     try:
         rc = app(standalone_mode=False)  # click returns, not raises, an Exit's code here
     except IlflowError as e:
         if debug_enabled():
             raise
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(e.exit_code)
+        _fail(f"error: {e}", str(e), e.exit_code, as_json=as_json)
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        sys.exit(130)
+        _fail("interrupted", "interrupted", 130, as_json=as_json)
     except OSError as e:  # read-only or full disk, a file where a directory should be, permissions
         if debug_enabled():
             raise
-        where = f"{e.filename}: " if e.filename else ""
-        print(f"error: {where}{e.strerror or e}", file=sys.stderr)
-        sys.exit(1)
+        message = (f"{e.filename}: " if e.filename else "") + str(e.strerror or e)
+        _fail(f"error: {message}", message, 1, as_json=as_json)
     except SystemExit:
         raise
     except Exception as e:  # click usage errors and the like
-        code = _click_exit(e)
-        if code is None:
+        shown = _click_exit(e)
+        if shown is None:
             raise
-        sys.exit(code)
+        line, message, code = shown
+        if message is None:  # help, or an exit a command chose: no error to report
+            if line:
+                print(line, file=sys.stderr)
+            sys.exit(code)
+        _fail(line, message, code, as_json=as_json)
     if rc == 130:  # typer turns Ctrl-C into Exit(130), which click returns here
-        print("interrupted", file=sys.stderr)
+        _fail("interrupted", "interrupted", 130, as_json=as_json)
     sys.exit(rc if isinstance(rc, int) else 0)
+
+
+def json_requested(args: list[str]) -> bool:
+    """Whether the command line asks for ``--json`` (among the options, before any ``--``)."""
+    return "--json" in (args[:args.index("--")] if "--" in args else args)
+
+
+def _fail(line: str, message: str, code: int, *, as_json: bool) -> None:
+    """End with an error: ``line`` on stderr and, with ``--json``, ``{"error": message}`` on stdout; exit ``code``."""
+    print(line, file=sys.stderr)
+    if as_json:
+        from ilflow_hub.cli.output import emit_error
+
+        emit_error(message)
+    sys.exit(code)
 
 
 def _click_exception_classes() -> dict[str, tuple[type, ...]]:
@@ -188,27 +206,25 @@ def _no_such_option_message(e: Exception) -> str:
     return f"No such option: {name}" + (f" (did you mean {', '.join(close)}?)" if close else "")
 
 
-def _click_exit(e: Exception) -> int | None:
-    """Show a click/typer exception the project's way and return its exit code (None: not one)."""
+def _click_exit(e: Exception) -> tuple[str, str | None, int] | None:
+    """A click/typer exception the project's way: ``(line for stderr, error message, exit code)``, the
+    message None where it is no error (help, a command's own exit); None: not one of click's."""
     kinds = _click_exception_classes()
     if kinds["NoArgsIsHelpError"] and isinstance(e, kinds["NoArgsIsHelpError"]):
-        print(e.ctx.get_help() if e.ctx is not None else str(e), file=sys.stderr)
-        return 2
+        return (e.ctx.get_help() if e.ctx is not None else str(e)), None, 2
     if kinds["UsageError"] and isinstance(e, kinds["UsageError"]):
         where = e.ctx.command_path if e.ctx is not None else "ilflow"
-        message = " ".join(_no_such_option_message(e).split())
-        print(f"error: {message} (see `{where} --help`)", file=sys.stderr)
-        return 2
+        message = f"{' '.join(_no_such_option_message(e).split())} (see `{where} --help`)"
+        return f"error: {message}", message, 2
     if kinds["ClickException"] and isinstance(e, kinds["ClickException"]):
-        print(f"error: {' '.join(e.format_message().split())}", file=sys.stderr)
-        return e.exit_code
+        message = " ".join(e.format_message().split())
+        return f"error: {message}", message, e.exit_code
     if kinds["Abort"] and isinstance(e, kinds["Abort"]):
-        print("aborted", file=sys.stderr)
-        return 1
+        return "aborted", "aborted", 1
     if kinds["Exit"] and isinstance(e, kinds["Exit"]):
         if e.exit_code == 130:  # typer turns Ctrl-C into Exit(130) (from KeyboardInterrupt)
-            print("interrupted", file=sys.stderr)
-        return e.exit_code
+            return "interrupted", "interrupted", 130
+        return "", None, e.exit_code
     return None
 
 

@@ -6,12 +6,25 @@ import json
 import sys
 
 
+_printed = {"json": False}  # whether this process has printed its one JSON object
+
+
 def emit(result: dict, summary: str, *, as_json: bool) -> None:
     """Print ``result`` as JSON with ``--json``, else the human ``summary``."""
     if as_json:
         sys.stdout.write(json.dumps(result, default=str) + "\n")
+        _printed["json"] = True
     else:
         sys.stdout.write(summary.rstrip("\n") + "\n")
+
+
+def emit_error(message: str) -> None:
+    """With ``--json``, an error is the one JSON object on stdout, ``{"error": message}`` (besides its line on
+    stderr), unless the command already printed its result (a bench whose trials failed, say)."""
+    if not _printed["json"]:
+        sys.stdout.write(json.dumps({"error": message}) + "\n")
+        sys.stdout.flush()
+        _printed["json"] = True
 
 
 def note(message: str) -> None:

@@ -94,7 +94,7 @@ def train(
     from ilflow_hub.imitation import PolicyRunConfig, run_policy
 
     last: dict = {}
-    with step_progress(steps, f"IL-flOw on {env or out}", quiet=as_json) as bar:
+    with step_progress(steps, f"IL-flOw on {env or out}") as bar:
         def on_event(event: dict) -> None:
             if event["kind"] == "device":
                 note(event["message"])

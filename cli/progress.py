@@ -1,7 +1,8 @@
-"""Progress on stderr: rich bars on a terminal, plain milestone lines in a log, nothing with --json.
+"""Progress on stderr: rich bars on a terminal, plain milestone lines in a log, with or without --json.
 
-A run under nohup or a batch scheduler has no terminal; it still gets one line per 5 %
-of the work (with the same fields the bar shows), so a log file says how far it got.
+Progress never goes to stdout, which holds the result (a summary, or the one JSON object of
+``--json``). A run under nohup or a batch scheduler has no terminal; it still gets one line
+per 5 % of the work (with the same fields the bar shows), so a log file says how far it got.
 """
 
 from __future__ import annotations
@@ -34,37 +35,101 @@ def _log_lines(total: int, description: str) -> Callable[..., None]:
     return update
 
 
+def _bar(*columns, transient: bool = True):
+    """A rich progress display on stderr (rich's default console is stdout)."""
+    from rich.console import Console
+    from rich.progress import Progress
+
+    return Progress(*columns, console=Console(stderr=True), transient=transient)
+
+
 @contextlib.contextmanager
-def episode_progress(total: int, description: str, *, quiet: bool = False) -> Iterator[Callable[[int, float], None]]:
+def episode_progress(total: int, description: str) -> Iterator[Callable[[int, float], None]]:
     """Yield ``update(done, last_return)`` driving a bar of ``total`` episodes."""
-    if quiet:
-        yield lambda done, last: None
-        return
     if not sys.stderr.isatty():
         log = _log_lines(total, description)
         yield lambda done, last: log(done, **{"return": float(last)})
         return
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TextColumn("return {task.fields[ret]}"), TimeElapsedColumn(), transient=True) as bar:
+    with _bar(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+              TextColumn("return {task.fields[ret]}"), TimeElapsedColumn()) as bar:
         task = bar.add_task(description, total=total, ret="–")
         yield lambda done, last: bar.update(task, completed=done, ret=f"{last:.1f}")
 
 
 @contextlib.contextmanager
-def step_progress(total: int, description: str, *, quiet: bool = False) -> Iterator[Callable[..., None]]:
+def step_progress(total: int, description: str) -> Iterator[Callable[..., None]]:
     """Yield ``update(done, **fields)`` driving a bar of ``total`` steps with free-form fields."""
-    if quiet:
-        yield lambda done, **fields: None
-        return
     if not sys.stderr.isatty():
         yield _log_lines(total, description)
         return
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-                  TimeElapsedColumn(), TimeRemainingColumn(), transient=True) as bar:
+    with _bar(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+              TimeElapsedColumn(), TimeRemainingColumn()) as bar:
         task = bar.add_task(description, total=total, info="")
         yield lambda done, **fields: bar.update(
             task, completed=done, info=_fields_text(fields))
+
+
+class StageProgress:
+    """A command's stages, one after another, on stderr.
+
+    On a terminal each stage is a rich row (bar, count, fields, elapsed) that stays, with its
+    time, once the stage ends; in a log a stage is a line as it begins, a line per 5 % of its
+    work and a line ``STAGE: 1.2 s`` as it ends. The library's stages report through
+    ``begin``/``advance``/``end`` (:mod:`ilflow_hub.reward.trainlog`); a command's own through
+    :meth:`stage`.
+    """
+
+    def __init__(self, bar=None):
+        self._bar, self._tasks, self._totals, self._lines = bar, {}, {}, {}
+
+    def begin(self, stage: str, total: int | None = None, unit: str = "", message: str = "") -> None:
+        self._totals[stage] = total
+        if self._bar is not None:
+            self._tasks[stage] = self._bar.add_task(stage, total=total, unit=unit, info=message)
+            return
+        count = f"{total} {unit}".strip() if total else ""
+        said = "; ".join(x for x in (message, count) if x)
+        print(f"{stage}: {said}" if said else stage, file=sys.stderr, flush=True)
+        self._lines[stage] = _log_lines(total or 0, stage)
+
+    def advance(self, stage: str, done: int, total: int | None = None, **fields) -> None:
+        if total is not None and total != self._totals.get(stage):  # a total first known as the work starts
+            self._totals[stage] = total
+            self._lines[stage] = _log_lines(total, stage)
+        if self._bar is not None:
+            self._bar.update(self._tasks[stage], completed=done, total=self._totals[stage], info=_fields_text(fields))
+        else:
+            self._lines[stage](done, **fields)
+
+    def end(self, stage: str, seconds: float) -> None:
+        if self._bar is None:
+            print(f"{stage}: {seconds:.1f} s", file=sys.stderr, flush=True)
+            return
+        task, total = self._tasks[stage], self._totals.get(stage) or 1
+        self._bar.update(task, total=total, completed=total, info=f"done in {seconds:.1f} s")
+        self._bar.stop_task(task)
+
+    @contextlib.contextmanager
+    def stage(self, name: str, *, total: int | None = None, unit: str = "", message: str = "") -> Iterator[Callable]:
+        """Show the stage ``name`` while the block runs; yields ``advance(done, total=None, **fields)``."""
+        self.begin(name, total, unit, message)
+        started = time.perf_counter()
+        yield lambda done, total=None, **fields: self.advance(name, done, total, **fields)
+        self.end(name, time.perf_counter() - started)
+
+
+@contextlib.contextmanager
+def stage_progress() -> Iterator[StageProgress]:
+    """Yield a :class:`StageProgress` on stderr: rich rows on a terminal, plain lines otherwise."""
+    if not sys.stderr.isatty():
+        yield StageProgress()
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
+
+    with _bar(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[unit]}"),
+              TextColumn("{task.fields[info]}"), TimeElapsedColumn(), transient=False) as bar:
+        yield StageProgress(bar)

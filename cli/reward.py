@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -66,20 +65,14 @@ def train(
       ilflow reward train --dataset user/hopper-demos --first-episodes 10 --out rewards/hopper --push user/hopper-flow
     """
     episodes = renamed(first_episodes, episodes_old, new="--first-episodes", old="--episodes")
-    from ilflow_hub.cli.progress import step_progress
-    from ilflow_hub.reward.fit import train_reward
+    from ilflow_hub.cli.progress import stage_progress
 
-    with step_progress(epochs, "fitting flow", quiet=as_json) as bar:
-        def on_epoch(epoch: int, train_ll: float, val_ll: float | None) -> None:
-            fields = {"train_ll": train_ll}
-            if val_ll is not None:
-                fields["val_ll"] = val_ll
-            bar(epoch, **fields)
+    with stage_progress() as progress:  # shown from the start: the first stage imports torch and LeRobot
+        from ilflow_hub.reward.fit import train_reward
 
         result = train_reward(dataset, out, epochs=epochs, h_max=h_max, noise=noise, episodes=episodes,
                               state_flow=state_flow, contrast=contrast, seed=seed,
-                              calibrate_expert=calibrate_with, overwrite=overwrite, progress=on_epoch, device=device,
-                              stage=None if as_json else lambda msg: print(msg, file=sys.stderr, flush=True))
+                              calibrate_expert=calibrate_with, overwrite=overwrite, progress=progress, device=device)
     if push:
         from ilflow_hub.cli.output import note_skipped
         from ilflow_hub.hub import push_model
@@ -102,6 +95,8 @@ def train_summary(result: dict) -> str:
              if result.get("val_ll") is not None else "no held-out episodes",
              f"main flow fit {result['seconds']:.1f} s over {result['epochs_run']} epochs",
              "stages: " + ", ".join(f"{k} {v:.1f} s" for k, v in result["stage_seconds"].items())]
+    if result.get("metrics"):
+        lines.append(f"log {result['metrics']}, curves {result['curves']}")
     if cal:
         lines.append(f"calibration ({cal.get('form')}): expert > noisy > random: "
                      f"{cal.get('orders_expert_noisy_random')}, noisy-set Spearman "
@@ -121,9 +116,10 @@ def calibrate_summary(numbers: dict) -> str:
     from ilflow_hub.reward.audit import audit_table
 
     sp = numbers.get("noisy_spearman", {})
-    text = [f"wrote {numbers['figure']}", f"form {numbers['form']}: ℓ = {numbers['formula']}"]
-    text += [f"{k:>7}: env return {v['env_return_mean']:.1f}, learned return {v['learned_return_mean']:.1f}"
-             for k, v in numbers["sets"].items()]
+    text = [f"wrote {numbers['figure']}", f"form {numbers['form']}: ℓ = {numbers['formula']}",
+            "fresh rollouts from held-out seeds:"]
+    text += [f"{k:>7} ({v['episodes']:>2} episodes): env return {v['env_return_mean']:.1f}, learned return "
+             f"{v['learned_return_mean']:.1f}" for k, v in numbers["sets"].items()]
     text.append(f"expert > noisy > random: {numbers.get('orders_expert_noisy_random')}; noisy-set Spearman "
                 f"learned return {_fmt3(sp.get('learned_return'))}, per-step mean {_fmt3(sp.get('logp_mean'))}")
     card = numbers.get("card_trap_margin_basis")
@@ -204,8 +200,9 @@ def calibrate(
     from ilflow_hub.atomic import check_free
 
     check_free(out, overwrite=overwrite, what="figure", inputs=[reward], kind="file")  # before any work
+    from ilflow_hub.cli.progress import stage_progress
     from ilflow_hub.reward.model import load_reward
-    from ilflow_hub.reward.calibrate import calibration_numbers, collect_sets, draw
+    from ilflow_hub.reward.calibrate import SET_EPISODES, calibration_numbers, collect_sets, draw
     from ilflow_hub.reward.shaping import LearnedReward
 
     model, pin = load_reward(reward)
@@ -213,15 +210,19 @@ def calibrate(
     env_id = env or model.config["env_id"]
     if env_id != model.config["env_id"]:
         model.check_env(env_id, int(model.config["state_dim"]))  # names both envs, one line
-    sets = collect_sets(env_id, expert=expert)
-    numbers = calibration_numbers(learned, sets)
-    draw(learned, sets, out)
-    numbers.update(figure=str(out), reward=pin)
     from ilflow_hub.reward.audit import margin_basis, run_audit
 
-    numbers["audit"] = run_audit(model, expert_episodes=sets["expert"], expert_source="fresh expert episodes",
-                                 expert=expert,
-                                 progress=None if as_json else lambda msg: print(msg, file=sys.stderr, flush=True))
+    with stage_progress() as progress:
+        with progress.stage("calibration rollouts", total=sum(SET_EPISODES), unit="episodes",
+                            message="fresh expert, noisy-expert and random episodes") as advance:
+            sets = collect_sets(env_id, expert=expert, progress=advance)
+        numbers = calibration_numbers(learned, sets)
+        draw(learned, sets, out)
+        numbers.update(figure=str(out), reward=pin)
+        with progress.stage("trap audit", unit="episodes", message="random, do-little and noisy-expert behaviours, "
+                                                                   "against the fresh expert episodes") as advance:
+            numbers["audit"] = run_audit(model, expert_episodes=sets["expert"], expert_source="fresh expert episodes",
+                                         expert=expert, progress=advance)
     # the margins differ from the card's for the expert episodes they are measured against: say which
     numbers["trap_margin_basis"] = margin_basis(numbers["audit"])
     if model.config.get("audit"):

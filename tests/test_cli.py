@@ -103,9 +103,10 @@ def test_reward_summaries_say_what_their_trap_margins_are_measured_against():
     assert "noisy-set Spearman 0.912\n" in text + "\n"
     assert ("trap margin over 1 held-out demo episode (`reward calibrate` measures it again over fresh expert "
             "episodes;") in text and text.endswith("paper -0.01, contrast 1.00")
-    sets = {"expert": {"env_return_mean": -150.0, "learned_return_mean": 180.0}}
+    sets = {"expert": {"episodes": 10, "env_return_mean": -150.0, "learned_return_mean": 180.0}}
     audit = {"forms": {"contrast": {"learned_return": {"expert (held out)": 180.0}, "trap_margin": 0.99}},
-             "behaviours": {"expert (held out)": {"episodes": 10, "length_mean": 200, "env_return_mean": -150.0}}}
+             "behaviours": {"expert (held out)": {"episodes": 10, "length_mean": 200, "env_return_mean": -150.0}},
+             "expert_source": "fresh expert episodes"}
     numbers = {"figure": "fig.png", "form": "contrast", "formula": "log p(s'|h) − log p_D(s'|h)", "sets": sets,
                "orders_expert_noisy_random": True,
                "noisy_spearman": {"learned_return": 0.876543210987654, "logp_mean": None}, "audit": audit,
@@ -114,26 +115,73 @@ def test_reward_summaries_say_what_their_trap_margins_are_measured_against():
     assert "noisy-set Spearman learned return 0.877, per-step mean n/a" in text
     assert ("trap audit over 10 fresh expert episodes; the card's, from reward train, over 1 held-out demo episode:"
             in text)
+    # the sets and the audit's expert row say which episodes they are, not a bare "expert (held out)"
+    assert "expert (10 episodes): env return -150.0" in text and "| expert: 10 fresh expert episodes | 10 |" in text
+    assert "held out)" not in text
 
 
-def test_reward_train_reports_each_stage_after_the_fit(tmp_path):
-    """The bar covers the epochs; the contrast, audit and calibration stages say what they do; the summary says
-    what the trap margins were measured against."""
+def test_reward_train_shows_every_stage_on_stderr_also_with_json(tmp_path):
+    """Each stage of `reward train` says what it does as it begins, how far it is and its time as it ends, on
+    stderr also under --json; stdout is then exactly the one JSON object."""
     from ilflow_hub.demos.collect import collect
 
     collect("Pendulum-v1", 3, tmp_path / "demos", seed=0)
     proc = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", "reward", "train", "--dataset",
                            str(tmp_path / "demos"), "--out", str(tmp_path / "r"), "--epochs", "2",
-                           "--calibrate-expert", "none"], capture_output=True, text=True, timeout=600)
+                           "--calibrate-expert", "none", "--json"], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
+    import json
     import re
 
-    said = [line for line in proc.stderr.splitlines() if line.split(":")[0] in
-            ("main flow", "contrast flow", "shaping numbers", "trap audit")]
-    timed = [line.split(":")[0] for line in said if re.fullmatch(r"[a-z ]+: \d+\.\d s", line)]
-    announced = [line.split(":")[0] for line in said if not re.fullmatch(r"[a-z ]+: \d+\.\d s", line)]
-    assert announced == ["contrast flow", "trap audit", "trap audit"], proc.stderr[-2000:]
-    # each stage's wall time as it ends, and all of them in the closing summary
-    assert timed == ["main flow", "contrast flow", "shaping numbers", "trap audit"], proc.stderr[-2000:]
-    assert re.search(r"^stages: main flow \d+\.\d s, contrast flow", proc.stdout, re.M), proc.stdout
-    assert re.search(r"^trap margin over 1 demo episode \(none held out", proc.stdout, re.M), proc.stdout
+    assert proc.stdout.count("\n") == 1
+    result = json.loads(proc.stdout)
+    stages = ["load demos", "main flow", "contrast data", "contrast flow", "shaping numbers", "trap audit", "write"]
+    assert list(result["stage_seconds"]) == stages
+    lines = proc.stderr.splitlines()
+    for stage in stages:
+        said = [line for line in lines if line.startswith(f"{stage}: ")]
+        assert len(said) >= 2 and re.fullmatch(rf"{stage}: \d+\.\d s", said[-1]), (stage, proc.stderr[-3000:])
+    assert "load demos: importing torch and LeRobot" in proc.stderr  # the start is not silent
+    for stage, total in (("main flow", "2/2"), ("contrast data", "90/90"), ("trap audit", "16/16")):
+        assert re.search(rf"^{stage}: {total} \(100%\)", proc.stderr, re.M), (stage, proc.stderr[-3000:])
+    assert result["trap_margin_basis"] == "1 demo episode (none held out: the last, trained on)"
+    assert (tmp_path / "r" / "metrics.jsonl").is_file() and (tmp_path / "r" / "curves.png").is_file()
+
+
+def test_demos_collect_keeps_its_progress_on_stderr_with_json(tmp_path):
+    proc = ilflow("demos", "collect", "--env", "Pendulum-v1", "--episodes", "2", "--out", str(tmp_path / "d"),
+                  "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert "collecting Pendulum-v1: 2/2 (100%)" in proc.stderr
+    import json
+
+    assert proc.stdout.count("\n") == 1 and json.loads(proc.stdout)["episodes"] == 2
+
+
+@pytest.mark.parametrize("args, code, says", [
+    (("reward", "info", "no/such/dir", "--json"), 1, "no/such/dir"),  # the command's own error
+    (("policy", "train", "--steps", "abc", "--out", "r", "--json"), 2, "--steps"),  # a usage error
+])
+def test_an_error_under_json_is_also_one_json_object_on_stdout(args, code, says):
+    import json
+
+    proc = ilflow(*args)
+    assert proc.returncode == code, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and says in lines[0], proc.stderr
+    assert proc.stdout.count("\n") == 1 and json.loads(proc.stdout) == {"error": lines[0].removeprefix("error: ")}
+    without = ilflow(*[a for a in args if a != "--json"])
+    assert without.returncode == code and without.stdout == "" and without.stderr == proc.stderr
+
+
+def test_stage_progress_on_a_terminal_draws_on_stderr_and_keeps_each_stage(capsys, monkeypatch):
+    """rich's console is stdout by default; a bar there would break --json's one object on stdout."""
+    from ilflow_hub.cli.progress import stage_progress
+
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    with stage_progress() as progress:
+        with progress.stage("rollouts", total=3, unit="episodes") as advance:
+            for done in range(1, 4):
+                advance(done, **{"return": -1.0})
+    out, err = capsys.readouterr()
+    assert out == "" and "rollouts" in err and "3/3" in err and "done in" in err

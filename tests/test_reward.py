@@ -288,7 +288,8 @@ def test_trained_reward_carries_the_trap_audit_in_config_and_card(tmp_path):
     assert "reference" not in config and "contrast" in config and "zero_action" not in config["calibration"]
     assert audit["expert_source"] == "demo episodes (none held out: the last, trained on)"  # 3 demos: none held out
     assert summary["trap_margin_basis"] == "1 demo episode (none held out: the last, trained on)"
-    assert set(summary["stage_seconds"]) == {"main flow", "contrast flow", "shaping numbers", "trap audit"}
+    assert list(summary["stage_seconds"]) == ["load demos", "main flow", "contrast data", "contrast flow",
+                                              "shaping numbers", "trap audit", "write"]  # no expert: no figure
     for name, form in audit["forms"].items():
         learned = form["learned_return"]
         worst = max(learned[k] for k in DO_LITTLE if k in learned)
@@ -301,7 +302,33 @@ def test_trained_reward_carries_the_trap_audit_in_config_and_card(tmp_path):
     assert "## Trap audit" in card.text
     # the suggested budget is the one this project measured (the quickstart's on Pendulum), not a guess
     assert "--env Pendulum-v1 --steps 10000 " in card.text
+    _check_training_log(tmp_path / "reward", summary)
     _check_contrast_form(tmp_path / "reward", config)
+
+
+def _check_training_log(reward_dir, summary):
+    """`reward train` logs every epoch of each fit and each stage's time in the artifact's metrics.jsonl, draws
+    the curves, and both go with the artifact: the loader takes the folder, a push carries them."""
+    from ilflow_hub.hub.upload import known_files
+    from ilflow_hub.runlog import read_metrics
+
+    events = read_metrics(reward_dir / "metrics.jsonl")
+    assert summary["metrics"] == str(reward_dir / "metrics.jsonl")
+    assert {e["kind"] for e in events} == {"epoch", "stage"}
+    main = [e for e in events if e["kind"] == "epoch" and e["stage"] == "main flow"]
+    assert [e["epoch"] for e in main] == [1, 2] and all(e["total"] == 2 for e in main)
+    assert main[-1]["train_ll"] == pytest.approx(summary["train_ll"])
+    assert all(isinstance(e[k], float) for e in main for k in ("train_ll", "state_train_ll"))
+    assert all(e["val_ll"] is None for e in main)  # 3 demos: none held out
+    contrast = [e for e in events if e["kind"] == "epoch" and e["stage"] == "contrast flow"]
+    config = json.loads((reward_dir / "ilflow_reward.json").read_text())
+    assert len(contrast) == config["contrast"]["training"]["epochs_run"] and "state_train_ll" not in contrast[0]
+    stages = {e["stage"]: e["seconds"] for e in events if e["kind"] == "stage"}
+    assert stages == summary["stage_seconds"] and all(v >= 0 for v in stages.values())
+    assert (reward_dir / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    uploaded, skipped = known_files(sorted(p.name for p in reward_dir.iterdir()))
+    assert {"metrics.jsonl", "curves.png"} <= set(uploaded) and not skipped
+    FlowRewardModel.from_pretrained(reward_dir)  # the extra files do not stand in the loader's way
 
 
 def _check_contrast_form(reward_dir, config):

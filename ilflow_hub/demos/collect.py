@@ -128,6 +128,7 @@ def collect_episodes_batched(
     action_noise: float | None = None,
     noise_range: tuple[float, float] | None = None,
     width: int = 32,
+    progress: Callable[[int, float], None] | None = None,
 ) -> list[Episode]:
     """:func:`collect_episodes` with up to ``width`` episodes at once and one policy call per step.
 
@@ -166,7 +167,7 @@ def collect_episodes_batched(
 
     noisy = noise_range is not None or bool(action_noise)
     return rollouts(lambda: make_env(env_id), [seed + i for i in range(episodes)], act_rows, width=width,
-                    noise_of=lambda i: float(levels[i]) if noisy else action_noise)
+                    noise_of=lambda i: float(levels[i]) if noisy else action_noise, progress=progress)
 
 
 def collect(

@@ -143,7 +143,8 @@ ActRows = Callable[[np.ndarray, list[int]], np.ndarray]
 
 
 def rollouts(make_env: Callable[[], object], seeds: list[int], act_rows: ActRows, *, width: int = 32,
-             noise_of: Callable[[int], float | None] | None = None) -> list[Episode]:
+             noise_of: Callable[[int], float | None] | None = None,
+             progress: Callable[[int, float], None] | None = None) -> list[Episode]:
     """Run one episode per reset seed, up to ``width`` at once, with one ``act_rows`` call per step.
 
     What :func:`rollout` does for one episode, for many: the policy is called once per
@@ -156,7 +157,8 @@ def rollouts(make_env: Callable[[], object], seeds: list[int], act_rows: ActRows
     again, and episodes end at different steps; the vector env's autoreset modes do none
     of that without masks at every step, and its info merging costs more than the step.
 
-    Returns the episodes in the order of ``seeds`` (``action_noise`` from ``noise_of(i)``).
+    Returns the episodes in the order of ``seeds`` (``action_noise`` from ``noise_of(i)``);
+    ``progress(done, env_return)`` is told as each one ends, in the order they end.
     """
     width = max(1, min(int(width), len(seeds)))
     envs = [make_env() for _ in range(width)]
@@ -190,6 +192,8 @@ def rollouts(make_env: Callable[[], object], seeds: list[int], act_rows: ActRows
                                      actions=np.stack(acts), terminated=bool(terminated),
                                      env_return=float(np.sum(rewards)),
                                      action_noise=noise_of(i) if noise_of is not None else None, seed=int(seeds[i]))
+                    if progress is not None:
+                        progress(sum(ep is not None for ep in out), out[i].env_return)
                     start(slot)
                 else:
                     running[slot] = (i, next_obs, states, acts, rewards)

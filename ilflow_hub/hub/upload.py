@@ -15,8 +15,9 @@ from pathlib import Path
 from ilflow_hub.errors import IlflowError
 
 # The files of a model artifact (reward model or policy): weights, JSON configs, the card
-# and its figures, at the top of the folder. A pull downloads the same patterns.
-MODEL_FILE_PATTERNS = ("*.safetensors", "*.json", "*.md", "*.png")
+# and its figures, and a reward's training log (metrics.jsonl), at the top of the folder. A
+# pull downloads the same patterns.
+MODEL_FILE_PATTERNS = ("*.safetensors", "*.json", "*.jsonl", "*.md", "*.png")
 HUB_CACHE = ".cache/huggingface"  # the client's own bookkeeping, never uploaded
 
 

@@ -29,6 +29,7 @@ H_GRID = (0.0, 0.25, 0.5, 1.0, 2.0, 4.5)  # noise levels scored (clipped to the 
 NOISE_LEVELS = (0.25, 0.5, 1.0)  # action noise of the noisy-expert behaviours
 AUDIT_SEED = 60_000  # reset seeds: far from demos (0…), evaluations and calibration
 DO_LITTLE = ("zero action", "small random (0.1)", "hold still (PD)")
+EXPERT = "expert (held out)"  # the expert's behaviour in an audit; what its episodes are: ``expert_source``
 STILL_GAINS = (4.0, 0.3)  # (kp, kd) of the hold-still controller, in normalized action units
 
 
@@ -83,7 +84,7 @@ def hold_still_policy(env):
 
 
 def audit_behaviours(env_id: str, *, expert_episodes=None, expert=None, seed: int = AUDIT_SEED,
-                     noisy_episodes: int = 3) -> dict:
+                     noisy_episodes: int = 3, progress=None) -> dict:
     """Episodes of each audited behaviour: ``{name: [Episode, …]}``.
 
     Args:
@@ -93,26 +94,33 @@ def audit_behaviours(env_id: str, *, expert_episodes=None, expert=None, seed: in
             behaviours (left out without one).
         seed: first reset seed.
         noisy_episodes: episodes per noise level.
+        progress: a stage's ``advance(done, total, **fields)`` (:mod:`~ilflow_hub.reward.trainlog`),
+            told as each episode ends.
     """
     from ilflow_hub.demos.collect import collect_episodes, collect_episodes_batched
     from ilflow_hub.envs.registry import make_env
+    from ilflow_hub.reward.trainlog import tally_episodes
 
     env = make_env(env_id)
     try:
         nu = int(np.prod(env.action_space.shape))
+        still = hold_still_policy(env)
+        total = (len(NOISE_LEVELS) * noisy_episodes if expert is not None else 0) + 10 + 3 + 3 + \
+            (3 if still is not None else 0)
+        tally = tally_episodes(progress, total)
         sets = {}
         if expert_episodes:
-            sets["expert (held out)"] = list(expert_episodes)
+            sets[EXPERT] = list(expert_episodes)
         if expert is not None:  # the expert's rollouts are the costly ones: all episodes of a level at once
             for i, level in enumerate(NOISE_LEVELS):
                 sets[f"noisy expert L={level:g}"] = collect_episodes_batched(
-                    env_id, noisy_episodes, expert, seed=seed + 100 * i, action_noise=level)
-        sets["random"] = collect_episodes(env_id, 10, random_policy(), seed=seed + 1000, env=env)
-        sets["zero action"] = collect_episodes(env_id, 3, zero_policy(nu), seed=seed + 1100, env=env)
-        sets["small random (0.1)"] = collect_episodes(env_id, 3, small_random_policy(nu), seed=seed + 1200, env=env)
-        still = hold_still_policy(env)
+                    env_id, noisy_episodes, expert, seed=seed + 100 * i, action_noise=level, progress=tally)
+        sets["random"] = collect_episodes(env_id, 10, random_policy(), seed=seed + 1000, env=env, progress=tally)
+        sets["zero action"] = collect_episodes(env_id, 3, zero_policy(nu), seed=seed + 1100, env=env, progress=tally)
+        sets["small random (0.1)"] = collect_episodes(env_id, 3, small_random_policy(nu), seed=seed + 1200, env=env,
+                                                      progress=tally)
         if still is not None:
-            sets["hold still (PD)"] = collect_episodes(env_id, 3, still, seed=seed + 1300, env=env)
+            sets["hold still (PD)"] = collect_episodes(env_id, 3, still, seed=seed + 1300, env=env, progress=tally)
         return sets
     finally:
         env.close()
@@ -165,7 +173,7 @@ def trap_audit(model, forms: dict, sets: dict, *, h_grid=H_GRID) -> dict:
 
 
 def _margin(learned: dict) -> dict:
-    expert = learned.get("expert (held out)")
+    expert = learned.get(EXPERT)
     little = {k: v for k, v in learned.items() if k in DO_LITTLE}
     if expert is None or "random" not in learned or not little:
         return {"trap_margin": None, "worst_do_little": None}
@@ -175,13 +183,18 @@ def _margin(learned: dict) -> dict:
 
 
 def audit_table(audit: dict) -> str:
-    """The audit as a Markdown table: learned return per behaviour and form, the margins last."""
+    """The audit as a Markdown table: learned return per behaviour and form, the margins last.
+
+    The expert's row says which episodes it is (:func:`margin_basis`): ``reward train``'s
+    held-out demos or ``reward calibrate``'s fresh rollouts, the margins' other end.
+    """
     forms = list(audit["forms"])
     lines = ["| behaviour | episodes | mean length | env return | " + " | ".join(f"`{f}`" for f in forms) + " |",
              "|---|---|---|---|" + "---|" * len(forms)]
     for name, b in audit["behaviours"].items():
         cells = [f"{audit['forms'][f]['learned_return'][name]:.1f}" for f in forms]
-        lines.append(f"| {name} | {b['episodes']} | {b['length_mean']:.0f} | {b['env_return_mean']:.1f} | "
+        label = f"expert: {margin_basis(audit)}" if name == EXPERT else name
+        lines.append(f"| {label} | {b['episodes']} | {b['length_mean']:.0f} | {b['env_return_mean']:.1f} | "
                      + " | ".join(cells) + " |")
     margins = []
     for f in forms:
@@ -212,7 +225,8 @@ def run_audit(model, *, expert_episodes=None, expert_source: str = "held-out dem
     ``expert_episodes`` are the expert's side of the margin, ``expert_source`` says what
     they are (recorded with the audit). ``expert`` (builtin, a path or Hub id; None to
     skip) rolls out the noisy-expert behaviours; without an expert for the env they are
-    left out with a note.
+    left out with a note. ``progress``: a stage's ``advance(done, total, **fields)``, told as
+    each rollout ends (:mod:`~ilflow_hub.reward.trainlog`).
     """
     import sys
 
@@ -231,11 +245,7 @@ def run_audit(model, *, expert_episodes=None, expert_source: str = "held-out dem
             print(f"note: trap audit without noisy-expert behaviours ({e})", file=sys.stderr)
         finally:
             env.close()
-    if progress is not None:
-        progress("trap audit: rolling out behaviours")
-    sets = audit_behaviours(env_id, expert_episodes=expert_episodes, expert=policy)
-    if progress is not None:
-        progress("trap audit: scoring")
+    sets = audit_behaviours(env_id, expert_episodes=expert_episodes, expert=policy, progress=progress)
     audit = trap_audit(model, standard_forms(model), sets)
     audit["expert"] = expert if policy is not None else None
     audit["expert_source"] = expert_source
@@ -245,7 +255,7 @@ def run_audit(model, *, expert_episodes=None, expert_source: str = "held-out dem
 
 def margin_basis(audit: dict) -> str:
     """What ``audit``'s trap margins were measured against, e.g. ``1 held-out demo episode``."""
-    count = (audit.get("behaviours") or {}).get("expert (held out)", {}).get("episodes")
+    count = (audit.get("behaviours") or {}).get(EXPERT, {}).get("episodes")
     source = audit.get("expert_source", "held-out demo episodes")  # audits before the field: reward train's
     if count is None:
         return "no expert episodes"

@@ -20,11 +20,18 @@ from ilflow_hub.reward.score import score_episodes
 
 NOISE_RANGE = (0.0, 1.5)  # the paper's noisy-expert set
 FIRST_SEED = 50_000  # far from the seeds demos and evaluations use, so the data is held out
+SET_EPISODES = (10, 40, 20)  # expert, noisy-expert and random episodes
 
 
-def collect_sets(env_id: str, *, expert: str = "builtin", episodes: tuple[int, int, int] = (10, 40, 20),
-                 seed: int = FIRST_SEED) -> dict:
-    """Fresh expert / noisy-expert / random episodes for ``env_id`` from held-out seeds."""
+def collect_sets(env_id: str, *, expert: str = "builtin", episodes: tuple[int, int, int] = SET_EPISODES,
+                 seed: int = FIRST_SEED, progress=None) -> dict:
+    """Fresh expert / noisy-expert / random episodes for ``env_id`` from held-out seeds.
+
+    ``progress`` is a stage's ``advance(done, total, **fields)``
+    (:mod:`~ilflow_hub.reward.trainlog`), told as each episode ends.
+    """
+    from ilflow_hub.reward.trainlog import tally_episodes
+
     from ilflow_hub.demos.collect import ResolvedPolicy, collect_episodes, collect_episodes_batched, resolve_expert
     from ilflow_hub.envs.registry import make_env
 
@@ -32,13 +39,15 @@ def collect_sets(env_id: str, *, expert: str = "builtin", episodes: tuple[int, i
     try:
         policy = resolve_expert(expert, env_id, env)
         n_expert, n_noisy, n_random = episodes
+        tally = tally_episodes(progress, sum(episodes))
         # The expert's episodes run batched (one policy call per step for all of them); the
         # random ones are cheap and keep collect_episodes' single random stream.
         return {
-            "expert": collect_episodes_batched(env_id, n_expert, policy, seed=seed, width=n_expert),
+            "expert": collect_episodes_batched(env_id, n_expert, policy, seed=seed, width=n_expert, progress=tally),
             "noisy": collect_episodes_batched(env_id, n_noisy, policy, seed=seed + 1_000, noise_range=NOISE_RANGE,
-                                              width=n_noisy),
-            "random": collect_episodes(env_id, n_random, ResolvedPolicy(None, "random"), seed=seed + 2_000, env=env),
+                                              width=n_noisy, progress=tally),
+            "random": collect_episodes(env_id, n_random, ResolvedPolicy(None, "random"), seed=seed + 2_000, env=env,
+                                       progress=tally),
         }
     finally:
         env.close()
@@ -123,7 +132,8 @@ def draw(reward, sets: dict, out: str | Path, *, title: str = "") -> Path:
 
     fig, (ax_traj, ax_step) = plt.subplots(1, 2, figsize=(11, 4.4))
     cmap = plt.get_cmap("plasma_r")
-    styles = {"expert": ("black", "expert (held out)"), "random": ("tab:green", "random")}
+    styles = {"expert": ("black", f"expert ({len(sets.get('expert', []))} fresh episodes)"),
+              "random": ("tab:green", "random")}
     noisy = sets.get("noisy", [])
     levels = np.array([ep.action_noise or 0.0 for ep in noisy])
     norm = matplotlib.colors.Normalize(vmin=NOISE_RANGE[0], vmax=NOISE_RANGE[1])

@@ -15,12 +15,14 @@ CONTRAST_SEED = 93_000  # reset seeds and action draws of the degenerate behavio
 CONTRAST_EPISODES = {"uniform random": 60, "zero actions": 10, "0.1 x uniform random": 20}
 
 
-def degenerate_states(env_id: str, *, seed: int = CONTRAST_SEED) -> tuple[np.ndarray, np.ndarray, dict]:
+def degenerate_states(env_id: str, *, seed: int = CONTRAST_SEED, progress=None) -> tuple[np.ndarray, np.ndarray, dict]:
     """States of degenerate behaviour from the env's resets: uniform-random, zero and small actions.
 
     Args:
         env_id: the gymnasium env.
         seed: first reset seed (each behaviour starts 1000 further on).
+        progress: told ``progress(done, env_return)`` as each episode ends
+            (:func:`~ilflow_hub.reward.trainlog.tally_episodes` counts across the behaviours).
 
     Returns:
         ``s, s_next`` (float32, ``(M, d)``: the flow is fitted on transitions, its state
@@ -37,7 +39,8 @@ def degenerate_states(env_id: str, *, seed: int = CONTRAST_SEED) -> tuple[np.nda
                                                "0.1 x uniform random": small_random_policy(nu)}
         episodes = []
         for i, (name, count) in enumerate(CONTRAST_EPISODES.items()):
-            episodes += collect_episodes(env_id, count, policies[name], seed=seed + 1_000 * i, env=env)
+            episodes += collect_episodes(env_id, count, policies[name], seed=seed + 1_000 * i, env=env,
+                                         progress=progress)
     finally:
         env.close()
     s = np.concatenate([ep.states[:-1] for ep in episodes]).astype(np.float32)

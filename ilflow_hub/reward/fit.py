@@ -1,28 +1,27 @@
 """``ilflow reward train``: a demo set in, a reward artifact out (weights, config, card, figure).
 
-Steps: load the demo set (pinned to its commit when it comes from the Hub), hold out
-episodes for validation, fit the noise-conditioned flow (:func:`ilflow_hub.flow.train_flow`),
-measure the calibration numbers that policy training's shaping reads (median log-prob of
-held-out expert transitions at h = 0 and of uniform-random rollouts at h = h_max, and
-both sets' median contrast), draw
-the paper's Figure 2 when an expert is available to roll out, and publish the directory
-atomically with its model card.
+Stages: load the demo set (pinned to its commit when it comes from the Hub) and hold out
+episodes for validation; fit the noise-conditioned flow (:func:`ilflow_hub.flow.train_flow`)
+and, for the `contrast` form, roll out degenerate behaviour and fit its flow; measure the
+calibration numbers that policy training's shaping reads (median log-prob of held-out
+expert transitions at h = 0 and of uniform-random rollouts at h = h_max, and both sets'
+median contrast); run the trap audit; draw the paper's Figure 2 when an expert is
+available to roll out; write the weights, the model card, the log (``metrics.jsonl``) and
+its curves (``curves.png``), and publish the directory atomically. Each stage is timed,
+logged and shown as it goes (:mod:`ilflow_hub.reward.trainlog`).
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from ilflow_hub import __version__
 from ilflow_hub.atomic import atomic_dir, check_free
 from ilflow_hub.errors import IlflowError
+from ilflow_hub.reward.trainlog import CURVES_FILE, METRICS_FILE, TrainLog, tally_episodes
 
 RANDOM_SEED = 90_000  # reset seeds of the random rollouts used for the floor
 RANDOM_EPISODES = 10
@@ -35,6 +34,8 @@ def validation_split(episodes: int) -> tuple[list[int], list[int]]:
 
 
 def _medians(model, s: np.ndarray, s_next: np.ndarray, h: float) -> dict:
+    import torch
+
     with torch.no_grad():
         lp = model.flow.log_probs(torch.from_numpy(s), torch.from_numpy(s_next), h).double().numpy()
     out = {"conditional": float(np.median(lp[0]))}
@@ -43,14 +44,15 @@ def _medians(model, s: np.ndarray, s_next: np.ndarray, h: float) -> dict:
     return out
 
 
-def shaping_numbers(model, s_expert: np.ndarray, s_next_expert: np.ndarray, env_id: str) -> dict:
-    """The numbers :class:`~ilflow_hub.reward.shaping.RewardShaping` reads from the config."""
+def shaping_numbers(model, s_expert: np.ndarray, s_next_expert: np.ndarray, env_id: str, *, progress=None) -> dict:
+    """The numbers :class:`~ilflow_hub.reward.shaping.RewardShaping` reads from the config; ``progress(done,
+    env_return)`` is told each random rollout."""
     from ilflow_hub.demos.collect import collect_episodes
     from ilflow_hub.reward.audit import random_policy
 
     h_max = float(model.config["h_max"])
     expert = _medians(model, s_expert, s_next_expert, 0.0)
-    random_eps = collect_episodes(env_id, RANDOM_EPISODES, random_policy(), seed=RANDOM_SEED)
+    random_eps = collect_episodes(env_id, RANDOM_EPISODES, random_policy(), seed=RANDOM_SEED, progress=progress)
     random = _medians(model, *_transitions(random_eps), h_max)
     if model.has_contrast:
         expert["contrast"] = _contrast_median(model, s_next_expert)
@@ -65,6 +67,8 @@ def shaping_numbers(model, s_expert: np.ndarray, s_next_expert: np.ndarray, env_
 
 def _contrast_median(model, s_next: np.ndarray) -> float:
     """Median of ``log p̃(s') − log p̃_D(s')`` at h = 0 (the `contrast` form's log ratio)."""
+    import torch
+
     s_next = torch.from_numpy(np.ascontiguousarray(s_next, np.float32))
     h0 = torch.zeros(len(s_next))
     ratio = model.state_log_prob(s_next, h0) - model.contrast_log_prob(s_next, h0)
@@ -110,58 +114,92 @@ def train_reward(
     device: str = "cpu",
     calibrate_expert: str | None = "builtin",
     overwrite: bool = False,
-    progress: Callable[[int, float, float | None], None] | None = None,
-    stage: Callable[[str], None] | None = None,
+    progress=None,
 ) -> dict:
     """Fit a flow reward to ``dataset`` and write the artifact to ``out``; returns a summary dict.
 
     The flows fitted are the ones a form reads: the noise-conditioned transition flow
     (``paper``) and, with ``state_flow``, the state flow; with ``contrast`` (and the state
     flow) the state flow of degenerate behaviour that the default form ``contrast``
-    divides by.
+    divides by. The artifact holds the log, ``metrics.jsonl`` (every epoch of each fit,
+    each stage's wall time: :mod:`~ilflow_hub.reward.trainlog`), and its curves,
+    ``curves.png``. ``progress`` is told each stage's progress as it goes
+    (``begin``/``advance``/``end``, :mod:`~ilflow_hub.reward.trainlog`); None: silent.
     """
-    from ilflow_hub.demos import load_demos
-    from ilflow_hub.flow import FlowConfig, train_flow
-    from ilflow_hub.reward import FlowRewardModel
-    from ilflow_hub.reward.card import write_card
-
     from ilflow_hub.checks import at_least, finite, seed as check_seed
 
     at_least("--epochs", epochs)
     finite("--h-max", h_max, 0.0)
     at_least("--first-episodes", episodes)
     check_seed("--seed", seed)
-    from ilflow_hub.devices import resolve_device
+    log = TrainLog(progress)
+    with log.stage("load demos", message=f"importing torch and LeRobot, reading {dataset}"):
+        from ilflow_hub.demos import load_demos
+        from ilflow_hub.devices import resolve_device
 
-    device = resolve_device(device)  # before anything is read or written
-    out = check_free(out, overwrite=overwrite, what="reward model",
-                     inputs=[dataset] + ([calibrate_expert] if calibrate_expert not in (None, "none", "builtin") else []))
-    demos = load_demos(dataset)
-    eps = demos.episodes
-    if episodes is not None:
-        if episodes < 1 or episodes > len(eps):
-            raise IlflowError(f"--first-episodes {episodes}: the dataset has {len(eps)} episodes")
-        eps = eps[:episodes]
-    train_idx, val_idx = validation_split(len(eps))
-    demos.episodes = eps
-    s, s_next = demos.transitions(train_idx)
-    val = demos.transitions(val_idx) if val_idx else None
+        device = resolve_device(device)  # before anything is read or written
+        inputs = [dataset] + ([calibrate_expert] if calibrate_expert not in (None, "none", "builtin") else [])
+        out = check_free(out, overwrite=overwrite, what="reward model", inputs=inputs)
+        demos = load_demos(dataset)
+        eps = demos.episodes
+        if episodes is not None:
+            if episodes < 1 or episodes > len(eps):
+                raise IlflowError(f"--first-episodes {episodes}: the dataset has {len(eps)} episodes")
+            eps = eps[:episodes]
+        train_idx, val_idx = validation_split(len(eps))
+        demos.episodes = eps
+        s, s_next = demos.transitions(train_idx)
+        val = demos.transitions(val_idx) if val_idx else None
+    with atomic_dir(out, overwrite=overwrite, what="reward model", inputs=inputs) as tmp:
+        log.write_to(tmp)
+        summary = _fit_into(tmp, log, demos, eps, (s, s_next), val, train_idx, val_idx, epochs=epochs, h_max=h_max,
+                            noise=noise, state_flow=state_flow, contrast=contrast, seed=seed, device=device,
+                            calibrate_expert=calibrate_expert)
+    summary.update(path=str(out), metrics=str(out / METRICS_FILE), curves=str(out / CURVES_FILE),
+                   stage_seconds=log.seconds)
+    return summary
+
+
+def _fit_progress(advance):
+    """:func:`~ilflow_hub.flow.train_flow`'s per-epoch callback, told to a stage's ``advance``."""
+    def on_epoch(epoch: int, train_ll: float, val_ll: float | None) -> None:
+        advance(epoch, train_ll=train_ll, **({} if val_ll is None else {"val_ll": val_ll}))
+
+    return on_epoch
+
+
+def _fit_into(tmp: Path, log: TrainLog, demos, eps, train, val, train_idx, val_idx, *, epochs, h_max, noise,
+              state_flow, contrast, seed, device, calibrate_expert) -> dict:
+    """:func:`train_reward`'s stages after loading, writing into the artifact's temporary directory ``tmp``."""
+    from ilflow_hub.flow import FlowConfig, train_flow
+    from ilflow_hub.reward import FlowRewardModel
+    from ilflow_hub.reward.card import write_card
+
+    s, s_next = train
     config = FlowConfig(epochs=epochs, h_max=h_max, noise=noise, state_flow=state_flow)
-    stages = _Stages(stage)
-    with stages("main flow"):
-        flow, history = train_flow(s, s_next, config, val=val, seed=seed, progress=progress, device=device)
+    flows = "p(s'|s,h) and p(s'|h)" if state_flow else "p(s'|s,h)"
+    with log.stage("main flow", total=epochs, unit="epochs", message=f"fitting {flows} to {len(s)} transitions") \
+            as advance:
+        flow, history = train_flow(s, s_next, config, val=val, seed=seed, progress=_fit_progress(advance),
+                                   device=device)
+        log.log_fit("main flow", history, epochs)
     contrast_flow, contrast_info = None, None
     if contrast and state_flow:
-        from ilflow_hub.reward.degenerate import degenerate_states
+        from ilflow_hub.reward.degenerate import CONTRAST_EPISODES, degenerate_states
 
-        with stages("contrast flow", "contrast flow: states of uniform-random, zero and small actions from resets"):
-            s_deg, s_next_deg, contrast_info = degenerate_states(demos.env_id)
-            # Only its state density is read (form `contrast`): no transition flow to fit.
-            contrast_config = FlowConfig(epochs=side_epochs(epochs, len(s), len(s_deg), CONTRAST_STEP_SHARE),
-                                         h_max=h_max, noise=noise,
-                                         state_flow=True, transition_flow=False)
+        total = sum(CONTRAST_EPISODES.values())
+        with log.stage("contrast data", total=total, unit="episodes",
+                       message="uniform-random, zero and small actions from resets") as advance:
+            s_deg, s_next_deg, contrast_info = degenerate_states(demos.env_id,
+                                                                 progress=tally_episodes(advance, total))
+        # Only its state density is read (form `contrast`): no transition flow to fit.
+        contrast_config = FlowConfig(epochs=side_epochs(epochs, len(s), len(s_deg), CONTRAST_STEP_SHARE),
+                                     h_max=h_max, noise=noise, state_flow=True, transition_flow=False)
+        with log.stage("contrast flow", total=contrast_config.epochs, unit="epochs",
+                       message=f"fitting p_D(s') to {len(s_deg)} states") as advance:
             contrast_flow, deg_history = train_flow(s_deg, s_next_deg, contrast_config, seed=seed + 2,
-                                                    device=device)
+                                                    progress=_fit_progress(advance), device=device)
+            log.log_fit("contrast flow", deg_history, contrast_config.epochs)
         contrast_info = {"data": contrast_info,
                          "training": {"epochs_run": deg_history["epochs_run"], "seconds": deg_history["seconds"],
                                       "final_train_ll": deg_history["train_ll"][-1]}}
@@ -188,8 +226,10 @@ def train_reward(
                                       "device": str(device), "library_version": __version__},
                             contrast=contrast_flow, contrast_info=contrast_info)
     s_cal, s_next_cal = val if val is not None else (s, s_next)
-    with stages("shaping numbers"):
-        model.config["calibration"] = shaping_numbers(model, s_cal, s_next_cal, demos.env_id)
+    with log.stage("shaping numbers", total=RANDOM_EPISODES, unit="episodes",
+                   message="medians of held-out expert transitions and of random rollouts") as advance:
+        model.config["calibration"] = shaping_numbers(model, s_cal, s_next_cal, demos.env_id,
+                                                      progress=tally_episodes(advance, RANDOM_EPISODES))
     from ilflow_hub.reward.audit import margin_basis, run_audit
     from ilflow_hub.reward.shaping import default_form, shapings
 
@@ -197,22 +237,30 @@ def train_reward(
     model.config["shaping"] = {name: shaping.to_dict() for name, shaping in shapings(model).items()}
     model.config["default_form"] = default_form(model)
 
-    with stages("trap audit"):
+    with log.stage("trap audit", unit="episodes",
+                   message="rolling out and scoring random, do-little and noisy-expert behaviours") as advance:
         model.config["audit"] = run_audit(model, expert_episodes=[eps[i] for i in val_idx] or eps[-1:],
                                           expert_source="held-out demo episodes" if val_idx else
                                           "demo episodes (none held out: the last, trained on)",
-                                          expert=calibrate_expert, progress=stage)
+                                          expert=calibrate_expert, progress=advance)
 
     figure_numbers = None
-    with atomic_dir(out, overwrite=overwrite, what="reward model") as tmp:
-        if calibrate_expert and calibrate_expert != "none":
-            with stages("calibration figure", "calibration figure: rolling out expert, noisy and random episodes"):
-                figure_numbers = _calibrate_into(model, tmp, calibrate_expert)
-            model.config["calibration"]["figure"] = figure_numbers
+    if calibrate_expert and calibrate_expert != "none":
+        from ilflow_hub.reward.calibrate import SET_EPISODES
+
+        with log.stage("calibration figure", total=sum(SET_EPISODES), unit="episodes",
+                       message="rolling out fresh expert, noisy-expert and random episodes, drawing each form's "
+                               "figure") as advance:
+            figure_numbers = _calibrate_into(model, tmp, calibrate_expert, progress=advance)
+        model.config["calibration"]["figure"] = figure_numbers
+    with log.stage("write", message="weights, configs, model card, curves"):
+        from ilflow_hub.viz.curves import write_fit_curves
+
         model.save_pretrained(tmp)
+        write_fit_curves(tmp / METRICS_FILE, tmp / CURVES_FILE, title=f"reward train on {demos.env_id}: "
+                                                                     "log-likelihood per epoch")
         write_card(tmp, model)
     summary = {
-        "path": str(out),
         "env_id": demos.env_id,
         "dataset": dataset_info,
         "epochs_run": history["epochs_run"],
@@ -222,7 +270,6 @@ def train_reward(
         "calibration": model.config["calibration"],
         "trap_margin": {name: f["trap_margin"] for name, f in model.config["audit"]["forms"].items()},
         "trap_margin_basis": margin_basis(model.config["audit"]),
-        "stage_seconds": stages.seconds,
     }
     if figure_numbers:
         from ilflow_hub.reward.calibrate import FIGURE_KEYS
@@ -239,31 +286,14 @@ def train_reward(
     return summary
 
 
-class _Stages:
-    """The wall time of each stage of :func:`train_reward`, told to ``stage`` as each one ends."""
-
-    def __init__(self, stage: Callable[[str], None] | None):
-        self.stage, self.seconds = stage, {}
-
-    @contextlib.contextmanager
-    def __call__(self, name: str, message: str | None = None):
-        if message and self.stage is not None:
-            self.stage(message)
-        started = time.perf_counter()
-        yield
-        self.seconds[name] = round(time.perf_counter() - started, 2)
-        if self.stage is not None:
-            self.stage(f"{name}: {self.seconds[name]:.1f} s")
-
-
-def _calibrate_into(model, directory: Path, expert: str) -> dict | None:
+def _calibrate_into(model, directory: Path, expert: str, progress=None) -> dict | None:
     """Roll out held-out expert / noisy / random sets, draw the default form's figure and the
     paper form's beside it, return the numbers (:func:`~ilflow_hub.reward.calibrate.calibrate_forms`)."""
     from ilflow_hub.reward.calibrate import calibrate_forms, collect_sets
 
     env_id = model.config["env_id"]
     try:
-        sets = collect_sets(env_id, expert=expert)
+        sets = collect_sets(env_id, expert=expert, progress=progress)
     except IlflowError as e:
         import sys
 
