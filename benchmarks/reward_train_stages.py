@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import torch
@@ -39,7 +38,8 @@ def card_numbers(reward_dir: Path) -> dict:
 
 def row_of(summary: dict, reward_dir: Path, label: str, commit: str) -> dict:
     stages = summary["stage_seconds"]
-    total = sum(stages.values())
+    # the stages the target was set over (loading the demos and writing the folder are timed since, apart)
+    total = sum(v for k, v in stages.items() if k not in ("load demos", "write"))
     return {"label": label, "commit": commit, "stage_seconds": stages, "total_s": round(total, 1),
             "ratio_total_over_main_flow": round(total / stages["main flow"], 3), **card_numbers(reward_dir)}
 
@@ -53,7 +53,10 @@ def main() -> None:
     torch.set_num_threads(1)
     from ilflow_hub.reward.fit import train_reward
 
-    summary = train_reward(args.dataset, args.out, stage=lambda msg: print(msg, file=sys.stderr, flush=True))
+    from ilflow_hub.cli.progress import stage_progress
+
+    with stage_progress() as progress:
+        summary = train_reward(args.dataset, args.out, progress=progress)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=Path(__file__).parent).stdout.strip()
     row = row_of(summary, args.out, args.label, commit)
