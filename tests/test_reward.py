@@ -403,3 +403,28 @@ def test_a_format_2_reward_loads_with_its_contrast_form():
     assert set(recorded) > set(shapings(model)) == {"contrast", "paper"}
     for name, shaping in shapings(model).items():
         assert shaping == RewardShaping.from_dict(recorded[name])
+
+
+def test_a_push_carries_the_training_log_and_a_pull_brings_it_back(hub_server, hub_env, tmp_path):
+    """`reward train`'s metrics.jsonl and curves.png are part of the artifact: pushed, pulled, and the pulled
+    folder loads (the loader reads only the safetensors and the JSON configs)."""
+    import shutil
+    import subprocess
+    import sys
+
+    reward = tmp_path / "reward"
+    shutil.copytree(Path(__file__).parent / "data" / "reward-format2-hopper", reward)
+    log = '{"kind": "epoch", "stage": "main flow", "epoch": 1, "total": 1, "train_ll": -1.5, "val_ll": null}\n'
+    (reward / "metrics.jsonl").write_text(log)
+
+    def ilflow(*args):
+        proc = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", *args], cwd=tmp_path, env=hub_env,
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        return proc
+
+    pushed = ilflow("reward", "push", "alice/flow-log", "reward", "--json")
+    assert "not pushed" not in pushed.stderr
+    ilflow("reward", "pull", "alice/flow-log", "--local-dir", "pulled", "--json")
+    assert (tmp_path / "pulled" / "metrics.jsonl").read_text() == log
+    FlowRewardModel.from_pretrained(tmp_path / "pulled")
