@@ -136,11 +136,12 @@ def push(
     """
     repo_id, revision, folder, deprecation = push_target("ilflow policy push", repo, path, revision)
     from ilflow_hub.cli.output import report_pushed
+    from ilflow_hub.policy import load_policy
     from ilflow_hub.policy.card import push_policy
 
     folder = _policy_dir(folder)
-    report_pushed(folder, push_policy(folder, repo_id, revision=revision, private=private), revision=revision,
-                  deprecation=deprecation, as_json=as_json)
+    pushed = push_policy(load_policy(folder), repo_id, revision=revision, private=private)
+    report_pushed(folder, pushed, revision=revision, deprecation=deprecation, as_json=as_json)
 
 
 @app.command()

@@ -166,13 +166,41 @@ def test_an_experts_card_blocks_run_as_written(tmp_path):
     assert (tmp_path / "Pendulum-v1-demos" / "meta" / "info.json").is_file()
 
 
-def test_the_dataset_cards_blocks_run_as_written(shared, hub_smoke_env, tmp_path):
-    """The card LeRobot's push wrote for the README's demos, downloaded from the Hub as a user sees it."""
+def download_card(repo_id: str, env: dict[str, str], dest: Path, repo_type: str = "model") -> Path:
+    """The README.md a push left in ``repo_id``, downloaded from the Hub as a user sees it, alone in ``dest``."""
     fetch = ("import sys; from huggingface_hub import hf_hub_download; "
-             "print(hf_hub_download('user/pendulum-demos', 'README.md', repo_type='dataset', local_dir=sys.argv[1]))")
-    proc = subprocess.run([sys.executable, "-c", fetch, str(tmp_path / "card")], env=hub_smoke_env,
+             "print(hf_hub_download(sys.argv[1], 'README.md', repo_type=sys.argv[2], local_dir=sys.argv[3]))")
+    proc = subprocess.run([sys.executable, "-c", fetch, repo_id, repo_type, str(dest)], env=env,
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    card = Path(proc.stdout.strip().splitlines()[-1])
-    assert "bash" in run_card(card, hub_smoke_env)
+    return Path(proc.stdout.strip().splitlines()[-1])
+
+
+def test_the_dataset_cards_blocks_run_as_written(shared, hub_smoke_env, tmp_path):
+    """The card LeRobot's push wrote for the README's demos."""
+    card = download_card("user/pendulum-demos", hub_smoke_env, tmp_path / "card", repo_type="dataset")
+    assert run_card(card, hub_smoke_env) == ["python", "bash", "json", "bibtex"]
+    assert (card.parent / "pendulum-demos" / "meta" / "info.json").is_file()  # its pull command
     assert (card.parent / "reward" / "model.safetensors").is_file()
+
+
+def test_the_dataset_cards_blocks_run_as_written_on_disk(chain):
+    """The card `demos collect` wrote into the README's demos, before any push."""
+    assert run_card(chain / "demos" / "README.md", smoke_env()) == ["python", "bash", "json", "bibtex"]
+    assert (chain / "Pendulum-v1-reward" / "model.safetensors").is_file()
+
+
+def test_the_pushed_reward_cards_blocks_run_as_written(shared, hub_smoke_env, tmp_path):
+    """The card `reward push` wrote for the README's reward: it pulls the reward, then trains on it."""
+    card = download_card("user/pendulum-flow", hub_smoke_env, tmp_path / "card")
+    assert run_card(card, hub_smoke_env) == ["bash", "python", "python"]
+    assert (card.parent / "pendulum-flow" / "model.safetensors").is_file()
+    assert json.loads((card.parent / "Pendulum-v1-policy" / "run.json").read_text())["reward"]["repo_id"] == \
+        "user/pendulum-flow"
+
+
+def test_the_pushed_policy_cards_blocks_run_as_written(shared, hub_smoke_env, tmp_path):
+    """The card `policy push` wrote for the README's run: it pulls the policy and evaluates it."""
+    card = download_card("user/pendulum-policy", hub_smoke_env, tmp_path / "card")
+    assert run_card(card, hub_smoke_env) == ["bash", "python", "json"]
+    assert (card.parent / "pendulum-policy" / "model.safetensors").is_file()

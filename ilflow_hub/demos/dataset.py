@@ -271,7 +271,7 @@ def write_demos(
         (tmp / spec.META_FILE).write_text(json.dumps(meta, indent=2) + "\n")
         from ilflow_hub.demos.card import write_card
 
-        write_card(tmp, DemoSet(env_id=env_id, state_names=list(env.state_names), episodes=episodes, meta=meta))
+        write_card(tmp)
     return out
 
 

@@ -105,16 +105,14 @@ def _evaluate_lines(env_id: str, folder: str, ev: dict, *, imitation: bool, h_ac
     ]
 
 
-def push_policy(folder, repo_id: str, *, revision: str | None = None, private: bool = False):
-    """Push the policy artifact at ``folder`` with a card whose blocks pull it from ``repo_id``.
+def push_policy(policy, repo_id: str, *, revision: str | None = None, private: bool = False):
+    """Push a loaded policy artifact (:func:`~ilflow_hub.policy.load_policy`, which refuses a broken one)
+    with a card whose blocks pull it from ``repo_id``; its folder's own card is left as it is.
 
-    The policy is loaded first (a broken one is never published); the folder's own card is
-    left as it is. Returns :class:`~ilflow_hub.hub.Pushed`.
+    Returns :class:`~ilflow_hub.hub.Pushed`.
     """
     from ilflow_hub.hub import push_model
-    from ilflow_hub.policy.artifact import load_policy
 
-    policy = load_policy(folder)
     hub_ref = repo_id if revision in (None, "main") else f"{repo_id}@{revision}"
-    return push_model(folder, repo_id, revision=revision, private=private,
+    return push_model(policy.path, repo_id, revision=revision, private=private,
                       card=policy_card_text(policy.config, hub_ref))
