@@ -75,9 +75,9 @@ def train(
                               calibrate_expert=calibrate_with, overwrite=overwrite, progress=progress, device=device)
     if push:
         from ilflow_hub.cli.output import note_skipped
-        from ilflow_hub.hub import push_model
+        from ilflow_hub.reward.card import push_reward
 
-        pushed = push_model(out, push)
+        pushed = push_reward(out, push)
         note_skipped(out, pushed)
         result.update(repo_id=pushed.repo_id, commit=pushed.commit)
     emit(result, train_summary(result), as_json=as_json)
