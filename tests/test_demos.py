@@ -403,9 +403,11 @@ def test_cli_push_pull_round_trip_is_byte_identical_and_pinned(hub_server, hub_e
     assert json.loads(old_name.stdout)["commit"] == pulled["commit"]
     assert pulled["commit"] == pushed["commit"] and len(pulled["commit"]) == 40
     for f in sorted(small_dataset.rglob("*")):
-        if f.is_file():
+        if f.is_file() and f.name != "README.md":  # the card: the one on disk uses its folder, the pushed one the repo
             rel = f.relative_to(small_dataset)
             assert (tmp_path / "pulled" / rel).read_bytes() == f.read_bytes(), rel
+    assert "ilflow reward train --dataset . " in (small_dataset / "README.md").read_text()  # `demos convert` wrote it
+    assert "ilflow demos pull alice/ip-demos " in (tmp_path / "pulled" / "README.md").read_text()
     # info on the Hub id records the revision it resolved
     proc = cli("demos", "info", "alice/ip-demos", "--json")
     assert proc.returncode == 0, proc.stderr
