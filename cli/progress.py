@@ -76,15 +76,17 @@ def step_progress(total: int, description: str) -> Iterator[Callable[..., None]]
 class StageProgress:
     """A command's stages, one after another, on stderr.
 
-    On a terminal each stage is a rich row (bar, count, fields, elapsed) that stays, with its
-    time, once the stage ends; in a log a stage is a line as it begins, a line per 5 % of its
-    work and a line ``STAGE: 1.2 s`` as it ends. The library's stages report through
-    ``begin``/``advance``/``end`` (:mod:`ilflow_hub.reward.trainlog`); a command's own through
-    :meth:`stage`.
+    On a terminal each stage is a rich row (bar, count, fields, elapsed) from the moment it
+    begins, kept with its time once it ends; in a log a stage is a line saying what it does, a
+    line per 5 % of its work and a line ``STAGE: 1.2 s`` as it ends. A log's first line of a
+    stage waits for its first progress (or its end), and a failed command's unfinished rows are
+    taken off the terminal: a bad input found as a stage starts stays the one line of its
+    error. The library's stages report through ``begin``/``advance``/``end``
+    (:mod:`ilflow_hub.reward.trainlog`); a command's own through :meth:`stage`.
     """
 
     def __init__(self, bar=None):
-        self._bar, self._tasks, self._totals, self._lines = bar, {}, {}, {}
+        self._bar, self._tasks, self._totals, self._lines, self._said = bar, {}, {}, {}, {}
 
     def begin(self, stage: str, total: int | None = None, unit: str = "", message: str = "") -> None:
         self._totals[stage] = total
@@ -93,8 +95,13 @@ class StageProgress:
             return
         count = f"{total} {unit}".strip() if total else ""
         said = "; ".join(x for x in (message, count) if x)
-        print(f"{stage}: {said}" if said else stage, file=sys.stderr, flush=True)
+        self._said[stage] = f"{stage}: {said}" if said else stage  # printed once the stage has done something
         self._lines[stage] = _log_lines(total or 0, stage)
+
+    def _say(self, stage: str) -> None:
+        said = self._said.pop(stage, None)
+        if said is not None:
+            print(said, file=sys.stderr, flush=True)
 
     def advance(self, stage: str, done: int, total: int | None = None, **fields) -> None:
         if total is not None and total != self._totals.get(stage):  # a total first known as the work starts
@@ -103,15 +110,23 @@ class StageProgress:
         if self._bar is not None:
             self._bar.update(self._tasks[stage], completed=done, total=self._totals[stage], info=_fields_text(fields))
         else:
+            self._say(stage)
             self._lines[stage](done, **fields)
 
     def end(self, stage: str, seconds: float) -> None:
         if self._bar is None:
+            self._say(stage)
             print(f"{stage}: {seconds:.1f} s", file=sys.stderr, flush=True)
             return
-        task, total = self._tasks[stage], self._totals.get(stage) or 1
+        task, total = self._tasks.pop(stage), self._totals.get(stage) or 1
         self._bar.update(task, total=total, completed=total, info=f"done in {seconds:.1f} s")
         self._bar.stop_task(task)
+
+    def drop_unfinished(self) -> None:
+        """Take the rows of the stages that did not end off the terminal (the command failed)."""
+        for task in self._tasks.values():
+            self._bar.remove_task(task)
+        self._tasks.clear()
 
     @contextlib.contextmanager
     def stage(self, name: str, *, total: int | None = None, unit: str = "", message: str = "") -> Iterator[Callable]:
@@ -132,4 +147,9 @@ def stage_progress() -> Iterator[StageProgress]:
 
     with _bar(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[unit]}"),
               TextColumn("{task.fields[info]}"), TimeElapsedColumn(), transient=False) as bar:
-        yield StageProgress(bar)
+        progress = StageProgress(bar)
+        try:
+            yield progress
+        except BaseException:
+            progress.drop_unfinished()
+            raise

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mounts import MOUNTS
+from inprocess import run_ilflow
 
 
 @pytest.fixture(scope="module")
@@ -102,8 +103,7 @@ CASES = [
 
 @pytest.mark.parametrize("args, culprit, output", CASES, ids=[" ".join(c[0][:2]) + f" {i}" for i, c in enumerate(CASES)])
 def test_bad_input_is_one_line_naming_the_culprit(work, args, culprit, output):
-    proc = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", *args], capture_output=True, text=True,
-                          cwd=work, timeout=300)
+    proc = run_ilflow(args, cwd=work, timeout=300)
     assert proc.returncode != 0, proc.stdout
     assert "Traceback" not in proc.stderr, proc.stderr
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
@@ -125,9 +125,9 @@ def test_ctrl_c_in_reward_train_says_interrupted_and_leaves_nothing(work):
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 600  # a loaded machine can take minutes to import torch and lerobot
     line = ""
-    while time.monotonic() < deadline and "fitting flow" not in line:  # plain progress lines: not a terminal
+    while time.monotonic() < deadline and not line.startswith("main flow: "):  # plain lines: not a terminal
         line = proc.stderr.readline()
-    assert "fitting flow" in line, "reward train printed no progress line"
+    assert line.startswith("main flow: "), "reward train printed no progress line"
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130

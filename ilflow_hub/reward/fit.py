@@ -127,11 +127,13 @@ def train_reward(
     (``begin``/``advance``/``end``, :mod:`~ilflow_hub.reward.trainlog`); None: silent.
     """
     from ilflow_hub.checks import at_least, finite, seed as check_seed
+    from ilflow_hub.flow import FlowConfig
 
     at_least("--epochs", epochs)
     finite("--h-max", h_max, 0.0)
     at_least("--first-episodes", episodes)
     check_seed("--seed", seed)
+    config = FlowConfig(epochs=epochs, h_max=h_max, noise=noise, state_flow=state_flow)  # checked before any work
     log = TrainLog(progress)
     with log.stage("load demos", message=f"importing torch and LeRobot, reading {dataset}"):
         from ilflow_hub.demos import load_demos
@@ -152,9 +154,8 @@ def train_reward(
         val = demos.transitions(val_idx) if val_idx else None
     with atomic_dir(out, overwrite=overwrite, what="reward model", inputs=inputs) as tmp:
         log.write_to(tmp)
-        summary = _fit_into(tmp, log, demos, eps, (s, s_next), val, train_idx, val_idx, epochs=epochs, h_max=h_max,
-                            noise=noise, state_flow=state_flow, contrast=contrast, seed=seed, device=device,
-                            calibrate_expert=calibrate_expert)
+        summary = _fit_into(tmp, log, config, demos, eps, (s, s_next), val, train_idx, val_idx, contrast=contrast,
+                            seed=seed, device=device, calibrate_expert=calibrate_expert)
     summary.update(path=str(out), metrics=str(out / METRICS_FILE), curves=str(out / CURVES_FILE),
                    stage_seconds=log.seconds)
     return summary
@@ -168,15 +169,16 @@ def _fit_progress(advance):
     return on_epoch
 
 
-def _fit_into(tmp: Path, log: TrainLog, demos, eps, train, val, train_idx, val_idx, *, epochs, h_max, noise,
-              state_flow, contrast, seed, device, calibrate_expert) -> dict:
-    """:func:`train_reward`'s stages after loading, writing into the artifact's temporary directory ``tmp``."""
+def _fit_into(tmp: Path, log: TrainLog, config, demos, eps, train, val, train_idx, val_idx, *, contrast, seed, device,
+              calibrate_expert) -> dict:
+    """:func:`train_reward`'s stages after loading, writing into the artifact's temporary directory ``tmp``;
+    ``config`` is the main flow's :class:`~ilflow_hub.flow.FlowConfig`."""
     from ilflow_hub.flow import FlowConfig, train_flow
     from ilflow_hub.reward import FlowRewardModel
     from ilflow_hub.reward.card import write_card
 
     s, s_next = train
-    config = FlowConfig(epochs=epochs, h_max=h_max, noise=noise, state_flow=state_flow)
+    epochs, h_max, noise, state_flow = config.epochs, config.h_max, config.noise, config.state_flow
     flows = "p(s'|s,h) and p(s'|h)" if state_flow else "p(s'|s,h)"
     with log.stage("main flow", total=epochs, unit="epochs", message=f"fitting {flows} to {len(s)} transitions") \
             as advance:
