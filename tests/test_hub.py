@@ -541,6 +541,9 @@ def test_model_push_and_pull_commands_follow_hf(hub_server, hub_env, tmp_path):
     again = ok(ilflow(hub_env, tmp_path, "reward", "pull", "alice/flow@exp", "--revision", "exp", "--local-dir",
                       "pulled", "--json"))  # updated in place, same pin
     assert again["commit"] == branch["commit"] and again["revision"] == "exp"
+    offline = ok(ilflow({**hub_env, "HF_HUB_OFFLINE": "1"}, tmp_path, "reward", "pull", "alice/flow@exp",
+                        "--local-dir", "pulled", "--json"))  # what the earlier pull left answers
+    assert offline["commit"] == branch["commit"] and offline["path"] == "pulled"
     one_line_usage_error(ilflow(hub_env, tmp_path, "reward", "pull", "alice/flow@exp", "--revision", "main"),
                          "names revision 'exp' and --revision says 'main'")
     (tmp_path / "someones").mkdir()
