@@ -11,7 +11,7 @@ from typing import Annotated
 import typer
 
 from ilflow_hub import checks
-from ilflow_hub.cli import bench, demos, expert, policy, reward
+from ilflow_hub.cli import baseline, bench, demos, expert, policy, reward
 from ilflow_hub.cli.options import checked_by
 
 CONTEXT = {"help_option_names": ["-h", "--help"]}  # inherited by every subcommand's context
@@ -31,6 +31,7 @@ app.add_typer(reward.app, name="reward")
 app.add_typer(policy.app, name="policy")
 app.add_typer(expert.app, name="expert")
 app.add_typer(bench.app, name="bench")
+app.add_typer(baseline.app, name="baseline")
 
 
 def versions() -> dict[str, str | None]:

@@ -35,6 +35,7 @@ from ilflow_hub.errors import IlflowError
 
 SAC_ENV = "sac-env"  # expert train's SAC (classic: discounted, infinite-horizon) on the env's reward: the ceiling
 REWARD_METHODS = ("contrast", "paper")  # IL-flOw reward forms (policy train --form): ours, and the paper's
+BASELINE_METHODS = ("gaifo", "firl-fkl")  # baseline train --method: rewards learned from the demos while SAC trains
 OURS = "contrast"  # the method the report compares with every other (probability of improvement)
 GRID_KEYS = ("envs", "methods", "demos", "seeds", "steps", "preset")
 SETTING_KEYS = ("eval_every", "eval_episodes", "record_every", "reward_epochs", "data_seed")
@@ -43,13 +44,13 @@ DATA_KEYS = ("env", "demos", "dataset", "reward")
 
 
 def methods() -> tuple[str, ...]:
-    """The methods a protocol may name: :data:`REWARD_METHODS` and ``sac-env``.
+    """The methods a protocol may name: :data:`REWARD_METHODS`, :data:`BASELINE_METHODS` and ``sac-env``.
 
     Named here, not read from the reward package's list of forms: a bench fits its cells'
     rewards with ``reward train``'s default flows, which these two forms read, and a
     protocol must keep meaning what it meant when the forms beside them change.
     """
-    return (*REWARD_METHODS, SAC_ENV)
+    return (*REWARD_METHODS, *BASELINE_METHODS, SAC_ENV)
 
 
 @dataclass(frozen=True)

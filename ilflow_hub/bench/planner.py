@@ -5,8 +5,11 @@ A bench directory::
     protocol.toml, protocol.json   the protocol as given, and the settings a rerun must keep
     data/ENV/demosN-seedS/         one cell per (env, demo count, data seed), shared by every
         demos/ reward/ cell.json   method and seed that uses it; cell.json: the pins, once done
+                                   (reward/ only where an IL-flOw method uses the cell: a baseline
+                                   reads the demos alone)
     trials/ENV/METHOD/demosN/PRESET-STEPS/seedK/   an ordinary run directory (policy train's;
-                                   sac-env: expert train's); sac-env has no demosN level
+                                   a baseline: baseline train's; sac-env: expert train's); sac-env
+                                   has no demosN level
     attempts/ID.jsonl              each attempt of a trial or cell: started, failed
     bench.json, bench.md           the report
     iqm.png, profile.png, curves.png   its plots

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ilflow_hub.atomic import atomic_write_text
-from ilflow_hub.bench.config import OURS, SAC_ENV
+from ilflow_hub.bench.config import BASELINE_METHODS, OURS, SAC_ENV
 from ilflow_hub.bench.planner import Trial
 from ilflow_hub.bench.stats import BOOTSTRAP_REPS, BOOTSTRAP_SEED, by_env, group_runs, interval_estimates, \
     probability_of_improvement, score_matrix
@@ -67,6 +67,9 @@ def _learner(trial: Trial, root: Path, run: dict) -> dict:
         config = read_json(root / "best" / "config.json")["training"]["config"]
         return {"trainer": "expert train", "reward": "env", "gamma": config["gamma"],
                 "finite_horizon": config["finite_horizon"], "time_feature": False, "h_action": False}
+    if trial.method in BASELINE_METHODS:
+        return {"trainer": "baseline train", "reward": f"learned while training, {trial.method}",
+                "gamma": run.get("gamma"), "finite_horizon": True, "time_feature": True, "h_action": False}
     shaping = run["shaping"]
     return {"trainer": "policy train", "reward": f"learned, form {shaping.get('form')}", "gamma": run.get("gamma"),
             "finite_horizon": True, "time_feature": True, "h_action": bool(shaping.get("h_action"))}
@@ -96,7 +99,8 @@ def trial_record(trial: Trial, out: Path) -> dict:
     else:
         wall = read_json(root / "summary.json", nonfinite_ok=("$",))["wall_s"]
         cell = trial.data.root(out) / "cell.json"
-        data = {"cell": trial.data.id, **(read_json(cell) if cell.is_file() else {}), "reward_pin": run["reward"]}
+        data = {"cell": trial.data.id, **(read_json(cell) if cell.is_file() else {})}
+        data.update({"demos_pin": run["demos"]} if trial.method in BASELINE_METHODS else {"reward_pin": run["reward"]})
     final_norm = [p["normalized"] for p in last]
     return {
         "id": trial.id, "env": trial.env, "method": trial.method, "demos": trial.demos, "seed": trial.seed,
@@ -204,6 +208,12 @@ def _methods(records: list[dict]) -> list[str]:
                 "use: it is a standard SAC's ceiling at the same budget, warm-up and evaluation seeds, not that "
                 "learner's on the true reward. Its `best` is picked by env return (an oracle's choice); bench.json "
                 "also holds that policy re-evaluated on seeds it was not picked on (`best.held_out`).")
+        elif method in BASELINE_METHODS:
+            lines.append(
+                f"- `{method}`: `ilflow baseline train --method {method}`, the same finite-horizon SAC, preset, "
+                "warm-up and evaluation as the IL-flOw rows (time-to-horizon in the state, no h-action, "
+                f"γ = {gamma}), on a reward learned from the same demos while the agent trains (docs/method.md, Baselines); its "
+                "`best` is picked by the learned return under the reward of that evaluation.")
         else:
             h = {r["learner"]["h_action"] for r in records if r["method"] == method}
             lines.append(
@@ -224,8 +234,9 @@ def markdown(name: str, report: dict) -> str:
              "Normalized true return, (agent − random) / (expert − random); IQM over seeds with 95% stratified "
              f"bootstrap CIs (rliable, {reps} resamples). `final`: the mean of the last {FINAL_EVALS} "
              "evaluations, what the run ends with. `best`: the evaluation of the run's `best/` policy when it was "
-             "picked, by learned return (IL-flOw) or by env return (sac-env). `final / sac-env`: the ratio of final "
-             "IQMs at the same env, steps and preset, where sac-env's is above random.", "",
+             "picked, by learned return (IL-flOw and the baselines) or by env return (sac-env). "
+             "`final / sac-env`: the ratio of final IQMs at the same env, steps and preset, where sac-env's is "
+             "above random.", "",
              "| env | method | demos | steps | preset | seeds | final IQM [95% CI] | best IQM [95% CI] | final / sac-env |",
              "|---|---|---|---|---|---|---|---|---|"]
     for g in agg["per_env"]:

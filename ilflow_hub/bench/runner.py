@@ -29,7 +29,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ilflow_hub.atomic import atomic_write_text
-from ilflow_hub.bench.config import SAC_ENV, Protocol, Settings
+from ilflow_hub.bench.config import BASELINE_METHODS, REWARD_METHODS, SAC_ENV, Protocol, Settings
 from ilflow_hub.bench.planner import DataCell, Trial, plan
 from ilflow_hub.bench.report import is_finished, trial_record, write_report
 from ilflow_hub.errors import IlflowError
@@ -73,46 +73,86 @@ def _logged(out: Path, what: str, work: Callable[[], dict]) -> dict:
     return result
 
 
-def run_cell(cell: DataCell, settings: Settings, out: str | Path) -> dict:
-    """Collect the cell's demos and fit its reward (each skipped when there); return its pins."""
+def cell_demos(cell: DataCell, out: Path) -> str:
+    """Where the cell's demos are: the dataset it was given, or the ones collected into it."""
+    return cell.dataset if cell.dataset is not None else str(cell.root(out) / "demos")
+
+
+def run_cell(cell: DataCell, settings: Settings, out: str | Path, fit_reward: bool = True) -> dict:
+    """Collect the cell's demos and, with ``fit_reward`` (an IL-flOw method uses the cell), fit its
+    reward (each skipped when there); return its pins.
+
+    A cell that only baselines use holds its demos alone; a later bench that runs an IL-flOw
+    method on it fits the reward then.
+    """
     out = Path(out)
     done = cell.root(out) / "cell.json"
     if done.is_file():
-        return read_json(done)
+        info = read_json(done)
+        if "reward" in info or not fit_reward:
+            return info
 
     def work() -> dict:
-        from ilflow_hub.reward.model import load_reward
-
         root = cell.root(out)
         reward = cell.reward
-        if reward is None:
-            dataset = cell.dataset
-            if dataset is None:
-                dataset = str(root / "demos")
-                if not (root / "demos").is_dir():  # written atomically: there means complete
-                    from ilflow_hub.demos.collect import collect
+        if reward is None and cell.dataset is None and not (root / "demos").is_dir():  # written atomically
+            from ilflow_hub.demos.collect import collect
 
-                    collect(cell.env, cell.demos, root / "demos", seed=cell.seed)
+            collect(cell.env, cell.demos, root / "demos", seed=cell.seed)
+        if not fit_reward:
+            return _demos_only(cell, out, done)
+        if reward is None:
             reward = str(root / "reward")
             if not (root / "reward").is_dir():
                 from ilflow_hub.reward.fit import train_reward
 
-                train_reward(dataset, root / "reward", epochs=settings.reward_epochs, episodes=cell.demos,
-                             seed=cell.seed, device="cpu", calibrate_expert="none")
-        model, pin = load_reward(reward)
-        if model.config.get("env_id") != cell.env:
-            raise IlflowError(f"{cell.id}: the reward {reward} is for {model.config.get('env_id')}, not {cell.env}")
-        fitted_on = model.config.get("dataset", {}).get("episodes")
-        if fitted_on is not None and fitted_on != cell.demos:  # its row of the table would name the wrong count
-            raise IlflowError(f"{cell.id}: the reward {reward} was fitted on {fitted_on} demos, not {cell.demos}; "
-                              f"name it in a [[data]] entry with demos = {fitted_on}")
-        info = {"env": cell.env, "demos": cell.demos, "seed": cell.seed, "reward": pin,
-                "dataset": {k: model.config.get("dataset", {}).get(k)
-                            for k in ("source", "repo_id", "revision", "commit", "episodes")}}
-        atomic_write_text(done, json.dumps(info, indent=2) + "\n")
-        return info
+                train_reward(cell_demos(cell, out), root / "reward", epochs=settings.reward_epochs,
+                             episodes=cell.demos, seed=cell.seed, device="cpu", calibrate_expert="none")
+        return _with_reward(cell, reward, done)
 
     return _logged(out, cell.id, work)
+
+
+def _demos_only(cell: DataCell, out: Path, done: Path) -> dict:
+    """``cell.json`` of a cell whose demos are all its trials read (baselines only)."""
+    from ilflow_hub.demos import load_demos
+
+    _refuse_reward_only(cell)
+    demos = load_demos(cell_demos(cell, out))
+    if demos.env_id != cell.env:
+        raise IlflowError(f"{cell.id}: the demos {cell_demos(cell, out)} are of {demos.env_id}, not {cell.env}")
+    if len(demos.episodes) < cell.demos:
+        raise IlflowError(f"{cell.id}: the demos {cell_demos(cell, out)} hold {len(demos.episodes)} episodes, "
+                          f"fewer than {cell.demos}")
+    info = {"env": cell.env, "demos": cell.demos, "seed": cell.seed,
+            "dataset": {"source": demos.source, "repo_id": demos.source if demos.commit else None,
+                        "revision": demos.revision, "commit": demos.commit, "episodes": cell.demos}}
+    atomic_write_text(done, json.dumps(info, indent=2) + "\n")
+    return info
+
+
+def _refuse_reward_only(cell: DataCell) -> None:
+    if cell.reward is not None:
+        raise IlflowError(f"{cell.id}: a baseline learns from the demos, and the cell's [[data]] entry names only "
+                          "a reward; name its dataset instead (the reward is then fitted here)")
+
+
+def _with_reward(cell: DataCell, reward: str, done: Path) -> dict:
+    """``cell.json`` of a cell with a fitted (or given) reward, checked to be the cell's."""
+    from ilflow_hub.reward.model import load_reward
+
+    model, pin = load_reward(reward)
+    if model.config.get("env_id") != cell.env:
+        raise IlflowError(f"{cell.id}: the reward {reward} is for {model.config.get('env_id')}, not {cell.env}")
+    fitted_on = model.config.get("dataset", {}).get("episodes")
+    if fitted_on is not None and fitted_on != cell.demos:  # its row of the table would name the wrong count
+        raise IlflowError(f"{cell.id}: the reward {reward} was fitted on {fitted_on} demos, not {cell.demos}; "
+                          f"name it in a [[data]] entry with demos = {fitted_on}")
+    info = {"env": cell.env, "demos": cell.demos, "seed": cell.seed, "reward": pin,
+            "dataset": {k: model.config.get("dataset", {}).get(k)
+                        for k in ("source", "repo_id", "revision", "commit", "episodes")}}
+    atomic_write_text(done, json.dumps(info, indent=2) + "\n")
+    return info
 
 
 def run_trial(trial: Trial, settings: Settings, out: str | Path, cell: dict | None, gpus: float = 0.0) -> dict:
@@ -133,6 +173,12 @@ def run_trial(trial: Trial, settings: Settings, out: str | Path, cell: dict | No
             from ilflow_hub.experts.train import train_expert
 
             train_expert(trial.env, trial.steps, root, **common)
+        elif trial.method in BASELINE_METHODS:
+            from ilflow_hub.baselines import train_baseline
+
+            _refuse_reward_only(trial.data)
+            train_baseline(trial.method, cell_demos(trial.data, out), trial.env, trial.steps, root,
+                           demo_episodes=trial.demos, **common)
         else:
             from ilflow_hub.imitation.train import train_policy
 
@@ -268,9 +314,10 @@ def _run_on_ray(todo: list[Trial], settings: Settings, out: Path, *, workers: in
         cell_task = ray.remote(run_cell).options(num_cpus=1, **retry)
         trial_task = ray.remote(run_trial).options(num_cpus=1, num_gpus=gpus, **retry)
         cells = {}
+        fit = {t.data.id for t in todo if t.data is not None and t.method in REWARD_METHODS}  # baselines need none
         for trial in todo:
             if trial.data is not None and trial.data.id not in cells:
-                cells[trial.data.id] = cell_task.remote(trial.data, settings, str(out))
+                cells[trial.data.id] = cell_task.remote(trial.data, settings, str(out), trial.data.id in fit)
         pending = {trial_task.remote(t, settings, str(out), cells[t.data.id] if t.data else None, gpus): t
                    for t in todo}
         started, finished, failed = time.monotonic(), 0, []

@@ -9,7 +9,7 @@ env are copied there as they are added, and batches are drawn there.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import numpy as np
 import torch
@@ -27,6 +27,23 @@ class Batch(NamedTuple):
     rewards: Tensor  # (B,)
     next_obs: Tensor  # (B, d)
     bootstrap: Tensor  # (B,), 1.0 or 0.0
+
+
+class RewardLearner(Protocol):
+    """A reward that learns during training (the trainer's ``reward_learner``): it labels each
+    sampled batch as it is drawn, and its state is part of the trainer's checkpoint."""
+
+    def update(self, trainer) -> None:
+        """Learn from the trainer's buffer (called before the agent's updates of every step past the warm-up)."""
+
+    def batch_rewards(self, batch: Batch) -> Tensor:
+        """Rewards ``(B,)`` of ``batch`` under the current reward, on the batch's device."""
+
+    def state_dict(self) -> tuple[dict[str, Tensor], dict]:
+        """CPU tensors and JSON scalars for a checkpoint."""
+
+    def load_state_dict(self, tensors: dict[str, Tensor], meta: dict) -> None:
+        """Restore what :meth:`state_dict` wrote."""
 
 
 def buffer_bytes(capacity: int, obs_dim: int, act_dim: int) -> int:

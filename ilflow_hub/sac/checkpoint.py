@@ -38,6 +38,7 @@ from ilflow_hub.tensorfile import save_safetensors
 
 CHECKPOINT_FORMAT = "ilflow-sac-checkpoint"
 CHECKPOINT_VERSION = 1
+_LEARNER = "reward_learner"  # the prefix of a reward learner's tensors, and its key in state.json
 _COUNT = {"type": "integer", "minimum": 0}
 # state.json as resuming reads it (what save_checkpoint writes)
 STATE_SCHEMA = {
@@ -88,6 +89,9 @@ def save_checkpoint(trainer, directory: str | Path) -> Path:
         "buffer": buffer_meta,
         "device": str(trainer.device),
     }
+    if trainer.reward_learner is not None:
+        learner_tensors, meta["reward_learner"] = trainer.reward_learner.state_dict()
+        tensors.update({f"{_LEARNER}.{k}": v for k, v in learner_tensors.items()})
     with atomic_dir(directory, overwrite=True, what="checkpoint") as tmp:
         save_safetensors(tensors, tmp / "state.safetensors")
         (tmp / "state.json").write_text(json.dumps(meta))
@@ -107,7 +111,7 @@ def reseed_after_device_change(trainer) -> None:
 
 
 def resume_trainer(cls, directory: str | Path, make_env: Callable[[], gym.Env], *, reward_fn: RewardFn | None = None,
-                   buffer_size: int | None = None, device: str | torch.device = "cpu"):
+                   buffer_size: int | None = None, device: str | torch.device = "cpu", reward_learner=None):
     """A ``cls`` (:class:`~ilflow_hub.sac.trainer.Trainer`) rebuilt from ``directory`` on ``device``."""
     directory = Path(directory)
     meta, tensors = read_checkpoint(directory)
@@ -120,12 +124,19 @@ def resume_trainer(cls, directory: str | Path, make_env: Callable[[], gym.Env], 
         raise IlflowError(
             f"checkpoint {directory}: it was trained with reward={meta['reward']}; pass the same kind of reward to resume"
         )
+    if (_LEARNER in meta) != (reward_learner is not None):
+        trained = "with" if _LEARNER in meta else "without"
+        raise IlflowError(f"checkpoint {directory}: it was trained {trained} a reward learner; resume it the same way")
     trainer = cls(make_env, SACConfig.from_dict(meta["config"]), seed=meta["seed"], num_envs=meta["num_envs"],
-                  reward_fn=reward_fn, eval_seed=meta["eval_seed"], device=device)
+                  reward_fn=reward_fn, eval_seed=meta["eval_seed"], device=device, reward_learner=reward_learner)
     if meta["env_id"] != trainer.env_id:
         raise IlflowError(f"checkpoint {directory}: trained on {meta['env_id']}, resumed on {trainer.env_id}")
     trainer.agent.load_state_dict(tensors, meta["agent"])
     trainer.buffer.load_state_dict(tensors, meta["buffer"])
+    if reward_learner is not None:
+        prefix = _LEARNER + "."
+        reward_learner.load_state_dict({k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)},
+                                       meta[_LEARNER])
     trainer.vec_steps, trainer.updates, trainer.episodes = meta["vec_steps"], meta["updates"], meta["episodes"]
     trainer.resumed_from = torch.device(meta.get("device", "cpu"))
     if trainer.resumed_from.type == trainer.device.type:

@@ -31,7 +31,7 @@ import torch
 from ilflow_hub.devices import resolve_device
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.sac.agent import SAC, UPDATE_SCALARS, bootstrap_mask
-from ilflow_hub.sac.buffer import ReplayBuffer, RewardFn
+from ilflow_hub.sac.buffer import ReplayBuffer, RewardFn, RewardLearner
 from ilflow_hub.sac.checkpoint import resume_trainer, save_checkpoint
 from ilflow_hub.sac.config import CPU, SACConfig
 from ilflow_hub.sac.episodes import episode_seed, to_env_action
@@ -100,6 +100,11 @@ class Trainer:
         log_every: env steps between ``kind="train"`` events to :meth:`train`'s callback
             (:meth:`training_event`: the update's scalars averaged since the last one, and
             env steps/s); 0: none.
+        reward_learner: a reward that learns while the agent does (the adversarial baselines,
+            :mod:`ilflow_hub.baselines`), instead of ``reward_fn``: its ``update(trainer)`` runs
+            before the agent's updates of every step past the warm-up, and every sampled
+            batch is labelled by its ``batch_rewards(batch)`` as it is drawn (the stored
+            rewards are never read); its ``state_dict()`` goes into the checkpoint.
     """
 
     def __init__(
@@ -113,7 +118,11 @@ class Trainer:
         eval_seed: int = 10_000,
         device: str | torch.device = "cpu",
         log_every: int = 1_000,
+        reward_learner: RewardLearner | None = None,
     ):
+        if reward_learner is not None and reward_fn is not None:
+            raise ValueError("Trainer: give a reward_fn or a reward_learner, not both")
+        self.reward_learner = reward_learner
         self.config, self.seed, self.num_envs = config, int(seed), int(num_envs)
         self.log_every = int(log_every)
         self.device = resolve_device(device, option="device")
@@ -186,7 +195,11 @@ class Trainer:
         self.obs = next_obs
 
         if self.env_steps >= cfg.learning_starts:
-            if self.reward_fn is not None and (
+            if self.reward_learner is not None:
+                t0 = time.perf_counter()
+                self.reward_learner.update(self)
+                self.timers["reward_s"] += time.perf_counter() - t0
+            elif self.reward_fn is not None and (
                 self.buffer.unlabeled >= cfg.label_every or self.buffer.labeled < cfg.batch_size
             ):
                 t0 = time.perf_counter()
@@ -194,7 +207,10 @@ class Trainer:
                 self.timers["reward_s"] += time.perf_counter() - t0
             t0 = time.perf_counter()
             for _ in range(n * cfg.updates_per_step):
-                self.last_losses = self.agent.update(self.buffer.sample(cfg.batch_size, self.generator))
+                batch = self.buffer.sample(cfg.batch_size, self.generator)
+                if self.reward_learner is not None:
+                    batch = batch._replace(rewards=self.reward_learner.batch_rewards(batch))
+                self.last_losses = self.agent.update(batch)
                 self._update_sums += torch.stack([self.last_losses[k] for k in UPDATE_SCALARS])
             self.updates += n * cfg.updates_per_step
             self._interval["updates"] += n * cfg.updates_per_step
@@ -342,6 +358,7 @@ class Trainer:
         reward_fn: RewardFn | None = None,
         buffer_size: int | None = None,
         device: str | torch.device = "cpu",
+        reward_learner: RewardLearner | None = None,
     ) -> Trainer:
         """Rebuild a trainer from :meth:`save_checkpoint`'s ``directory`` and replay unfinished episodes.
 
@@ -349,6 +366,8 @@ class Trainer:
         transition is kept); the run then continues as if it had started with that size.
         ``device`` may differ from the checkpoint's: the trainer's ``resumed_from`` names the
         checkpoint's device and ``reseeded`` says whether the random stream had to change
-        (between CPU and CUDA; :func:`~ilflow_hub.sac.checkpoint.resume_trainer`).
+        (between CPU and CUDA; :func:`~ilflow_hub.sac.checkpoint.resume_trainer`). A run
+        trained with a ``reward_learner`` resumes only with one, whose state is restored.
         """
-        return resume_trainer(cls, directory, make_env, reward_fn=reward_fn, buffer_size=buffer_size, device=device)
+        return resume_trainer(cls, directory, make_env, reward_fn=reward_fn, buffer_size=buffer_size, device=device,
+                              reward_learner=reward_learner)

@@ -1,0 +1,147 @@
+"""The baselines (GAIfO, f-IRL forward KL): they learn, resume bit for bit, and run in the bench."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from ilflow_hub.errors import IlflowError
+
+ENV = "Pendulum-v1"
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory) -> Path:
+    from ilflow_hub.demos.collect import collect
+
+    path = tmp_path_factory.mktemp("baselines") / "demos"
+    collect(ENV, 4, path, seed=0)
+    return path
+
+
+def tiny_sac():
+    from ilflow_hub.sac import CPU
+
+    return CPU.replace(actor_hidden=(32, 32), critic_hidden=(32, 32), batch_size=64)
+
+
+def evals(run: Path) -> list[dict]:
+    return [e for e in map(json.loads, (run / "metrics.jsonl").read_text().splitlines()) if e["kind"] == "eval"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("method", "steps", "stop"), [("gaifo", 600, 400), ("firl-fkl", 1200, 600)])
+def test_a_resumed_run_equals_an_uninterrupted_one(demos, tmp_path, method, steps, stop):
+    """The learner's weights and optimizer are in the checkpoint: resumed, a run logs and ends as one
+    that never stopped (f-IRL's run crosses its first iteration, at 5 horizons, after the resume)."""
+    from ilflow_hub.baselines import train_baseline
+
+    settings = dict(eval_every=200, eval_episodes=2, learning_starts=200, buffer_size=steps, device="cpu",
+                    tensorboard=False)  # the buffer of the whole run from the start: a smaller one would forget
+    whole = train_baseline(method, str(demos), ENV, steps, tmp_path / "whole", sac=tiny_sac(), **settings)
+    train_baseline(method, str(demos), ENV, stop, tmp_path / "split", sac=tiny_sac(), **settings)
+    split = train_baseline(None, None, None, steps, tmp_path / "split", resume=True, **settings)
+    keys = ("step", "returns", "learned_returns", "best")
+    assert [{k: e[k] for k in keys} for e in evals(tmp_path / "split")] == \
+        [{k: e[k] for k in keys} for e in evals(tmp_path / "whole")]
+    assert split["return_mean"] == whole["return_mean"] and split["best"]["step"] == whole["best"]["step"]
+    a, b = (load_file(tmp_path / run / "checkpoint" / "state.safetensors") for run in ("whole", "split"))
+    learner = sorted(k for k in a if k.startswith("reward_learner."))
+    assert learner and sorted(a) == sorted(b)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    meta = json.loads((tmp_path / "whole" / "checkpoint" / "state.json").read_text())["reward_learner"]
+    assert meta["method"] == method
+    if method == "firl-fkl":
+        assert meta["iterations"] == 1  # the reward was updated once, after the resume
+
+
+@pytest.mark.slow
+def test_gaifo_learns_pendulum_from_the_bundled_experts_demos(tmp_path):
+    """GAIfO swings Pendulum up from 10 expert demos in 6k SAC steps (the quickstart's SAC).
+
+    Measured (research/baselines.md, 10 demos, seeds 0 and 1): normalized 0.90 and 1.01 at 6k steps
+    (1.02 and 1.01 at 10k); this is seed 0's run, and the threshold leaves room below its 0.90.
+    """
+    from ilflow_hub.baselines import train_baseline
+    from ilflow_hub.demos.collect import collect
+    from ilflow_hub.quickstart import QuickstartConfig
+
+    collect(ENV, 10, tmp_path / "demos", seed=0)
+    summary = train_baseline("gaifo", str(tmp_path / "demos"), ENV, 6_000, tmp_path / "run", seed=0,
+                             sac=QuickstartConfig().sac_config(), eval_every=6_000, device="cpu", tensorboard=False)
+    assert summary["normalized_return"] >= 0.8, summary
+    assert summary["steps"] == 6_000
+
+
+def test_gaifo_never_rewards_a_fall():
+    """Under the termination rule every surviving step earns at least what a fall's remaining steps do (0)."""
+    from ilflow_hub.baselines.demo_data import DemoTensors
+    from ilflow_hub.baselines.gaifo import GAIfOReward
+
+    g = torch.Generator().manual_seed(0)
+    states = torch.randn(50, 3, generator=g)
+    learner = GAIfOReward(DemoTensors(states, states + 0.1, torch.tensor([0]), torch.tensor([50])), seed=0)
+    with torch.no_grad():
+        learner.disc.net[-1].bias.fill_(-100.0)  # a discriminator sure that nothing is the expert's
+    far = torch.cat([torch.full((4, 3), 50.0), torch.ones(4, 1)], dim=1)
+    assert torch.equal(learner.rewards(far, far), torch.zeros(4))  # the floor: worth exactly a fallen step
+
+
+def test_resume_refuses_another_method_and_a_learner_mismatch(demos, tmp_path):
+    from ilflow_hub.baselines import train_baseline
+    from ilflow_hub.envs.imitation import make_imitation_env
+    from ilflow_hub.sac.trainer import Trainer
+
+    run = tmp_path / "run"
+    train_baseline("gaifo", str(demos), ENV, 300, run, sac=tiny_sac(), eval_every=300, eval_episodes=1,
+                   learning_starts=250, device="cpu", tensorboard=False)
+    with pytest.raises(IlflowError, match="--method firl-fkl conflicts with the run's gaifo"):
+        train_baseline("firl-fkl", None, None, 400, run, resume=True, device="cpu")
+    with pytest.raises(IlflowError, match="trained with a reward learner; resume it the same way"):
+        Trainer.resume(run / "checkpoint", lambda: make_imitation_env(ENV, h_max=None))
+
+
+def test_new_run_errors_are_one_line_and_write_nothing(demos, tmp_path):
+    from ilflow_hub.baselines import train_baseline
+
+    with pytest.raises(IlflowError, match="--method 'gail': unknown; choose one of gaifo, firl-fkl"):
+        train_baseline("gail", str(demos), ENV, 300, tmp_path / "a")
+    with pytest.raises(IlflowError, match="the demos .* are of Pendulum-v1"):
+        train_baseline("gaifo", str(demos), "Hopper-v5", 300, tmp_path / "b", device="cpu")
+    with pytest.raises(IlflowError, match="--demo-episodes 9: the demos .* hold only 4 episodes"):
+        train_baseline("gaifo", str(demos), ENV, 300, tmp_path / "c", demo_episodes=9, device="cpu")
+    assert not any((tmp_path / d).exists() for d in "abc")
+    cli = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", "baseline", "train", "--method", "gail",
+                          "--demos", str(demos), "--steps", "300", "--out", str(tmp_path / "d")],
+                         capture_output=True, text=True)
+    assert cli.returncode != 0 and "Traceback" not in cli.stderr
+    assert "unknown; choose one of gaifo, firl-fkl" in cli.stderr
+    assert not (tmp_path / "d").exists()
+
+
+def test_a_bench_runs_a_baseline_trial_from_demos_alone(tmp_path):
+    """A cell only baselines use collects its demos and fits no reward; the trial reports like IL-flOw's."""
+    from ilflow_hub.bench import load_protocol, plan
+    from ilflow_hub.bench.runner import run_cell, run_trial
+
+    path = tmp_path / "p.toml"
+    path.write_text(f'envs = "{ENV}"\nmethods = ["gaifo", "sac-env"]\ndemos = 2\nseeds = 0\nsteps = 300\n'
+                    'eval_every = 150\neval_episodes = 1\n')
+    protocol = load_protocol(path)
+    trials = plan(protocol)
+    assert [t.id for t in trials] == [f"{ENV}/gaifo/demos2/cpu-300/seed0", f"{ENV}/sac-env/cpu-300/seed0"]
+    out = tmp_path / "bench"
+    trial = trials[0]
+    cell = run_cell(trial.data, protocol.settings, out, fit_reward=False)
+    assert "reward" not in cell and cell["dataset"]["episodes"] == 2
+    assert not (trial.data.root(out) / "reward").exists()
+    record = run_trial(trial, protocol.settings, out, cell)
+    assert record["learner"]["trainer"] == "baseline train" and record["learner"]["finite_horizon"]
+    assert [p["step"] for p in record["curve"]] == [150, 300]
+    assert record["final"]["normalized"] is not None and record["data"]["demos_pin"]["episodes"] == 2
