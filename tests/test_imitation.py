@@ -145,8 +145,9 @@ def test_reward_push_pull_through_the_hub_gives_identical_log_probs(reward_dir, 
     proc = cli("reward", "pull", "alice/flow-roundtrip", "--json")
     assert proc.returncode == 0, proc.stderr
     pulled = json.loads(proc.stdout)
-    for name in ("model.safetensors", "config.json", "README.md"):
+    for name in ("model.safetensors", "config.json", "ilflow_reward.json"):
         assert (Path(pulled["path"]) / name).read_bytes() == (reward_dir / name).read_bytes()
+    assert "ilflow reward pull alice/flow-roundtrip " in (Path(pulled["path"]) / "README.md").read_text()  # its card
     local, remote = FlowRewardModel.from_pretrained(reward_dir), FlowRewardModel.from_pretrained(pulled["path"])
     s, s_next = torch.randn(64, 3), torch.randn(64, 3)
     h = torch.rand(64) * 4.5
