@@ -104,6 +104,15 @@ def test_offline_pull_of_uncached_model_is_one_line():
     assert "\n" not in str(e.value)
 
 
+def test_a_pull_into_a_local_dir_refuses_a_file_and_leaves_no_folder_it_made(tmp_path):
+    (tmp_path / "afile").write_text("mine")
+    with pytest.raises(IlflowError, match="afile: exists and is not a directory"):
+        pull_model("alice/absent", local_dir=tmp_path / "afile")
+    with pytest.raises(HubError, match="not in the local cache"):
+        pull_model("alice/absent", local_dir=tmp_path / "new")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
+
+
 def test_offline_push_refuses(tmp_path):
     with pytest.raises(HubError, match="network is off"):
         push_model(make_model(tmp_path / "model"), "alice/model")

@@ -106,6 +106,8 @@ def local_dir_commit(root: Path, filename: str) -> str | None:
 def check_local_dir(root: Path | None, filename: str, *, what: str) -> None:
     """Refuse to pull into ``root`` if it holds files that no earlier pull put there (checked by
     ``filename``'s download record), so a pull never mixes a download into someone's folder."""
+    if root is not None and root.exists() and not root.is_dir():
+        raise IlflowError(f"{root}: exists and is not a directory; choose another directory to pull into")
     if root is not None and root.is_dir() and any(root.iterdir()) and local_dir_commit(root, filename) is None:
         raise IlflowError(f"{root}: exists and is not an earlier pull of a Hub {what}; choose another directory")
 
