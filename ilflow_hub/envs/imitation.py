@@ -31,6 +31,20 @@ def make_imitation_env(env_id: str, *, h_max: float | None = H_MAX, horizon: int
     return TimeToHorizon(env, horizon)
 
 
+def wrapper_specs(env: gym.Env) -> list[dict]:
+    """The imitation wrappers around ``env``'s inner env, innermost first, as a policy's
+    ``config.json`` records them: ``[{"name": "NoiseLevelAction", "h_max": ...}, {"name":
+    "TimeToHorizon", "horizon": ...}]`` (without the h-action, the time feature only)."""
+    specs = []
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, TimeToHorizon):
+            specs.append({"name": "TimeToHorizon", "horizon": int(env.horizon)})
+        elif isinstance(env, NoiseLevelAction):
+            specs.append({"name": "NoiseLevelAction", "h_max": float(env.h_max)})
+        env = env.env
+    return specs[::-1]
+
+
 def _find(env: gym.Env, kind: type) -> gym.Wrapper | None:
     while isinstance(env, gym.Wrapper):
         if isinstance(env, kind):

@@ -255,13 +255,14 @@ class _Policy:
         return trainer.to_env_action(a.cpu().numpy())[0]
 
     def save(self, where: Path, evaluation: dict) -> None:
+        from ilflow_hub.envs.imitation import wrapper_specs
         from ilflow_hub.policy import policy_config, save_policy
 
         setup, trainer = self.setup, self.trainer
         actor = trainer.agent.cpu_actor()
         env = setup.make_env()
         try:
-            cfg = policy_config(env, actor, env_id=setup.env_id, evaluation=evaluation,
+            cfg = policy_config(env, actor, env_id=setup.env_id, evaluation=evaluation, wrappers=wrapper_specs(env),
                                 training={"algorithm": "IL-flOw: finite-horizon SAC on a flow reward",
                                           "reward": setup.run.reward.to_dict(), "shaping": setup.shaping.to_dict(),
                                           "steps": trainer.env_steps, "config": trainer.config.to_dict()})
