@@ -74,7 +74,11 @@ def test_train_run_files_recording_and_resume(reward_dir, tmp_path):
     top = max(evals, key=lambda e: e["learned_return_mean"])
     assert summary["best"]["step"] == top["step"] and summary["best"]["return_mean"] == top["return_mean"]
     assert [e["best"] for e in evals][0] is True and sum(e["best"] for e in evals) >= 1
-    assert json.loads((run / "best" / "config.json").read_text())["training"]["steps"] == top["step"]
+    best_config = json.loads((run / "best" / "config.json").read_text())
+    assert best_config["training"]["steps"] == top["step"]
+    # the env the policy acts in, as its config says (paper: the h-action inside the time feature)
+    assert best_config["wrappers"] == [{"name": "NoiseLevelAction", "h_max": meta["h_max"]},
+                                       {"name": "TimeToHorizon", "horizon": 200}]
 
     proc = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(run / "rollouts.rrd")],
                           capture_output=True, text=True)
