@@ -72,3 +72,20 @@ def hub_env(hub_server, tmp_path_factory):
         PYTHONPATH=os.pathsep.join(p for p in (str(REPO_ROOT), env.get("PYTHONPATH")) if p),
     )
     return env
+
+
+@pytest.fixture(scope="session")
+def pendulum_reward(tmp_path_factory) -> Path:
+    """A folder made once per test run: ``demos/`` (3 bundled-expert Pendulum-v1 episodes, seed 0) and
+    ``reward/``, a flow reward fitted on them (2 epochs, no calibration episodes).
+
+    The test modules that only need some valid demos and reward share this fit; one that changes
+    either copies it first (``shutil.copytree``), so every module starts from the same files.
+    """
+    from ilflow_hub.demos.collect import collect
+    from ilflow_hub.reward.fit import train_reward
+
+    root = tmp_path_factory.mktemp("pendulum_reward")
+    collect("Pendulum-v1", 3, root / "demos", seed=0)
+    train_reward(str(root / "demos"), root / "reward", epochs=2, calibrate_expert="none")
+    return root

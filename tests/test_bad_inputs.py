@@ -5,6 +5,7 @@ small ones built once."""
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -16,13 +17,10 @@ from inprocess import run_ilflow
 
 
 @pytest.fixture(scope="module")
-def work(tmp_path_factory) -> Path:
-    from ilflow_hub.demos.collect import collect
-    from ilflow_hub.reward.fit import train_reward
-
+def work(tmp_path_factory, pendulum_reward) -> Path:
     w = tmp_path_factory.mktemp("bad")
-    collect("Pendulum-v1", 3, w / "demos", seed=0)
-    train_reward(str(w / "demos"), w / "reward", epochs=2, calibrate_expert="none")
+    shutil.copytree(pendulum_reward / "demos", w / "demos")
+    shutil.copytree(pendulum_reward / "reward", w / "reward")
     (w / "run").mkdir()
     (w / "run" / "run.json").write_text("{not json")
     (w / "run" / "checkpoint").mkdir()

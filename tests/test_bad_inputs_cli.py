@@ -16,13 +16,13 @@ traceback and nothing left behind.
 from __future__ import annotations
 
 import os
-import signal
+import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from inprocess import run_ilflow
 
 from ilflow_hub.errors import IlflowError
 
@@ -30,16 +30,15 @@ HUGE = str(2**70)
 
 
 @pytest.fixture(scope="module")
-def work(tmp_path_factory) -> Path:
+def work(tmp_path_factory, pendulum_reward) -> Path:
     import rerun as rr
 
     from ilflow_hub.demos.collect import collect
-    from ilflow_hub.reward.fit import train_reward
 
     w = tmp_path_factory.mktemp("bad_cli")
-    collect("Pendulum-v1", 3, w / "demos", seed=0)
     collect("Hopper-v5", 2, w / "hopper", random_policy=True, seed=0)
-    train_reward(str(w / "demos"), w / "reward", epochs=2, calibrate_expert="none")
+    shutil.copytree(pendulum_reward / "demos", w / "demos")
+    shutil.copytree(pendulum_reward / "reward", w / "reward")
     recording = rr.RecordingStream("ilflow-test")  # a real, small recording
     recording.save(str(w / "small.rrd"))
     recording.log("x", rr.Scalars(1.0))
@@ -53,16 +52,7 @@ def work(tmp_path_factory) -> Path:
 
 def run_cli(args, cwd: Path, env: dict | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
     """The CLI in its own process group, killed whole (the viewer too) if it outlives ``timeout``."""
-    proc = subprocess.Popen([sys.executable, "-m", "ilflow_hub.cli.main", *args], cwd=cwd, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
-                            env={**os.environ, **(env or {})})
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.communicate()
-        pytest.fail(f"`ilflow {' '.join(args)}` still running after {timeout} s")
-    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+    return run_ilflow(args, cwd=cwd, env={**os.environ, **(env or {})}, timeout=timeout)
 
 
 COLLECT = ("demos", "collect", "--env", "Pendulum-v1", "--episodes", "2", "--out", "o")

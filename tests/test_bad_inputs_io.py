@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mounts import MOUNTS
+from inprocess import run_ilflow
 
 from ilflow_hub.errors import IlflowError
 
@@ -36,14 +37,12 @@ SECRET = b"ilflow-test-secret: 9f4c2d71e3ab"
 
 
 @pytest.fixture(scope="module")
-def work(tmp_path_factory) -> Path:
-    from ilflow_hub.demos.collect import collect
+def work(tmp_path_factory, pendulum_reward) -> Path:
     from ilflow_hub.imitation import train_policy
-    from ilflow_hub.reward.fit import train_reward
 
     w = tmp_path_factory.mktemp("io")
-    collect("Pendulum-v1", 3, w / "demos", seed=0)
-    train_reward(str(w / "demos"), w / "reward", epochs=2, calibrate_expert="none")
+    shutil.copytree(pendulum_reward / "demos", w / "demos")
+    shutil.copytree(pendulum_reward / "reward", w / "reward")
     for mask in (0o022, 0o027):  # item 14: one small run under each umask (027: neither tempfile's 0600 nor 0644)
         before = os.umask(mask)
         try:
@@ -68,6 +67,9 @@ def tree_digest(root: Path) -> dict[str, str]:
 
 
 def _cli(*args: str, cwd: Path, env: dict | None = None) -> subprocess.CompletedProcess:
+    """The CLI in a fork of this process; with ``env`` (a Hub's), in a fresh interpreter that reads it at import."""
+    if env is None:
+        return run_ilflow(args, cwd=cwd, timeout=600)
     return subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", *args], capture_output=True, text=True,
                           cwd=cwd, env=env, timeout=600)
 

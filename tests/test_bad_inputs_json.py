@@ -14,13 +14,12 @@ import json
 import os
 import resource
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from inprocess import run_ilflow
 
 from ilflow_hub.errors import IlflowError
 
@@ -28,18 +27,16 @@ DEEP = "[" * 100_000 + "]" * 100_000
 
 
 @pytest.fixture(scope="module")
-def work(tmp_path_factory) -> Path:
+def work(tmp_path_factory, pendulum_reward) -> Path:
     import gymnasium as gym
 
-    from ilflow_hub.demos.collect import collect
     from ilflow_hub.policy.artifact import policy_config, save_policy
-    from ilflow_hub.reward.fit import train_reward
     from ilflow_hub.sac.networks import Actor
 
     torch.set_num_threads(1)
     w = tmp_path_factory.mktemp("json")
-    collect("Pendulum-v1", 3, w / "demos", seed=0)
-    train_reward(str(w / "demos"), w / "reward", epochs=2, calibrate_expert="none")
+    shutil.copytree(pendulum_reward / "demos", w / "demos")
+    shutil.copytree(pendulum_reward / "reward", w / "reward")
     env = gym.make("Pendulum-v1")
     actor = Actor(3, 1, (8, 8), "relu")
     save_policy(w / "policy", actor, policy_config(env, actor, env_id="Pendulum-v1", evaluation=None, training={}))
@@ -127,8 +124,7 @@ def test_ten_million_transforms_is_refused_at_once(work, tmp_path):
     config = json.loads((reward / "ilflow_reward.json").read_text())
     config["flow"]["transforms"] = 10_000_000
     _write(reward / "ilflow_reward.json", config)
-    proc = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", "reward", "info", str(reward)],
-                          capture_output=True, text=True, timeout=120)
+    proc = run_ilflow(["reward", "info", reward], timeout=120)
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert proc.returncode == 1 and len(lines) == 1, proc.stderr
     assert lines[0].startswith("error: ") and "ilflow_reward.json: $.flow.transforms must be <= 1024" in lines[0]

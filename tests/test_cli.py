@@ -6,11 +6,11 @@ import subprocess
 import sys
 
 import pytest
+from inprocess import run_ilflow
 
 
 def ilflow(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", *args], capture_output=True, text=True,
-                          timeout=120)
+    return run_ilflow(args, timeout=120)
 
 
 @pytest.mark.parametrize("args, culprit", [
@@ -67,8 +67,7 @@ def test_policy_train_help_offers_exactly_the_product_forms():
 
     from ilflow_hub.reward.shaping import FORMS, RESEARCH_FORMS
 
-    proc = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", "policy", "train", "-h"], capture_output=True,
-                          text=True, timeout=120, env={**os.environ, "COLUMNS": "400"})
+    proc = run_ilflow(["policy", "train", "-h"], timeout=120, env={**os.environ, "COLUMNS": "400"})
     assert proc.returncode == 0, proc.stderr
     text = " ".join(proc.stdout.replace("│", " ").split())
     form_help = text.split("--form <str>", 1)[1].split("--state-weight", 1)[0]  # the option, not an example
@@ -126,9 +125,8 @@ def test_reward_train_shows_every_stage_on_stderr_also_with_json(tmp_path):
     from ilflow_hub.demos.collect import collect
 
     collect("Pendulum-v1", 3, tmp_path / "demos", seed=0)
-    proc = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", "reward", "train", "--dataset",
-                           str(tmp_path / "demos"), "--out", str(tmp_path / "r"), "--epochs", "2",
-                           "--calibrate-expert", "none", "--json"], capture_output=True, text=True, timeout=600)
+    proc = run_ilflow(["reward", "train", "--dataset", str(tmp_path / "demos"), "--out", str(tmp_path / "r"),
+                       "--epochs", "2", "--calibrate-expert", "none", "--json"], timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     import json
     import re

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from inprocess import run_ilflow
 
 from ilflow_hub.demos.collect import ResolvedPolicy, collect, collect_episodes
 from ilflow_hub.demos.dataset import read_local
@@ -54,12 +55,8 @@ def test_bad_arguments_write_nothing(tmp_path):
 
 
 def test_builtin_inverted_pendulum_expert_returns_at_least_950_random_far_less(tmp_path):
-    import subprocess
-    import sys
-
     def cli(*args):
-        proc = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", "demos", "collect", *args, "--json"],
-                              capture_output=True, text=True, cwd=tmp_path, timeout=600)
+        proc = run_ilflow(["demos", "collect", *args, "--json"], cwd=tmp_path, timeout=600)
         assert proc.returncode == 0, proc.stderr
         return json.loads(proc.stdout)
 
@@ -75,12 +72,8 @@ def test_builtin_inverted_pendulum_expert_returns_at_least_950_random_far_less(t
 
 def test_progress_without_a_terminal_prints_milestone_lines(tmp_path):
     """Under nohup or a batch scheduler (stderr is a file) a run still reports how far it got."""
-    import subprocess
-    import sys
-
-    proc = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", "demos", "collect", "--env", "Pendulum-v1",
-                           "--episodes", "4", "--policy", "random", "--out", "d"],
-                          capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    proc = run_ilflow(["demos", "collect", "--env", "Pendulum-v1", "--episodes", "4", "--policy", "random", "--out", "d"],
+                      cwd=tmp_path, timeout=300)
     assert proc.returncode == 0, proc.stderr
     lines = [line for line in proc.stderr.splitlines() if "/4 (" in line]
     assert lines and lines[-1].split(": ", 1)[1].startswith("4/4 (100%)"), proc.stderr

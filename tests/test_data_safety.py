@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mounts import MOUNTS
+from inprocess import run_ilflow
 
 from ilflow_hub.errors import IlflowError
 
@@ -75,8 +76,7 @@ def work(tmp_path_factory) -> Path:
 
 
 def ilflow(work: Path, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", *args], capture_output=True, text=True,
-                          cwd=work, timeout=600)
+    return run_ilflow(args, cwd=work, timeout=600)
 
 
 def one_line_error(proc: subprocess.CompletedProcess, culprit: str) -> None:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from inprocess import run_ilflow
 
 from ilflow_hub.demos.convert import convert
 from ilflow_hub.demos.dataset import Episode, read_local, write_demos
@@ -21,9 +22,7 @@ ENV = "InvertedPendulum-v5"  # 4-dim states, cheap to build
 
 
 def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "ilflow_hub.cli.main", *args], capture_output=True, text=True, cwd=cwd, timeout=300
-    )
+    return run_ilflow(args, cwd=cwd, timeout=300)
 
 
 def assert_one_line_error(proc: subprocess.CompletedProcess, *needles: str) -> None:

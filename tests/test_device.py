@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from inprocess import run_ilflow
 
 from ilflow_hub.devices import check_device_name, resolve_device
 from ilflow_hub.errors import IlflowError
@@ -26,8 +26,7 @@ no_cuda = pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine 
 
 
 def ilflow(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", *args], capture_output=True, text=True,
-                          timeout=600, cwd=cwd)
+    return run_ilflow(args, cwd=cwd, timeout=600)
 
 
 def one_line_error(proc: subprocess.CompletedProcess, *names: str) -> str:
@@ -270,16 +269,14 @@ def test_reward_train_takes_the_device_records_it_and_refuses_a_missing_one(tmp_
     from ilflow_hub.demos.collect import collect
 
     collect("Pendulum-v1", 3, tmp_path / "demos", seed=0)
-    base = [sys.executable, "-m", "ilflow_hub.cli.main", "reward", "train", "--dataset", str(tmp_path / "demos"),
-            "--epochs", "2", "--no-contrast", "--calibrate-expert", "none"]
-    proc = subprocess.run(base + ["--out", str(tmp_path / "r"), "--device", "cpu"], capture_output=True, text=True,
-                          timeout=600)
+    base = ["reward", "train", "--dataset", str(tmp_path / "demos"), "--epochs", "2", "--no-contrast",
+            "--calibrate-expert", "none"]
+    proc = run_ilflow(base + ["--out", str(tmp_path / "r"), "--device", "cpu"], timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     config = json.loads((tmp_path / "r" / "ilflow_reward.json").read_text())
     assert config["training"]["device"] == "cpu"
     if not torch.cuda.is_available():
-        proc = subprocess.run(base + ["--out", str(tmp_path / "g"), "--device", "cuda"], capture_output=True,
-                              text=True, timeout=600)
+        proc = run_ilflow(base + ["--out", str(tmp_path / "g"), "--device", "cuda"], timeout=600)
         assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
         assert "--device cuda: CUDA is not available" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
         assert not (tmp_path / "g").exists()

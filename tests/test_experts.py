@@ -235,11 +235,9 @@ def sb3_zips(tmp_path_factory):
 
 
 def _collect_cli(cwd, *args):
-    import subprocess
-    import sys
+    from inprocess import run_ilflow
 
-    return subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", "demos", "collect", *args],
-                          capture_output=True, text=True, cwd=cwd, timeout=600)
+    return run_ilflow(["demos", "collect", *args], cwd=cwd, timeout=600)
 
 
 @pytest.mark.parametrize("algo", ["SAC", "PPO"])
