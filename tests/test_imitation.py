@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from inprocess import run_ilflow
 
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.reward.shaping import RewardShaping
@@ -233,8 +234,7 @@ def test_a_run_of_a_research_form_is_refused_in_one_line_and_left_as_it_is(rewar
         with pytest.raises(IlflowError) as info:
             attempt()
         assert str(info.value) == expected
-    proc = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", "policy", "eval", str(run)],
-                          capture_output=True, text=True, timeout=300)
+    proc = run_ilflow(["policy", "eval", run], timeout=300)
     assert proc.returncode == 1 and proc.stderr.strip() == f"error: {expected}", proc.stderr
     assert (run / "run.json").read_bytes() == before
 
