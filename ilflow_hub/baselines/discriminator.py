@@ -39,6 +39,9 @@ class DiscriminatorConfig:
     gp_weight: float = 10.0
     batch_size: int = 256
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+
     def to_dict(self) -> dict:
         return {**asdict(self), "hidden": list(self.hidden)}
 

@@ -66,9 +66,17 @@ class FIRLConfig:
     agent_episodes: int = 10
     logit_clamp: float = 10.0
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "reward_hidden", tuple(int(h) for h in self.reward_hidden))
+
     def to_dict(self) -> dict:
         return {**asdict(self), "reward_hidden": list(self.reward_hidden),
                 "discriminator": self.discriminator.to_dict()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> FIRLConfig:
+        """Inverse of :meth:`to_dict` (``run.json``'s ``learner``)."""
+        return cls(**{**d, "discriminator": DiscriminatorConfig(**d["discriminator"])})
 
 
 class FIRLReward:
@@ -82,6 +90,7 @@ class FIRLReward:
     """
 
     name = "firl-fkl"
+    config_type = FIRLConfig
 
     def __init__(self, demos: DemoTensors, horizon: int, config: FIRLConfig = FIRLConfig(), *, seed: int = 0):
         self.demos, self.horizon, self.config = demos, int(horizon), config
@@ -115,6 +124,8 @@ class FIRLReward:
         window = min(buffer.size, (want + 1) * self.horizon)
         rows = buffer.rows_of(buffer.added - window, window).to(buffer.device)
         ends = torch.nonzero(buffer.bootstrap[rows] == 0).squeeze(-1)  # the last row of every episode
+        if buffer.added == window:  # the window starts at the run's first row, where an episode starts
+            ends = torch.cat([ends.new_full((1,), -1), ends])
         if len(ends) < 2:
             return None
         ends = ends[-(want + 1):]  # the episodes after the first of these ends are complete

@@ -48,6 +48,11 @@ class GAIfOConfig:
     def to_dict(self) -> dict:
         return {**asdict(self), "discriminator": self.discriminator.to_dict()}
 
+    @classmethod
+    def from_dict(cls, d: dict) -> GAIfOConfig:
+        """Inverse of :meth:`to_dict` (``run.json``'s ``learner``)."""
+        return cls(**{**d, "discriminator": DiscriminatorConfig(**d["discriminator"])})
+
 
 class GAIfOReward:
     """The trainer's ``reward_learner`` for GAIfO (:class:`~ilflow_hub.sac.buffer.RewardLearner`).
@@ -59,6 +64,8 @@ class GAIfOReward:
     """
 
     name = "gaifo"
+
+    config_type = GAIfOConfig
 
     def __init__(self, demos: DemoTensors, config: GAIfOConfig = GAIfOConfig(), *, seed: int = 0):
         self.demos, self.config = demos, config

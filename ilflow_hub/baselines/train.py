@@ -40,24 +40,36 @@ def warmup_steps(steps: int) -> int:
     return min(5_000, max(steps // 10, 256))
 
 
-def make_learner(method: str, demos, seed: int, device, horizon: int):
-    """The ``reward_learner`` of ``method`` on ``demos`` (a DemoSet), for an env of horizon ``horizon``."""
-    from ilflow_hub.baselines.demo_data import DemoTensors
-
-    data = DemoTensors.from_demos(demos, device)
+def learner_type(method: str):
+    """The ``reward_learner`` class of ``method``."""
     if method == "gaifo":
         from ilflow_hub.baselines.gaifo import GAIfOReward
 
-        return GAIfOReward(data, seed=seed)
+        return GAIfOReward
     if method == "firl-fkl":
         from ilflow_hub.baselines.firl import FIRLReward
 
-        return FIRLReward(data, horizon, seed=seed)
+        return FIRLReward
     raise IlflowError(f"--method {method!r}: unknown; choose one of {', '.join(METHODS)}")
 
 
+def make_learner(method: str, demos, seed: int, device, horizon: int, config=None):
+    """The ``reward_learner`` of ``method`` on ``demos`` (a DemoSet), for an env of horizon ``horizon``;
+    ``config``: its settings (None: the method's defaults)."""
+    from ilflow_hub.baselines.demo_data import DemoTensors
+
+    kind = learner_type(method)
+    config = kind.config_type() if config is None else config
+    if not isinstance(config, kind.config_type):
+        raise IlflowError(f"learner: {method} takes a {kind.config_type.__name__}, got {type(config).__name__}")
+    data = DemoTensors.from_demos(demos, device)
+    if method == "gaifo":
+        return kind(data, config, seed=seed)
+    return kind(data, horizon, config, seed=seed)
+
+
 def train_baseline(method: str | None, demos: str | None, env_id: str | None, steps: int, out: str | Path, *,
-                   seed: int | None = None, preset: str | None = None, resume: bool = False, sac=None,
+                   seed: int | None = None, preset: str | None = None, resume: bool = False, sac=None, learner=None,
                    eval_every: int | None = None, eval_episodes: int = 10, learning_starts: int | None = None,
                    buffer_size: int | None = None, demo_episodes: int | None = None, device: str = "auto",
                    tensorboard: bool | None = None, progress: Callable[[dict], None] | None = None) -> dict:
@@ -72,6 +84,9 @@ def train_baseline(method: str | None, demos: str | None, env_id: str | None, st
         seed: run seed (networks, resets, warm-up, the learner); default 0.
         preset: SAC preset, ``cpu`` (default) or ``paper``.
         sac: a full :class:`~ilflow_hub.sac.SACConfig` instead of the preset (finite-horizon).
+        learner: the method's settings, a :class:`~ilflow_hub.baselines.gaifo.GAIfOConfig` or
+            :class:`~ilflow_hub.baselines.firl.FIRLConfig` (None: its defaults); recorded in
+            ``run.json`` (``learner``) and kept by a resume.
         eval_every: env steps between evaluations (default ``steps // 10``; kept on resume).
         eval_episodes: deterministic evaluation episodes (fixed seeds).
         learning_starts: warm-up steps (default: policy train's rule, 10% of ``steps`` in [256, 5000]).
@@ -107,6 +122,7 @@ def train_baseline(method: str | None, demos: str | None, env_id: str | None, st
     run_dir = RunDir(out, BASELINE_RUN_FORMAT, what="baseline run", tensorboard=tensorboard)
     with run_dir.training():
         return _train(run_dir, method, demos, env_id, steps, seed=seed, preset=preset, resume=resume, sac=sac,
+                      learner=learner,
                       eval_every=eval_every, eval_episodes=eval_episodes, learning_starts=learning_starts,
                       buffer_size=buffer_size, demo_episodes=demo_episodes, device=device, progress=progress)
 
@@ -135,7 +151,8 @@ def _first_episodes(demos, count: int | None, ref):
     return demos
 
 
-def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, resume, sac, eval_every, eval_episodes,
+def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, resume, sac, learner, eval_every,
+           eval_episodes,
            learning_starts, buffer_size, demo_episodes, device, progress) -> dict:
     from ilflow_hub.demos import load_demos
     from ilflow_hub.envs.rollout import EVAL_SEED, random_returns
@@ -151,6 +168,8 @@ def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, r
         method, demos_ref = method or old["method"], demos_ref or old["demos"]["ref"]
         env_id, seed = env_id or old["env_id"], old["seed"] if seed is None else seed
         preset = preset or (old["preset"] if old["preset"] != "custom" else None)
+        if learner is None and "learner" in old:
+            learner = learner_type(method).config_type.from_dict(old["learner"])
     if dead:
         resume = False
     if resume:
@@ -164,15 +183,16 @@ def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, r
         if demos_ref is not None and demos_ref not in (run["demos"]["ref"], run["demos"].get("repo_id")):
             raise IlflowError(f"{run_dir.root}: --demos {demos_ref} is not the run's demos ({run['demos']['ref']}); "
                               "a resume keeps them (leave --demos out, or start a new --out)")
-        if sac is not None:
-            raise IlflowError(f"{run_dir.root}: a resume keeps the run's SAC config; do not pass one")
+        if sac is not None or learner is not None:
+            raise IlflowError(f"{run_dir.root}: a resume keeps the run's SAC and learner configs; do not pass one")
         run.update(steps=steps, buffer_size=grown_buffer(run["buffer_size"], buffer_size),
                    eval_every=eval_every or run["eval_every"])
         ref = run["demos"]["ref"] if run["demos"].get("repo_id") is None else \
             f"{run['demos']['repo_id']}@{run['demos']['commit']}"
         demos = _first_episodes(load_demos(ref), run["demos"]["episodes"], ref)
         make = lambda: _make_env(run["env_id"])  # noqa: E731
-        learner = make_learner(run["method"], demos, run["seed"], device, _horizon(make))
+        config = learner_type(run["method"]).config_type.from_dict(run["learner"])
+        learner = make_learner(run["method"], demos, run["seed"], device, _horizon(make), config)
         if buffer_size is not None or device != run.get("device", "cpu"):
             check_buffer_fits(run["buffer_size"], make, device=device)
         trainer = Trainer.resume(run_dir.checkpoint, make, buffer_size=run["buffer_size"], device=device,
@@ -206,7 +226,7 @@ def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, r
                             buffer_size=capacity, gamma=base.gamma if sac is not None else GAMMA)
         check_buffer_fits(capacity, make, device=device)
         returns = [r for r in demos.returns().tolist() if r == r]
-        learner = make_learner(method, demos, seed or 0, device, _horizon(make))
+        learner = make_learner(method, demos, seed or 0, device, _horizon(make), learner)
         run = {"format_version": 1, "tool": f"ilflow-hub {__version__}", "method": method, "env_id": env_id,
                "demos": {"ref": str(demos_ref), "repo_id": demos.source if demos.commit else None,
                          "commit": demos.commit, "episodes": len(demos.episodes)},
