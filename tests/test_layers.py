@@ -22,8 +22,9 @@ RANK = {
     "demos": 7,
     "reward": 8,
     "imitation": 9, "lerobot_plugin": 9,
-    "quickstart": 10, "bench": 10,
-    "cli": 11,
+    "quickstart": 10, "baselines": 10,
+    "bench": 11,
+    "cli": 12,
 }
 
 
