@@ -36,16 +36,21 @@ def evals(run: Path) -> list[dict]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("method", "steps", "stop"), [("gaifo", 600, 400), ("firl-fkl", 1200, 600)])
+@pytest.mark.parametrize(("method", "steps", "stop"), [("gaifo", 600, 400), ("firl-fkl", 800, 600)])
 def test_a_resumed_run_equals_an_uninterrupted_one(demos, tmp_path, method, steps, stop):
     """The learner's weights and optimizer are in the checkpoint: resumed, a run logs and ends as one
-    that never stopped (f-IRL's run crosses its first iteration, at 5 horizons, after the resume)."""
+    that never stopped (f-IRL's runs iterate every 2 horizons, at 400 and 800 steps: one iteration
+    before the resume, one after; fewer discriminator steps than the authors' 1200 keep it short;
+    the resume reads that config back from run.json)."""
     from ilflow_hub.baselines import train_baseline
+    from ilflow_hub.baselines.firl import FIRLConfig
 
+    learner = FIRLConfig(iteration_episodes=2, disc_steps=50) if method == "firl-fkl" else None
     settings = dict(eval_every=200, eval_episodes=2, learning_starts=200, buffer_size=steps, device="cpu",
                     tensorboard=False)  # the buffer of the whole run from the start: a smaller one would forget
-    whole = train_baseline(method, str(demos), ENV, steps, tmp_path / "whole", sac=tiny_sac(), **settings)
-    train_baseline(method, str(demos), ENV, stop, tmp_path / "split", sac=tiny_sac(), **settings)
+    whole = train_baseline(method, str(demos), ENV, steps, tmp_path / "whole", sac=tiny_sac(), learner=learner,
+                           **settings)
+    train_baseline(method, str(demos), ENV, stop, tmp_path / "split", sac=tiny_sac(), learner=learner, **settings)
     split = train_baseline(None, None, None, steps, tmp_path / "split", resume=True, **settings)
     keys = ("step", "returns", "learned_returns", "best")
     assert [{k: e[k] for k in keys} for e in evals(tmp_path / "split")] == \
@@ -58,7 +63,7 @@ def test_a_resumed_run_equals_an_uninterrupted_one(demos, tmp_path, method, step
     meta = json.loads((tmp_path / "whole" / "checkpoint" / "state.json").read_text())["reward_learner"]
     assert meta["method"] == method
     if method == "firl-fkl":
-        assert meta["iterations"] == 1  # the reward was updated once, after the resume
+        assert meta["iterations"] == 2  # the reward was updated before the resume and after it
 
 
 @pytest.mark.slow
@@ -79,6 +84,31 @@ def test_gaifo_learns_pendulum_from_the_bundled_experts_demos(tmp_path):
     assert summary["steps"] == 6_000
 
 
+@pytest.mark.slow
+def test_firl_at_a_short_budgets_pace_learns_pendulum(tmp_path):
+    """f-IRL (forward KL) swings Pendulum up in 8k steps when it iterates every horizon, with 5
+    reward steps at lr 1e-3 and 200 discriminator steps (at the authors' pace, a reward step every
+    5 horizons, 10k steps are 9 reward steps and it ends at −0.29).
+
+    Measured (research/baselines.md, 10 demos, seeds 0 and 1): normalized 1.01 and 1.02 at 8k
+    steps (0.98 and 0.60 at 6k; 1.02 and 1.02 at 10k); this is seed 0's run, and the threshold
+    leaves room below its 1.01.
+    """
+    from ilflow_hub.baselines import train_baseline
+    from ilflow_hub.baselines.firl import FIRLConfig
+    from ilflow_hub.demos.collect import collect
+    from ilflow_hub.quickstart import QuickstartConfig
+
+    collect(ENV, 10, tmp_path / "demos", seed=0)
+    pace = FIRLConfig(iteration_episodes=1, disc_steps=200, reward_lr=1e-3, reward_steps=5)
+    summary = train_baseline("firl-fkl", str(tmp_path / "demos"), ENV, 8_000, tmp_path / "run", seed=0,
+                             sac=QuickstartConfig().sac_config(), learner=pace, eval_every=8_000, device="cpu",
+                             tensorboard=False)
+    assert summary["normalized_return"] >= 0.8, summary
+    run = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert run["learner"]["iteration_episodes"] == 1 and run["learner"]["reward_steps"] == 5
+
+
 def test_gaifo_never_rewards_a_fall():
     """Under the termination rule every surviving step earns at least what a fall's remaining steps do (0)."""
     from ilflow_hub.baselines.demo_data import DemoTensors
@@ -91,6 +121,33 @@ def test_gaifo_never_rewards_a_fall():
         learner.disc.net[-1].bias.fill_(-100.0)  # a discriminator sure that nothing is the expert's
     far = torch.cat([torch.full((4, 3), 50.0), torch.ones(4, 1)], dim=1)
     assert torch.equal(learner.rewards(far, far), torch.zeros(4))  # the floor: worth exactly a fallen step
+
+
+@pytest.mark.slow
+def test_a_firl_reward_step_raises_the_demo_states_reward_over_the_agents(demos):
+    """The sign of f-IRL's gradient (forward KL: h_f(u) = −u): the reward rises where the expert's states are."""
+    from ilflow_hub.baselines.demo_data import DemoTensors
+    from ilflow_hub.baselines.firl import FIRLConfig, FIRLReward
+    from ilflow_hub.demos import load_demos
+    from ilflow_hub.envs.imitation import make_imitation_env
+    from ilflow_hub.sac.trainer import Trainer
+
+    data = DemoTensors.from_demos(load_demos(demos))
+    config = FIRLConfig(iteration_episodes=1, agent_episodes=5, reward_steps=20, reward_lr=1e-2, disc_steps=30)
+    learner = FIRLReward(data, 200, config, seed=0)
+    trainer = Trainer(lambda: make_imitation_env(ENV, h_max=None), tiny_sac().replace(learning_starts=10**6, buffer_size=2000))
+    for _ in range(1000):  # 5 episodes of uniform-random actions
+        trainer.step()
+    states, episode = learner._agent_episodes(trainer)
+    assert episode.unique().tolist() == [0, 1, 2, 3, 4] and len(states) == 1000
+
+    def gap() -> float:
+        with torch.no_grad():
+            return float(learner.r(data.next_states).mean() - learner.r(states).mean())
+
+    before = gap()
+    learner.update(trainer)
+    assert learner.iterations == 1 and gap() > before + 1.0
 
 
 def test_resume_refuses_another_method_and_a_learner_mismatch(demos, tmp_path):
