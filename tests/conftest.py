@@ -32,6 +32,19 @@ def pytest_sessionfinish(session, exitstatus):
     shutil.rmtree(_SESSION_HF_HOME, ignore_errors=True)
 
 
+# ── Order ─────────────────────────────────────────────────────────────
+#
+# The suite runs on two pytest-xdist workers, a file per worker in collection order
+# (pyproject.toml: -n 2 --dist loadfile --no-loadscope-reorder). The two longest files go first,
+# so that they run beside each other and beside the rest instead of one of them alone at the end.
+LONGEST_FIRST = ("test_snippets.py", "test_bench.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the others keep their order
+
+
 @pytest.fixture(autouse=True)
 def _offline_hub(tmp_path_factory, monkeypatch):
     """Every test: Hub offline, and a fresh HF_HOME that subprocesses it starts inherit."""
