@@ -107,6 +107,7 @@ def expert_run_under_umask(request, tmp_path_factory) -> tuple[Path, int]:
     return root / "run", mask
 
 
+@pytest.mark.slow
 def test_every_output_of_a_run_follows_the_umask(expert_run_under_umask):
     """Issue 23 item 7: policy weights, the checkpoint, rollouts.rrd and everything else get
     ``0666 & ~umask`` (``0777 & ~umask`` for directories), as a plain ``open`` would."""

@@ -112,6 +112,7 @@ def test_bad_input_is_one_line_naming_the_culprit(work, args, culprit, output):
     assert json.loads((work / "demos" / "meta" / "info.json").read_text())  # inputs untouched
 
 
+@pytest.mark.slow
 def test_ctrl_c_in_reward_train_says_interrupted_and_leaves_nothing(work):
     import signal
     import time
@@ -147,6 +148,7 @@ FS_CASES = [
 
 @MOUNTS
 @pytest.mark.parametrize("options, args, not_started", FS_CASES, ids=[f"{c[0]} {c[1][0]} {c[1][1]}" for c in FS_CASES])
+@pytest.mark.slow
 def test_read_only_or_full_filesystem_is_one_line_naming_the_output(work, tmp_path, options, args, not_started):
     """A read-only --out is refused before any work; a full disk mid-write is one line; nothing is left."""
     import shlex

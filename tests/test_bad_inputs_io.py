@@ -93,6 +93,7 @@ LEAKS = [
 ]
 
 
+@pytest.mark.slow
 def test_push_refuses_a_symlink_out_of_the_folder_and_serves_no_byte_of_it(work, hub_server, hub_env, tmp_path):
     folders = []
     for i, (src, kind, link) in enumerate(LEAKS):
@@ -128,6 +129,7 @@ def test_push_refuses_a_symlink_out_of_the_folder_and_serves_no_byte_of_it(work,
     assert {f: tree_digest(Path(f)) for f, _, _ in folders} == before  # the push changed nothing locally
 
 
+@pytest.mark.slow
 def test_push_refuses_special_files(work, tmp_path):
     from ilflow_hub.hub import push_dataset, push_model
 
@@ -143,6 +145,7 @@ def test_push_refuses_special_files(work, tmp_path):
         push_dataset(dataset, "alice/zero")
 
 
+@pytest.mark.slow
 def test_model_push_uploads_known_files_only_and_names_the_rest(work, hub_server, hub_env, tmp_path):
     folder = tmp_path / "reward"
     shutil.copytree(work / "reward", folder)
@@ -194,6 +197,7 @@ def test_npz_bomb_is_refused_before_it_is_allocated(tmp_path, member):
     assert peak < 8_000_000, f"{peak} bytes allocated before the refusal"
 
 
+@pytest.mark.slow
 def test_npz_bomb_is_one_line_and_max_bytes_raises_the_cap(work, tmp_path):
     bomb = _deflated_npz(tmp_path / "bomb.npz", "observations.npy", 64_000_000)
     line = _one_error_line(_cli("demos", "convert", str(bomb), "--from", "npz", "--env", "Pendulum-v1",
@@ -220,6 +224,7 @@ def _in_mount_namespace(options: str, mount: Path, program: str, env: dict | Non
 
 
 @MOUNTS
+@pytest.mark.slow
 def test_full_disk_while_saving_safetensors_is_an_os_error_naming_the_output(tmp_path):
     mount = tmp_path / "mnt"
     out = _in_mount_namespace("size=64k", mount, f"""
@@ -267,6 +272,7 @@ def _hf_home_env(hf_home: Path) -> dict:
     return {**os.environ, "HF_HOME": str(hf_home), "HF_HUB_OFFLINE": "1"}
 
 
+@pytest.mark.slow
 def test_local_read_with_hf_home_a_file(work):
     hf_home = work / "hf_home_file"
     hf_home.write_text("not a directory")
@@ -277,6 +283,7 @@ def test_local_read_with_hf_home_a_file(work):
 
 
 @MOUNTS
+@pytest.mark.slow
 def test_local_read_with_a_read_only_hf_home(work):
     mount = work / "hf_home_ro"
     program = f"import os; os.chdir({str(work)!r})\n" + textwrap.dedent(LOCAL_READ)
@@ -288,6 +295,7 @@ def test_local_read_with_a_read_only_hf_home(work):
 
 @pytest.mark.parametrize("mask, file_mode, dir_mode", [(0o022, 0o644, 0o755), (0o027, 0o640, 0o750)],
                          ids=["umask 022", "umask 027"])
+@pytest.mark.slow
 def test_every_file_of_a_policy_run_follows_the_umask(work, mask, file_mode, dir_mode):
     run = work / f"run{mask:03o}"
     modes = {p.relative_to(run).as_posix(): p.stat().st_mode & 0o777 for p in [run, *run.rglob("*")]}

@@ -119,6 +119,7 @@ def test_reward_summaries_say_what_their_trap_margins_are_measured_against():
     assert "held out)" not in text
 
 
+@pytest.mark.slow
 def test_reward_train_shows_every_stage_on_stderr_also_with_json(tmp_path):
     """Each stage of `reward train` says what it does as it begins, how far it is and its time as it ends, on
     stderr also under --json; stdout is then exactly the one JSON object."""

@@ -54,6 +54,7 @@ def test_bad_arguments_write_nothing(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_builtin_inverted_pendulum_expert_returns_at_least_950_random_far_less(tmp_path):
     def cli(*args):
         proc = run_ilflow(["demos", "collect", *args, "--json"], cwd=tmp_path, timeout=600)

@@ -115,6 +115,7 @@ def cli(*args: str) -> dict:
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_the_default_form_is_contrast_and_differs_from_the_paper(model, episode):
     """What the rest proves is not vacuous: the two forms pay differently on these transitions."""
     from ilflow_hub.reward.shaping import LearnedReward
@@ -198,6 +199,7 @@ def test_reward_calibrate_json_and_figure_name_the_form_and_sum_its_reward(train
         assert got["learned_return_mean"] == pytest.approx(expected[name], rel=1e-5)
 
 
+@pytest.mark.slow
 def test_reward_trains_calibration_and_card_are_the_default_forms(model, sets, tmp_path):
     """`reward train`'s calibration (calibrate_forms): the default form's numbers and figure first, the paper's
     beside them, labelled; the card's calibration and its model-index metric are the default form's."""

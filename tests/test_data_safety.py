@@ -121,6 +121,7 @@ UNTOUCHED = [
 
 @pytest.mark.parametrize("args, culprit, kept", UNTOUCHED, ids=[f"{i} {' '.join(c[0][:2])}"
                                                                for i, c in enumerate(UNTOUCHED)])
+@pytest.mark.slow
 def test_a_failing_command_leaves_every_byte_in_place(work, args, culprit, kept):
     target = work / kept
     before = tree_digest(target) if target.is_dir() else target.read_bytes()
@@ -131,6 +132,7 @@ def test_a_failing_command_leaves_every_byte_in_place(work, args, culprit, kept)
     assert sorted(p.name for p in work.iterdir()) == everything  # no new output, no leftover
 
 
+@pytest.mark.slow
 def test_a_dead_run_still_starts_over_and_a_failed_new_run_leaves_nothing(work, tmp_path):
     from ilflow_hub.imitation import train_policy
 
@@ -155,6 +157,7 @@ def test_a_dead_run_still_starts_over_and_a_failed_new_run_leaves_nothing(work, 
     assert empty.is_dir() and not any(empty.iterdir())
 
 
+@pytest.mark.slow
 def test_an_expert_run_saves_no_policy_before_its_first_checkpoint(work, tmp_path):
     """A run without a checkpoint holds nothing to miss: the expert's first evaluation (5% of
     training, before the first scheduled checkpoint at 10%) checkpoints before it saves a slot."""
@@ -174,6 +177,7 @@ def test_an_expert_run_saves_no_policy_before_its_first_checkpoint(work, tmp_pat
         [100, 200, 300, 400]
 
 
+@pytest.mark.slow
 def test_an_output_onto_a_file_leaves_no_old_copy(work, tmp_path):
     from ilflow_hub.atomic import atomic_dir, clean_stale_temps
 
@@ -189,6 +193,7 @@ def test_an_output_onto_a_file_leaves_no_old_copy(work, tmp_path):
     assert clean_stale_temps(target) == 1 and sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
 
 
+@pytest.mark.slow
 def test_collect_over_a_file_with_overwrite_leaves_no_old_copy(work):
     proc = ilflow(work, "demos", "collect", "--env", ENV, "--episodes", "1", "--policy", "random", "--out", "afile",
                   "--overwrite")
@@ -203,6 +208,7 @@ def test_collect_over_a_file_with_overwrite_leaves_no_old_copy(work):
     ("demos", "collect", "--env", ENV, "--episodes", "3", "--policy", "random", "--out", "M/d"),
     ("demos", "convert", "demos.npz", "--from", "npz", "--env", ENV, "--out", "M/d"),
 ], ids=["collect", "convert"])
+@pytest.mark.slow
 def test_a_disk_that_fills_while_a_dataset_is_written_leaves_nothing(work, tmp_path, size, command):
     """LeRobot's writer flushes buffered metadata from ``__del__``: after a failed write it must
     not recreate files in the removed temporary directory."""

@@ -180,6 +180,7 @@ def test_minari_data_collector_dataset_keeps_namespace_and_seeds(tmp_path, monke
     assert collection["source_dataset"]["env"] == ENV and collection["source_dataset"]["algorithm"] == "random"
 
 
+@pytest.mark.slow
 def test_cli_converts_40_episodes_of_1001_frames_bit_exact(tmp_path):
     rng = np.random.default_rng(2)
     obs = rng.standard_normal((40, 1001, 4)).astype(np.float32)
@@ -375,6 +376,7 @@ def test_write_demos_refuses_bad_episodes_before_writing(tmp_path):
 # ── the CLI through the local Hub server ──────────────────────────────────────
 
 
+@pytest.mark.slow
 def test_cli_push_pull_round_trip_is_byte_identical_and_pinned(hub_server, hub_env, small_dataset, tmp_path):
     def cli(*args):
         return subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", *args], capture_output=True, text=True,
@@ -444,6 +446,7 @@ def _damage(root: Path, how: str) -> str:
 
 
 @pytest.mark.parametrize("how", ["no episode index", "truncated episode index", "stats of the wrong shape"])
+@pytest.mark.slow
 def test_damaged_local_dataset_is_an_error_and_never_a_hub_request(small_dataset, tmp_path, hub_server, hub_env, how):
     root = tmp_path / "demos"
     shutil.copytree(small_dataset, root)

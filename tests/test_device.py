@@ -88,6 +88,7 @@ def test_misspelled_devices_are_refused_naming_the_value(name):
 # -- the CLI ------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_expert_train_records_its_device_and_resumes_with_auto(tmp_path):
     """A run on --device cpu resumed with --device auto: the CPU here (the GPU on a CUDA machine)."""
     new = ilflow("expert", "train", "--env", ENV, "--steps", "200", "--eval-every", "200", "--out", "run",
@@ -110,6 +111,7 @@ def test_expert_train_records_its_device_and_resumes_with_auto(tmp_path):
         assert run["device_changes"] == [{"step": 200, "from": "cpu", "to": auto, "random_stream": "reseeded"}]
 
 
+@pytest.mark.slow
 def test_a_resume_from_another_kind_of_device_says_the_random_stream_changed(tmp_path):
     """No GPU here: the checkpoint is told it was written on one (state.json's device), which is
     all a resume reads of where it came from."""
@@ -170,6 +172,7 @@ def reward_dir(tmp_path_factory) -> Path:
     return work / "reward"
 
 
+@pytest.mark.slow
 def test_policy_train_labels_on_its_device_records_it_and_resumes(reward_dir, tmp_path):
     from ilflow_hub.imitation import train_policy
     from ilflow_hub.sac import CPU

@@ -83,6 +83,7 @@ def test_spaces_mismatch_with_env(artifact):
         load_policy(path, make_env("MountainCarContinuous-v0"))
 
 
+@pytest.mark.slow
 def test_train_expert_writes_an_evaluated_artifact_and_resumes(tmp_path):
     events = []
     out = tmp_path / "run"
@@ -154,6 +155,7 @@ def test_builtin_experts_match_the_manifest():
         assert entry["return_mean"] == pytest.approx(policy.config["evaluation"]["return_mean"])
 
 
+@pytest.mark.slow
 def test_policy_push_pull_and_collect_from_a_shared_policy(tmp_path, hub_server, hub_env):
     """A policy goes to the Hub with its card; someone else collects demos with it by its id."""
     import subprocess
@@ -187,6 +189,7 @@ def test_policy_push_pull_and_collect_from_a_shared_policy(tmp_path, hub_server,
     assert proc.returncode == 1 and "neither a policy artifact" in proc.stderr and "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow
 def test_a_resumed_expert_run_logs_and_selects_what_an_uninterrupted_one_does(tmp_path):
     """The run loop an expert shares with policy training: evaluations, checkpoints and best/ across a resume."""
     from ilflow_hub.runlog import read_metrics
@@ -241,6 +244,7 @@ def _collect_cli(cwd, *args):
 
 
 @pytest.mark.parametrize("algo", ["SAC", "PPO"])
+@pytest.mark.slow
 def test_demos_collected_from_an_sb3_zip_act_as_sb3_predicts(algo, sb3_zips, tmp_path):
     """The check a user relies on: each recorded action is SB3's model.predict(obs, deterministic=True)."""
     import stable_baselines3
@@ -281,6 +285,7 @@ def test_sb3_policies_act_as_predict_for_one_observation_and_for_a_batch(algo, k
         np.testing.assert_array_equal(policy.act(o), model.predict(o, deterministic=True)[0])
 
 
+@pytest.mark.slow
 def test_a_pickle_bomb_zip_is_refused_and_its_payload_never_runs(sb3_zips, tmp_path):
     import io
     import os
@@ -303,6 +308,7 @@ def test_a_pickle_bomb_zip_is_refused_and_its_payload_never_runs(sb3_zips, tmp_p
     assert marker.is_dir()
 
 
+@pytest.mark.slow
 def test_an_sb3_expert_for_another_env_is_refused_in_one_line(sb3_zips, tmp_path):
     proc = _collect_cli(tmp_path, "--env", "InvertedPendulum-v5", "--episodes", "1", "--expert",
                         str(sb3_zips["SAC"]), "--out", "demos")
@@ -364,6 +370,7 @@ def _sac_state(src) -> dict:
     ("weights only", "policy.pth: actor.latent_pi.0 takes 3 inputs where 4 arrive"),
     ("vecnormalize", "vecnormalize.pkl: VecNormalize statistics beside model.zip are a pickle and are not supported"),
 ])
+@pytest.mark.slow
 def test_what_is_not_an_sb3_mlp_policy_is_refused_in_one_line(case, message, sb3_zips, tmp_path):
     from ilflow_hub.experts import load_sb3_policy
 
@@ -420,6 +427,7 @@ def test_a_td3_expert_cannot_act_stochastically(tmp_path):
         resolve_expert(str(tmp_path / "td3.zip"), "Pendulum-v1", make_env("Pendulum-v1"), deterministic=False)
 
 
+@pytest.mark.slow
 def test_a_stochastic_sb3_expert_draws_within_the_bounds(sb3_zips):
     from ilflow_hub.experts import load_sb3_policy
 

@@ -204,6 +204,7 @@ def test_state_only_flow_is_one_normalized_state_density():
         FlowConfig(transition_flow=False, state_flow=False)
 
 
+@pytest.mark.slow
 def test_state_only_fit_learns_the_state_density_as_well_as_beside_a_transition_flow():
     """Fitted alone, the state flow reaches the held-out log-likelihood it reaches as the second flow."""
     rng = np.random.default_rng(1)
@@ -237,6 +238,7 @@ def test_train_flow_rejects_bad_arrays():
         FlowConfig(batch_size=0)
 
 
+@pytest.mark.slow
 def test_linear_gaussian_fit_matches_the_true_density():
     """s' = A s + b + sigma eps: the learned log p(s'|s, h=0) is close to the closed form on held-out data."""
     rng = np.random.default_rng(0)

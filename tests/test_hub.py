@@ -312,6 +312,7 @@ def read(pulled):
 """
 
 
+@pytest.mark.slow
 def test_dataset_round_trip_with_lerobot_push_and_loader(hub_server, hub_env, tmp_path):
     repo = "alice/pendulum-demos"
     pulled_root = tmp_path / "pulled"
@@ -511,6 +512,7 @@ def test_push_arguments_are_told_apart_by_what_exists(tmp_path, monkeypatch):
         with_revision("alice/flow", "../x")
 
 
+@pytest.mark.slow
 def test_model_push_and_pull_commands_follow_hf(hub_server, hub_env, tmp_path):
     """`reward push REPO PATH` (and the old PATH REPO, with a note), `--revision` beside `@rev`,
     `reward pull --local-dir`; the pushed card names the repo, the folder's own card is left alone."""
@@ -571,6 +573,7 @@ def test_model_push_and_pull_commands_follow_hf(hub_server, hub_env, tmp_path):
     assert "evaluate_policy(policy, env" in card and not PLACEHOLDER.findall(card)
 
 
+@pytest.mark.slow
 def test_a_demo_set_carries_its_card_and_its_push_names_the_repo(hub_server, hub_env, tmp_path):
     from ilflow_hub.demos.collect import collect
 

@@ -51,6 +51,7 @@ def test_falling_early_never_beats_surviving():
     assert shaping(np.array([-1e6]))[0] == 0.0
 
 
+@pytest.mark.slow
 def test_train_run_files_recording_and_resume(reward_dir, tmp_path):
     from ilflow_hub.imitation import evaluate_run, train_policy
     from ilflow_hub.runlog import read_metrics
@@ -112,6 +113,7 @@ def test_train_run_files_recording_and_resume(reward_dir, tmp_path):
     assert max(m["step"] for m in events) == 600 and summary["steps"] == 600
 
 
+@pytest.mark.slow
 def test_reward_for_another_env_is_refused(reward_dir, tmp_path):
     from ilflow_hub.imitation import train_policy
 
@@ -120,6 +122,7 @@ def test_reward_for_another_env_is_refused(reward_dir, tmp_path):
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_policy_train_against_a_hub_reward_pins_the_commit(reward_dir, hub_server, hub_env, tmp_path):
     def cli(*args):
         return subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", *args], capture_output=True, text=True,
@@ -137,6 +140,7 @@ def test_policy_train_against_a_hub_reward_pins_the_commit(reward_dir, hub_serve
     assert "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow
 def test_reward_push_pull_through_the_hub_gives_identical_log_probs(reward_dir, hub_server, hub_env, tmp_path):
     import torch
 
@@ -159,6 +163,7 @@ def test_reward_push_pull_through_the_hub_gives_identical_log_probs(reward_dir, 
     assert torch.equal(local.reward(s, s_next, h, state_weight=1.0), remote.reward(s, s_next, h, state_weight=1.0))
 
 
+@pytest.mark.slow
 def test_resume_refuses_conflicting_options_and_grows_the_replay_buffer(reward_dir, tmp_path):
     from ilflow_hub.imitation import train_policy
     from ilflow_hub.sac.checkpoint import read_checkpoint
@@ -186,6 +191,7 @@ def test_resume_refuses_conflicting_options_and_grows_the_replay_buffer(reward_d
     assert json.loads((run / "run.json").read_text())["buffer_size"] == 1000
 
 
+@pytest.mark.slow
 def test_reward_forms_record_their_rule_in_the_run(reward_dir, tmp_path):
     from ilflow_hub.imitation import train_policy
     from ilflow_hub.reward import FlowRewardModel
@@ -212,6 +218,7 @@ def test_reward_forms_record_their_rule_in_the_run(reward_dir, tmp_path):
     assert load_run(RunFiles(run)).make_env().action_space.shape == (1,)  # Pendulum's torque only
 
 
+@pytest.mark.slow
 def test_a_run_of_a_research_form_is_refused_in_one_line_and_left_as_it_is(reward_dir, tmp_path):
     """Runs trained while the research forms existed: a product form's run still reads, a research form's is
     refused naming run.json, the form and the forms there are, by every command that reads run.json."""
@@ -239,6 +246,7 @@ def test_a_run_of_a_research_form_is_refused_in_one_line_and_left_as_it_is(rewar
     assert (run / "run.json").read_bytes() == before
 
 
+@pytest.mark.slow
 def test_runs_that_die_before_their_first_checkpoint_do_not_dead_end(reward_dir, tmp_path):
     from ilflow_hub.imitation import train_policy
 
@@ -271,6 +279,7 @@ def _as_if_killed_before_the_first_checkpoint(run: Path) -> None:
     (run / "metrics.jsonl").write_text("".join(line + "\n" for line in episodes))
 
 
+@pytest.mark.slow
 def test_a_second_training_in_the_same_run_directory_is_refused(reward_dir, tmp_path):
     from ilflow_hub.imitation import train_policy
     from ilflow_hub.runlog import RunLock
@@ -301,6 +310,7 @@ def test_a_second_training_in_the_same_run_directory_is_refused(reward_dir, tmp_
     assert "train/episode_return" in events.Tags()["scalars"]
 
 
+@pytest.mark.slow
 def test_truncated_last_metrics_line_is_dropped_on_resume(reward_dir, tmp_path):
     from ilflow_hub.imitation import train_policy
 
@@ -312,6 +322,7 @@ def test_truncated_last_metrics_line_is_dropped_on_resume(reward_dir, tmp_path):
     assert train_policy(None, None, 200, run, resume=True)["steps"] == 200
 
 
+@pytest.mark.slow
 def test_the_discount_defaults_to_the_forms_measured_design(reward_dir, tmp_path):
     from ilflow_hub.imitation import train_policy
     from ilflow_hub.reward import shaping
@@ -335,6 +346,7 @@ def _logged(run: Path, kinds=("episode", "train", "eval")) -> list[dict]:
             if e["kind"] in kinds]
 
 
+@pytest.mark.slow
 def test_a_resumed_run_logs_and_selects_what_an_uninterrupted_one_does(reward_dir, tmp_path):
     from ilflow_hub.imitation import train_policy
 
@@ -350,6 +362,7 @@ def test_a_resumed_run_logs_and_selects_what_an_uninterrupted_one_does(reward_di
         assert (resumed / slot / "model.safetensors").read_bytes() == (straight / slot / "model.safetensors").read_bytes()
 
 
+@pytest.mark.slow
 def test_run_json_reads_back_typed_and_a_run_of_an_earlier_version_resumes(reward_dir, tmp_path):
     """run.json is a PolicyRun; one written before a field was recorded reads with its default and resumes."""
     from ilflow_hub.imitation import PolicyRun, train_policy

@@ -47,6 +47,7 @@ def _transitions(demos: Path) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.from_numpy(s), torch.from_numpy(s_next)
 
 
+@pytest.mark.slow
 def test_make_reward_model_scores_like_flow_reward(trained):
     from lerobot.rewards import PreTrainedRewardModel
 
@@ -221,6 +222,7 @@ def test_the_artifacts_config_names_its_default_form_and_a_research_form_is_refu
         IlflowFlowConfig(form="guarded")
 
 
+@pytest.mark.slow
 def test_importing_the_plugin_registers_it_and_only_the_plugin_imports_lerobot():
     """``import ilflow_hub.lerobot_plugin`` alone is what a LeRobot user writes (the README's snippet):
     it must register the type; ``import ilflow_hub`` and the other subpackages must not import LeRobot."""

@@ -48,6 +48,7 @@ def check_training_lines(run: Path) -> None:
     assert "train/episode_return" in tags and "eval/return_mean" in tags  # the returns, as before
 
 
+@pytest.mark.slow
 def test_an_expert_runs_log_holds_losses_alpha_entropy_q_and_steps_per_s(tmp_path):
     from ilflow_hub.experts.train import train_expert
 

@@ -163,6 +163,7 @@ def test_states_of_the_wrong_dimension(saved):
     assert f"{DIM}-dim" in str(info.value) and "\n" not in str(info.value)
 
 
+@pytest.mark.slow
 def test_the_wrapper_never_rewards_falling_on_hopper(tmp_path):
     """FlowReward on Hopper-v5 (the README's Stable-Baselines3 block runs as written in test_snippets):
     random actions fall over, and no step alive pays less than falling, where raw log-probabilities would."""
@@ -405,6 +406,7 @@ def test_a_format_2_reward_loads_with_its_contrast_form():
         assert shaping == RewardShaping.from_dict(recorded[name])
 
 
+@pytest.mark.slow
 def test_a_push_carries_the_training_log_and_a_pull_brings_it_back(hub_server, hub_env, tmp_path):
     """`reward train`'s metrics.jsonl and curves.png are part of the artifact: pushed, pulled, and the pulled
     folder loads (the loader reads only the safetensors and the JSON configs)."""

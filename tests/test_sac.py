@@ -92,6 +92,7 @@ def test_finite_horizon_stores_the_horizon_as_terminal_and_classic_does_not():
     assert torch.all(classic.buffer.bootstrap[:n] == 1)  # a time limit is not a terminal there
 
 
+@pytest.mark.slow
 def test_update_target_uses_reward_only_where_bootstrap_is_zero():
     """Through the real update: with zero bootstrap the critic regresses on r alone."""
 

@@ -111,6 +111,7 @@ def per_env(pairs_by_env: list[list[float]]) -> np.ndarray:
 
 
 @pytest.mark.parametrize("case", CASES)
+@pytest.mark.slow
 def test_flow_reward_pays_learned_rewards_reward_across_episodes(model, states, case):
     from ilflow_hub.reward.wrapper import FlowReward
 
