@@ -62,6 +62,9 @@ def test_a_resumed_run_equals_an_uninterrupted_one(demos, tmp_path, method, step
     assert all(torch.equal(a[k], b[k]) for k in a)
     meta = json.loads((tmp_path / "whole" / "checkpoint" / "state.json").read_text())["reward_learner"]
     assert meta["method"] == method
+    policy = json.loads((tmp_path / "whole" / "best" / "config.json").read_text())
+    assert policy["wrappers"] == [{"name": "TimeToHorizon", "horizon": 200}]  # the view it acts in: no h-action
+    assert policy["training"]["method"] == method
     if method == "firl-fkl":
         assert meta["iterations"] == 2  # the reward was updated before the resume and after it
 
@@ -135,7 +138,8 @@ def test_a_firl_reward_step_raises_the_demo_states_reward_over_the_agents(demos)
     data = DemoTensors.from_demos(load_demos(demos))
     config = FIRLConfig(iteration_episodes=1, agent_episodes=5, reward_steps=20, reward_lr=1e-2, disc_steps=30)
     learner = FIRLReward(data, 200, config, seed=0)
-    trainer = Trainer(lambda: make_imitation_env(ENV, h_max=None), tiny_sac().replace(learning_starts=10**6, buffer_size=2000))
+    trainer = Trainer(lambda: make_imitation_env(ENV, h_max=None),
+                      tiny_sac().replace(learning_starts=10**6, buffer_size=2000))
     for _ in range(1000):  # 5 episodes of uniform-random actions
         trainer.step()
     states, episode = learner._agent_episodes(trainer)

@@ -287,13 +287,14 @@ class _Policy:
                 "reward_share": timers["reward_s"] / max(timers["wall_s"], 1e-9), "wall_s": timers["wall_s"]}
 
     def save(self, where: Path, evaluation: dict) -> None:
+        from ilflow_hub.envs.imitation import wrapper_specs
         from ilflow_hub.policy import policy_config, save_policy
 
         trainer, run = self.trainer, self.run
         actor = trainer.agent.cpu_actor()
         env = trainer.make_env()
         try:
-            cfg = policy_config(env, actor, env_id=run["env_id"], evaluation=evaluation,
+            cfg = policy_config(env, actor, env_id=run["env_id"], evaluation=evaluation, wrappers=wrapper_specs(env),
                                 training={"algorithm": f"baseline {run['method']}: finite-horizon SAC on a learned "
                                                        "reward", "method": run["method"], "demos": run["demos"],
                                           "learner": run["learner"], "steps": trainer.env_steps,
