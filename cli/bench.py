@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 from typer.core import TyperGroup
 
-from ilflow_hub.cli.options import JsonOpt
+from ilflow_hub.cli.options import JsonOpt, PrivateOpt, PushRevisionOpt
 from ilflow_hub.cli.output import emit, note
 
 
@@ -137,14 +137,35 @@ def run(
 @app.command("report")
 def report(
     out: Annotated[Path, typer.Argument(help="A bench directory.")],
+    push: Annotated[str | None, typer.Option("--push", metavar="REPO", help="Then share the report as the Hub "
+                                             "dataset REPO (user/name): bench.json, bench.md, the plots, "
+                                             "protocol.toml and a card; no weights or checkpoints.")] = None,
+    revision: PushRevisionOpt = None,
+    private: PrivateOpt = False,
     as_json: JsonOpt = False,
 ) -> None:
-    """Rebuild OUT/bench.json and OUT/bench.md from the run directories.
+    """Rebuild OUT/bench.json and OUT/bench.md from the run directories; --push REPO shares them on the Hub.
 
-    Example: ilflow bench report bench/smoke
+    Examples:
+      ilflow bench report bench/smoke
+      ilflow bench report bench/table1 --push user/ilflow-table1-cpu
     """
     from ilflow_hub.bench import rebuild_report
 
+    if push is not None:
+        from ilflow_hub.hub.ref import require_hub_id
+
+        require_hub_id(push)  # before the report is rebuilt
+    if revision is not None and push is None:
+        raise typer.BadParameter("needs --push REPO", param_hint="'--revision'")
     result = rebuild_report(out)
-    emit(result, Path(result["markdown"]).read_text(), as_json=as_json)
+    text = Path(result["markdown"]).read_text()
+    if push is not None:
+        from ilflow_hub.bench.share import push_report
+
+        pushed = push_report(out, push, revision=revision, private=private)
+        result.update(repo_id=pushed.repo_id, revision=revision, commit=pushed.commit, url=pushed.url)
+        where = pushed.repo_id if revision in (None, "main") else f"{pushed.repo_id}@{revision}"
+        text += f"\npushed {out} to dataset {where} at {pushed.commit}"
+    emit(result, text, as_json=as_json)
 

@@ -536,3 +536,34 @@ def test_report_compares_contrast_with_every_other_method_and_draws_the_plots(tm
 def test_help_documents_address_and_workers(args):
     proc = bench(*args)
     assert proc.returncode == 0 and "--address" in proc.stdout and "--workers" in proc.stdout
+
+
+@pytest.mark.slow
+def test_report_push_shares_the_report_as_a_hub_dataset_without_weights(smoke, hub_server, hub_env, tmp_path):
+    """``bench report DIR --push REPO``: the report files byte for byte, a card that reproduces it, no run files."""
+    assert smoke["rc"] == 0
+    out = tmp_path / "smoke"
+    shutil.copytree(smoke["out"], out)
+    proc = bench("report", str(out), "--push", "alice/bench-report", "--json", env=hub_env, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    head = hub_server.head("alice/bench-report", "dataset")
+    assert result["commit"] == head and result["repo_id"] == "alice/bench-report"
+    repo = hub_server.repo("alice/bench-report", "dataset")
+    tree = set(repo.commits[head].tree) - {".gitattributes"}
+    for name in ("bench.json", "bench.md", "protocol.toml", "iqm.png", "profile.png", "curves.png"):
+        assert hub_server.file_bytes("alice/bench-report", name, "dataset") == (out / name).read_bytes(), name
+    card = hub_server.file_bytes("alice/bench-report", "README.md", "dataset").decode()
+    assert card.startswith("---\ntags: ") and "hf download alice/bench-report --repo-type dataset" in card
+    assert (out / "bench.md").read_text().strip() in card
+    # the report only: no trial's weights, checkpoint, metrics or data
+    assert tree == {"bench.json", "bench.md", "protocol.toml", "iqm.png", "profile.png", "curves.png", "README.md"}
+
+    # a plot that is a link out of the directory is refused before any request, in one line
+    (out / "iqm.png").unlink()
+    (out / "iqm.png").symlink_to(tmp_path / "elsewhere.png")
+    (tmp_path / "elsewhere.png").write_bytes(PNG)
+    from ilflow_hub.bench.share import push_report
+
+    with pytest.raises(IlflowError, match="iqm.png: not a plain file"):
+        push_report(out, "alice/bench-report")
