@@ -52,8 +52,9 @@ def train(
     seed: FitSeedOpt = 0,
     device: DeviceOpt = "auto",
     calibrate_with: Annotated[str, typer.Option("--calibrate-expert",
-                                                help="Expert for the calibration figure: builtin, a path, a Hub id, "
-                                                     "or none.")] = "builtin",
+                                                help="Expert for the calibration figure: builtin, a policy directory, "
+                                                     "a Hub id, a Stable-Baselines3 model.zip (as demos collect "
+                                                     "--expert), or none.")] = "builtin",
     push: Annotated[str | None, typer.Option("--push", help="Also upload to this Hub repo id.")] = None,
     overwrite: OverwriteOpt = False,
     as_json: JsonOpt = False,
@@ -180,7 +181,8 @@ def calibrate(
     figure: Annotated[Path | None, typer.Option("--figure", help="Figure path (.png; default "
                                                                   "calibration.png).")] = None,
     out_old: Annotated[Path | None, typer.Option("--out", hidden=True)] = None,
-    expert: Annotated[str, typer.Option("--expert", help="Expert to roll out: builtin, a path or Hub id.")] = "builtin",
+    expert: Annotated[str, typer.Option("--expert", help="Expert to roll out: builtin, a policy directory, a Hub id or a "
+                                        "Stable-Baselines3 model.zip (as demos collect --expert).")] = "builtin",
     form: FormOpt = None,
     state_weight: PaperStateWeightOpt = None,
     overwrite: OverwriteOpt = False,
