@@ -109,8 +109,10 @@ def quickstart(
     from ilflow_hub import quickstart as qs
     from ilflow_hub.cli.output import emit, note
     from ilflow_hub.cli.policy import summary_text
+    from ilflow_hub.cli.progress import stage_progress
 
-    summary = qs.run(out, note=note)
+    with stage_progress() as progress:  # every stage on stderr, with --json too
+        summary = qs.run(out, note=note, progress=progress)
     emit(summary, summary_text(summary), as_json=as_json)
 
 

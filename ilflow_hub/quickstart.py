@@ -39,8 +39,20 @@ class QuickstartConfig:
 
 
 def run(out: str | Path = "quickstart", config: QuickstartConfig = QuickstartConfig(),
-        note: Callable[[str], None] = print) -> dict:
-    """Run (or finish) the chain under ``out``; returns the policy run's summary."""
+        note: Callable[[str], None] = print, progress=None) -> dict:
+    """Run (or finish) the chain under ``out``; returns the policy run's summary.
+
+    ``progress``: where each stage's progress goes (the CLI's ``StageProgress``: ``stage(name,
+    total=, unit=)`` yielding ``advance(done, **fields)``, and ``begin``/``advance``/``end`` for
+    the reward fit's own stages); None shows only the ``note`` lines.
+    """
+    import contextlib
+
+    def stage(name: str, total: int, unit: str):
+        if progress is None:
+            return contextlib.nullcontext(None)
+        return progress.stage(name, total=total, unit=unit)
+
     from ilflow_hub.demos.collect import collect
     from ilflow_hub.demos.spec import dataset_violations
     from ilflow_hub.imitation import PolicyRunConfig, run_policy
@@ -52,13 +64,15 @@ def run(out: str | Path = "quickstart", config: QuickstartConfig = QuickstartCon
         note(f"[1/3] demos: reusing {demos}")
     else:
         note(f"[1/3] demos: collecting {config.demos} episodes of {config.env_id} with the bundled expert")
-        collect(config.env_id, config.demos, demos, seed=config.seed)
+        with stage("demos", config.demos, "episodes") as advance:
+            collect(config.env_id, config.demos, demos, seed=config.seed,
+                    progress=None if advance is None else lambda done, last: advance(done, **{"return": float(last)}))
     if (reward / "config.json").is_file():
         note(f"[2/3] reward: reusing {reward}")
     else:
         note(f"[2/3] reward: fitting the noise-conditioned flow ({config.reward_epochs} epochs)")
         train_reward(str(demos), reward, epochs=config.reward_epochs, state_flow=config.state_flow,
-                     seed=config.seed)
+                     seed=config.seed, progress=progress)
     if (policy / "summary.json").is_file():
         note(f"[3/3] policy: already trained, {policy}")
         from ilflow_hub.jsonfile import read_json
@@ -67,7 +81,16 @@ def run(out: str | Path = "quickstart", config: QuickstartConfig = QuickstartCon
     resume = (policy / "checkpoint").is_dir()
     note(f"[3/3] policy: {'resuming' if resume else 'training'} finite-horizon SAC for {config.policy_steps} steps "
          f"(reward form {config.form})")
-    if resume:  # the run keeps the reward form and SAC config it was started with
-        return run_policy(PolicyRunConfig(steps=config.policy_steps), policy, resume=True)
-    return run_policy(PolicyRunConfig(steps=config.policy_steps, reward=str(reward), env_id=config.env_id,
-                                      seed=config.seed, form=config.form, sac=config.sac_config()), policy)
+    # the run keeps the reward form and SAC config it was started with
+    settings = PolicyRunConfig(steps=config.policy_steps) if resume else PolicyRunConfig(
+        steps=config.policy_steps, reward=str(reward), env_id=config.env_id, seed=config.seed, form=config.form,
+        sac=config.sac_config())
+    with stage("policy", config.policy_steps, "steps") as advance:
+        last: dict = {}
+
+        def on_event(event: dict) -> None:
+            if event["kind"] == "eval":
+                last.update(ret=event["return_mean"])
+            advance(event["step"], **last)
+
+        return run_policy(settings, policy, resume=resume, progress=None if advance is None else on_event)
