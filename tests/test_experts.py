@@ -156,6 +156,23 @@ def test_builtin_experts_match_the_manifest():
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("env_id", ["Ant-v5", "Hopper-v5"])
+def test_a_bundled_locomotion_expert_earns_its_recorded_return(env_id):
+    """Its first evaluation episode, replayed from the recorded seed, earns the return the manifest's figures
+    come from (MuJoCo and the policy are deterministic), and that is far above random."""
+    from ilflow_hub.policy.artifact import evaluate_policy
+
+    env = make_env(env_id)
+    policy = load_policy(builtin_expert(env_id), env)
+    recorded = policy.config["evaluation"]
+    replay = evaluate_policy(policy, env, episodes=1, seed=recorded["seeds"][0])
+    env.close()
+    assert replay["returns"][0] == pytest.approx(recorded["returns"][0], rel=1e-4)
+    assert replay["lengths"][0] == recorded["lengths"][0]
+    assert manifest()["experts"][env_id]["return_mean"] > 10 * abs(manifest()["experts"][env_id]["random_return_mean"])
+
+
+@pytest.mark.slow
 def test_policy_push_pull_and_collect_from_a_shared_policy(tmp_path, hub_server, hub_env):
     """A policy goes to the Hub with its card; someone else collects demos with it by its id."""
     import subprocess
