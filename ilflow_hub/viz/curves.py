@@ -50,11 +50,7 @@ def write_curves(metrics: str | Path, out: str | Path, *, title: str = "", rando
         ax.legend(loc="best", fontsize=8)
     ax.set_title(title)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    atomic_write_bytes(Path(out), buf.getvalue())
-    return Path(out)
+    return _save_png(fig, out)
 
 
 def write_fit_curves(metrics: str | Path, out: str | Path, *, title: str = "") -> Path | None:
@@ -95,6 +91,13 @@ def write_fit_curves(metrics: str | Path, out: str | Path, *, title: str = "") -
         ax.legend(loc="best", fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
+    return _save_png(fig, out)
+
+
+def _save_png(fig, out: str | Path) -> Path:
+    """Write ``fig`` to ``out`` as a PNG, atomically, and close it."""
+    import matplotlib.pyplot as plt
+
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
     plt.close(fig)
