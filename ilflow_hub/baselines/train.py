@@ -22,22 +22,17 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from ilflow_hub import __version__
 from ilflow_hub.atomic import atomic_write_text
 from ilflow_hub.errors import IlflowError
+from ilflow_hub.imitation.config import warmup_steps
 from ilflow_hub.runlog import RunDir, read_metrics
 from ilflow_hub.runloop import RunLoop, best_logged
 
 BASELINE_RUN_FORMAT = "ilflow-baseline-run"
 METHODS = ("gaifo", "firl-fkl")
 GAMMA = 0.99  # the contrast form's discount inside the horizon: the learner IL-flOw is benched with
-
-
-def warmup_steps(steps: int) -> int:
-    """Uniform-random steps before the first update: policy train's rule."""
-    return min(5_000, max(steps // 10, 256))
 
 
 def learner_type(method: str):
@@ -266,12 +261,7 @@ class _Policy:
         try:
             with torch_threads(trainer.config.num_threads):
                 for i in range(run["eval_episodes"]):
-                    def act(obs):
-                        with torch.no_grad():
-                            a = trainer.agent.act(trainer.to_agent(obs)[None], deterministic=True)
-                        return trainer.to_env_action(a.cpu().numpy())[0]
-
-                    episodes.append(rollout(env, act, run["eval_seed"] + i))
+                    episodes.append(rollout(env, trainer.act, run["eval_seed"] + i))
                 learned = [float(self.learner.rewards(trainer.to_agent(ep.states[:-1]),
                                                       trainer.to_agent(ep.states[1:])).sum()) for ep in episodes]
         finally:

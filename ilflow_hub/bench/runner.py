@@ -43,11 +43,6 @@ ATTEMPTS_DIR = "attempts"
 LOCAL_ONLY_ENV = ("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 
-def warmup_steps(steps: int) -> int:
-    """Uniform-random steps before the first update, the same for every method (policy train's rule)."""
-    return min(5_000, max(steps // 10, 256))
-
-
 def _attempt_log(out: Path, what: str, event: dict) -> None:
     """Append to ``out/attempts/<what>.jsonl`` (beside the run directory, never inside it)."""
     path = out / ATTEMPTS_DIR / (what.replace("/", "__") + ".jsonl")
@@ -162,6 +157,8 @@ def run_trial(trial: Trial, settings: Settings, out: str | Path, cell: dict | No
         return trial_record(trial, out)
 
     def work() -> dict:
+        from ilflow_hub.imitation.config import warmup_steps
+
         root = trial.root(out)
         root.parent.mkdir(parents=True, exist_ok=True)
         resume = (root / "run.json").is_file()

@@ -16,6 +16,12 @@ from ilflow_hub.reward.shaping import RewardShaping, check_paper_knob, form_name
 from ilflow_hub.sac.config import SACConfig
 
 
+def warmup_steps(steps: int) -> int:
+    """Uniform-random steps before the first update when none are given: 10% of ``steps`` in
+    [256, 5000]. Policy train's rule, and every bench method's (baselines, ``sac-env``)."""
+    return min(5_000, max(steps // 10, 256))
+
+
 @dataclass(frozen=True)
 class PolicyRunConfig:
     """The settings of one ``policy train`` session.

@@ -20,12 +20,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from ilflow_hub import __version__
 from ilflow_hub.atomic import atomic_write_text, refuse_overlap
 from ilflow_hub.errors import IlflowError
-from ilflow_hub.imitation.config import PolicyRunConfig
+from ilflow_hub.imitation.config import PolicyRunConfig, warmup_steps
 from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, random_returns
 from ilflow_hub.imitation.run import PolicyRun, RewardPin, RunFiles, RunSetup, load_run
 from ilflow_hub.reward.model import load_reward
@@ -232,8 +231,7 @@ def _build_trainer(setup: RunSetup, resume: bool, config: PolicyRunConfig):
     if not base.finite_horizon:
         raise IlflowError("policy training is finite-horizon SAC; the given SAC config is in classic mode")
     base = base.replace(
-        learning_starts=min(5_000, max(config.steps // 10, 256)) if config.learning_starts is None
-        else config.learning_starts,
+        learning_starts=warmup_steps(config.steps) if config.learning_starts is None else config.learning_starts,
         buffer_size=run.buffer_size,
         gamma=run.gamma,
     )
@@ -247,12 +245,6 @@ class _Policy:
 
     def __init__(self, setup: RunSetup, trainer):
         self.setup, self.trainer = setup, trainer
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        trainer = self.trainer
-        with torch.no_grad():
-            a = trainer.agent.act(trainer.to_agent(obs)[None], deterministic=True)
-        return trainer.to_env_action(a.cpu().numpy())[0]
 
     def save(self, where: Path, evaluation: dict) -> None:
         from ilflow_hub.envs.imitation import wrapper_specs
@@ -273,7 +265,7 @@ class _Policy:
     def evaluate(self) -> dict:
         setup, trainer = self.setup, self.trainer
         with torch_threads(trainer.config.num_threads):
-            result = evaluate(setup.make_env, self.act, setup.model, setup.shaping, episodes=setup.run.eval_episodes)
+            result = evaluate(setup.make_env, trainer.act, setup.model, setup.shaping, episodes=setup.run.eval_episodes)
         result["normalized_return"] = normalized(result["return_mean"], setup.run.random_return,
                                                  setup.run.expert_return)
         timers = trainer.timers

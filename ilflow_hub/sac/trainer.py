@@ -171,6 +171,12 @@ class Trainer:
         """Map agent actions in [-1, 1] to the env's bounds (:func:`~ilflow_hub.sac.episodes.to_env_action`)."""
         return to_env_action(action, self.action_low, self.action_scale)
 
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """The current policy's deterministic env action for one env observation (what evaluation runs)."""
+        with torch.no_grad():
+            a = self.agent.act(self.to_agent(obs)[None], deterministic=True)
+        return self.to_env_action(a.cpu().numpy())[0]
+
     def step(self, callback: Callback | None = None) -> None:
         """One vector step: act, store, reset finished envs, label, update."""
         cfg, n = self.config, self.num_envs
