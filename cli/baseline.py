@@ -60,18 +60,9 @@ def train(
       ilflow baseline train --out runs/pendulum-gaifo --steps 20000 --resume
     """
     from ilflow_hub.baselines import train_baseline
-    from ilflow_hub.cli.output import note
-    from ilflow_hub.cli.progress import step_progress
+    from ilflow_hub.cli.progress import run_progress
 
-    last: dict = {}
-    with step_progress(steps, f"{method or 'baseline'} on {env or demos or out}") as bar:
-        def on_event(event: dict) -> None:
-            if event["kind"] == "device":
-                note(event["message"])
-            if event["kind"] == "eval":
-                last.update(ret=event["return_mean"])
-            bar(event["step"], **last)
-
+    with run_progress(steps, f"{method or 'baseline'} on {env or demos or out}") as on_event:
         summary = train_baseline(method, demos, env, steps, out, seed=seed, preset=preset, resume=resume,
                                  eval_every=eval_every, device=device, tensorboard=tensorboard, progress=on_event)
     emit(summary, summary_text(summary), as_json=as_json)

@@ -89,19 +89,10 @@ def train(
       ilflow policy train --out runs/hopper --steps 400000 --resume --device cpu
     """
     paper_knob(ctx, state_weight, form)
-    from ilflow_hub.cli.output import note
-    from ilflow_hub.cli.progress import step_progress
+    from ilflow_hub.cli.progress import run_progress
     from ilflow_hub.imitation import PolicyRunConfig, run_policy
 
-    last: dict = {}
-    with step_progress(steps, f"IL-flOw on {env or out}") as bar:
-        def on_event(event: dict) -> None:
-            if event["kind"] == "device":
-                note(event["message"])
-            if event["kind"] == "eval":
-                last.update(ret=event["return_mean"], h=event["h_mean"])
-            bar(event["step"], **last)
-
+    with run_progress(steps, f"IL-flOw on {env or out}", {"ret": "return_mean", "h": "h_mean"}) as on_event:
         config = PolicyRunConfig(steps=steps, reward=reward, env_id=env, seed=seed, preset=preset, form=form,
                                  state_weight=state_weight, eval_every=eval_every, record_every=record_every,
                                  buffer_size=buffer_size, gamma=gamma, device=device)

@@ -73,6 +73,27 @@ def step_progress(total: int, description: str) -> Iterator[Callable[..., None]]
             task, completed=done, info=_fields_text(fields))
 
 
+@contextlib.contextmanager
+def run_progress(total: int, description: str, shown: dict[str, str] | None = None
+                 ) -> Iterator[Callable[[dict], None]]:
+    """Yield a training run's ``progress`` callback: a :func:`step_progress` bar at each event's
+    step, showing the last evaluation's fields (``shown``: bar field → eval key; default the
+    return as ``ret``); a device event's message as a note on stderr."""
+    from ilflow_hub.cli.output import note
+
+    shown = shown or {"ret": "return_mean"}
+    last: dict = {}
+    with step_progress(total, description) as bar:
+        def on_event(event: dict) -> None:
+            if event["kind"] == "device":
+                note(event["message"])
+            if event["kind"] == "eval":
+                last.update({name: event[key] for name, key in shown.items()})
+            bar(event["step"], **last)
+
+        yield on_event
+
+
 class StageProgress:
     """A command's stages, one after another, on stderr.
 
