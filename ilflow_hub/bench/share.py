@@ -19,8 +19,9 @@ REPORT_FILES = ("bench.json", "bench.md", "protocol.toml")  # required
 CARD_FILE = "README.md"
 
 
-def report_files(out: Path) -> list[str]:
-    """The files of ``out`` a push uploads: the report, the protocol and the plots bench.json names."""
+def report_files(out: Path) -> tuple[list[str], dict]:
+    """The files of ``out`` a push uploads (the report, the protocol and the plots bench.json names),
+    and the report."""
     from ilflow_hub.jsonfile import read_json
 
     for name in REPORT_FILES:
@@ -37,14 +38,12 @@ def report_files(out: Path) -> list[str]:
         # only plain files directly in out: a link could lead anywhere on this machine
         if Path(name).name != name or path.is_symlink() or not path.is_file():
             raise IlflowError(f"{path}: not a plain file in {out}; refusing to push it")
-    return names
+    return names, report
 
 
-def card_text(out: Path, repo_id: str) -> str:
-    """The dataset card: Hub metadata, how to reproduce and fetch, then ``bench.md``."""
-    from ilflow_hub.jsonfile import read_json
-
-    report = read_json(out / "bench.json", {"type": "object"}, nonfinite_ok=("$",))
+def card_text(out: Path, report: dict, repo_id: str) -> str:
+    """The dataset card of ``report`` (``out``'s bench.json): Hub metadata, how to fetch and rerun
+    it, then ``bench.md``."""
     envs = sorted({t["env"] for t in report["trials"] if isinstance(t, dict) and "env" in t})
     front = {"tags": ["ilflow-hub", "benchmark", "imitation-learning", "reinforcement-learning"],
              "pretty_name": f"ilflow bench: {report.get('name', out.name)}"}
@@ -82,8 +81,8 @@ def push_report(out: str | Path, repo_id: str, *, revision: str | None = None, p
     if not out.is_dir():
         raise IlflowError(f"{out}: not a bench directory (no such directory)")
     require_hub_id(repo_id)
-    names = report_files(out)
-    card = card_text(out, repo_id)
+    names, report = report_files(out)
+    card = card_text(out, report, repo_id)
 
     from huggingface_hub import CommitOperationAdd, HfApi
 
