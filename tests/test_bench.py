@@ -147,6 +147,11 @@ def test_smoke_protocol_runs_end_to_end_on_local_ray(smoke):
     from ilflow_hub.bench.runner import attempts
 
     assert [a["event"] for a in attempts(out, "data/Pendulum-v1/demos3-seed0")] == ["started", "finished"]
+    # trials start in the protocol's order as workers free up: both contrast seeds (which wait for
+    # the data cell) before the sac-env seeds that need none
+    begun = {m: [attempts(out, f"Pendulum-v1/{m}/{'' if m == 'sac-env' else 'demos3/'}cpu-300/seed{s}")[0]["time"]
+                 for s in (0, 1)] for m in ("contrast", "sac-env")}
+    assert max(begun["contrast"]) < min(begun["sac-env"]), begun
     refs = {json.loads((out / "trials" / f"Pendulum-v1/contrast/demos3/cpu-300/seed{s}/run.json").read_text())
             ["reward"]["ref"] for s in (0, 1)}
     assert refs == {str(cells[0] / "reward")}
@@ -184,6 +189,11 @@ def test_smoke_protocol_runs_end_to_end_on_local_ray(smoke):
             run = out / t["run"]
             assert json.loads((run / "run.json").read_text())["record_every"] == 300
             assert len(list((run / "snapshots").iterdir())) == 2
+            # the averaged actors policy train evaluated beside the trained one, per rate
+            assert [a["rate"] for a in t["averaged_actors"]] == [1e-3, 1e-4]
+            for a in t["averaged_actors"]:
+                assert [p["step"] for p in a["curve"]] == [100, 200, 300] and a["best"]["by"] == "learned return"
+                assert a["final"]["normalized"] == pytest.approx(np.mean([p["normalized"] for p in a["curve"]]))
     # the plots beside the report
     assert report["plots"] == {"IQM per env and method": "iqm.png", "performance profile": "profile.png",
                                "learning curves": "curves.png"}

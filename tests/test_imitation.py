@@ -395,3 +395,29 @@ def test_run_json_reads_back_typed_and_a_run_of_an_earlier_version_resumes(rewar
     rewritten = json.loads((run / "run.json").read_text())
     assert rewritten["steps"] == 200 and rewritten["written_by_a_newer_field"] == {"kept": True}
     assert "buffer_size" not in rewritten and "eval_every" not in rewritten  # never recorded: not made up
+
+
+@pytest.mark.slow
+def test_a_preset_run_evaluates_its_averaged_actors_beside_the_trained_one(reward_dir, tmp_path):
+    """Every evaluation of a run on a preset also scores the two averaged actors (ACTOR_EMA), with
+    the trained actor's numbers exactly those of a run that tracks none."""
+    from ilflow_hub.imitation import train_policy
+    from ilflow_hub.imitation.config import ACTOR_EMA
+    from ilflow_hub.sac import CPU
+
+    kwargs = dict(eval_every=150, eval_episodes=3, learning_starts=50, tensorboard=False)
+    train_policy(str(reward_dir), ENV, 300, tmp_path / "preset", **kwargs)
+    gamma = json.loads((tmp_path / "preset" / "run.json").read_text())["gamma"]
+    train_policy(str(reward_dir), ENV, 300, tmp_path / "plain", config=CPU, gamma=gamma, **kwargs)
+    preset, plain = _logged(tmp_path / "preset", ("eval",)), _logged(tmp_path / "plain", ("eval",))
+    assert [e["step"] for e in preset] == [150, 300]
+    for with_ema, without in zip(preset, plain, strict=True):
+        averaged = with_ema.pop("ema")
+        assert with_ema == without  # tracking the averages changed nothing the run learned or selected
+        assert [a["rate"] for a in averaged] == list(ACTOR_EMA)
+        for a in averaged:
+            assert len(a["returns"]) == 3 and np.isfinite(a["learned_return_mean"])
+            assert a["normalized_return"] is not None and 0 <= a["terminated"] <= 3
+    assert "ema" not in plain[0]
+    # past the warm-up the averages act differently from the trained actor
+    assert preset[-1]["return_mean"] != averaged[0]["return_mean"] or preset[-1]["returns"] != averaged[0]["returns"]

@@ -362,3 +362,57 @@ def test_hand_written_update_equals_autograd_in_float64(actor_activation, critic
             torch.testing.assert_close(sa["exp_avg_sq"], sr["exp_avg_sq"], rtol=1e-9, atol=1e-14)
     finally:
         torch.set_default_dtype(previous)
+
+
+# -- averaged actors (SACConfig.actor_ema) --------------------------------------------
+
+
+def test_averaged_actors_change_nothing_the_run_learns(tmp_path):
+    """Tracking averages of the actor leaves every trained tensor and the random stream as they
+    were: the averages are evaluated, never trained or acted with in training."""
+    plain = Trainer(pendulum, TINY, seed=3, num_envs=2)
+    plain.train(180, checkpoint_dir=tmp_path / "plain")
+    averaged = Trainer(pendulum, TINY.replace(actor_ema=(0.05, 0.5)), seed=3, num_envs=2)
+    averaged.train(180, checkpoint_dir=tmp_path / "averaged")
+    a, b = _all_tensors(tmp_path / "plain"), _all_tensors(tmp_path / "averaged")
+    assert sorted(set(b) - set(a)) == ["actor_ema.0", "actor_ema.1"]
+    assert [k for k in a if not torch.equal(a[k], b[k])] == []
+    # each average has moved off the initial actor towards the trained one, the faster rate closer
+    initial = Trainer(pendulum, TINY, seed=3, num_envs=2).agent.actor_params
+    trained = a["actor"]
+    slow, fast = b["actor_ema.0"], b["actor_ema.1"]
+    assert not torch.equal(slow, initial) and not torch.equal(slow, trained)
+    assert (fast - trained).norm() < (slow - trained).norm() < (initial - trained).norm()
+    obs = np.zeros(plain.obs_dim, dtype=np.float32)
+    assert not np.array_equal(averaged.act(obs, params=averaged.agent.actor_emas[0]), averaged.act(obs))
+
+
+def test_averaged_actor_is_the_polyak_recursion_of_the_actor_steps():
+    """After each update, average ← average + rate · (actor − average), from the initial actor."""
+    config = TINY.replace(actor_ema=(0.1,))
+    agent = SAC(3, 1, config, torch.Generator().manual_seed(0))
+    expected = agent.actor_params.clone()
+    rng = torch.Generator().manual_seed(1)
+    for _ in range(5):
+        batch = Batch(torch.randn(32, 3, generator=rng), torch.rand(32, 1, generator=rng) * 2 - 1,
+                      torch.randn(32, generator=rng), torch.randn(32, 3, generator=rng), torch.ones(32))
+        agent.update(batch)
+        expected = expected + 0.1 * (agent.actor_params - expected)
+    torch.testing.assert_close(agent.actor_emas[0], expected)
+    exported = agent.cpu_actor(agent.actor_emas[0])
+    assert exported is not agent.actor and torch.equal(exported.flat.detach(), agent.actor_emas[0])
+    assert not torch.equal(agent.actor.flat.detach(), agent.actor_emas[0])  # the trained actor is untouched
+
+
+def test_averaged_actors_resume_bit_exactly_and_old_configs_track_none(tmp_path):
+    config = TINY.replace(actor_ema=(0.01,))
+    reference = Trainer(pendulum, config, seed=2)
+    reference.train(200, checkpoint_dir=tmp_path / "reference")
+    Trainer(pendulum, config, seed=2).train(90, checkpoint_dir=tmp_path / "resumed")
+    Trainer.resume(tmp_path / "resumed", pendulum).train(200, checkpoint_dir=tmp_path / "resumed")
+    ref, got = _all_tensors(tmp_path / "reference"), _all_tensors(tmp_path / "resumed")
+    assert torch.equal(ref["actor_ema.0"], got["actor_ema.0"])
+    old = {k: v for k, v in TINY.to_dict().items() if k != "actor_ema"}  # a config written before averages
+    assert SACConfig.from_dict(old).actor_ema == ()
+    with pytest.raises(IlflowError, match="actor_ema: 1.0 is outside"):
+        TINY.replace(actor_ema=(1.0,))

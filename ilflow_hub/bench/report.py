@@ -102,7 +102,7 @@ def trial_record(trial: Trial, out: Path) -> dict:
         data = {"cell": trial.data.id, **(read_json(cell) if cell.is_file() else {})}
         data.update({"demos_pin": run["demos"]} if trial.method in BASELINE_METHODS else {"reward_pin": run["reward"]})
     final_norm = [p["normalized"] for p in last]
-    return {
+    record = {
         "id": trial.id, "env": trial.env, "method": trial.method, "demos": trial.demos, "seed": trial.seed,
         "steps": trial.steps, "preset": trial.preset, "run": str(root.relative_to(out)),
         "learner": _learner(trial, root, run),
@@ -114,6 +114,28 @@ def trial_record(trial: Trial, out: Path) -> dict:
         "normalization": norm,
         "data": data,
     }
+    averaged = _averaged_actors(evals, norm)
+    if averaged:
+        record["averaged_actors"] = averaged
+    return record
+
+
+def _averaged_actors(evals: list[dict], norm: dict) -> list[dict]:
+    """The averaged actors a policy-train run evaluated beside its trained one (its eval events'
+    ``ema``; :data:`~ilflow_hub.imitation.config.ACTOR_EMA`): per rate the curve, ``final``, and
+    the evaluation the learned return would select; [] for a run that tracked none."""
+    if not evals or "ema" not in evals[0]:
+        return []
+    out = []
+    for i, rate in enumerate(a["rate"] for a in evals[0]["ema"]):
+        curve = [{"step": e["step"], "return": e["ema"][i]["return_mean"],
+                  "normalized": _normalized(e["ema"][i]["return_mean"], norm),
+                  "learned": e["ema"][i]["learned_return_mean"]} for e in evals]
+        last = [p["normalized"] for p in curve[-FINAL_EVALS:]]
+        out.append({"rate": rate, "curve": curve,
+                    "final": {"normalized": None if None in last else float(np.mean(last)), "evaluations": len(last)},
+                    "best": {**max(curve, key=lambda p: p["learned"]), "by": "learned return"}})
+    return out
 
 
 def aggregate(records: list[dict], reps: int = BOOTSTRAP_REPS) -> dict:

@@ -315,12 +315,23 @@ def _run_on_ray(todo: list[Trial], settings: Settings, out: Path, *, workers: in
         for trial in todo:
             if trial.data is not None and trial.data.id not in cells:
                 cells[trial.data.id] = cell_task.remote(trial.data, settings, str(out), trial.data.id in fit)
-        pending = {trial_task.remote(t, settings, str(out), cells[t.data.id] if t.data else None, gpus): t
-                   for t in todo}
+        # Trials are handed to Ray as slots free up, in the protocol's order: all at once, Ray would
+        # start every trial that needs no data cell (sac-env) before any that waits for one.
+        queue = list(todo)
+        slots = max(1, int(ray.cluster_resources().get("CPU", workers)))
+        pending: dict = {}
+
+        def submit() -> None:
+            while queue and len(pending) < slots:
+                t = queue.pop(0)
+                pending[trial_task.remote(t, settings, str(out), cells[t.data.id] if t.data else None, gpus)] = t
+
+        submit()
         started, finished, failed = time.monotonic(), 0, []
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             trial = pending.pop(ready[0])
+            submit()
             finished += 1
             elapsed = time.monotonic() - started
             progress = {"done": finished, "total": len(todo), "elapsed_s": elapsed,

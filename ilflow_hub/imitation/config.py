@@ -16,6 +16,13 @@ from ilflow_hub.reward.shaping import RewardShaping, check_paper_knob, form_name
 from ilflow_hub.sac.config import SACConfig
 
 
+# The averaged actors every new policy-train run on a preset tracks and evaluates beside the
+# trained one (SACConfig.actor_ema, Polyak rates per actor step: time constants of ~1k and ~10k
+# updates). A measurement of whether an average acts more steadily late in a run than the actor
+# itself (research/steadiness.md): they never act in training and fill neither policy/ nor best/.
+ACTOR_EMA = (1e-3, 1e-4)
+
+
 def warmup_steps(steps: int) -> int:
     """Uniform-random steps before the first update when none are given: 10% of ``steps`` in
     [256, 5000]. Policy train's rule, and every bench method's (baselines, ``sac-env``)."""

@@ -24,7 +24,7 @@ import numpy as np
 from ilflow_hub import __version__
 from ilflow_hub.atomic import atomic_write_text, refuse_overlap
 from ilflow_hub.errors import IlflowError
-from ilflow_hub.imitation.config import PolicyRunConfig, warmup_steps
+from ilflow_hub.imitation.config import ACTOR_EMA, PolicyRunConfig, warmup_steps
 from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, random_returns
 from ilflow_hub.imitation.run import PolicyRun, RewardPin, RunFiles, RunSetup, load_run
 from ilflow_hub.reward.model import load_reward
@@ -234,6 +234,7 @@ def _build_trainer(setup: RunSetup, resume: bool, config: PolicyRunConfig):
         learning_starts=warmup_steps(config.steps) if config.learning_starts is None else config.learning_starts,
         buffer_size=run.buffer_size,
         gamma=run.gamma,
+        actor_ema=ACTOR_EMA if config.sac is None else base.actor_ema,  # a given SACConfig keeps its own
     )
     return Trainer(setup.make_env, base, seed=run.seed, reward_fn=reward_fn, eval_seed=EVAL_SEED,
                    device=config.device)
@@ -266,10 +267,24 @@ class _Policy:
         setup, trainer = self.setup, self.trainer
         with torch_threads(trainer.config.num_threads):
             result = evaluate(setup.make_env, trainer.act, setup.model, setup.shaping, episodes=setup.run.eval_episodes)
+            ema = [self._evaluate_average(rate, params)
+                   for rate, params in zip(trainer.config.actor_ema, trainer.agent.actor_emas, strict=True)]
         result["normalized_return"] = normalized(result["return_mean"], setup.run.random_return,
                                                  setup.run.expert_return)
+        if ema:
+            result["ema"] = ema
         timers = trainer.timers
         return {**result, "reward_share": timers["reward_s"] / max(timers["wall_s"], 1e-9), "wall_s": timers["wall_s"]}
+
+    def _evaluate_average(self, rate: float, params) -> dict:
+        """The same evaluation of an averaged actor (``SACConfig.actor_ema``), after the trained one's."""
+        setup = self.setup
+        result = evaluate(setup.make_env, lambda obs: self.trainer.act(obs, params=params), setup.model,
+                          setup.shaping, episodes=setup.run.eval_episodes)
+        return {"rate": rate, **{k: result[k] for k in ("return_mean", "return_std", "returns",
+                                                         "learned_return_mean", "terminated")},
+                "normalized_return": normalized(result["return_mean"], setup.run.random_return,
+                                                setup.run.expert_return)}
 
 
 def _summarize(setup: RunSetup, trainer, session_s: float) -> dict:

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ilflow_hub.errors import IlflowError
 from ilflow_hub.sac.buffer import Batch
 from ilflow_hub.sac.config import SACConfig
 from ilflow_hub.sac.networks import Actor, TwinCritic
@@ -66,6 +67,8 @@ class SAC:
         # A grad-free view of the actor for acting: shares storage with the trained
         # parameters, so it is always current and never needs a copy.
         self.actor_params = self.actor.flat.detach()
+        # The averaged actors of config.actor_ema (flat weights, one per rate): evaluated, never trained
+        self.actor_emas = [self.actor_params.clone() for _ in config.actor_ema]
         self.actor_optimizer = torch.optim.Adam([self.actor.flat], lr=config.actor_lr, fused=True)
         self.critic_optimizer = torch.optim.Adam([self.critic.flat], lr=config.critic_lr, fused=True)
         self.log_alpha = torch.tensor(float(np.log(config.alpha)), device=self.device,
@@ -80,11 +83,13 @@ class SAC:
         return torch.randn((n, self.act_dim), generator=self.generator, device=self.device)
 
     @torch.no_grad()
-    def act(self, obs: Tensor, deterministic: bool = False) -> Tensor:
-        """Actions ``(B, A)`` in [-1, 1] for observations ``(B, d)``."""
+    def act(self, obs: Tensor, deterministic: bool = False, params: Tensor | None = None) -> Tensor:
+        """Actions ``(B, A)`` in [-1, 1] for observations ``(B, d)``; ``params``: flat actor
+        weights to act with instead of the trained ones (one of :attr:`actor_emas`)."""
+        params = self.actor_params if params is None else params
         if deterministic:
-            return self.actor.mode(obs, self.actor_params)
-        return self.actor.sample(obs, self._noise(len(obs)), self.actor_params)[0]
+            return self.actor.mode(obs, params)
+        return self.actor.sample(obs, self._noise(len(obs)), params)[0]
 
     def update(self, batch: Batch) -> dict[str, Tensor]:
         """One gradient step on critics, actor and α; returns its :data:`UPDATE_SCALARS` as
@@ -149,6 +154,8 @@ class SAC:
             self.alpha_optimizer.step()
 
         self.critic_target.lerp_(self.critic.flat.detach(), self.config.tau)
+        for ema, rate in zip(self.actor_emas, self.config.actor_ema, strict=True):
+            ema.lerp_(self.actor_params, rate)
         return {"qf_loss": qf_loss.detach(), "actor_loss": actor_loss.detach(), "alpha": alpha,
                 "alpha_loss": alpha_loss, "entropy": -log_pi.mean(), "qf1_value": qf1_value, "qf2_value": qf2_value}
 
@@ -173,12 +180,18 @@ class SAC:
         self.actor_optimizer.step()
         return self._finish(alpha, qf_values, qf_loss, actor_loss, log_pi)
 
-    def cpu_actor(self) -> Actor:
-        """The actor on the CPU, for a policy artifact: the trained module itself on the CPU, else a copy."""
-        if self.device.type == "cpu":
-            return self.actor
+    def cpu_actor(self, params: Tensor | None = None) -> Actor:
+        """The actor on the CPU, for a policy artifact: the trained module itself on the CPU, else a
+        copy; with ``params`` (one of :attr:`actor_emas`), a copy holding those weights."""
         import copy
 
+        if params is not None:
+            actor = copy.deepcopy(self.actor).cpu()
+            with torch.no_grad():
+                actor.flat.copy_(params)
+            return actor
+        if self.device.type == "cpu":
+            return self.actor
         return copy.deepcopy(self.actor).cpu()
 
     def state_dict(self) -> tuple[dict[str, Tensor], dict]:
@@ -188,6 +201,7 @@ class SAC:
             "critic": self.critic.flat.detach().cpu().clone(),
             "critic_target": self.critic_target.cpu().clone(),
             "log_alpha": self.log_alpha.detach().cpu().clone(),
+            **{f"actor_ema.{i}": ema.cpu().clone() for i, ema in enumerate(self.actor_emas)},
         }
         meta = {}
         for name, opt in self._optimizers().items():
@@ -203,6 +217,11 @@ class SAC:
             self.critic.flat.copy_(tensors["critic"])
             self.critic_target.copy_(tensors["critic_target"])
             self.log_alpha.copy_(tensors["log_alpha"])
+            for i, ema in enumerate(self.actor_emas):
+                if f"actor_ema.{i}" not in tensors:
+                    raise IlflowError(f"checkpoint: its config averages the actor at {self.config.actor_ema}, "
+                                      f"but it holds no actor_ema.{i}; it is damaged")
+                ema.copy_(tensors[f"actor_ema.{i}"])
         for name, opt in self._optimizers().items():
             load_optimizer_state(opt, name, tensors, meta[name])
 

@@ -42,6 +42,10 @@ class SACConfig:
         label_every: with a reward function, label new transitions in chunks of this many
             env transitions (the reward is stationary, so labeling late changes nothing).
         num_threads: torch intra-op threads (1 is fastest for these sizes on a shared CPU).
+        actor_ema: Polyak rates of averaged copies of the actor, each moved towards the trained
+            actor by its rate after every actor step (an exponential moving average of its
+            weights, starting at the initial actor). They are evaluated beside it and never act
+            in training, so tracking them changes nothing the run learns; () tracks none.
     """
 
     actor_hidden: tuple[int, ...] = (512, 512)
@@ -63,9 +67,14 @@ class SACConfig:
     updates_per_step: int = 1
     label_every: int = 1_000
     num_threads: int = 1
+    actor_ema: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "actor_hidden", tuple(int(h) for h in self.actor_hidden))
+        object.__setattr__(self, "actor_ema", tuple(float(r) for r in self.actor_ema))
+        for rate in self.actor_ema:
+            if not 0.0 < rate < 1.0:
+                raise IlflowError(f"SACConfig.actor_ema: {rate} is outside (0, 1)")
         object.__setattr__(self, "critic_hidden", tuple(int(h) for h in self.critic_hidden))
         for name in ("actor_activation", "critic_activation"):
             if getattr(self, name) not in ACTIVATIONS:
@@ -93,11 +102,13 @@ class SACConfig:
         d = dataclasses.asdict(self)
         d["actor_hidden"] = list(self.actor_hidden)
         d["critic_hidden"] = list(self.critic_hidden)
+        d["actor_ema"] = list(self.actor_ema)
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> SACConfig:
-        """Inverse of :meth:`to_dict`; unknown keys are an error (a newer file)."""
+        """Inverse of :meth:`to_dict`; unknown keys are an error (a newer file), a missing one is
+        its default (an older file)."""
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:

@@ -171,10 +171,11 @@ class Trainer:
         """Map agent actions in [-1, 1] to the env's bounds (:func:`~ilflow_hub.sac.episodes.to_env_action`)."""
         return to_env_action(action, self.action_low, self.action_scale)
 
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        """The current policy's deterministic env action for one env observation (what evaluation runs)."""
+    def act(self, obs: np.ndarray, params: torch.Tensor | None = None) -> np.ndarray:
+        """The current policy's deterministic env action for one env observation (what evaluation
+        runs); ``params``: an averaged actor's weights (``agent.actor_emas``) instead."""
         with torch.no_grad():
-            a = self.agent.act(self.to_agent(obs)[None], deterministic=True)
+            a = self.agent.act(self.to_agent(obs)[None], deterministic=True, params=params)
         return self.to_env_action(a.cpu().numpy())[0]
 
     def step(self, callback: Callback | None = None) -> None:
