@@ -45,6 +45,9 @@ def train(
     demos: Annotated[str | None, typer.Option("--demos", help="Demo set: a path or user/name[@rev] "
                                                                "(pinned in run.json).")] = None,
     env: Annotated[str | None, typer.Option("--env", help="Gymnasium env id (default: the demos').")] = None,
+    pace: Annotated[str | None, typer.Option("--pace", help="f-IRL's pace: authors (their Hopper config: one "
+                                                            "reward step per 5 horizons; the default) or short "
+                                                            "(a burst of 5 every horizon, for small budgets).")] = None,
     seed: RunSeedOpt = None,
     resume: ResumeOpt = False,
     preset: PresetOpt = None,
@@ -64,5 +67,6 @@ def train(
 
     with run_progress(steps, f"{method or 'baseline'} on {env or demos or out}") as on_event:
         summary = train_baseline(method, demos, env, steps, out, seed=seed, preset=preset, resume=resume,
-                                 eval_every=eval_every, device=device, tensorboard=tensorboard, progress=on_event)
+                                 eval_every=eval_every, device=device, tensorboard=tensorboard, progress=on_event,
+                                 pace=pace)
     emit(summary, summary_text(summary), as_json=as_json)

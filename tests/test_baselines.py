@@ -98,17 +98,16 @@ def test_firl_at_a_short_budgets_pace_learns_pendulum(tmp_path):
     leaves room below its 1.01.
     """
     from ilflow_hub.baselines import train_baseline
-    from ilflow_hub.baselines.firl import FIRLConfig
     from ilflow_hub.demos.collect import collect
     from ilflow_hub.quickstart import QuickstartConfig
 
     collect(ENV, 10, tmp_path / "demos", seed=0)
-    pace = FIRLConfig(iteration_episodes=1, disc_steps=200, reward_lr=1e-3, reward_steps=5)
     summary = train_baseline("firl-fkl", str(tmp_path / "demos"), ENV, 8_000, tmp_path / "run", seed=0,
-                             sac=QuickstartConfig().sac_config(), learner=pace, eval_every=8_000, device="cpu",
+                             sac=QuickstartConfig().sac_config(), pace="short", eval_every=8_000, device="cpu",
                              tensorboard=False)
     assert summary["normalized_return"] >= 0.8, summary
     run = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert run["pace"] == "short"
     assert run["learner"]["iteration_episodes"] == 1 and run["learner"]["reward_steps"] == 5
 
 
@@ -206,3 +205,34 @@ def test_a_bench_runs_a_baseline_trial_from_demos_alone(tmp_path):
     assert record["learner"]["trainer"] == "baseline train" and record["learner"]["finite_horizon"]
     assert [p["step"] for p in record["curve"]] == [150, 300]
     assert record["final"]["normalized"] is not None and record["data"]["demos_pin"]["episodes"] == 2
+
+
+def test_firls_pace_is_named_recorded_and_kept_by_a_resume(demos, tmp_path):
+    from ilflow_hub.baselines import train_baseline
+    from ilflow_hub.baselines.firl import PACES, FIRLConfig
+    from ilflow_hub.bench import load_protocol
+    from ilflow_hub.bench.config import FIRL_PACES
+
+    assert tuple(PACES) == FIRL_PACES and PACES["authors"] == FIRLConfig()
+    run = tmp_path / "run"
+    kwargs = dict(eval_every=300, eval_episodes=1, device="cpu", tensorboard=False)
+    train_baseline("firl-fkl", str(demos), ENV, 300, run, sac=tiny_sac(), pace="short", learning_starts=250, **kwargs)
+    recorded = json.loads((run / "run.json").read_text())
+    assert recorded["pace"] == "short" and recorded["learner"] == PACES["short"].to_dict()
+    with pytest.raises(IlflowError, match="--pace authors conflicts with the run's short"):
+        train_baseline(None, None, None, 400, run, resume=True, pace="authors", device="cpu")
+    assert train_baseline(None, None, None, 400, run, resume=True, pace="short", **kwargs)["steps"] == 400
+    with pytest.raises(IlflowError, match="--pace 'fast': unknown; choose one of authors, short"):
+        train_baseline("firl-fkl", str(demos), ENV, 300, tmp_path / "a", pace="fast")
+    with pytest.raises(IlflowError, match="only firl-fkl has a pace, not gaifo"):
+        train_baseline("gaifo", str(demos), ENV, 300, tmp_path / "b", pace="short")
+    with pytest.raises(IlflowError, match="a pace or a learner config, not both"):
+        train_baseline("firl-fkl", str(demos), ENV, 300, tmp_path / "c", pace="short", learner=FIRLConfig())
+    assert not any((tmp_path / d).exists() for d in "abc")
+    # a bench protocol names the pace its firl-fkl trials train at
+    path = tmp_path / "p.toml"
+    path.write_text(f'envs = "{ENV}"\nmethods = ["firl-fkl"]\ndemos = 2\nseeds = 0\nsteps = 300\nfirl_pace = "short"\n')
+    assert load_protocol(path).settings.firl_pace == "short"
+    path.write_text(f'envs = "{ENV}"\nmethods = ["firl-fkl"]\ndemos = 2\nseeds = 0\nsteps = 300\nfirl_pace = "fast"\n')
+    with pytest.raises(IlflowError, match="p.toml: firl_pace: unknown pace 'fast'; choose from authors, short"):
+        load_protocol(path)

@@ -79,6 +79,22 @@ class FIRLConfig:
         return cls(**{**d, "discriminator": DiscriminatorConfig(**d["discriminator"])})
 
 
+# f-IRL's named paces (``baseline train --pace``, a bench protocol's ``firl_pace``): how often its
+# reward moves. "authors": their Hopper config, one reward step per 5 horizons (60 steps in 300k
+# env steps of Hopper). "short": a reward step burst every horizon, for budgets a hundred times
+# smaller, what learned Pendulum-v1 in 10k steps (research/baselines.md); which of the two suits
+# 300k-step MuJoCo runs is measured on Hopper-v5 before a bench number is published.
+PACES = {
+    "authors": FIRLConfig(),
+    "short": FIRLConfig(iteration_episodes=1, disc_steps=200, reward_lr=1e-3, reward_steps=5),
+}
+
+
+def pace_name(config: FIRLConfig) -> str:
+    """The name of the pace ``config`` is (:data:`PACES`), or ``custom``."""
+    return next((name for name, pace in PACES.items() if pace == config), "custom")
+
+
 class FIRLReward:
     """The trainer's ``reward_learner`` for f-IRL, forward KL (:class:`~ilflow_hub.sac.buffer.RewardLearner`).
 

@@ -67,7 +67,8 @@ def train_baseline(method: str | None, demos: str | None, env_id: str | None, st
                    seed: int | None = None, preset: str | None = None, resume: bool = False, sac=None, learner=None,
                    eval_every: int | None = None, eval_episodes: int = 10, learning_starts: int | None = None,
                    buffer_size: int | None = None, demo_episodes: int | None = None, device: str = "auto",
-                   tensorboard: bool | None = None, progress: Callable[[dict], None] | None = None) -> dict:
+                   tensorboard: bool | None = None, progress: Callable[[dict], None] | None = None,
+                   pace: str | None = None) -> dict:
     """Train (or, with ``resume``, continue) the baseline ``method`` on ``demos`` for ``steps`` env steps.
 
     Args:
@@ -82,6 +83,9 @@ def train_baseline(method: str | None, demos: str | None, env_id: str | None, st
         learner: the method's settings, a :class:`~ilflow_hub.baselines.gaifo.GAIfOConfig` or
             :class:`~ilflow_hub.baselines.firl.FIRLConfig` (None: its defaults); recorded in
             ``run.json`` (``learner``) and kept by a resume.
+        pace: f-IRL's settings by name instead (:data:`~ilflow_hub.baselines.firl.PACES`:
+            ``authors``, the default, or ``short``); recorded in ``run.json`` (``pace``); a resume
+            may repeat the run's and refuses another.
         eval_every: env steps between evaluations (default ``steps // 10``; kept on resume).
         eval_episodes: deterministic evaluation episodes (fixed seeds).
         learning_starts: warm-up steps (default: policy train's rule, 10% of ``steps`` in [256, 5000]).
@@ -113,13 +117,37 @@ def train_baseline(method: str | None, demos: str | None, env_id: str | None, st
         raise IlflowError(f"--method {method!r}: unknown; choose one of {', '.join(METHODS)}")
     if preset is not None and sac is None:
         sac_preset(preset)
+    _check_pace(pace, method, learner)
     device = str(resolve_device(device))
     run_dir = RunDir(out, BASELINE_RUN_FORMAT, what="baseline run", tensorboard=tensorboard)
     with run_dir.training():
         return _train(run_dir, method, demos, env_id, steps, seed=seed, preset=preset, resume=resume, sac=sac,
-                      learner=learner,
+                      learner=learner, pace=pace,
                       eval_every=eval_every, eval_episodes=eval_episodes, learning_starts=learning_starts,
                       buffer_size=buffer_size, demo_episodes=demo_episodes, device=device, progress=progress)
+
+
+def _check_pace(pace: str | None, method: str | None, learner) -> None:
+    """A pace is one of f-IRL's names, given instead of a learner config, for f-IRL only."""
+    if pace is None:
+        return
+    from ilflow_hub.baselines.firl import PACES
+
+    if pace not in PACES:
+        raise IlflowError(f"--pace {pace!r}: unknown; choose one of {', '.join(PACES)}")
+    if method is not None and method != "firl-fkl":
+        raise IlflowError(f"--pace: only firl-fkl has a pace, not {method}")
+    if learner is not None:
+        raise IlflowError("--pace: give a pace or a learner config, not both")
+
+
+def _pace_of(run: dict) -> str | None:
+    """The pace a run recorded (runs from before paces: the name of its f-IRL config); None for GAIfO."""
+    if run["method"] != "firl-fkl":
+        return None
+    from ilflow_hub.baselines.firl import FIRLConfig, pace_name
+
+    return run.get("pace") or pace_name(FIRLConfig.from_dict(run["learner"]))
 
 
 def _make_env(env_id: str):
@@ -146,7 +174,7 @@ def _first_episodes(demos, count: int | None, ref):
     return demos
 
 
-def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, resume, sac, learner, eval_every,
+def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, resume, sac, learner, pace, eval_every,
            eval_episodes,
            learning_starts, buffer_size, demo_episodes, device, progress) -> dict:
     from ilflow_hub.demos import load_demos
@@ -163,7 +191,7 @@ def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, r
         method, demos_ref = method or old["method"], demos_ref or old["demos"]["ref"]
         env_id, seed = env_id or old["env_id"], old["seed"] if seed is None else seed
         preset = preset or (old["preset"] if old["preset"] != "custom" else None)
-        if learner is None and "learner" in old:
+        if learner is None and pace is None and "learner" in old:
             learner = learner_type(method).config_type.from_dict(old["learner"])
     if dead:
         resume = False
@@ -175,6 +203,9 @@ def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, r
         run_dir.refuse_fewer_steps(steps)
         run_dir.refuse_conflicts([("--method", method, run["method"]), ("--env", env_id, run["env_id"]),
                                   ("--seed", seed, run["seed"]), ("--preset", preset, run["preset"])])
+        if pace is not None and run["method"] != "firl-fkl":
+            raise IlflowError(f"--pace: only firl-fkl has a pace, and {run_dir.root} is a {run['method']} run")
+        run_dir.refuse_conflicts([("--pace", pace, _pace_of(run))])
         if demos_ref is not None and demos_ref not in (run["demos"]["ref"], run["demos"].get("repo_id")):
             raise IlflowError(f"{run_dir.root}: --demos {demos_ref} is not the run's demos ({run['demos']['ref']}); "
                               "a resume keeps them (leave --demos out, or start a new --out)")
@@ -221,6 +252,10 @@ def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, r
                             buffer_size=capacity, gamma=base.gamma if sac is not None else GAMMA)
         check_buffer_fits(capacity, make, device=device)
         returns = [r for r in demos.returns().tolist() if r == r]
+        if pace is not None:
+            from ilflow_hub.baselines.firl import PACES
+
+            learner = PACES[pace]
         learner = make_learner(method, demos, seed or 0, device, _horizon(make), learner)
         run = {"format_version": 1, "tool": f"ilflow-hub {__version__}", "method": method, "env_id": env_id,
                "demos": {"ref": str(demos_ref), "repo_id": demos.source if demos.commit else None,
@@ -230,6 +265,10 @@ def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, r
                "eval_episodes": eval_episodes, "eval_seed": EVAL_SEED, "buffer_size": capacity,
                "gamma": base.gamma, "expert_return": float(np.mean(returns)) if returns else None,
                "random": random_returns(make, episodes=eval_episodes)}
+        if method == "firl-fkl":
+            from ilflow_hub.baselines.firl import pace_name
+
+            run["pace"] = pace_name(learner.config)
         session = run_dir.record_device(run, device)
         trainer = Trainer(make, base, seed=seed or 0, eval_seed=EVAL_SEED, device=device, reward_learner=learner)
         if dead:

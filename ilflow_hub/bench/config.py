@@ -13,6 +13,7 @@ level's (their trials are the union), and the settings every trial shares::
     eval_episodes = 10       # the settings: a rerun into the same --out must keep them
     reward_epochs = 1000
     record_every = 300000    # policy train's recording: the first and last evaluation's policies only
+    firl_pace = "authors"    # firl-fkl trials' pace: authors or short (baseline train --pace)
     bootstrap_reps = 2000    # the report's resamples per CI (not a setting: a rerun may change it)
 
     [[data]]                 # optional: a cell's demos or reward by path or Hub id
@@ -36,9 +37,10 @@ from ilflow_hub.errors import IlflowError
 SAC_ENV = "sac-env"  # expert train's SAC (classic: discounted, infinite-horizon) on the env's reward: the ceiling
 REWARD_METHODS = ("contrast", "paper")  # IL-flOw reward forms (policy train --form): ours, and the paper's
 BASELINE_METHODS = ("gaifo", "firl-fkl")  # baseline train --method: rewards learned from the demos while SAC trains
+FIRL_PACES = ("authors", "short")  # the names of baselines.firl.PACES (without importing torch to read a protocol)
 OURS = "contrast"  # the method the report compares with every other (probability of improvement)
 GRID_KEYS = ("envs", "methods", "demos", "seeds", "steps", "preset")
-SETTING_KEYS = ("eval_every", "eval_episodes", "record_every", "reward_epochs", "data_seed")
+SETTING_KEYS = ("eval_every", "eval_episodes", "record_every", "reward_epochs", "data_seed", "firl_pace")
 TOP_KEYS = ("name", *GRID_KEYS, *SETTING_KEYS, "bootstrap_reps", "grid", "data")
 DATA_KEYS = ("env", "demos", "dataset", "reward")
 
@@ -77,6 +79,7 @@ class Settings:
     record_every: int | None = None
     reward_epochs: int = 1000  # the paper's
     data_seed: int = 0  # demos of a cell reset with data_seed + i; its reward fits with this seed
+    firl_pace: str = "authors"  # firl-fkl trials' pace (baseline train --pace; baselines.firl.PACES)
 
     def to_dict(self) -> dict:
         return {k: getattr(self, k) for k in SETTING_KEYS}
@@ -192,6 +195,7 @@ def load_protocol(path: str | Path) -> Protocol:
         record_every=read.integer("record_every", raw["record_every"], 1) if "record_every" in raw else None,
         reward_epochs=read.integer("reward_epochs", raw.get("reward_epochs", 1000), 1),
         data_seed=read.integer("data_seed", raw.get("data_seed", 0)),
+        firl_pace=_firl_pace(read, raw.get("firl_pace", "authors")),
     )
     data = []
     entries = raw.get("data", [])
@@ -215,3 +219,10 @@ def load_protocol(path: str | Path) -> Protocol:
     name = read.string("name", raw["name"]) if "name" in raw else path.stem
     reps = read.integer("bootstrap_reps", raw.get("bootstrap_reps", BOOTSTRAP_REPS), 100)
     return Protocol(path=path, name=name, grids=tuple(grids), settings=settings, data=tuple(data), bootstrap_reps=reps)
+
+
+def _firl_pace(read: _Reader, value) -> str:
+    pace = read.string("firl_pace", value)
+    if pace not in FIRL_PACES:
+        raise read.fail("firl_pace", f"unknown pace {pace!r}; choose from {', '.join(FIRL_PACES)}")
+    return pace

@@ -175,7 +175,8 @@ def run_trial(trial: Trial, settings: Settings, out: str | Path, cell: dict | No
 
             _refuse_reward_only(trial.data)
             train_baseline(trial.method, cell_demos(trial.data, out), trial.env, trial.steps, root,
-                           demo_episodes=trial.demos, **common)
+                           demo_episodes=trial.demos, pace=settings.firl_pace if trial.method == "firl-fkl" else None,
+                           **common)
         else:
             from ilflow_hub.imitation.train import train_policy
 
