@@ -205,7 +205,41 @@ def test_smoke_protocol_runs_end_to_end_on_local_ray(smoke):
     assert "| contrast (3 demos) | sac-env | Pendulum-v1 | 300 | cpu | 2, 2 |" in md
     assert "- `sac-env`: `ilflow expert train`" in md and "γ = 0.99: discounted and infinite-horizon" in md
     assert "![learning curves](curves.png)" in md and "200 resamples" in md
+    # a row per trial: final beside best, and the averaged actors' finals of the IL-flOw trials
+    assert "| env | method | demos | seed | final | best (step) | final − best | EMA 0.001 final | EMA 0.0001 final |" in md
+    for t in report["trials"]:
+        row = next(line for line in md.splitlines() if line.startswith(f"| {t['env']} | {t['method']} | ")
+                   and f"| {t['seed']} | {t['final']['normalized']:.2f} |" in line)
+        assert row.count("|") == 10 and (row.endswith("| — | — |") == (t["method"] == "sac-env"))
     assert "bench.md" in smoke["stdout"]
+
+
+@pytest.mark.slow
+def test_a_moved_bench_directory_reports_and_runs_from_where_it_is(smoke, tmp_path):
+    """cell.json records the paths inside the bench directory relative to it, and a trial finds a
+    fitted reward from the directory wherever it is now: a bench can be moved, committed or shared."""
+    import shutil
+
+    from ilflow_hub.bench import load_protocol, plan
+    from ilflow_hub.bench.runner import cell_reward, rebuild_report, run_cell
+
+    moved = tmp_path / "moved"
+    shutil.copytree(smoke["out"], moved)
+    shutil.rmtree(smoke["out"] / "data")  # nothing may still read the old place
+    try:
+        cell_json = json.loads(next((moved / "data").glob("*/*/cell.json")).read_text())
+        assert cell_json["reward"]["ref"] == "data/Pendulum-v1/demos3-seed0/reward"
+        assert cell_json["dataset"]["source"] == "data/Pendulum-v1/demos3-seed0/demos"
+        before = _numbers(json.loads((moved / "bench.json").read_text()))
+        rebuild_report(moved)
+        assert _numbers(json.loads((moved / "bench.json").read_text())) == before
+        protocol = load_protocol(moved / "protocol.toml")
+        trial = next(t for t in plan(protocol) if t.data is not None)
+        assert run_cell(trial.data, protocol.settings, moved)["reward"]["ref"] == cell_json["reward"]["ref"]
+        assert cell_reward(trial.data, moved) == str(moved / "data/Pendulum-v1/demos3-seed0/reward")
+        assert Path(cell_reward(trial.data, moved), "model.safetensors").is_file()
+    finally:
+        shutil.copytree(moved / "data", smoke["out"] / "data")
 
 
 @pytest.mark.slow
@@ -384,7 +418,7 @@ def test_data_named_by_hub_id_is_pinned_in_the_report_and_used_by_its_trials(smo
     # demos named by Hub id: the reward fitted here on its first 2 episodes, at the pushed commit
     dataset = report[2]["data"]["dataset"]
     assert (dataset["repo_id"], dataset["commit"], dataset["episodes"]) == ("alice/bench-demos", pushed["demos"], 2)
-    assert report[2]["data"]["reward"]["ref"] == str(out / "data" / "Pendulum-v1" / "demos2-seed0" / "reward")
+    assert report[2]["data"]["reward"]["ref"] == "data/Pendulum-v1/demos2-seed0/reward"  # inside the bench dir
     # a reward named by Hub id: pinned at the pushed commit, and the trial trained on that pin
     pin = report[3]["data"]["reward"]
     assert (pin["repo_id"], pin["commit"]) == ("alice/bench-flow", pushed["reward"])
@@ -538,7 +572,7 @@ def test_report_compares_contrast_with_every_other_method_and_draws_the_plots(tm
     # a ceiling no better than random gives no ratio
     below = [_record("Hopper-v5", "contrast", 0, 0.5), _record("Hopper-v5", "sac-env", 0, -0.3)]
     below_md = markdown("below", {**report, "aggregates": aggregate(below, reps=100), "trials": below, "plots": {}})
-    [row] = [line for line in below_md.splitlines() if line.startswith("| Hopper-v5 | contrast |")]
+    [row] = [line for line in below_md.splitlines() if line.startswith("| Hopper-v5 | contrast | 10 | 300 |")]
     assert row.endswith("| — |")
 
 

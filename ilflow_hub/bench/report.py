@@ -246,6 +246,28 @@ def _methods(records: list[dict]) -> list[str]:
     return lines
 
 
+def _per_trial(records: list[dict]) -> list[str]:
+    """One row per trial: ``final`` beside ``best`` and their gap (does the run end as well as its
+    best?), and the averaged actors' ``final`` where policy train evaluated them."""
+    rates = sorted({a["rate"] for r in records for a in r.get("averaged_actors", [])}, reverse=True)
+    fmt = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
+    lines = ["Normalized. `final − best`: what the run ends with against the policy it selected; "
+             + (f"`EMA r`: the final of the actor's weights averaged at Polyak rate r per update, "
+                "evaluated beside the trained actor, never trained or selected (research/steadiness.md)."
+                if rates else ""), "",
+             "| env | method | demos | seed | final | best (step) | final − best |"
+             + "".join(f" EMA {r:g} final |" for r in rates),
+             "|---|---|---|---|---|---|---|" + "---|" * len(rates)]
+    for r in sorted(records, key=lambda r: (r["env"], r["method"], r["demos"] or 0, r["seed"])):
+        final, best = r["final"]["normalized"], r["best"]["normalized"]
+        gap = None if final is None or best is None else final - best
+        averaged = {a["rate"]: a["final"]["normalized"] for a in r.get("averaged_actors", [])}
+        lines.append(f"| {r['env']} | {r['method']} | {'—' if r['demos'] is None else r['demos']} | {r['seed']} | "
+                     f"{fmt(final)} | {fmt(best)} ({r['best']['step']}) | {'—' if gap is None else f'{gap:+.2f}'} |"
+                     + "".join(f" {fmt(averaged.get(rate))} |" for rate in rates))
+    return lines
+
+
 def markdown(name: str, report: dict) -> str:
     """``bench.md``: one row per group, final beside best, the ratio to sac-env's final, the
     probability of improvement, what each method is and the plots."""
@@ -283,6 +305,7 @@ def markdown(name: str, report: dict) -> str:
             lines.append(f"| {x} | {y} | {', '.join(p['envs'])} | {p['steps']} | {p['preset']} | "
                          f"{p['runs'][0]}, {p['runs'][1]} | {_probability(p['final'])} | {_probability(p['best'])} |")
     if report["trials"]:
+        lines += ["", "## Per trial", "", *_per_trial(report["trials"])]
         lines += ["", "## Methods", "", *_methods(report["trials"])]
     if report["plots"]:
         lines += ["", "## Plots", ""]

@@ -103,7 +103,7 @@ def run_cell(cell: DataCell, settings: Settings, out: str | Path, fit_reward: bo
 
                 train_reward(cell_demos(cell, out), root / "reward", epochs=settings.reward_epochs,
                              episodes=cell.demos, seed=cell.seed, device="cpu", calibrate_expert="none")
-        return _with_reward(cell, reward, done)
+        return _with_reward(cell, reward, done, out)
 
     return _logged(out, cell.id, work)
 
@@ -132,8 +132,22 @@ def _refuse_reward_only(cell: DataCell) -> None:
                           "a reward; name its dataset instead (the reward is then fitted here)")
 
 
-def _with_reward(cell: DataCell, reward: str, done: Path) -> dict:
-    """``cell.json`` of a cell with a fitted (or given) reward, checked to be the cell's."""
+def cell_reward(cell: DataCell, out: Path) -> str:
+    """Where the cell's reward is: the one it was given, or the one fitted into it (found from the
+    bench directory wherever it is now, so a bench directory can be moved or shared)."""
+    return cell.reward if cell.reward is not None else str(cell.root(out) / "reward")
+
+
+def _inside(path: str | None, out: Path) -> str | None:
+    """``path`` relative to the bench directory when it lies inside it (how cell.json records it)."""
+    if path is None or not Path(path).is_absolute() or not Path(path).is_relative_to(out):
+        return path
+    return str(Path(path).relative_to(out))
+
+
+def _with_reward(cell: DataCell, reward: str, done: Path, out: Path) -> dict:
+    """``cell.json`` of a cell with a fitted (or given) reward, checked to be the cell's; paths
+    inside the bench directory are recorded relative to it."""
     from ilflow_hub.reward.model import load_reward
 
     model, pin = load_reward(reward)
@@ -143,9 +157,10 @@ def _with_reward(cell: DataCell, reward: str, done: Path) -> dict:
     if fitted_on is not None and fitted_on != cell.demos:  # its row of the table would name the wrong count
         raise IlflowError(f"{cell.id}: the reward {reward} was fitted on {fitted_on} demos, not {cell.demos}; "
                           f"name it in a [[data]] entry with demos = {fitted_on}")
-    info = {"env": cell.env, "demos": cell.demos, "seed": cell.seed, "reward": pin,
-            "dataset": {k: model.config.get("dataset", {}).get(k)
-                        for k in ("source", "repo_id", "revision", "commit", "episodes")}}
+    dataset = {k: model.config.get("dataset", {}).get(k) for k in ("source", "repo_id", "revision", "commit", "episodes")}
+    dataset["source"] = _inside(dataset["source"], out)
+    info = {"env": cell.env, "demos": cell.demos, "seed": cell.seed, "reward": {**pin, "ref": _inside(pin["ref"], out)},
+            "dataset": dataset}
     atomic_write_text(done, json.dumps(info, indent=2) + "\n")
     return info
 
@@ -180,7 +195,7 @@ def run_trial(trial: Trial, settings: Settings, out: str | Path, cell: dict | No
         else:
             from ilflow_hub.imitation.train import train_policy
 
-            train_policy(cell["reward"]["ref"], trial.env, trial.steps, root, form=trial.method,
+            train_policy(cell_reward(trial.data, out), trial.env, trial.steps, root, form=trial.method,
                          record_every=settings.record_every, **common)
         return trial_record(trial, out)
 
