@@ -328,11 +328,18 @@ def _run_on_ray(todo: list[Trial], settings: Settings, out: Path, *, workers: in
         trial_task = ray.remote(run_trial).options(num_cpus=1, num_gpus=gpus, **retry)
         cells = {}
         fit = {t.data.id for t in todo if t.data is not None and t.method in REWARD_METHODS}  # baselines need none
-        for trial in todo:
-            if trial.data is not None and trial.data.id not in cells:
+
+        def cell_of(trial: Trial):
+            """The trial's data cell as a Ray future, started when its first trial is handed over."""
+            if trial.data is None:
+                return None
+            if trial.data.id not in cells:
                 cells[trial.data.id] = cell_task.remote(trial.data, settings, str(out), trial.data.id in fit)
-        # Trials are handed to Ray as slots free up, in the protocol's order: all at once, Ray would
-        # start every trial that needs no data cell (sac-env) before any that waits for one.
+            return cells[trial.data.id]
+
+        # Trials (and the cells they need) are handed to Ray as slots free up, in the protocol's
+        # order: all at once, Ray would first fit every cell's reward and start every trial that
+        # needs no cell (sac-env) before any that waits for one.
         queue = list(todo)
         slots = max(1, int(ray.cluster_resources().get("CPU", workers)))
         pending: dict = {}
@@ -340,7 +347,7 @@ def _run_on_ray(todo: list[Trial], settings: Settings, out: Path, *, workers: in
         def submit() -> None:
             while queue and len(pending) < slots:
                 t = queue.pop(0)
-                pending[trial_task.remote(t, settings, str(out), cells[t.data.id] if t.data else None, gpus)] = t
+                pending[trial_task.remote(t, settings, str(out), cell_of(t), gpus)] = t
 
         submit()
         started, finished, failed = time.monotonic(), 0, []
