@@ -328,16 +328,18 @@ def test_trainer_leaves_the_callers_torch_state_alone(tmp_path):
         torch.set_num_threads(threads)
 
 
-@pytest.mark.parametrize("actor_activation, critic_activation, autotune",
-                         [("relu", "relu", True), ("tanh", "relu", False), ("tanh", "tanh", True)])
-def test_hand_written_update_equals_autograd_in_float64(actor_activation, critic_activation, autotune):
+@pytest.mark.parametrize("actor_activation, critic_activation, autotune, layer_norm",
+                         [("relu", "relu", True, False), ("tanh", "relu", False, False), ("tanh", "tanh", True, False),
+                          ("relu", "relu", True, True), ("tanh", "tanh", False, True)])
+def test_hand_written_update_equals_autograd_in_float64(actor_activation, critic_activation, autotune, layer_norm):
     """SAC.update (the networks' own backward) against SAC.update_autograd: same gradients,
     hence the same parameters, optimizer states, α and target after several steps."""
     previous = torch.get_default_dtype()
     torch.set_default_dtype(torch.float64)
     try:
         config = SACConfig(actor_hidden=(32, 24), critic_hidden=(40, 16), actor_activation=actor_activation,
-                           critic_activation=critic_activation, autotune_alpha=autotune, alpha=0.2)
+                           critic_activation=critic_activation, autotune_alpha=autotune, alpha=0.2,
+                           critic_layer_norm=layer_norm)
         agents = []
         for _ in range(2):
             torch.manual_seed(0)
@@ -416,3 +418,29 @@ def test_averaged_actors_resume_bit_exactly_and_old_configs_track_none(tmp_path)
     assert SACConfig.from_dict(old).actor_ema == ()
     with pytest.raises(IlflowError, match="actor_ema: 1.0 is outside"):
         TINY.replace(actor_ema=(1.0,))
+
+
+def test_critic_layer_norm_is_torchs_layer_norm_before_each_hidden_activation():
+    from ilflow_hub.sac.networks import TwinCritic
+
+    torch.manual_seed(0)
+    critic = TwinCritic(4, 2, (16, 8), "relu", layer_norm=True)
+    obs, act = torch.randn(10, 4), torch.rand(10, 2) * 2 - 1
+    x = torch.cat([obs, act], -1)
+    expected = []
+    for k in range(2):  # each critic as nn.Linear / nn.LayerNorm(elementwise_affine=False) / ReLU
+        h = x
+        layers = critic.layers(critic.flat.detach())
+        for i, (w, b) in enumerate(layers):
+            h = torch.nn.functional.linear(h, w[k], b[k, 0])
+            if i < len(layers) - 1:
+                h = torch.relu(torch.nn.LayerNorm(h.shape[-1], elementwise_affine=False)(h))
+        expected.append(h.squeeze(-1))
+    with torch.no_grad():
+        torch.testing.assert_close(critic.q(obs, act), torch.stack(expected))
+        saving, _ = critic.q_saving(obs, act, critic.flat.detach())
+    torch.testing.assert_close(saving, torch.stack(expected))
+    plain = TwinCritic(4, 2, (16, 8), "relu")
+    with torch.no_grad():
+        plain.flat.copy_(critic.flat)
+        assert not torch.allclose(plain.q(obs, act), critic.q(obs, act))

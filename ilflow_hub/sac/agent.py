@@ -62,7 +62,8 @@ class SAC:
         # Initialised on the CPU (torch's CPU generator, seeded by the caller), then moved: the
         # same seed gives the same initial weights on every device.
         self.actor = Actor(obs_dim, act_dim, config.actor_hidden, config.actor_activation).to(self.device)
-        self.critic = TwinCritic(obs_dim, act_dim, config.critic_hidden, config.critic_activation).to(self.device)
+        self.critic = TwinCritic(obs_dim, act_dim, config.critic_hidden, config.critic_activation,
+                                 layer_norm=config.critic_layer_norm).to(self.device)
         self.critic_target = self.critic.flat.detach().clone()
         # A grad-free view of the actor for acting: shares storage with the trained
         # parameters, so it is always current and never needs a copy.

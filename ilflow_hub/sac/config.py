@@ -42,6 +42,8 @@ class SACConfig:
         label_every: with a reward function, label new transitions in chunks of this many
             env transitions (the reward is stationary, so labeling late changes nothing).
         num_threads: torch intra-op threads (1 is fastest for these sizes on a shared CPU).
+        critic_layer_norm: LayerNorm (no gain or bias) on every hidden pre-activation of the
+            critics, a common cure for unstable value learning; off in the paper and the presets.
         actor_ema: Polyak rates of averaged copies of the actor, each moved towards the trained
             actor by its rate after every actor step (an exponential moving average of its
             weights, starting at the initial actor). They are evaluated beside it and never act
@@ -68,6 +70,7 @@ class SACConfig:
     label_every: int = 1_000
     num_threads: int = 1
     actor_ema: tuple[float, ...] = ()
+    critic_layer_norm: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "actor_hidden", tuple(int(h) for h in self.actor_hidden))

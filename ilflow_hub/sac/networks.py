@@ -16,6 +16,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+LAYER_NORM_EPS = 1e-5  # torch.nn.LayerNorm's
 _ACTIVATIONS = {"relu": torch.relu, "tanh": torch.tanh}
 
 
@@ -27,17 +28,20 @@ class FlatMLP(nn.Module):
         activation: ``"relu"`` or ``"tanh"`` between layers (none after the last).
         ensemble: number of stacked MLPs; 1 gives inputs ``(B, in)`` → ``(B, out)``,
             more gives ``(B, in)`` or ``(E, B, in)`` → ``(E, B, out)``.
+        layer_norm: normalize every hidden layer's pre-activation over its units (LayerNorm
+            without a learned gain or bias, eps 1e-5) before the activation.
 
     Weights are laid out as ``torch.nn.Linear`` stores them, ``(out, in)`` (``(E, out, in)``
     for an ensemble), which is also the faster layout for the skinny output layers on
     CPU. Initialisation matches ``nn.Linear``'s default (uniform ±1/sqrt(fan_in)).
     """
 
-    def __init__(self, sizes: list[int], activation: str, ensemble: int = 1):
+    def __init__(self, sizes: list[int], activation: str, ensemble: int = 1, layer_norm: bool = False):
         super().__init__()
         self.sizes = [int(s) for s in sizes]
         self.activation = activation
         self.ensemble = ensemble
+        self.layer_norm = bool(layer_norm)
         self._act = _ACTIVATIONS[activation]
         e = ensemble
         self._shapes: list[tuple[int, ...]] = []  # weight, bias, weight, bias, ...
@@ -66,7 +70,7 @@ class FlatMLP(nn.Module):
             for i, (w, b) in enumerate(layers):
                 x = F.linear(x, w, b)
                 if i < last:
-                    x = self._act(x)
+                    x = self._act(self._normalize(x))
             return x
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(self.ensemble, -1, -1)
@@ -76,8 +80,11 @@ class FlatMLP(nn.Module):
             else:
                 x = torch.baddbmm(b, x, w.transpose(1, 2))
             if i < last:
-                x = self._act(x)
+                x = self._act(self._normalize(x))
         return x
+
+    def _normalize(self, z: Tensor) -> Tensor:
+        return F.layer_norm(z, z.shape[-1:], eps=LAYER_NORM_EPS) if self.layer_norm else z
 
 
     # ── a forward that keeps what its backward needs, and that backward, without autograd ──
@@ -87,13 +94,15 @@ class FlatMLP(nn.Module):
     # checks them against autograd in float64) with one matmul per weight gradient and one per
     # input gradient, the activation derivative read from the saved outputs.
 
-    def forward_saving(self, x: Tensor, flat: Tensor) -> tuple[Tensor, list[Tensor]]:
-        """Output and the input of every layer (``[x, h1, h2, ...]``), for :meth:`backward`."""
+    def forward_saving(self, x: Tensor, flat: Tensor) -> tuple[Tensor, list]:
+        """Output and the input of every layer (``[x, h1, h2, ...]``), for :meth:`backward`
+        (with ``layer_norm``, each hidden layer's normalized pre-activation and inverse std too)."""
         layers = self.layers(flat)
         last = len(layers) - 1
         if self.ensemble > 1 and x.dim() == 2:
             x = x.unsqueeze(0).expand(self.ensemble, -1, -1)
-        saved = []
+        saved: list = []
+        norms: list[tuple[Tensor, Tensor]] = []
         for i, (w, b) in enumerate(layers):
             saved.append(x)
             if self.ensemble == 1:
@@ -103,7 +112,14 @@ class FlatMLP(nn.Module):
             else:
                 x = torch.baddbmm(b, x, w.transpose(1, 2))
             if i < last:
+                if self.layer_norm:
+                    var, mean = torch.var_mean(x, dim=-1, keepdim=True, correction=0)
+                    rstd = (var + LAYER_NORM_EPS).rsqrt()
+                    x = (x - mean) * rstd
+                    norms.append((x, rstd))
                 x = self._act(x)
+        if self.layer_norm:
+            saved.append(norms)
         return x, saved
 
     def backward(self, saved: list[Tensor], grad_out: Tensor, flat: Tensor, *, grad_flat: Tensor | None = None,
@@ -121,6 +137,7 @@ class FlatMLP(nn.Module):
         """
         layers = self.layers(flat)
         grads = self.layers(grad_flat) if grad_flat is not None else None
+        norms = saved[-1] if self.layer_norm else None
         g = grad_out
         for i in range(len(layers) - 1, -1, -1):
             w, _ = layers[i]
@@ -145,6 +162,9 @@ class FlatMLP(nn.Module):
             # the derivative of the activation, from its output
             g = torch.ops.aten.threshold_backward(g, x, 0.0) if self.activation == "relu" else \
                 torch.ops.aten.tanh_backward(g, x)
+            if norms is not None:  # LayerNorm's: rstd (g - mean(g) - n mean(g n)), over the units
+                n, rstd = norms[i - 1]
+                g = rstd * (g - g.mean(-1, keepdim=True) - n * (g * n).mean(-1, keepdim=True))
         return None
 
 
@@ -209,8 +229,9 @@ class Actor(FlatMLP):
 class TwinCritic(FlatMLP):
     """Two Q networks ``Q_k(s, a)`` evaluated together: ``(B, obs+act)`` → ``(2, B)``."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], activation: str):
-        super().__init__([obs_dim + act_dim, *hidden, 1], activation, ensemble=2)
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], activation: str,
+                 layer_norm: bool = False):
+        super().__init__([obs_dim + act_dim, *hidden, 1], activation, ensemble=2, layer_norm=layer_norm)
 
     def q(self, obs: Tensor, action: Tensor, flat: Tensor | None = None) -> Tensor:
         """Both Q values ``(2, B)``."""
