@@ -14,6 +14,8 @@ level's (their trials are the union), and the settings every trial shares::
     reward_epochs = 1000
     record_every = 300000    # policy train's recording: the first and last evaluation's policies only
     firl_pace = "authors"    # firl-fkl trials' pace: authors or short (baseline train --pace)
+    [sac]                    # optional: SACConfig fields changed in every trial's preset
+    critic_layer_norm = true
     bootstrap_reps = 2000    # the report's resamples per CI (not a setting: a rerun may change it)
 
     [[data]]                 # optional: a cell's demos or reward by path or Hub id
@@ -40,8 +42,11 @@ BASELINE_METHODS = ("gaifo", "firl-fkl")  # baseline train --method: rewards lea
 FIRL_PACES = ("authors", "short")  # the names of baselines.firl.PACES (without importing torch to read a protocol)
 OURS = "contrast"  # the method the report compares with every other (probability of improvement)
 GRID_KEYS = ("envs", "methods", "demos", "seeds", "steps", "preset")
-SETTING_KEYS = ("eval_every", "eval_episodes", "record_every", "reward_epochs", "data_seed", "firl_pace")
+SETTING_KEYS = ("eval_every", "eval_episodes", "record_every", "reward_epochs", "data_seed", "firl_pace", "sac")
 TOP_KEYS = ("name", *GRID_KEYS, *SETTING_KEYS, "bootstrap_reps", "grid", "data")
+# SAC fields a protocol's [sac] table may not set: each trainer sets them itself (the discount of
+# each method, the horizon mode, the warm-up and buffer rules every method shares)
+SAC_OWNED = ("gamma", "finite_horizon", "learning_starts", "buffer_size")
 DATA_KEYS = ("env", "demos", "dataset", "reward")
 
 
@@ -80,6 +85,9 @@ class Settings:
     reward_epochs: int = 1000  # the paper's
     data_seed: int = 0  # demos of a cell reset with data_seed + i; its reward fits with this seed
     firl_pace: str = "authors"  # firl-fkl trials' pace (baseline train --pace; baselines.firl.PACES)
+    # SACConfig fields every trial's preset is changed by ([sac]; a variant of the learner, e.g.
+    # critic_layer_norm = true, measured as a bench of its own against the defaults' bench)
+    sac: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return {k: getattr(self, k) for k in SETTING_KEYS}
@@ -196,6 +204,7 @@ def load_protocol(path: str | Path) -> Protocol:
         reward_epochs=read.integer("reward_epochs", raw.get("reward_epochs", 1000), 1),
         data_seed=read.integer("data_seed", raw.get("data_seed", 0)),
         firl_pace=_firl_pace(read, raw.get("firl_pace", "authors")),
+        sac=_sac_overrides(read, raw.get("sac", {})),
     )
     data = []
     entries = raw.get("data", [])
@@ -226,3 +235,24 @@ def _firl_pace(read: _Reader, value) -> str:
     if pace not in FIRL_PACES:
         raise read.fail("firl_pace", f"unknown pace {pace!r}; choose from {', '.join(FIRL_PACES)}")
     return pace
+
+
+def _sac_overrides(read: _Reader, table) -> dict:
+    """The [sac] table: SACConfig fields (not :data:`SAC_OWNED`) with values a preset accepts."""
+    import dataclasses
+
+    from ilflow_hub.sac.config import CPU, SACConfig
+
+    if not isinstance(table, dict):
+        raise read.fail("sac", "must be a [sac] table of SAC config fields")
+    fields = [f.name for f in dataclasses.fields(SACConfig) if f.name not in SAC_OWNED]
+    for key, value in table.items():
+        if key in SAC_OWNED:
+            raise read.fail(f"sac.{key}", "is set by each method's trainer, not by a protocol")
+        if key not in fields:
+            raise read.fail(f"sac.{key}", f"unknown SAC config field; known: {', '.join(fields)}")
+        try:
+            CPU.replace(**{key: value})
+        except (IlflowError, TypeError, ValueError) as e:
+            raise read.fail(f"sac.{key}", f"{value!r} is not a valid value ({e})") from None
+    return dict(table)

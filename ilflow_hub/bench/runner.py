@@ -174,29 +174,45 @@ def run_trial(trial: Trial, settings: Settings, out: str | Path, cell: dict | No
     def work() -> dict:
         from ilflow_hub.imitation.config import warmup_steps
 
+        from ilflow_hub.sac.config import preset as sac_preset
+
         root = trial.root(out)
         root.parent.mkdir(parents=True, exist_ok=True)
         resume = (root / "run.json").is_file()
-        common = dict(seed=trial.seed, preset=trial.preset, resume=resume,
+        overrides = dict(settings.sac)
+
+        def custom(**fixed):
+            """A new trial's preset changed by the protocol's [sac] (None: the preset itself, or a
+            resume, which keeps the run's config)."""
+            return sac_preset(trial.preset).replace(**{**fixed, **overrides}) if overrides and not resume else None
+
+        common = dict(seed=trial.seed, preset=None if overrides else trial.preset, resume=resume,
                       eval_every=settings.eval_every or max(trial.steps // 10, 1), eval_episodes=settings.eval_episodes,
                       learning_starts=warmup_steps(trial.steps), tensorboard=False,
                       device="auto" if gpus else "cpu")  # no GPU unless Ray gave the task one
         if trial.method == SAC_ENV:
             from ilflow_hub.experts.train import train_expert
 
-            train_expert(trial.env, trial.steps, root, **common)
+            train_expert(trial.env, trial.steps, root, config=custom(), **common)
         elif trial.method in BASELINE_METHODS:
             from ilflow_hub.baselines import train_baseline
 
             _refuse_reward_only(trial.data)
+            from ilflow_hub.baselines.train import GAMMA
+
             train_baseline(trial.method, cell_demos(trial.data, out), trial.env, trial.steps, root,
                            demo_episodes=trial.demos, pace=settings.firl_pace if trial.method == "firl-fkl" else None,
-                           **common)
+                           sac=custom(gamma=GAMMA), **common)
         else:
             from ilflow_hub.imitation.train import train_policy
 
+            from ilflow_hub.imitation.config import ACTOR_EMA
+            from ilflow_hub.reward.shaping import default_gamma
+
+            sac = custom(actor_ema=ACTOR_EMA)  # a given config keeps its discount: give the form's
             train_policy(cell_reward(trial.data, out), trial.env, trial.steps, root, form=trial.method,
-                         record_every=settings.record_every, **common)
+                         record_every=settings.record_every, config=sac,
+                         gamma=default_gamma(trial.method) if sac is not None else None, **common)
         return trial_record(trial, out)
 
     return _logged(out, trial.id, work)
