@@ -665,3 +665,15 @@ def test_a_bad_sac_table_is_one_line_naming_the_key(tmp_path, table, message):
     path.write_text(f'envs = "Pendulum-v1"\nmethods = ["contrast"]\ndemos = 2\nseeds = 0\nsteps = 300\n[sac]\n{table}\n')
     with pytest.raises(IlflowError, match=message):
         load_protocol(path)
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (REPO / "benchmarks" / "protocols").glob("*.toml")))
+def test_every_shipped_protocol_reads_and_plans(name):
+    from ilflow_hub.bench import load_protocol, plan
+
+    protocol = load_protocol(REPO / "benchmarks" / "protocols" / name)
+    assert plan(protocol) and protocol.name == name.removesuffix(".toml")
+    for source in protocol.data:  # a shipped protocol's local data is in the repository
+        for given in (source.dataset, source.reward):
+            if given is not None and given.startswith("benchmarks/"):
+                assert (REPO / given / "model.safetensors").is_file() or (REPO / given / "meta").is_dir(), given
