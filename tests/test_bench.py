@@ -569,6 +569,11 @@ def test_report_compares_contrast_with_every_other_method_and_draws_the_plots(tm
     assert "- `paper`: `ilflow policy train --form paper`" in md and "picks the noise level h" in md
     # final: the curve's mean, 2/3 of its level, + 0.01 per seed: 0.4767 for contrast over 0.61 for sac-env
     assert "| Hopper-v5 | contrast | 10 | 300 | cpu | 3 | 0.48 [0.47, 0.49] | 0.71 [0.70, 0.72] | 0.78 |" in md
+    # beside the paper's Table 1 row of the same method and demo count (its return over its expert's)
+    assert "| Hopper-v5 | 10 | contrast | 300 | 3 | 0.48 [0.47, 0.49] | IL-flOw | 1000000 | 0.97 (3307 of 3420) |" in md
+    assert "| Walker2d-v5 | 10 | contrast | 300 | 3 |" in md and "| 0.93 (4066 of 4370) |" in md
+    assert "| Hopper-v5 | 10 | paper | 300 | 3 |" in md and "Table 1: 1M steps, 3 seeds" in md
+    assert "| Hopper-v5 | — | sac-env |" not in md  # no paper row for the ceiling
     # a ceiling no better than random gives no ratio
     below = [_record("Hopper-v5", "contrast", 0, 0.5), _record("Hopper-v5", "sac-env", 0, -0.3)]
     below_md = markdown("below", {**report, "aggregates": aggregate(below, reps=100), "trials": below, "plots": {}})

@@ -246,6 +246,29 @@ def _methods(records: list[dict]) -> list[str]:
     return lines
 
 
+def _beside_the_paper(per_env: list[dict]) -> list[str]:
+    """Our groups whose env and demo count the paper's Table 1 has, beside its row for the same
+    method (:mod:`ilflow_hub.bench.paper`); [] when none is."""
+    from ilflow_hub.bench import paper
+
+    rows = []
+    for g in per_env:
+        row = paper.OURS_TO_PAPER.get(g["method"])
+        theirs = paper.fraction_of_expert(row, g["env"], g["demos"]) if row and g["demos"] else None
+        if theirs is None:
+            continue
+        env = paper.paper_env(g["env"])
+        rows.append(f"| {g['env']} | {g['demos']} | {g['method']} | {g['steps']} | {len(g['seeds'])} | "
+                    f"{_cell(g['final'])} | {row} | {paper.STEPS} | {theirs:.2f} "
+                    f"({paper.RETURNS[row][env][paper.DEMOS.index(g['demos'])]:.0f} of {paper.EXPERT[env]:.0f}) |")
+    if not rows:
+        return []
+    return [f"Ours: the final IQM, normalized by our random and expert returns. The paper's: its return over its "
+            f"own expert's (it gives no random return; its experts are not ours). Source: {paper.SOURCE}.", "",
+            "| env | demos | ours | steps | seeds | final IQM [95% CI] | paper's row | steps | return / expert |",
+            "|---|---|---|---|---|---|---|---|---|", *rows]
+
+
 def _per_trial(records: list[dict]) -> list[str]:
     """One row per trial: ``final`` beside ``best`` and their gap (does the run end as well as its
     best?), and the averaged actors' ``final`` where policy train evaluated them."""
@@ -304,6 +327,9 @@ def markdown(name: str, report: dict) -> str:
             y = p["y"] + ("" if p["y_demos"] is None else f" ({p['y_demos']} demos)")
             lines.append(f"| {x} | {y} | {', '.join(p['envs'])} | {p['steps']} | {p['preset']} | "
                          f"{p['runs'][0]}, {p['runs'][1]} | {_probability(p['final'])} | {_probability(p['best'])} |")
+    beside = _beside_the_paper(agg["per_env"])
+    if beside:
+        lines += ["", "## Beside the paper's Table 1", "", *beside]
     if report["trials"]:
         lines += ["", "## Per trial", "", *_per_trial(report["trials"])]
         lines += ["", "## Methods", "", *_methods(report["trials"])]
