@@ -42,8 +42,10 @@ def train(
     steps: StepsOpt,
     method: Annotated[str | None, typer.Option("--method", help="gaifo (adversarial on (s, s'), off-policy) "
                                                                  "or firl-fkl (f-IRL, forward KL).")] = None,
-    demos: Annotated[str | None, typer.Option("--demos", help="Demo set: a path or user/name[@rev] "
-                                                               "(pinned in run.json).")] = None,
+    demos: Annotated[str | None, typer.Option("--dataset", "--demos", help="Demo set: a path or user/name[@rev] "
+                                                                            "(pinned in run.json), as reward train's "
+                                                                            "--dataset; --demos is its older name.")
+                     ] = None,
     env: Annotated[str | None, typer.Option("--env", help="Gymnasium env id (default: the demos').")] = None,
     pace: Annotated[str | None, typer.Option("--pace", help="f-IRL's pace: authors (their Hopper config: one "
                                                             "reward step per 5 horizons; the default) or short "
@@ -59,7 +61,7 @@ def train(
     """Train a baseline on demos: its reward learned while SAC trains; true returns reported.
 
     Examples:
-      ilflow baseline train --method gaifo --demos demos/pendulum --steps 10000 --out runs/pendulum-gaifo
+      ilflow baseline train --method gaifo --dataset demos/pendulum --steps 10000 --out runs/pendulum-gaifo
       ilflow baseline train --out runs/pendulum-gaifo --steps 20000 --resume
     """
     from ilflow_hub.baselines import train_baseline

@@ -177,12 +177,13 @@ def test_new_run_errors_are_one_line_and_write_nothing(demos, tmp_path):
     with pytest.raises(IlflowError, match="--demo-episodes 9: the demos .* hold only 4 episodes"):
         train_baseline("gaifo", str(demos), ENV, 300, tmp_path / "c", demo_episodes=9, device="cpu")
     assert not any((tmp_path / d).exists() for d in "abc")
-    cli = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", "baseline", "train", "--method", "gail",
-                          "--demos", str(demos), "--steps", "300", "--out", str(tmp_path / "d")],
-                         capture_output=True, text=True)
-    assert cli.returncode != 0 and "Traceback" not in cli.stderr
-    assert "unknown; choose one of gaifo, firl-fkl" in cli.stderr
-    assert not (tmp_path / "d").exists()
+    for option in ("--dataset", "--demos"):  # reward train's name, and the older one
+        cli = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", "baseline", "train", "--method", "gail",
+                              option, str(demos), "--steps", "300", "--out", str(tmp_path / "d")],
+                             capture_output=True, text=True)
+        assert cli.returncode != 0 and "Traceback" not in cli.stderr
+        assert "unknown; choose one of gaifo, firl-fkl" in cli.stderr
+        assert not (tmp_path / "d").exists()
 
 
 def test_a_bench_runs_a_baseline_trial_from_demos_alone(tmp_path):

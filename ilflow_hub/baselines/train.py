@@ -207,8 +207,8 @@ def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, r
             raise IlflowError(f"--pace: only firl-fkl has a pace, and {run_dir.root} is a {run['method']} run")
         run_dir.refuse_conflicts([("--pace", pace, _pace_of(run))])
         if demos_ref is not None and demos_ref not in (run["demos"]["ref"], run["demos"].get("repo_id")):
-            raise IlflowError(f"{run_dir.root}: --demos {demos_ref} is not the run's demos ({run['demos']['ref']}); "
-                              "a resume keeps them (leave --demos out, or start a new --out)")
+            raise IlflowError(f"{run_dir.root}: --dataset {demos_ref} is not the run's demos ({run['demos']['ref']}); "
+                              "a resume keeps them (leave --dataset out, or start a new --out)")
         if sac is not None or learner is not None:
             raise IlflowError(f"{run_dir.root}: a resume keeps the run's SAC and learner configs; do not pass one")
         run.update(steps=steps, buffer_size=grown_buffer(run["buffer_size"], buffer_size),
@@ -229,7 +229,7 @@ def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, r
         run_dir.write(run)
     else:
         if method is None or demos_ref is None:
-            raise IlflowError("--method and --demos are required for a new run")
+            raise IlflowError("--method and --dataset are required for a new run")
         if not dead:
             run_dir.refuse_existing()
         demos = _first_episodes(load_demos(demos_ref), demo_episodes, demos_ref)
@@ -240,7 +240,7 @@ def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, r
         probe = make()
         try:
             if probe.observation_space.shape[0] - 1 != demos.state_dim:
-                raise IlflowError(f"--demos {demos_ref}: states of width {demos.state_dim}, but {env_id}'s "
+                raise IlflowError(f"--dataset {demos_ref}: states of width {demos.state_dim}, but {env_id}'s "
                                   f"are {probe.observation_space.shape[0] - 1} wide")
         finally:
             probe.close()

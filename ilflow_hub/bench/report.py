@@ -246,6 +246,25 @@ def _methods(records: list[dict]) -> list[str]:
     return lines
 
 
+def headline(report: dict) -> list[str]:
+    """A results table for a README: per env and method the seeds finished, final and best IQM
+    with 95% CIs, final over sac-env's final, and the paper's Table 1 for the same method and
+    demo count (its return over its expert's, at its 1M steps)."""
+    from ilflow_hub.bench import paper
+
+    ratios = _ratios(report["aggregates"]["per_env"])
+    lines = ["| env | method | demos | steps | seeds | final IQM [95% CI] | best IQM [95% CI] | final / sac-env | "
+             "paper, Table 1 (1M steps) |", "|---|---|---|---|---|---|---|---|---|"]
+    for g in report["aggregates"]["per_env"]:
+        ratio = ratios[(g["env"], g["method"], g["demos"], g["steps"], g["preset"])]
+        row = paper.OURS_TO_PAPER.get(g["method"])
+        theirs = paper.fraction_of_expert(row, g["env"], g["demos"]) if row and g["demos"] else None
+        lines.append(f"| {g['env']} | {g['method']} | {'—' if g['demos'] is None else g['demos']} | {g['steps']} | "
+                     f"{len(g['seeds'])} | {_cell(g['final'])} | {_cell(g['best'])} | "
+                     f"{'—' if ratio is None else f'{ratio:.2f}'} | {'—' if theirs is None else f'{theirs:.2f}'} |")
+    return lines
+
+
 def _beside_the_paper(per_env: list[dict]) -> list[str]:
     """Our groups whose env and demo count the paper's Table 1 has, beside its row for the same
     method (:mod:`ilflow_hub.bench.paper`); [] when none is."""
