@@ -158,22 +158,70 @@ def pull(
 
 @app.command("eval")
 def evaluate(
-    run: Annotated[Path, typer.Argument(help="Run directory.")],
+    run: Annotated[Path, typer.Argument(help="Run directory, or a policy folder: one of a run's (RUN/best, "
+                                             "RUN/policy, a snapshot), or one on its own (pulled).")],
     episodes: Annotated[int, typer.Option("--episodes", help="Deterministic episodes from fixed seeds.")] = 10,
     record: Annotated[bool, typer.Option("--record", help="Rebuild RUN/rollouts.rrd.")] = False,
     as_json: JsonOpt = False,
 ) -> None:
-    """Evaluate a run's policy with the env's true reward (and the learned one).
+    """Evaluate a policy with the env's true reward (and, within its run, the learned one).
 
-    Example: ilflow policy eval runs/pendulum --episodes 20 --record
+    A run directory evaluates its latest policy (RUN/policy); a policy folder inside a run is
+    evaluated in the run's env with the run's reward; a policy folder on its own in the env its
+    config.json records, with the env's reward only.
+
+    Examples:
+      ilflow policy eval runs/pendulum --episodes 20 --record
+      ilflow policy eval runs/pendulum/best
     """
-    from ilflow_hub.imitation import evaluate_run
+    from ilflow_hub.errors import IlflowError
+    from ilflow_hub.imitation import evaluate_artifact, evaluate_run
 
-    r = evaluate_run(run, episodes=episodes, record=record)
+    run_dir, policy = _run_of(run)
+    if run_dir is None and record:
+        raise IlflowError(f"{run}: --record rebuilds a run's recording; this policy folder is not in a run")
+    if run_dir is None:
+        r = evaluate_artifact(run, episodes=episodes)
+    else:
+        r = evaluate_run(run_dir, episodes=episodes, record=record, policy=policy)
     norm = r["normalized_return"]
     text = (f"{run}: return {r['return_mean']:.1f} ± {r['return_std']:.1f} over {episodes} episodes, "
-            f"normalized {'unknown' if norm is None else f'{norm:.2f}'}, learned {r['learned_return_mean']:.1f}, "
-            f"mean h {r['h_mean']:.2f}")
+            f"normalized {'unknown' if norm is None else f'{norm:.2f}'}")
+    if run_dir is not None:
+        text += f", learned {r['learned_return_mean']:.1f}, mean h {r['h_mean']:.2f}"
+    else:
+        text += " (env reward only: the policy is not in its run)"
     if record:
         text += f"\nrecording {r['recording']}"
     emit(r, text, as_json=as_json)
+
+
+def _run_of(path: Path) -> tuple[Path | None, Path | None]:
+    """``(run directory, policy folder in it or None)`` for ``path``; ``(None, None)`` for a policy
+    folder on its own. Anything else is one line naming it."""
+    from ilflow_hub.errors import IlflowError
+
+    if (path / "run.json").is_file():
+        if not _imitation_run(path):
+            raise IlflowError(f"{path}: not an IL-flOw run (policy train's); give one of its policy folders, e.g. "
+                              f"{path / 'best'}, to evaluate it with the env's reward")
+        return path, None
+    if not (path / "config.json").is_file():
+        raise IlflowError(f"{path}: neither a run directory (run.json) nor a policy folder (config.json)")
+    where = path.resolve()  # `policy eval .` inside RUN/best
+    for up in (where.parent, where.parent.parent):  # RUN/best, RUN/policy; RUN/snapshots/step_N
+        if (up / "run.json").is_file() and (up / "checkpoint").exists() and _imitation_run(up):
+            return up, path
+    return None, None
+
+
+def _imitation_run(path: Path) -> bool:
+    """Whether ``path/run.json`` is policy train's (expert and baseline runs have their own)."""
+    import json
+
+    from ilflow_hub.imitation.run import RUN_FORMAT
+
+    try:
+        return json.loads((path / "run.json").read_text()).get("format") == RUN_FORMAT
+    except (OSError, ValueError, AttributeError):
+        return False

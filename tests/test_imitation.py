@@ -421,3 +421,37 @@ def test_a_preset_run_evaluates_its_averaged_actors_beside_the_trained_one(rewar
     assert "ema" not in plain[0]
     # past the warm-up the averages act differently from the trained actor
     assert preset[-1]["return_mean"] != averaged[0]["return_mean"] or preset[-1]["returns"] != averaged[0]["returns"]
+
+
+@pytest.mark.slow
+def test_policy_eval_takes_a_runs_policy_folder_or_one_on_its_own(reward_dir, tmp_path):
+    """`policy eval RUN/best` evaluates that policy in the run (the numbers it was selected on);
+    a copy of it on its own is evaluated in the env its config records, with the env's reward."""
+    import shutil
+
+    from ilflow_hub.experts.bundled import builtin_expert
+    from ilflow_hub.imitation import train_policy
+    from inprocess import run_ilflow
+
+    run = tmp_path / "run"
+    train_policy(str(reward_dir), ENV, 300, run, eval_every=150, eval_episodes=4, config=small_config(),
+                 learning_starts=50, tensorboard=False)
+    selected = json.loads((run / "best" / "config.json").read_text())["evaluation"]
+    proc = run_ilflow(["policy", "eval", str(run / "best"), "--episodes", "4", "--json"])
+    assert proc.returncode == 0, proc.stderr
+    in_run = json.loads(proc.stdout)
+    assert in_run["returns"] == selected["returns"] and "learned_return_mean" in in_run
+    proc = run_ilflow(["policy", "eval", ".", "--episodes", "4", "--json"], cwd=run / "best")  # as its card says
+    assert proc.returncode == 0 and json.loads(proc.stdout)["returns"] == selected["returns"], proc.stderr
+    alone = tmp_path / "pulled"
+    shutil.copytree(run / "best", alone)
+    proc = run_ilflow(["policy", "eval", str(alone), "--episodes", "4", "--json"])
+    assert proc.returncode == 0, proc.stderr
+    on_its_own = json.loads(proc.stdout)
+    assert on_its_own["returns"] == selected["returns"]  # the same env, rebuilt from the recorded wrappers
+    assert on_its_own["normalized_by"] == "bundled expert" and on_its_own["normalized_return"] is not None
+    proc = run_ilflow(["policy", "eval", str(builtin_expert(ENV)), "--episodes", "2"])  # an expert: no wrappers
+    assert proc.returncode == 0 and "env reward only" in proc.stdout, proc.stderr
+    for bad, message in ((tmp_path, "neither a run directory"), (alone, "--record rebuilds a run's recording")):
+        proc = run_ilflow(["policy", "eval", str(bad), *(["--record"] if bad == alone else [])])
+        assert proc.returncode != 0 and message in proc.stderr and "Traceback" not in proc.stderr

@@ -45,6 +45,25 @@ def wrapper_specs(env: gym.Env) -> list[dict]:
     return specs[::-1]
 
 
+def env_from_specs(env_id: str, specs: list[dict]) -> gym.Env:
+    """The env a policy acts in, from its ``config.json``'s ``wrappers`` (:func:`wrapper_specs`):
+    the registry's env alone for ``[]`` (an expert), else the imitation wrappers as recorded."""
+    from ilflow_hub.errors import IlflowError
+
+    known = {"NoiseLevelAction": "h_max", "TimeToHorizon": "horizon"}
+    given = {}
+    for spec in specs:
+        name = spec.get("name") if isinstance(spec, dict) else None
+        if name not in known or known[name] not in spec or name in given:
+            raise IlflowError(f"wrappers: {spec!r} is not one of {', '.join(known)} (with its {', '.join(known.values())})")
+        given[name] = spec[known[name]]
+    if not given:
+        return make_env(env_id)
+    if "TimeToHorizon" not in given:
+        raise IlflowError("wrappers: an imitation policy's env ends in TimeToHorizon; the config has none")
+    return make_imitation_env(env_id, h_max=given.get("NoiseLevelAction"), horizon=int(given["TimeToHorizon"]))
+
+
 def _find(env: gym.Env, kind: type) -> gym.Wrapper | None:
     while isinstance(env, gym.Wrapper):
         if isinstance(env, kind):

@@ -310,17 +310,45 @@ def load_run(files: RunFiles) -> RunSetup:
     return RunSetup(files, run, model)
 
 
-def evaluate_run(run: str | Path, *, episodes: int = 10, record: bool = False, seed: int = EVAL_SEED) -> dict:
-    """Evaluate a finished (or checkpointed) run's policy; optionally (re)build its recording."""
+def evaluate_run(run: str | Path, *, episodes: int = 10, record: bool = False, seed: int = EVAL_SEED,
+                 policy: str | Path | None = None) -> dict:
+    """Evaluate a finished (or checkpointed) run's policy (``policy``: another of its artifacts,
+    e.g. ``RUN/best``); optionally (re)build its recording."""
     from ilflow_hub.checks import at_least
 
     at_least("--episodes", episodes)
     files = RunFiles(Path(run))
     setup = load_run(files)
-    policy = setup.load_policy()
+    policy = setup.load_policy(None if policy is None else Path(policy))
     result = evaluate(setup.make_env, lambda obs: policy.act(obs), setup.model, setup.shaping, episodes=episodes,
                       seed=seed)
     result["normalized_return"] = normalized(result["return_mean"], setup.run.random_return, setup.run.expert_return)
     if record:
         result["recording"] = str(setup.build_recording())
+    return result
+
+
+def evaluate_artifact(path: str | Path, *, episodes: int = 10, seed: int = EVAL_SEED) -> dict:
+    """Evaluate a policy folder on its own (pulled, or copied out of its run): deterministic
+    episodes in the env its ``config.json`` records (with its wrappers), scored by the env's
+    reward; normalized by the bundled expert's numbers where the env has one. A learned return
+    needs the run (:func:`evaluate_run`)."""
+    from ilflow_hub.checks import at_least
+    from ilflow_hub.experts.bundled import manifest
+    from ilflow_hub.envs.imitation import env_from_specs
+    from ilflow_hub.policy import evaluate_policy, load_policy
+
+    at_least("--episodes", episodes)
+    policy = load_policy(path)
+    env = env_from_specs(policy.env_id, policy.config.get("wrappers") or [])
+    try:
+        policy.check_env(env)
+        result = evaluate_policy(policy, env, episodes=episodes, seed=seed)
+    finally:
+        env.close()
+    expert = manifest()["experts"].get(policy.env_id) or {}
+    known = expert.get("random_return_mean") is not None
+    result["normalized_return"] = normalized(result["return_mean"], expert["random_return_mean"],
+                                             expert["return_mean"]) if known else None
+    result.update(env_id=policy.env_id, normalized_by="bundled expert" if known else None)
     return result

@@ -74,8 +74,8 @@ def _shell_lines(env_id: str, hub_ref: str | None, folder: str, *, expert: bool)
         if expert:
             return [f"ilflow demos collect --env {env_id} --expert . --episodes 10 --out ../{env_id}-demos  # in this "
                     "folder; from elsewhere give --expert its path or Hub id"]
-        return ["ilflow policy eval ..  # in RUN/policy or RUN/best: the run's true-reward evaluation (the policy acts "
-                "in the run's env as `policy train` wrapped it)"]
+        return ["ilflow policy eval .  # in RUN/policy or RUN/best: this policy in the run's env (as `policy train` "
+                "wrapped it), true and learned returns"]
     lines = [f"ilflow policy pull {hub_ref} --local-dir {folder}  # safetensors + JSON only, pinned to the commit it "
              "resolved"]
     if expert:
