@@ -76,6 +76,10 @@ def train(
     gamma: Annotated[float | None, typer.Option("--gamma", help="Discount inside the horizon (default: 0.99 "
                                                 "for contrast, the measured design; 1, the paper's undiscounted "
                                                 "objective, for paper).")] = None,
+    act_with: Annotated[str | None, typer.Option("--act-with", help="The actor evaluated and saved as policy/ and "
+                                                 "best/: trained (default), or an average of its weights, "
+                                                 "ema-0.001 or ema-0.0001 (the others are evaluated beside it).")
+                        ] = None,
     tensorboard: TensorboardOpt = None,
     device: DeviceOpt = "auto",
     as_json: JsonOpt = False,
@@ -95,7 +99,7 @@ def train(
     with run_progress(steps, f"IL-flOw on {env or out}", {"ret": "return_mean", "h": "h_mean"}) as on_event:
         config = PolicyRunConfig(steps=steps, reward=reward, env_id=env, seed=seed, preset=preset, form=form,
                                  state_weight=state_weight, eval_every=eval_every, record_every=record_every,
-                                 buffer_size=buffer_size, gamma=gamma, device=device)
+                                 buffer_size=buffer_size, gamma=gamma, device=device, act_with=act_with)
         summary = run_policy(config, out, resume=resume, progress=on_event, tensorboard=tensorboard)
     emit(summary, summary_text(summary), as_json=as_json)
 

@@ -76,3 +76,13 @@ def test_every_shipped_protocol_reads_and_plans(name):
         for given in (source.dataset, source.reward):
             if given is not None and given.startswith("benchmarks/"):
                 assert (REPO / given / "model.safetensors").is_file() or (REPO / given / "meta").is_dir(), given
+
+
+def test_the_readmes_results_table_is_the_committed_benchs():
+    """README's results section is generated from benchmarks/results/table1-cpu/bench.json, never edited."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "readme_results.py"), "--check"],
+                          capture_output=True, text=True, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr

@@ -455,3 +455,40 @@ def test_policy_eval_takes_a_runs_policy_folder_or_one_on_its_own(reward_dir, tm
     for bad, message in ((tmp_path, "neither a run directory"), (alone, "--record rebuilds a run's recording")):
         proc = run_ilflow(["policy", "eval", str(bad), *(["--record"] if bad == alone else [])])
         assert proc.returncode != 0 and message in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.slow
+def test_a_run_can_act_with_an_average_of_its_actor(reward_dir, tmp_path):
+    """--act-with ema-R: evaluations score the average first, policy/ and best/ hold its weights and
+    best/ is selected by its learned return; the trained actor is evaluated beside it; a resume keeps it."""
+    import torch
+    from safetensors.torch import load_file
+
+    from ilflow_hub.imitation import train_policy
+    from ilflow_hub.imitation.config import PolicyRunConfig
+
+    run = tmp_path / "run"
+    kwargs = dict(eval_every=150, eval_episodes=2, learning_starts=50, tensorboard=False)
+    train_policy(str(reward_dir), ENV, 300, run, act_with="ema-0.001", **kwargs)
+    assert json.loads((run / "run.json").read_text())["act_with"] == "ema-0.001"
+    evals = _logged(run, ("eval",))
+    for e in evals:
+        fast, slow = e["ema"]
+        assert fast["rate"] == 1e-3 and fast["returns"] == e["returns"]  # the acting average, not evaluated twice
+        assert slow["rate"] == 1e-4 and set(e["trained"]) >= {"return_mean", "learned_return_mean", "returns"}
+    checkpoint = load_file(str(run / "checkpoint" / "state.safetensors"))
+    policy = load_file(str(run / "policy" / "model.safetensors"))
+    flat = torch.cat([policy[f"actor.{i // 2}.{'weight' if i % 2 == 0 else 'bias'}"].flatten() for i in range(6)])
+    assert torch.equal(flat, checkpoint["actor_ema.0"])  # policy/ holds the average's weights
+    assert not torch.equal(flat, checkpoint["actor"])
+    best = max(evals, key=lambda e: e["learned_return_mean"])
+    assert json.loads((run / "best" / "config.json").read_text())["training"]["steps"] == best["step"]
+    assert json.loads((run / "best" / "config.json").read_text())["training"]["actor"] == "ema-0.001"
+    with pytest.raises(IlflowError, match="--act-with trained conflicts with the run's ema-0.001"):
+        train_policy(None, None, 450, run, resume=True, act_with="trained")
+    with pytest.raises(IlflowError, match="--act-with 'ema-0.5': choose one of trained, ema-0.001, ema-0.0001"):
+        PolicyRunConfig(steps=10, act_with="ema-0.5")
+    with pytest.raises(IlflowError, match="tracks no average at rate 0.001"):
+        train_policy(str(reward_dir), ENV, 300, tmp_path / "custom", act_with="ema-0.001", config=small_config(),
+                     **kwargs)
+    assert not (tmp_path / "custom").exists()  # refused before anything is written

@@ -21,6 +21,19 @@ from ilflow_hub.sac.config import SACConfig
 # updates). A measurement of whether an average acts more steadily late in a run than the actor
 # itself (research/steadiness.md): they never act in training and fill neither policy/ nor best/.
 ACTOR_EMA = (1e-3, 1e-4)
+# What a run may act with at evaluation and save as policy/ and best/: the trained actor, or one
+# of the averages above (``policy train --act-with``)
+ACTORS = ("trained", *(f"ema-{rate:g}" for rate in ACTOR_EMA))
+
+
+def actor_rate(act_with: str) -> float | None:
+    """The Polyak rate of an ``--act-with`` name (None: the trained actor).
+
+    Example:
+        >>> actor_rate("ema-0.0001"), actor_rate("trained")
+        (0.0001, None)
+    """
+    return None if act_with == "trained" else float(act_with.removeprefix("ema-"))
 
 
 def warmup_steps(steps: int) -> int:
@@ -60,6 +73,10 @@ class PolicyRunConfig:
         gamma: discount inside the horizon (default: the form's measured design, 0.99 for
             ``contrast``, 1 (the paper's undiscounted objective) for ``paper``; a given
             ``sac`` keeps its own; the horizon still ends every bootstrap).
+        act_with: the actor evaluations score and ``policy/`` and ``best/`` hold (:data:`ACTORS`):
+            ``trained`` (new runs' default) or an average of its weights, ``ema-0.001`` or
+            ``ema-0.0001`` (``best/`` is then selected by the average's learned return); the
+            others are still evaluated beside it. A resume keeps the run's.
         device: where to train: ``auto`` (CUDA when available), ``cpu`` or ``cuda[:N]``
             (:func:`~ilflow_hub.devices.resolve_device`), resolved here to the device's name.
             The agent, the replay buffer and the reward that labels it live there
@@ -91,6 +108,7 @@ class PolicyRunConfig:
     buffer_size: int | None = None
     gamma: float | None = None
     device: str = "auto"
+    act_with: str | None = None
 
     def __post_init__(self) -> None:
         from ilflow_hub.checks import at_least, finite, seed as check_seed, state_weight as check_state_weight
@@ -113,6 +131,8 @@ class PolicyRunConfig:
             raise IlflowError(f"--gamma must be in (0, 1], got {self.gamma}")
         if self.preset is not None and self.sac is None:
             sac_preset(self.preset)  # an unknown preset fails here, before anything is written
+        if self.act_with is not None and self.act_with not in ACTORS:
+            raise IlflowError(f"--act-with {self.act_with!r}: choose one of {', '.join(ACTORS)}")
 
     def replace(self, **changes) -> PolicyRunConfig:
         """A copy with ``changes`` applied (checked like the constructor)."""

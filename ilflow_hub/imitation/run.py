@@ -113,7 +113,7 @@ class RewardPin:
 # run.json's keys in the order a run writes them; the fields of PolicyRun, each under its own name
 _RUN_KEYS = ("format_version", "tool", "env_id", "reward", "h_max", "shaping", "preset", "seed", "steps",
              "eval_episodes", "eval_seed", "eval_every", "expert_return", "record_every", "buffer_size", "gamma",
-             "training_reward", "device", "device_changes", "random")
+             "training_reward", "device", "device_changes", "act_with", "random")
 # recorded only by the runs that resolved them (older runs: None, and left out when written back)
 _OMITTED_WHEN_NONE = frozenset({"eval_every", "record_every", "buffer_size", "training_reward", "device_changes"})
 
@@ -145,6 +145,9 @@ class PolicyRun:
             :meth:`~ilflow_hub.reward.shaping.RewardShaping.reward`).
         device: where the latest session trained (runs from before devices: the CPU).
         device_changes: each resume that moved the run (:meth:`~ilflow_hub.runlog.RunDir.record_device`).
+        act_with: the actor evaluated first, saved as ``policy/`` and ``best/`` and selected by
+            (``trained``, or an average: :data:`~ilflow_hub.imitation.config.ACTORS`; runs from
+            before it was recorded: ``trained``).
         format_version, tool: the file's version and the release that wrote it.
     """
 
@@ -166,6 +169,7 @@ class PolicyRun:
     training_reward: dict | None = None
     device: str = "cpu"
     device_changes: tuple[dict, ...] | None = None
+    act_with: str = "trained"
     format_version: int = 1
     tool: str | None = None
     extra: dict = field(default_factory=dict, compare=False)

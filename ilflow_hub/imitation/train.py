@@ -24,7 +24,7 @@ import numpy as np
 from ilflow_hub import __version__
 from ilflow_hub.atomic import atomic_write_text, refuse_overlap
 from ilflow_hub.errors import IlflowError
-from ilflow_hub.imitation.config import ACTOR_EMA, PolicyRunConfig, warmup_steps
+from ilflow_hub.imitation.config import ACTOR_EMA, PolicyRunConfig, actor_rate, warmup_steps
 from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, random_returns
 from ilflow_hub.imitation.run import PolicyRun, RewardPin, RunFiles, RunSetup, load_run
 from ilflow_hub.reward.model import load_reward
@@ -105,6 +105,7 @@ def _refuse_conflicts(files: RunFiles, run: PolicyRun, config: PolicyRunConfig) 
         ("--gamma", config.gamma, run.gamma),
         ("--state-weight", config.state_weight, shaping.state_weight),
         ("--form", config.form, shaping.form),
+        ("--act-with", config.act_with, run.act_with),
     ])
     root, reward, pinned = files.root, config.reward, run.reward.ref
     same_path = reward is not None and Path(reward).exists() and Path(pinned).exists() and \
@@ -130,6 +131,7 @@ def _restart_settings(config: PolicyRunConfig, old: PolicyRun) -> PolicyRunConfi
         eval_every=config.eval_every or old.eval_every, record_every=config.record_every or old.record_every,
         buffer_size=config.buffer_size or old.buffer_size,
         gamma=old.gamma if config.gamma is None else config.gamma,
+        act_with=config.act_with or old.act_with,
     )
 
 
@@ -184,6 +186,11 @@ def _new_run(config: PolicyRunConfig) -> PolicyRun:
     shaping = config.shaping if config.shaping is not None else RewardShaping.for_model(
         model, config.state_weight, form=config.form, option="--state-weight")
     sac, steps = config.sac, config.steps
+    rate = actor_rate(config.act_with or "trained")
+    tracked = ACTOR_EMA if sac is None else sac.actor_ema
+    if rate is not None and rate not in tracked:
+        raise IlflowError(f"--act-with {config.act_with}: this run tracks no average at rate {rate:g} (the given SAC "
+                          f"config averages at {list(tracked)}); add it to its actor_ema, or act with trained")
     eval_every = config.eval_every or max(steps // 10, 1)
     run = PolicyRun(
         format_version=1,
@@ -208,6 +215,7 @@ def _new_run(config: PolicyRunConfig) -> PolicyRun:
         # how the replay buffer is labelled (runs before this key ignored the cap; see RewardShaping.reward)
         training_reward={"function": "RewardShaping.reward", "cap": True},
         device=config.device,
+        act_with=config.act_with or "trained",
         random={},
     )
     setup = RunSetup(None, run, model)
@@ -242,23 +250,32 @@ def _build_trainer(setup: RunSetup, resume: bool, config: PolicyRunConfig):
 
 class _Policy:
     """The run loop's ``evaluate`` and ``save`` for an IL-flOw run: the true and learned returns of
-    the trainer's deterministic policy, and its artifact."""
+    the deterministic policy the run acts with (``run.json``'s ``act_with``: the trainer's actor or
+    one of its averages), and its artifact."""
 
     def __init__(self, setup: RunSetup, trainer):
         self.setup, self.trainer = setup, trainer
+        rate = actor_rate(setup.run.act_with)
+        rates = trainer.config.actor_ema
+        if rate is not None and rate not in rates:
+            raise IlflowError(f"{setup.files.root}: --act-with {setup.run.act_with}: this run tracks no average at "
+                              f"rate {rate:g} (its SAC config averages at {list(rates)}); act with trained")
+        # the acting actor's weights (None: the trained ones)
+        self.params = None if rate is None else trainer.agent.actor_emas[rates.index(rate)]
 
     def save(self, where: Path, evaluation: dict) -> None:
         from ilflow_hub.envs.imitation import wrapper_specs
         from ilflow_hub.policy import policy_config, save_policy
 
         setup, trainer = self.setup, self.trainer
-        actor = trainer.agent.cpu_actor()
+        actor = trainer.agent.cpu_actor(self.params)
         env = setup.make_env()
         try:
             cfg = policy_config(env, actor, env_id=setup.env_id, evaluation=evaluation, wrappers=wrapper_specs(env),
                                 training={"algorithm": "IL-flOw: finite-horizon SAC on a flow reward",
                                           "reward": setup.run.reward.to_dict(), "shaping": setup.shaping.to_dict(),
-                                          "steps": trainer.env_steps, "config": trainer.config.to_dict()})
+                                          "steps": trainer.env_steps, "config": trainer.config.to_dict(),
+                                          "actor": setup.run.act_with})
         finally:
             env.close()
         save_policy(where, actor, cfg, overwrite=True)
@@ -266,25 +283,34 @@ class _Policy:
     def evaluate(self) -> dict:
         setup, trainer = self.setup, self.trainer
         with torch_threads(trainer.config.num_threads):
-            result = evaluate(setup.make_env, trainer.act, setup.model, setup.shaping, episodes=setup.run.eval_episodes)
-            ema = [self._evaluate_average(rate, params)
+            result = evaluate(setup.make_env, lambda obs: trainer.act(obs, params=self.params), setup.model,
+                              setup.shaping, episodes=setup.run.eval_episodes)
+            result["normalized_return"] = normalized(result["return_mean"], setup.run.random_return,
+                                                     setup.run.expert_return)
+            ema = [_side(rate, result) if params is self.params else self._evaluate_average(rate, params)
                    for rate, params in zip(trainer.config.actor_ema, trainer.agent.actor_emas, strict=True)]
-        result["normalized_return"] = normalized(result["return_mean"], setup.run.random_return,
-                                                 setup.run.expert_return)
+            if self.params is not None:  # acting with an average: the trained actor beside it
+                result["trained"] = {k: v for k, v in self._evaluate_average(None, None).items() if k != "rate"}
         if ema:
             result["ema"] = ema
         timers = trainer.timers
         return {**result, "reward_share": timers["reward_s"] / max(timers["wall_s"], 1e-9), "wall_s": timers["wall_s"]}
 
-    def _evaluate_average(self, rate: float, params) -> dict:
-        """The same evaluation of an averaged actor (``SACConfig.actor_ema``), after the trained one's."""
+    def _evaluate_average(self, rate: float | None, params) -> dict:
+        """The same evaluation of an averaged actor (``SACConfig.actor_ema``; ``params`` None: the
+        trained one), after the acting actor's."""
         setup = self.setup
         result = evaluate(setup.make_env, lambda obs: self.trainer.act(obs, params=params), setup.model,
                           setup.shaping, episodes=setup.run.eval_episodes)
-        return {"rate": rate, **{k: result[k] for k in ("return_mean", "return_std", "returns",
-                                                         "learned_return_mean", "terminated")},
-                "normalized_return": normalized(result["return_mean"], setup.run.random_return,
-                                                setup.run.expert_return)}
+        result["normalized_return"] = normalized(result["return_mean"], setup.run.random_return,
+                                                 setup.run.expert_return)
+        return _side(rate, result)
+
+
+def _side(rate: float | None, result: dict) -> dict:
+    """What an eval event keeps of a side actor's evaluation."""
+    return {"rate": rate, **{k: result[k] for k in ("return_mean", "return_std", "returns", "learned_return_mean",
+                                                     "terminated", "normalized_return")}}
 
 
 def _summarize(setup: RunSetup, trainer, session_s: float) -> dict:
