@@ -178,9 +178,11 @@ def evaluate(
       ilflow policy eval runs/pendulum --episodes 20 --record
       ilflow policy eval runs/pendulum/best
     """
+    from ilflow_hub.checks import at_least
     from ilflow_hub.errors import IlflowError
     from ilflow_hub.imitation import evaluate_artifact, evaluate_run
 
+    at_least("--episodes", episodes)
     run_dir, policy = _run_of(run)
     if run_dir is None and record:
         raise IlflowError(f"{run}: --record rebuilds a run's recording; this policy folder is not in a run")
@@ -206,7 +208,7 @@ def _run_of(path: Path) -> tuple[Path | None, Path | None]:
     from ilflow_hub.errors import IlflowError
 
     if (path / "run.json").is_file():
-        if not _imitation_run(path):
+        if _imitation_run(path) is False:  # unreadable (None): evaluate_run says what is wrong with it
             raise IlflowError(f"{path}: not an IL-flOw run (policy train's); give one of its policy folders, e.g. "
                               f"{path / 'best'}, to evaluate it with the env's reward")
         return path, None
@@ -214,13 +216,14 @@ def _run_of(path: Path) -> tuple[Path | None, Path | None]:
         raise IlflowError(f"{path}: neither a run directory (run.json) nor a policy folder (config.json)")
     where = path.resolve()  # `policy eval .` inside RUN/best
     for up in (where.parent, where.parent.parent):  # RUN/best, RUN/policy; RUN/snapshots/step_N
-        if (up / "run.json").is_file() and (up / "checkpoint").exists() and _imitation_run(up):
+        if (up / "run.json").is_file() and (up / "checkpoint").exists() and _imitation_run(up) is not False:
             return up, path
     return None, None
 
 
-def _imitation_run(path: Path) -> bool:
-    """Whether ``path/run.json`` is policy train's (expert and baseline runs have their own)."""
+def _imitation_run(path: Path) -> bool | None:
+    """Whether ``path/run.json`` is policy train's (expert and baseline runs have their own); None
+    when it cannot be read."""
     import json
 
     from ilflow_hub.imitation.run import RUN_FORMAT
@@ -228,4 +231,4 @@ def _imitation_run(path: Path) -> bool:
     try:
         return json.loads((path / "run.json").read_text()).get("format") == RUN_FORMAT
     except (OSError, ValueError, AttributeError):
-        return False
+        return None
