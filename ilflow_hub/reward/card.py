@@ -72,7 +72,7 @@ def card_text(model, hub_ref: str | None = None) -> str:
         + (" The artifact also holds the unconditional state flow `log p(s'|h)` for the optional "
            "state-density term." if model.has_state_flow else "")
         + (" It also holds a flow of degenerate behaviour `log p_D(s')` (uniform-random, zero and small actions "
-           "from the resets) for the `contrast` form." if getattr(model, "has_contrast", False) else ""),
+           "from the resets) for the `contrast` form, `log p(s') − log(p_D(s') + e^τ)`" + _smoothing_text(cfg) + "." if getattr(model, "has_contrast", False) else ""),
         "",
         "## Use",
         "",
@@ -179,6 +179,16 @@ def _figures(fig: dict) -> list[tuple[str, str, dict, str]]:
     first = FIGURE_KEYS.get(fig["default_form"], fig["default_form"])
     keys = [first] + [k for k, v in fig.items() if k != first and isinstance(v, dict) and "sets" in v]
     return [(k, fig[k].get("label", k), fig[k], fig[k].get("figure", "calibration.png")) for k in keys if fig.get(k)]
+
+
+def _smoothing_text(cfg: dict) -> str:
+    """How the card states τ: its value and where it comes from, or that this reward has none."""
+    smoothing = (cfg.get("contrast") or {}).get("smoothing") or {}
+    if smoothing.get("log_level") is None:
+        return (" (fitted before the smoothing τ: its denominator is `p_D(s')` alone, which can pay states off both "
+                "flows' data; retrain with `ilflow reward train`)")
+    return (f", τ = {smoothing['log_level']:.1f} (the {100 * smoothing.get('quantile', 0.01):g}% quantile of "
+            "`log p_D` on its own data)")
 
 
 def _shaping_lines(model) -> list[str]:

@@ -66,13 +66,30 @@ def shaping_numbers(model, s_expert: np.ndarray, s_next_expert: np.ndarray, env_
 
 
 def _contrast_median(model, s_next: np.ndarray) -> float:
-    """Median of ``log p̃(s') − log p̃_D(s')`` at h = 0 (the `contrast` form's log ratio)."""
+    """Median of ``log p̃(s') − log(p̃_D(s') + e^τ)`` at h = 0 (the `contrast` form's smoothed log ratio)."""
     import torch
+
+    from ilflow_hub.reward.shaping import contrast_smoothing, smoothed_contrast
 
     s_next = torch.from_numpy(np.ascontiguousarray(s_next, np.float32))
     h0 = torch.zeros(len(s_next))
-    ratio = model.state_log_prob(s_next, h0) - model.contrast_log_prob(s_next, h0)
+    ratio = model.state_log_prob(s_next, h0) - smoothed_contrast(model.contrast_log_prob(s_next, h0),
+                                                                 contrast_smoothing(model))
     return float(np.median(ratio.double().numpy()))
+
+
+def smoothing_level(model, s_next_degenerate: np.ndarray) -> dict:
+    """The `contrast` form's τ: :data:`~ilflow_hub.reward.shaping.SMOOTHING_QUANTILE` of
+    ``log p̃_D(s')`` at h = 0 over the degenerate states its flow was fitted on, as recorded in
+    ilflow_reward.json (``contrast.smoothing``)."""
+    import torch
+
+    from ilflow_hub.reward.shaping import SMOOTHING_QUANTILE
+
+    x = torch.from_numpy(np.ascontiguousarray(s_next_degenerate, np.float32))
+    log_p_d = model.contrast_log_prob(x, torch.zeros(len(x))).double().numpy()
+    return {"log_level": float(np.quantile(log_p_d, SMOOTHING_QUANTILE)), "quantile": SMOOTHING_QUANTILE,
+            "states": int(len(x))}
 
 
 def _transitions(episodes) -> tuple[np.ndarray, np.ndarray]:
@@ -227,6 +244,8 @@ def _fit_into(tmp: Path, log: TrainLog, config, demos, eps, train, val, train_id
                                       "val_ll": history["val_ll"][-1] if history["val_ll"] else None,
                                       "device": str(device), "library_version": __version__},
                             contrast=contrast_flow, contrast_info=contrast_info)
+    if contrast_flow is not None:
+        model.config["contrast"]["smoothing"] = smoothing_level(model, s_next_deg)
     s_cal, s_next_cal = val if val is not None else (s, s_next)
     with log.stage("shaping numbers", total=RANDOM_EPISODES, unit="episodes",
                    message="medians of held-out expert transitions and of random rollouts") as advance:

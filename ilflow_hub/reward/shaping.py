@@ -3,7 +3,7 @@
 A policy is trained on
 
     r = (max(min(ℓ, cap), floor) − floor) / scale,
-    ℓ = c · log p̃(s'|s,h) + w · log p̃(s'|h) − k · log p̃_D(s'|h)
+    ℓ = c · log p̃(s'|s,h) + w · log p̃(s'|h) − k · log(p̃_D(s'|h) + e^τ)
 
 and 0 after a termination (the absorbing state of :mod:`ilflow_hub.envs.absorbing`).
 Summed over the horizon this is the absorbing-state return (``floor`` per step left
@@ -14,11 +14,16 @@ the **zero level** ``floor`` (the log-prob worth exactly as much as being dead),
 ℓ is capped at the expert's level, and whether the agent chooses the noise level h as an
 extra action:
 
-- ``contrast``, the default: ``log p̃(s') − log p̃_D(s')`` at h = 0, with ``p̃_D`` the state
-  flow of degenerate behaviour (uniform-random, zero and small actions from the resets)
-  that ``reward train`` fits beside the expert's. Doing little scores below the expert by
-  construction; the zero level is uniform random's median and ℓ is capped at the
-  held-out expert's median.
+- ``contrast``, the default: ``log p̃(s') − log(p̃_D(s') + e^τ)`` at h = 0, with ``p̃_D`` the
+  state flow of degenerate behaviour (uniform-random, zero and small actions from the
+  resets) that ``reward train`` fits beside the expert's. Doing little scores below the
+  expert by construction; the zero level is uniform random's median and ℓ is capped at the
+  held-out expert's median. The **smoothing** τ (:data:`SMOOTHING_QUANTILE` of ``log p̃_D``
+  on its own fit data, measured by ``reward train``) bounds the denominator below: a state
+  that neither the expert nor doing little visits is worth its expert density alone
+  (ℓ ≈ log p̃(s') − τ) instead of the difference of two flows' extrapolations, which paid a
+  Walker2d-v5 policy standing off both supports above the cap (``research/steadiness.md``
+  §3). Rewards fitted before it have no τ (``None``: ``log p̃_D`` alone, as they paid).
 - ``paper``, IL-flOw as published: ``log p̃(s'|s,h)``, the agent chooses h, the zero level
   at uniform-random behaviour scored at h_max (far below anything an agent does while
   alive, so on terminating envs every surviving step also pays like an alive bonus). Its
@@ -55,6 +60,12 @@ DEFAULT_FORM = "contrast"
 # Measured on the way to `contrast` (research/ keeps their numbers and the probes' own copy);
 # not part of the product since: named in a run.json or a LeRobot config, they are refused.
 RESEARCH_FORMS = ("state", "fixed", "ratio", "strict", "guarded")
+# τ of `contrast` is this quantile of log p̃_D(s') at h = 0 over the degenerate states p̃_D
+# was fitted on ("where doing little goes"). Measured on the Walker2d-v5 rewards: a policy
+# standing off both supports scored 949 and 531 (expert 796 and 802) unsmoothed, 5 and 2
+# (expert 929 and 925) at the 1% quantile; 0.1% and 5% gave the same picture
+# (research/steadiness.md §3).
+SMOOTHING_QUANTILE = 0.01
 
 
 @dataclass(frozen=True)
@@ -119,7 +130,8 @@ class Form:
                               f"higher than its zero level (medians {level:.2f} vs {floor:.2f})")
         return RewardShaping(floor=floor, scale=level - floor if self.capped else max(level - floor, 1e-3),
                              cap=level if self.capped else None, zero_level=self.zero_level, h_action=self.h_action,
-                             form=self.name, **weights)
+                             form=self.name, contrast_smoothing=contrast_smoothing(model) if self.contrast_weight
+                             else None, **weights)
 
 
 FORMS: dict[str, Form] = {
@@ -135,6 +147,25 @@ FORMS: dict[str, Form] = {
                   medians=(("conditional", "conditional_weight"), ("state", "state_weight")),
                   zero_level="random-hmax", capped=False, h_action=True, gamma=1.0),
 }
+
+
+def contrast_smoothing(model) -> float | None:
+    """τ of ``model``'s contrast (``log(p̃_D + e^τ)``), recorded by ``reward train``
+    (``contrast.smoothing.log_level`` in ilflow_reward.json); None for a reward fitted before it."""
+    smoothing = (model.config.get("contrast") or {}).get("smoothing") or {}
+    level = smoothing.get("log_level")
+    return None if level is None else float(level)
+
+
+def smoothed_contrast(log_p_d, tau: float | None):
+    """``log(p̃_D + e^τ)`` from ``log p̃_D`` (numpy array or torch tensor); ``log p̃_D`` itself when τ is None."""
+    if tau is None:
+        return log_p_d
+    if hasattr(log_p_d, "clamp"):
+        import torch
+
+        return torch.logaddexp(log_p_d, torch.as_tensor(tau, dtype=log_p_d.dtype))
+    return np.logaddexp(log_p_d, tau)
 
 
 def form_named(name: str) -> Form:
@@ -208,6 +239,7 @@ SHAPING_SCHEMA = {
     "properties": {
         **{k: {"type": "number"} for k in ("floor", "scale", "state_weight", "conditional_weight", "contrast_weight")},
         "cap": {"type": ["number", "null"]},
+        "contrast_smoothing": {"type": ["number", "null"]},
         "zero_level": {"type": "string"},
         "form": {"type": "string"},
         "h_action": {"type": "boolean"},
@@ -226,11 +258,13 @@ class RewardShaping:
         scale: positive divisor: an expert step is worth about 1.
         state_weight: w, the weight of ``log p̃(s'|h)``.
         conditional_weight: c, the weight of ``log p̃(s'|s,h)``.
-        contrast_weight: k, the weight of ``−log p̃_D(s'|h)`` (the flow of degenerate behaviour).
+        contrast_weight: k, the weight of ``−log(p̃_D(s'|h) + e^τ)`` (the flow of degenerate behaviour).
         cap: ``ℓ`` is clipped above at this value (None: not at all).
         zero_level: which calibration set gave ``floor`` (one of :data:`ZERO_LEVELS`).
         h_action: whether the agent chooses h (otherwise h = 0).
         form: the name of the form in :data:`FORMS`, or ``custom`` for one made by hand.
+        contrast_smoothing: τ, in log-prob units (:func:`contrast_smoothing`); None: the
+            denominator is ``p̃_D`` alone (rewards and runs from before it).
     """
 
     floor: float
@@ -242,6 +276,7 @@ class RewardShaping:
     zero_level: str = "random-hmax"
     h_action: bool = True
     form: str = "custom"
+    contrast_smoothing: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("floor", "scale", "state_weight", "conditional_weight", "contrast_weight"):
@@ -249,6 +284,9 @@ class RewardShaping:
                 raise IlflowError(f"reward shaping: {name} must be a finite number, got {getattr(self, name)}")
         if self.scale <= 0:
             raise IlflowError(f"reward shaping: scale must be positive, got {self.scale}")
+        if self.contrast_smoothing is not None and not math.isfinite(self.contrast_smoothing):
+            raise IlflowError(f"reward shaping: contrast_smoothing must be a finite number or null, got "
+                              f"{self.contrast_smoothing}")
         if self.cap is not None and not (math.isfinite(self.cap) and self.cap > self.floor):
             raise IlflowError(f"reward shaping: cap must be a finite number above the floor, got {self.cap}")
         if min(self.state_weight, self.conditional_weight, self.contrast_weight) < 0:
@@ -262,7 +300,7 @@ class RewardShaping:
     def log_prob(self, model, s, s_next, h):
         """``ℓ`` (:meth:`combine`) of ``model`` for transitions (N, d); (N,)."""
         return model.reward(s, s_next, h, state_weight=self.state_weight, conditional_weight=self.conditional_weight,
-                            contrast_weight=self.contrast_weight)
+                            contrast_weight=self.contrast_weight, contrast_smoothing=self.contrast_smoothing)
 
     def reward(self, model, s, s_next, h):
         """The training reward of ``model`` for transitions (N, d): :meth:`__call__` of
@@ -271,8 +309,10 @@ class RewardShaping:
         return self(self.log_prob(model, s, s_next, h))
 
     def combine(self, conditional, state, contrast):
-        """``ℓ = c · conditional + w · state − k · contrast`` from the three log-probs (any array type)."""
-        return self.conditional_weight * conditional + self.state_weight * state - self.contrast_weight * contrast
+        """``ℓ = c · conditional + w · state − k · log(e^contrast + e^τ)`` from the three log-probs
+        (``contrast`` is ``log p̃_D``; any array type)."""
+        return (self.conditional_weight * conditional + self.state_weight * state
+                - self.contrast_weight * smoothed_contrast(contrast, self.contrast_smoothing))
 
     def __call__(self, log_prob):
         """``(max(min(ℓ, cap), floor) − floor) / scale`` for numpy arrays or torch tensors."""
@@ -398,8 +438,10 @@ class LearnedReward:
     def formula(self, h: str = "h") -> str:
         """``ℓ`` in symbols for labels and titles, e.g. ``log p(s'|h=0) − log p_D(s'|h=0)`` with ``h="h=0"``."""
         sh = self.shaping
+        denominator = f"log p_D(s'|{h})" if sh.contrast_smoothing is None else \
+            f"log(p_D(s'|{h}) + e^{sh.contrast_smoothing:.1f})"
         terms = [(sh.conditional_weight, f"log p(s'|s,{h})", "+"), (sh.state_weight, f"log p(s'|{h})", "+"),
-                 (sh.contrast_weight, f"log p_D(s'|{h})", "−")]
+                 (sh.contrast_weight, denominator, "−")]
         text = ""
         for weight, term, sign in terms:
             if not weight:
