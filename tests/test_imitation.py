@@ -192,7 +192,9 @@ def test_resume_refuses_conflicting_options_and_grows_the_replay_buffer(reward_d
 
 
 @pytest.mark.slow
-def test_reward_forms_record_their_rule_in_the_run(reward_dir, tmp_path):
+def test_reward_forms_record_their_rule_in_the_run(reward_dir, tmp_path, capsys):
+    import shutil
+
     from ilflow_hub.imitation import train_policy
     from ilflow_hub.reward import FlowRewardModel
 
@@ -213,9 +215,21 @@ def test_reward_forms_record_their_rule_in_the_run(reward_dir, tmp_path):
                  learning_starts=100)
     meta = json.loads((run / "run.json").read_text())
     assert meta["shaping"]["form"] == "contrast" and meta["h_max"] is None  # the default; no h-action: h = 0
+    assert meta["shaping"]["contrast_smoothing"] == model.config["contrast"]["smoothing"]["log_level"]
+    assert "note:" not in capsys.readouterr().err
     from ilflow_hub.imitation.run import RunFiles, load_run
 
     assert load_run(RunFiles(run)).make_env().action_space.shape == (1,)  # Pendulum's torque only
+    # a reward fitted before the smoothing trains as it paid, and the run says so
+    old = tmp_path / "old-reward"
+    shutil.copytree(reward_dir, old)
+    config = json.loads((old / "ilflow_reward.json").read_text())
+    del config["contrast"]["smoothing"]
+    (old / "ilflow_reward.json").write_text(json.dumps(config))
+    train_policy(str(old), ENV, 100, tmp_path / "old-run", eval_every=100, eval_episodes=1, config=small_config(),
+                 learning_starts=50)
+    assert json.loads((tmp_path / "old-run" / "run.json").read_text())["shaping"]["contrast_smoothing"] is None
+    assert f"note: reward {old} was fitted before the contrast's smoothing" in capsys.readouterr().err
 
 
 @pytest.mark.slow
