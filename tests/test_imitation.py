@@ -215,21 +215,21 @@ def test_reward_forms_record_their_rule_in_the_run(reward_dir, tmp_path, capsys)
                  learning_starts=100)
     meta = json.loads((run / "run.json").read_text())
     assert meta["shaping"]["form"] == "contrast" and meta["h_max"] is None  # the default; no h-action: h = 0
-    assert meta["shaping"]["contrast_smoothing"] == model.config["contrast"]["smoothing"]["log_level"]
+    assert meta["shaping"]["support_level"] == model.config["calibration"]["expert"]["state_q01_h0"]
     assert "note:" not in capsys.readouterr().err
     from ilflow_hub.imitation.run import RunFiles, load_run
 
     assert load_run(RunFiles(run)).make_env().action_space.shape == (1,)  # Pendulum's torque only
-    # a reward fitted before the smoothing trains as it paid, and the run says so
+    # a reward fitted before the support veto trains as it paid, and the run says so
     old = tmp_path / "old-reward"
     shutil.copytree(reward_dir, old)
     config = json.loads((old / "ilflow_reward.json").read_text())
-    del config["contrast"]["smoothing"]
+    del config["calibration"]["expert"]["state_q01_h0"]
     (old / "ilflow_reward.json").write_text(json.dumps(config))
     train_policy(str(old), ENV, 100, tmp_path / "old-run", eval_every=100, eval_episodes=1, config=small_config(),
                  learning_starts=50)
-    assert json.loads((tmp_path / "old-run" / "run.json").read_text())["shaping"]["contrast_smoothing"] is None
-    assert f"note: reward {old} was fitted before the contrast's smoothing" in capsys.readouterr().err
+    assert json.loads((tmp_path / "old-run" / "run.json").read_text())["shaping"]["support_level"] is None
+    assert f"note: reward {old} was fitted before the contrast's support veto" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -333,9 +333,10 @@ def _check_training_log(reward_dir, summary):
 
 
 def _check_contrast_form(reward_dir, config):
-    """`reward train` fits the flow of degenerate behaviour; the `contrast` form is its smoothed log ratio,
-    calibrated."""
-    from ilflow_hub.reward.shaping import LearnedReward, RewardShaping
+    """`reward train` fits the flow of degenerate behaviour; the `contrast` form is its log ratio, calibrated and
+    vetoed off the expert's states."""
+    from ilflow_hub.demos import load_demos
+    from ilflow_hub.reward.shaping import SUPPORT_NATS, LearnedReward, RewardShaping
 
     assert "contrast" in config["audit"]["forms"] and "contrast" in config["shaping"]
     assert set(config["contrast"]["data"]["behaviour"]) == {"uniform random", "zero actions", "0.1 x uniform random"}
@@ -349,36 +350,35 @@ def _check_contrast_form(reward_dir, config):
     assert shaping.floor == cal["random"]["contrast_h0"] and shaping.cap == cal["expert"]["contrast_h0"]
     assert shaping.scale == pytest.approx(shaping.cap - shaping.floor) and not shaping.h_action
     assert RewardShaping.from_dict(config["shaping"]["contrast"]) == shaping
-    # the denominator is smoothed at the 1% quantile of log p_D on its own data, recorded with the reward
-    smoothing = config["contrast"]["smoothing"]
-    assert smoothing["quantile"] == 0.01 and smoothing["states"] == config["contrast"]["data"]["from_resets"]
-    tau = smoothing["log_level"]
-    assert shaping.contrast_smoothing == tau and f"e^{tau:.1f}" in LearnedReward(model, shaping, "contrast").formula()
+    # the veto's level: the 1% quantile of log p(s') over the expert transitions the medians are of (3 demos:
+    # all of them); its slope: a whole step (cap − floor) per SUPPORT_NATS nats below it
+    _, demo_next = load_demos(str(reward_dir.parent / "demos")).transitions([0, 1, 2])
+    demo_next = torch.from_numpy(demo_next)
+    demo_log_p = model.state_log_prob(demo_next, torch.zeros(len(demo_next)))
+    level = cal["expert"]["state_q01_h0"]
+    assert level == pytest.approx(float(np.quantile(demo_log_p.double().numpy(), 0.01)), abs=1e-4)
+    assert shaping.support_level == level and shaping.support_slope == pytest.approx(shaping.scale / SUPPORT_NATS)
+    assert f"max({level:.1f} − log p(s'|h), 0)" in LearnedReward(model, shaping, "contrast").formula()
     s, s_next = _states(64)
-    h = torch.zeros(64)
+    s_next = torch.cat([s_next, demo_next[:64]])  # some off the demos, some on them
+    s, h = torch.cat([s, s]), torch.zeros(len(s_next))
     log_p, log_p_d = model.state_log_prob(s_next, h), model.contrast_log_prob(s_next, h)
-    ratio = log_p - torch.logaddexp(log_p_d, torch.tensor(tau))
-    assert torch.allclose(shaping.log_prob(model, s, s_next, h), ratio)
-    # τ is the 1% quantile of log p_D over the degenerate states it was fitted on (regenerated: same seeds)
-    from ilflow_hub.reward.degenerate import degenerate_states
-
-    _, deg_next, _ = degenerate_states("Pendulum-v1")
-    deg_next = torch.from_numpy(deg_next)
-    deg_log_p_d = model.contrast_log_prob(deg_next, torch.zeros(len(deg_next)))
-    assert tau == pytest.approx(float(np.quantile(deg_log_p_d.double().numpy(), 0.01)), abs=1e-4)
-    # where doing little goes the smoothing moves ℓ by at most log 2 (99% of its states lie above τ);
-    # off its data, a state is worth its expert density alone
-    h = torch.zeros(len(deg_next))
-    moved = (model.state_log_prob(deg_next, h) - deg_log_p_d) - shaping.log_prob(model, deg_next, deg_next, h)
-    assert float((moved <= np.log(2) + 1e-5).double().mean()) >= 0.99
-    far_next = 6 * s_next
-    h = torch.zeros(len(far_next))
-    log_p, log_p_d = model.state_log_prob(far_next, h), model.contrast_log_prob(far_next, h)
-    far = log_p_d < tau - 15
-    assert far.sum() >= 10
-    assert torch.allclose(shaping.log_prob(model, far_next, far_next, h)[far], log_p[far] - tau, atol=1e-4)
-    expected = (ratio.clamp(shaping.floor, shaping.cap) - shaping.floor) / shaping.scale
+    ratio = log_p - log_p_d
+    ell = shaping.log_prob(model, s, s_next, h)
+    above = log_p >= level
+    assert above.sum() >= 32 and (~above).sum() >= 10
+    # where the expert's density supports the state, the capped ratio; below, the veto on top of it
+    assert torch.allclose(ell[above], ratio[above].clamp(max=shaping.cap), atol=1e-4)
+    assert torch.allclose(ell[~above], ratio[~above].clamp(max=shaping.cap)
+                          - shaping.support_slope * (level - log_p[~above]), atol=1e-3)
+    # a state the ratio pays in full earns nothing SUPPORT_NATS nats below the level: the veto comes after the cap
+    vetoed = shaping(torch.tensor([shaping.cap]) - shaping.support_slope * SUPPORT_NATS)
+    assert float(vetoed) == 0.0
+    expected = (ell.clamp(shaping.floor, shaping.cap) - shaping.floor) / shaping.scale
     assert torch.allclose(shaping.reward(model, s, s_next, h), expected)
+    assert torch.allclose(shaping.reward(model, s, s_next, h),
+                          shaping(torch.from_numpy(shaping.combine(np.zeros(len(s)), log_p.numpy(), log_p_d.numpy())).float()),
+                          atol=1e-5)  # the audit's path (combine) pays what training's does
     with pytest.raises(IlflowError, match="state_weight 2: the state weight is a knob of the form paper .* and the "
                                           "form here is contrast"):
         RewardShaping.for_model(model, 2.0, form="contrast")
@@ -395,17 +395,17 @@ def _check_contrast_form(reward_dir, config):
     plain = _reward()
     with pytest.raises(IlflowError, match="degenerate behaviour"):
         RewardShaping.for_model(plain, form="contrast")
-    # a reward fitted before the smoothing pays what it paid: log p_D alone, and its card says so
+    # a reward fitted before the veto pays what it paid: the ratio alone, and its card says so
     old = json.loads((reward_dir / "ilflow_reward.json").read_text())
-    del old["contrast"]["smoothing"]
+    del old["calibration"]["expert"]["state_q01_h0"]
     (reward_dir / "ilflow_reward.json").write_text(json.dumps(old))
     before = FlowRewardModel.from_pretrained(reward_dir)
-    unsmoothed = RewardShaping.for_model(before, form="contrast")
-    assert unsmoothed.contrast_smoothing is None and unsmoothed.floor == shaping.floor
-    assert torch.allclose(unsmoothed.log_prob(before, far_next, far_next, h), log_p - log_p_d)
+    unvetoed = RewardShaping.for_model(before, form="contrast")
+    assert unvetoed.support_level is None and unvetoed.support_slope is None and unvetoed.floor == shaping.floor
+    assert torch.allclose(unvetoed.log_prob(before, s, s_next, h), ratio)
     from ilflow_hub.reward.card import card_text
 
-    assert "fitted before the smoothing" in card_text(before) and f"τ = {tau:.1f}" in card_text(model)
+    assert "fitted before the support veto" in card_text(before) and f"below {level:.1f}" in card_text(model)
     # a contrast tensor missing is refused like any other
     tensors = load_file(str(reward_dir / MODEL_FILE))
     save_file({k: v for k, v in tensors.items() if not k.startswith("contrast.")}, str(reward_dir / MODEL_FILE))

@@ -188,13 +188,15 @@ def test_wrappers_score_on_their_own_thread_and_leave_the_callers_alone(model, s
     from ilflow_hub.reward.wrapper import FlowReward, FlowRewardVector
 
     seen = []
-    original = model.reward
 
-    def spy(*args, **kwargs):
-        seen.append(torch.get_num_threads())
-        return original(*args, **kwargs)
+    def spying(original):
+        def spy(*args, **kwargs):
+            seen.append(torch.get_num_threads())
+            return original(*args, **kwargs)
+        return spy
 
-    monkeypatch.setattr(model, "reward", spy)
+    for name in ("reward", "state_log_prob", "contrast_log_prob"):  # whichever the form's ℓ reads
+        monkeypatch.setattr(model, name, spying(getattr(model, name)))
     before = torch.get_num_threads()
     torch.set_num_threads(2)
     try:

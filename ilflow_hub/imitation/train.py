@@ -185,12 +185,12 @@ def _new_run(config: PolicyRunConfig) -> PolicyRun:
         probe.close()
     shaping = config.shaping if config.shaping is not None else RewardShaping.for_model(
         model, config.state_weight, form=config.form, option="--state-weight")
-    if shaping.contrast_weight and shaping.contrast_smoothing is None:
+    if shaping.contrast_weight and shaping.support_level is None:
         import sys
 
-        print(f"note: reward {config.reward} was fitted before the contrast's smoothing: its denominator is p_D(s') "
-              "alone, which can pay states off both flows' data (research/steadiness.md); retrain it with "
-              "`ilflow reward train` for log(p_D(s') + e^tau)", file=sys.stderr)
+        print(f"note: reward {config.reward} was fitted before the contrast's support veto: off the expert's states "
+              "its ratio is two flows' extrapolations, which can pay them (research/steadiness.md); retrain it with "
+              "`ilflow reward train`", file=sys.stderr)
     sac, steps = config.sac, config.steps
     rate = actor_rate(config.act_with or "trained")
     tracked = ACTOR_EMA if sac is None else sac.actor_ema

@@ -72,7 +72,7 @@ def card_text(model, hub_ref: str | None = None) -> str:
         + (" The artifact also holds the unconditional state flow `log p(s'|h)` for the optional "
            "state-density term." if model.has_state_flow else "")
         + (" It also holds a flow of degenerate behaviour `log p_D(s')` (uniform-random, zero and small actions "
-           "from the resets) for the `contrast` form, `log p(s') − log(p_D(s') + e^τ)`" + _smoothing_text(cfg) + "." if getattr(model, "has_contrast", False) else ""),
+           "from the resets) for the `contrast` form, `log p(s') − log p_D(s')`" + _support_text(model) + "." if getattr(model, "has_contrast", False) else ""),
         "",
         "## Use",
         "",
@@ -181,14 +181,21 @@ def _figures(fig: dict) -> list[tuple[str, str, dict, str]]:
     return [(k, fig[k].get("label", k), fig[k], fig[k].get("figure", "calibration.png")) for k in keys if fig.get(k)]
 
 
-def _smoothing_text(cfg: dict) -> str:
-    """How the card states τ: its value and where it comes from, or that this reward has none."""
-    smoothing = (cfg.get("contrast") or {}).get("smoothing") or {}
-    if smoothing.get("log_level") is None:
-        return (" (fitted before the smoothing τ: its denominator is `p_D(s')` alone, which can pay states off both "
-                "flows' data; retrain with `ilflow reward train`)")
-    return (f", τ = {smoothing['log_level']:.1f} (the {100 * smoothing.get('quantile', 0.01):g}% quantile of "
-            "`log p_D` on its own data)")
+def _support_text(model) -> str:
+    """How the card states the `contrast` form's support veto: its level, or that this reward has none."""
+    from ilflow_hub.errors import IlflowError
+    from ilflow_hub.reward.shaping import SUPPORT_NATS, RewardShaping
+
+    try:
+        sh = RewardShaping.for_model(model, form="contrast")
+    except IlflowError:  # no calibration numbers: nothing to state
+        return ""
+    if sh.support_level is None:
+        return (" (fitted before the support veto: off the expert's states its ratio is two flows' extrapolations, "
+                "which can pay such states; retrain with `ilflow reward train`)")
+    return (f", capped, minus a whole step's worth per {SUPPORT_NATS:g} nats that `log p(s')` falls below "
+            f"{sh.support_level:.1f} (the held-out expert's 1% quantile): off the expert's states the ratio is "
+            "vetoed")
 
 
 def _shaping_lines(model) -> list[str]:

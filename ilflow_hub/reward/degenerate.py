@@ -1,7 +1,7 @@
 """Degenerate behaviour: what an agent reaches by doing little, the `contrast` form's denominator.
 
 ``reward train`` fits a state flow ``p̃_D(s')`` on these states beside the expert's flows;
-the default form ``contrast`` scores ``log p̃(s') − log(p̃_D(s') + e^τ)``, so that standing, lying,
+the default form ``contrast`` scores ``log p̃(s') − log p̃_D(s')``, so that standing, lying,
 falling slowly and flailing score below what the expert reaches while states near the
 expert's stay graded (``research/locomotion.md``, section 16). Only the env is needed, no
 expert policy (this is learning from observation).

@@ -34,13 +34,17 @@ def validation_split(episodes: int) -> tuple[list[int], list[int]]:
 
 
 def _medians(model, s: np.ndarray, s_next: np.ndarray, h: float) -> dict:
+    """Medians of the flows' log-probs at ``h``, and the state flow's low quantile (`contrast`'s support veto)."""
     import torch
+
+    from ilflow_hub.reward.shaping import SUPPORT_QUANTILE
 
     with torch.no_grad():
         lp = model.flow.log_probs(torch.from_numpy(s), torch.from_numpy(s_next), h).double().numpy()
     out = {"conditional": float(np.median(lp[0]))}
     if lp.shape[0] > 1:
         out["state"] = float(np.median(lp[1]))
+        out["state_low"] = float(np.quantile(lp[1], SUPPORT_QUANTILE))
     return out
 
 
@@ -59,6 +63,8 @@ def shaping_numbers(model, s_expert: np.ndarray, s_next_expert: np.ndarray, env_
         random["contrast"] = _contrast_median(model, _transitions(random_eps)[1])
     return {
         "expert": {"conditional_h0": expert["conditional"], "state_h0": expert.get("state"),
+                   # the support veto's T: the 1% quantile of log p(s') (shaping.SUPPORT_QUANTILE)
+                   "state_q01_h0": expert.get("state_low") if model.has_contrast else None,
                    "contrast_h0": expert.get("contrast"), "transitions": int(len(s_expert))},
         "random": {"conditional_hmax": random["conditional"], "state_hmax": random.get("state"),
                    "contrast_h0": random.get("contrast"), "episodes": RANDOM_EPISODES, "seed": RANDOM_SEED},
@@ -66,30 +72,13 @@ def shaping_numbers(model, s_expert: np.ndarray, s_next_expert: np.ndarray, env_
 
 
 def _contrast_median(model, s_next: np.ndarray) -> float:
-    """Median of ``log p̃(s') − log(p̃_D(s') + e^τ)`` at h = 0 (the `contrast` form's smoothed log ratio)."""
+    """Median of ``log p̃(s') − log p̃_D(s')`` at h = 0 (the `contrast` form's log ratio)."""
     import torch
-
-    from ilflow_hub.reward.shaping import contrast_smoothing, smoothed_contrast
 
     s_next = torch.from_numpy(np.ascontiguousarray(s_next, np.float32))
     h0 = torch.zeros(len(s_next))
-    ratio = model.state_log_prob(s_next, h0) - smoothed_contrast(model.contrast_log_prob(s_next, h0),
-                                                                 contrast_smoothing(model))
+    ratio = model.state_log_prob(s_next, h0) - model.contrast_log_prob(s_next, h0)
     return float(np.median(ratio.double().numpy()))
-
-
-def smoothing_level(model, s_next_degenerate: np.ndarray) -> dict:
-    """The `contrast` form's τ: :data:`~ilflow_hub.reward.shaping.SMOOTHING_QUANTILE` of
-    ``log p̃_D(s')`` at h = 0 over the degenerate states its flow was fitted on, as recorded in
-    ilflow_reward.json (``contrast.smoothing``)."""
-    import torch
-
-    from ilflow_hub.reward.shaping import SMOOTHING_QUANTILE
-
-    x = torch.from_numpy(np.ascontiguousarray(s_next_degenerate, np.float32))
-    log_p_d = model.contrast_log_prob(x, torch.zeros(len(x))).double().numpy()
-    return {"log_level": float(np.quantile(log_p_d, SMOOTHING_QUANTILE)), "quantile": SMOOTHING_QUANTILE,
-            "states": int(len(x))}
 
 
 def _transitions(episodes) -> tuple[np.ndarray, np.ndarray]:
@@ -244,8 +233,6 @@ def _fit_into(tmp: Path, log: TrainLog, config, demos, eps, train, val, train_id
                                       "val_ll": history["val_ll"][-1] if history["val_ll"] else None,
                                       "device": str(device), "library_version": __version__},
                             contrast=contrast_flow, contrast_info=contrast_info)
-    if contrast_flow is not None:
-        model.config["contrast"]["smoothing"] = smoothing_level(model, s_next_deg)
     s_cal, s_next_cal = val if val is not None else (s, s_next)
     with log.stage("shaping numbers", total=RANDOM_EPISODES, unit="episodes",
                    message="medians of held-out expert transitions and of random rollouts") as advance:

@@ -63,10 +63,7 @@ def _config_schema() -> dict:
             "default_state_weight": {"type": "number"},
             "flow": FLOW_CONFIG_SCHEMA,
             "reference": side_flow,  # older artifacts only
-            "contrast": {**side_flow, "properties": {**side_flow["properties"], "smoothing": {
-                "type": "object", "properties": {"log_level": {"type": "number"},
-                                                 "quantile": {"type": "number", "exclusiveMinimum": 0, "maximum": 1},
-                                                 "states": {"type": "integer", "minimum": 1}}}}},
+            "contrast": side_flow,
             "normalization": {"type": "object", "properties": {
                 k: {"type": "array", "items": {"type": "number"}} for k in NORMALIZATION_KEYS}},
             "dataset": {"type": "object"},
@@ -163,19 +160,16 @@ class FlowRewardModel:
             return self.contrast.state_log_prob(s_next, h)
 
     def reward(self, s, s_next, h, state_weight: float = 0.0, conditional_weight: float = 1.0,
-               contrast_weight: float = 0.0, contrast_smoothing: float | None = None) -> Tensor:
-        """``c · log p̃(s'|s,h) + w · log p̃(s'|h) − k · log(p̃_D(s'|h) + e^τ)``; ``(N,)``.
+               contrast_weight: float = 0.0) -> Tensor:
+        """``c · log p̃(s'|s,h) + w · log p̃(s'|h) − k · log p̃_D(s'|h)``; ``(N,)``.
 
         ``c = 1, w = 0`` is the paper's reward (``w > 0`` adds its state-density term);
         ``c = 0, w = k = 1`` is the log density ratio of expert states to states of
-        degenerate behaviour (form ``contrast``), its denominator smoothed by ``e^τ``
-        (τ = ``contrast_smoothing``; None: ``p̃_D`` alone).
+        degenerate behaviour (form ``contrast``).
         """
         if contrast_weight:
-            from ilflow_hub.reward.shaping import smoothed_contrast
-
             base = self.reward(s, s_next, h, state_weight, conditional_weight)
-            return base - contrast_weight * smoothed_contrast(self.contrast_log_prob(s_next, h), contrast_smoothing)
+            return base - contrast_weight * self.contrast_log_prob(s_next, h)
         if not state_weight:  # the paper's reward: skip the state flow's half of the work
             return conditional_weight * self.log_prob(s, s_next, h)
         if not self.has_state_flow:

@@ -3,7 +3,7 @@
 A policy is trained on
 
     r = (max(min(ℓ, cap), floor) − floor) / scale,
-    ℓ = c · log p̃(s'|s,h) + w · log p̃(s'|h) − k · log(p̃_D(s'|h) + e^τ)
+    ℓ = min(c · log p̃(s'|s,h) + w · log p̃(s'|h) − k · log p̃_D(s'|h), cap) + λ · min(log p̃(s'|h) − T, 0)
 
 and 0 after a termination (the absorbing state of :mod:`ilflow_hub.envs.absorbing`).
 Summed over the horizon this is the absorbing-state return (``floor`` per step left
@@ -14,16 +14,16 @@ the **zero level** ``floor`` (the log-prob worth exactly as much as being dead),
 ℓ is capped at the expert's level, and whether the agent chooses the noise level h as an
 extra action:
 
-- ``contrast``, the default: ``log p̃(s') − log(p̃_D(s') + e^τ)`` at h = 0, with ``p̃_D`` the
-  state flow of degenerate behaviour (uniform-random, zero and small actions from the
-  resets) that ``reward train`` fits beside the expert's. Doing little scores below the
-  expert by construction; the zero level is uniform random's median and ℓ is capped at the
-  held-out expert's median. The **smoothing** τ (:data:`SMOOTHING_QUANTILE` of ``log p̃_D``
-  on its own fit data, measured by ``reward train``) bounds the denominator below: a state
-  that neither the expert nor doing little visits is worth its expert density alone
-  (ℓ ≈ log p̃(s') − τ) instead of the difference of two flows' extrapolations, which paid a
-  Walker2d-v5 policy standing off both supports above the cap (``research/steadiness.md``
-  §3). Rewards fitted before it have no τ (``None``: ``log p̃_D`` alone, as they paid).
+- ``contrast``, the default: ``log p̃(s') − log p̃_D(s')`` at h = 0, with ``p̃_D`` the state
+  flow of degenerate behaviour (uniform-random, zero and small actions from the resets)
+  that ``reward train`` fits beside the expert's. Doing little scores below the expert by
+  construction; the zero level is uniform random's median and ℓ is capped at the
+  held-out expert's median. The **support veto** subtracts λ per nat that ``log p̃(s')``
+  falls below T, the :data:`SUPPORT_QUANTILE` of the held-out expert's ``log p̃(s')``
+  (λ = (cap − floor) / :data:`SUPPORT_NATS`: a whole step's worth per that many nats), after
+  the cap: off the expert's states the ratio is two flows' extrapolations, which paid a
+  Walker2d-v5 policy standing off both above the cap (``research/steadiness.md`` §3–§4).
+  Rewards fitted before it have no T (``None``: the ratio alone, as they paid).
 - ``paper``, IL-flOw as published: ``log p̃(s'|s,h)``, the agent chooses h, the zero level
   at uniform-random behaviour scored at h_max (far below anything an agent does while
   alive, so on terminating envs every surviving step also pays like an alive bonus). Its
@@ -60,12 +60,16 @@ DEFAULT_FORM = "contrast"
 # Measured on the way to `contrast` (research/ keeps their numbers and the probes' own copy);
 # not part of the product since: named in a run.json or a LeRobot config, they are refused.
 RESEARCH_FORMS = ("state", "fixed", "ratio", "strict", "guarded")
-# τ of `contrast` is this quantile of log p̃_D(s') at h = 0 over the degenerate states p̃_D
-# was fitted on ("where doing little goes"). Measured on the Walker2d-v5 rewards: a policy
-# standing off both supports scored 949 and 531 (expert 796 and 802) unsmoothed, 5 and 2
-# (expert 929 and 925) at the 1% quantile; 0.1% and 5% gave the same picture
-# (research/steadiness.md §3).
-SMOOTHING_QUANTILE = 0.01
+# The support veto of `contrast`: T is this quantile of log p̃(s') at h = 0 over the held-out
+# expert transitions, and λ takes (cap − floor), a whole step, per SUPPORT_NATS nats below it.
+# Measured on table1-cpu's Walker2d-v5 reward (research/steadiness.md §4): a policy standing
+# off both flows' data scored 949 without it and 1 with it (expert 796 and 791), a walking
+# policy 672 and 598, slow gaits ~230 either way; at 10 nats the walker keeps 550. Smoothing
+# the denominator instead (log(p̃_D + e^τ), §3) removed the stand too, but made the reward the
+# expert's state density off p̃_D's data, whose mode is a slow gait: both RL seeds settled
+# there (normalized 0.36–0.45 at 90k–180k).
+SUPPORT_QUANTILE = 0.01
+SUPPORT_NATS = 30.0
 
 
 @dataclass(frozen=True)
@@ -128,10 +132,11 @@ class Form:
         if self.capped and not level > floor:
             raise IlflowError(f"reward {source}: under the form {self.name} held-out expert transitions score no "
                               f"higher than its zero level (medians {level:.2f} vs {floor:.2f})")
+        support = cal["expert"].get("state_q01_h0") if self.contrast_weight else None
         return RewardShaping(floor=floor, scale=level - floor if self.capped else max(level - floor, 1e-3),
                              cap=level if self.capped else None, zero_level=self.zero_level, h_action=self.h_action,
-                             form=self.name, contrast_smoothing=contrast_smoothing(model) if self.contrast_weight
-                             else None, **weights)
+                             form=self.name, support_level=None if support is None else float(support),
+                             support_slope=None if support is None else (level - floor) / SUPPORT_NATS, **weights)
 
 
 FORMS: dict[str, Form] = {
@@ -147,25 +152,6 @@ FORMS: dict[str, Form] = {
                   medians=(("conditional", "conditional_weight"), ("state", "state_weight")),
                   zero_level="random-hmax", capped=False, h_action=True, gamma=1.0),
 }
-
-
-def contrast_smoothing(model) -> float | None:
-    """τ of ``model``'s contrast (``log(p̃_D + e^τ)``), recorded by ``reward train``
-    (``contrast.smoothing.log_level`` in ilflow_reward.json); None for a reward fitted before it."""
-    smoothing = (model.config.get("contrast") or {}).get("smoothing") or {}
-    level = smoothing.get("log_level")
-    return None if level is None else float(level)
-
-
-def smoothed_contrast(log_p_d, tau: float | None):
-    """``log(p̃_D + e^τ)`` from ``log p̃_D`` (numpy array or torch tensor); ``log p̃_D`` itself when τ is None."""
-    if tau is None:
-        return log_p_d
-    if hasattr(log_p_d, "clamp"):
-        import torch
-
-        return torch.logaddexp(log_p_d, torch.as_tensor(tau, dtype=log_p_d.dtype))
-    return np.logaddexp(log_p_d, tau)
 
 
 def form_named(name: str) -> Form:
@@ -232,21 +218,23 @@ def check_paper_knob(state_weight: float | None, form: str | None, option: str =
 
 # A shaping as run.json and ilflow_reward.json hold it (RewardShaping.to_dict). Records
 # written before the research forms left also hold reference_weight, state_hinge and
-# fixed_horizon (RewardShaping.from_dict reads them).
+# fixed_horizon (RewardShaping.from_dict reads them); contrast_smoothing was measured and
+# ruled out (research/steadiness.md §3).
 SHAPING_SCHEMA = {
     "type": "object",
     "required": ["floor", "scale"],
     "properties": {
         **{k: {"type": "number"} for k in ("floor", "scale", "state_weight", "conditional_weight", "contrast_weight")},
         "cap": {"type": ["number", "null"]},
-        "contrast_smoothing": {"type": ["number", "null"]},
+        "support_level": {"type": ["number", "null"]},
+        "support_slope": {"type": ["number", "null"]},
         "zero_level": {"type": "string"},
         "form": {"type": "string"},
         "h_action": {"type": "boolean"},
     },
 }
 # The research forms' fields, at the values every product shaping had while they existed.
-RETIRED_FIELDS = {"reference_weight": 0.0, "state_hinge": None, "fixed_horizon": False}
+RETIRED_FIELDS = {"reference_weight": 0.0, "state_hinge": None, "fixed_horizon": False, "contrast_smoothing": None}
 
 
 @dataclass(frozen=True)
@@ -258,13 +246,14 @@ class RewardShaping:
         scale: positive divisor: an expert step is worth about 1.
         state_weight: w, the weight of ``log p̃(s'|h)``.
         conditional_weight: c, the weight of ``log p̃(s'|s,h)``.
-        contrast_weight: k, the weight of ``−log(p̃_D(s'|h) + e^τ)`` (the flow of degenerate behaviour).
+        contrast_weight: k, the weight of ``−log p̃_D(s'|h)`` (the flow of degenerate behaviour).
         cap: ``ℓ`` is clipped above at this value (None: not at all).
         zero_level: which calibration set gave ``floor`` (one of :data:`ZERO_LEVELS`).
         h_action: whether the agent chooses h (otherwise h = 0).
         form: the name of the form in :data:`FORMS`, or ``custom`` for one made by hand.
-        contrast_smoothing: τ, in log-prob units (:func:`contrast_smoothing`); None: the
-            denominator is ``p̃_D`` alone (rewards and runs from before it).
+        support_level: T of the support veto, in log-prob units: ``λ · min(log p̃(s'|h) − T, 0)``
+            is added after the cap; None: no veto (rewards and runs from before it).
+        support_slope: λ, the veto's cost per nat below T (with ``support_level``).
     """
 
     floor: float
@@ -276,7 +265,8 @@ class RewardShaping:
     zero_level: str = "random-hmax"
     h_action: bool = True
     form: str = "custom"
-    contrast_smoothing: float | None = None
+    support_level: float | None = None
+    support_slope: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("floor", "scale", "state_weight", "conditional_weight", "contrast_weight"):
@@ -284,9 +274,10 @@ class RewardShaping:
                 raise IlflowError(f"reward shaping: {name} must be a finite number, got {getattr(self, name)}")
         if self.scale <= 0:
             raise IlflowError(f"reward shaping: scale must be positive, got {self.scale}")
-        if self.contrast_smoothing is not None and not math.isfinite(self.contrast_smoothing):
-            raise IlflowError(f"reward shaping: contrast_smoothing must be a finite number or null, got "
-                              f"{self.contrast_smoothing}")
+        if (self.support_level is None) != (self.support_slope is None) or self.support_level is not None and not (
+                math.isfinite(self.support_level) and math.isfinite(self.support_slope) and self.support_slope > 0):
+            raise IlflowError(f"reward shaping: support_level and support_slope must both be finite numbers (the "
+                              f"slope positive) or both null, got {self.support_level} and {self.support_slope}")
         if self.cap is not None and not (math.isfinite(self.cap) and self.cap > self.floor):
             raise IlflowError(f"reward shaping: cap must be a finite number above the floor, got {self.cap}")
         if min(self.state_weight, self.conditional_weight, self.contrast_weight) < 0:
@@ -299,8 +290,16 @@ class RewardShaping:
 
     def log_prob(self, model, s, s_next, h):
         """``ℓ`` (:meth:`combine`) of ``model`` for transitions (N, d); (N,)."""
-        return model.reward(s, s_next, h, state_weight=self.state_weight, conditional_weight=self.conditional_weight,
-                            contrast_weight=self.contrast_weight, contrast_smoothing=self.contrast_smoothing)
+        if self.support_level is None:
+            return model.reward(s, s_next, h, state_weight=self.state_weight,
+                                conditional_weight=self.conditional_weight, contrast_weight=self.contrast_weight)
+        import torch
+
+        # the veto reads log p(s') on its own: the terms are computed once each and combined here
+        state = model.state_log_prob(s_next, h)
+        conditional = model.log_prob(s, s_next, h) if self.conditional_weight else torch.zeros_like(state)
+        contrast = model.contrast_log_prob(s_next, h) if self.contrast_weight else torch.zeros_like(state)
+        return self.combine(conditional, state, contrast)
 
     def reward(self, model, s, s_next, h):
         """The training reward of ``model`` for transitions (N, d): :meth:`__call__` of
@@ -309,10 +308,15 @@ class RewardShaping:
         return self(self.log_prob(model, s, s_next, h))
 
     def combine(self, conditional, state, contrast):
-        """``ℓ = c · conditional + w · state − k · log(e^contrast + e^τ)`` from the three log-probs
-        (``contrast`` is ``log p̃_D``; any array type)."""
-        return (self.conditional_weight * conditional + self.state_weight * state
-                - self.contrast_weight * smoothed_contrast(contrast, self.contrast_smoothing))
+        """``ℓ = c · conditional + w · state − k · contrast`` from the three log-probs (any array
+        type), with the support veto after the cap where the shaping has one."""
+        ell = self.conditional_weight * conditional + self.state_weight * state - self.contrast_weight * contrast
+        if self.support_level is None:
+            return ell
+        below = state - self.support_level
+        if hasattr(ell, "clamp"):
+            return ell.clamp(max=self.cap) + self.support_slope * below.clamp(max=0.0)
+        return np.minimum(ell, self.cap) + self.support_slope * np.minimum(below, 0.0)
 
     def __call__(self, log_prob):
         """``(max(min(ℓ, cap), floor) − floor) / scale`` for numpy arrays or torch tensors."""
@@ -344,7 +348,7 @@ class RewardShaping:
         retired = sorted(k for k, neutral in RETIRED_FIELDS.items() if d.pop(k, neutral) != neutral)
         if retired:
             raise IlflowError(f"reward shaping: {', '.join(retired)} belong to the research forms (reference flow, "
-                              f"state hinge, fixed horizon), no longer part of ilflow-hub; the reward forms are "
+                              f"state hinge, fixed horizon, smoothed contrast), no longer part of ilflow-hub; the reward forms are "
                               f"{', '.join(FORMS)}")
         unknown = sorted(set(d) - {f.name for f in fields(cls)})
         if unknown:
@@ -438,14 +442,15 @@ class LearnedReward:
     def formula(self, h: str = "h") -> str:
         """``ℓ`` in symbols for labels and titles, e.g. ``log p(s'|h=0) − log p_D(s'|h=0)`` with ``h="h=0"``."""
         sh = self.shaping
-        denominator = f"log p_D(s'|{h})" if sh.contrast_smoothing is None else \
-            f"log(p_D(s'|{h}) + e^{sh.contrast_smoothing:.1f})"
         terms = [(sh.conditional_weight, f"log p(s'|s,{h})", "+"), (sh.state_weight, f"log p(s'|{h})", "+"),
-                 (sh.contrast_weight, denominator, "−")]
+                 (sh.contrast_weight, f"log p_D(s'|{h})", "−")]
         text = ""
         for weight, term, sign in terms:
             if not weight:
                 continue
             term = term if weight == 1 else f"{weight:g}·{term}"
             text = (f"{text} {sign} {term}" if text else (term if sign == "+" else f"−{term}"))
+        if sh.support_level is not None:
+            text = (f"min({text}, {sh.cap:.1f}) − {sh.support_slope:.2f}·max({sh.support_level:.1f} − "
+                    f"log p(s'|{h}), 0)")
         return text
