@@ -131,7 +131,8 @@ DeviceOpt = Annotated[str, typer.Option("--device", callback=checked_by(check_de
 RewardOpt = Annotated[str, typer.Option("--reward", help="Reward model: a path or user/name[@rev].")]
 FormOpt = Annotated[str | None, form_option(
     "Reward form: contrast (the default where the reward has its flows: log p(s') - log p_D(s') at h = 0, p_D "
-    "the density of degenerate behaviour, vetoed where log p(s') is below the expert's 1% quantile, zero level at uniform random, capped at the expert) or paper (IL-flOw "
+    "the density of degenerate behaviour, vetoed where log p(s') is below the expert's 1% quantile, zero level "
+    "at uniform random, capped at the expert) or paper (IL-flOw "
     "as published: log p(s'|s,h), the agent choosing h, zero level at uniform random scored at h_max; the "
     "default for a reward without the contrast flow).")]
 PaperStateWeightOpt = Annotated[float | None, state_weight_option("Weight w of the state-density term "

@@ -376,9 +376,9 @@ def _check_contrast_form(reward_dir, config):
     assert float(vetoed) == 0.0
     expected = (ell.clamp(shaping.floor, shaping.cap) - shaping.floor) / shaping.scale
     assert torch.allclose(shaping.reward(model, s, s_next, h), expected)
-    assert torch.allclose(shaping.reward(model, s, s_next, h),
-                          shaping(torch.from_numpy(shaping.combine(np.zeros(len(s)), log_p.numpy(), log_p_d.numpy())).float()),
-                          atol=1e-5)  # the audit's path (combine) pays what training's does
+    audit_path = shaping.combine(np.zeros(len(s)), log_p.numpy(), log_p_d.numpy())  # what the audit scores
+    assert torch.allclose(shaping.reward(model, s, s_next, h), shaping(torch.from_numpy(audit_path).float()),
+                          atol=1e-5)
     with pytest.raises(IlflowError, match="state_weight 2: the state weight is a knob of the form paper .* and the "
                                           "form here is contrast"):
         RewardShaping.for_model(model, 2.0, form="contrast")

@@ -72,7 +72,8 @@ def card_text(model, hub_ref: str | None = None) -> str:
         + (" The artifact also holds the unconditional state flow `log p(s'|h)` for the optional "
            "state-density term." if model.has_state_flow else "")
         + (" It also holds a flow of degenerate behaviour `log p_D(s')` (uniform-random, zero and small actions "
-           "from the resets) for the `contrast` form, `log p(s') − log p_D(s')`" + _support_text(model) + "." if getattr(model, "has_contrast", False) else ""),
+           "from the resets) for the `contrast` form, `log p(s') − log p_D(s')`" + _support_text(model) + "."
+           if getattr(model, "has_contrast", False) else ""),
         "",
         "## Use",
         "",

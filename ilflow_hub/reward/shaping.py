@@ -3,7 +3,8 @@
 A policy is trained on
 
     r = (max(min(ℓ, cap), floor) − floor) / scale,
-    ℓ = min(c · log p̃(s'|s,h) + w · log p̃(s'|h) − k · log p̃_D(s'|h), cap) + λ · min(log p̃(s'|h) − T, 0)
+    ℓ = min(c · log p̃(s'|s,h) + w · log p̃(s'|h) − k · log p̃_D(s'|h), cap)
+        + λ · min(log p̃(s'|h) − T, 0)
 
 and 0 after a termination (the absorbing state of :mod:`ilflow_hub.envs.absorbing`).
 Summed over the horizon this is the absorbing-state return (``floor`` per step left
@@ -348,8 +349,8 @@ class RewardShaping:
         retired = sorted(k for k, neutral in RETIRED_FIELDS.items() if d.pop(k, neutral) != neutral)
         if retired:
             raise IlflowError(f"reward shaping: {', '.join(retired)} belong to the research forms (reference flow, "
-                              f"state hinge, fixed horizon, smoothed contrast), no longer part of ilflow-hub; the reward forms are "
-                              f"{', '.join(FORMS)}")
+                              f"state hinge, fixed horizon, smoothed contrast), no longer part of ilflow-hub; the "
+                              f"reward forms are {', '.join(FORMS)}")
         unknown = sorted(set(d) - {f.name for f in fields(cls)})
         if unknown:
             raise IlflowError(f"reward shaping: unknown fields {unknown}; written by a newer ilflow-hub?")
