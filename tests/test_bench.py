@@ -233,6 +233,9 @@ def test_a_moved_bench_directory_reports_and_runs_from_where_it_is(smoke, tmp_pa
         before = _numbers(json.loads((moved / "bench.json").read_text()))
         rebuild_report(moved)
         assert _numbers(json.loads((moved / "bench.json").read_text())) == before
+        # the report names paths inside the bench directory relative to it, none of the machine it ran on
+        for text in ((moved / "bench.json").read_text(), (moved / "bench.md").read_text()):
+            assert str(smoke["out"]) not in text and str(moved) not in text
         protocol = load_protocol(moved / "protocol.toml")
         trial = next(t for t in plan(protocol) if t.data is not None)
         assert run_cell(trial.data, protocol.settings, moved)["reward"]["ref"] == cell_json["reward"]["ref"]

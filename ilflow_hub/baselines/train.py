@@ -336,6 +336,7 @@ class _Policy:
 
     def save(self, where: Path, evaluation: dict) -> None:
         from ilflow_hub.envs.imitation import wrapper_specs
+        from ilflow_hub.hub.ref import published
         from ilflow_hub.policy import policy_config, save_policy
 
         trainer, run = self.trainer, self.run
@@ -344,7 +345,7 @@ class _Policy:
         try:
             cfg = policy_config(env, actor, env_id=run["env_id"], evaluation=evaluation, wrappers=wrapper_specs(env),
                                 training={"algorithm": ALGORITHMS[run["method"]], "method": run["method"],
-                                          "demos": run["demos"],
+                                          "demos": published(run["demos"]),
                                           "learner": run["learner"], "steps": trainer.env_steps,
                                           "config": trainer.config.to_dict()})
         finally:

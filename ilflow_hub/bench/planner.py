@@ -68,6 +68,15 @@ class Trial:
         return f"{self.env} {self.method}{demos} seed {self.seed} ({self.preset}, {self.steps} steps)"
 
 
+def inside(path: str | None, out: Path) -> str | None:
+    """``path`` relative to the bench directory when it lies inside it (how cell.json and the
+    report record it: they name no paths of the machine the bench ran on)."""
+    out = Path(out).resolve()
+    if path is None or not Path(path).is_absolute() or not Path(path).is_relative_to(out):
+        return path
+    return str(Path(path).relative_to(out))
+
+
 def plan(protocol: Protocol) -> list[Trial]:
     r"""Every trial of the protocol once, in grid order (sac-env trials do not depend on demos).
 

@@ -20,9 +20,10 @@ import numpy as np
 
 from ilflow_hub.atomic import atomic_write_text
 from ilflow_hub.bench.config import BASELINE_METHODS, OURS, SAC_ENV
-from ilflow_hub.bench.planner import Trial
+from ilflow_hub.bench.planner import Trial, inside
 from ilflow_hub.bench.stats import BOOTSTRAP_REPS, BOOTSTRAP_SEED, by_env, group_runs, interval_estimates, \
     probability_of_improvement, score_matrix
+from ilflow_hub.hub.ref import published
 from ilflow_hub.jsonfile import read_json
 from ilflow_hub.runlog import read_metrics
 
@@ -78,6 +79,19 @@ def _learner(trial: Trial, root: Path, run: dict) -> dict:
             "finite_horizon": True, "time_feature": True, "h_action": bool(shaping.get("h_action"))}
 
 
+def _reported_pin(pin: dict, root: Path, out: Path) -> dict:
+    """A trial's reward or demos pin as the report holds it: a local source inside the bench
+    directory relative to it (found through the pin's ``path``, relative to the run, so a moved
+    bench still says where), one outside by its folder's name; a report names no paths of the
+    machine it ran on."""
+    if pin.get("repo_id") is not None:
+        return pin
+    where = inside(str((root / pin["path"]).resolve()) if pin.get("path") else pin["ref"], out)
+    if Path(where).is_absolute():
+        return published(pin)
+    return {**{k: v for k, v in pin.items() if k != "path"}, "ref": where}
+
+
 def trial_record(trial: Trial, out: Path) -> dict:
     """A finished trial as the report holds it (read from its run directory)."""
     root = trial.root(out)
@@ -106,7 +120,8 @@ def trial_record(trial: Trial, out: Path) -> dict:
         wall = read_json(root / "summary.json", nonfinite_ok=("$",))["wall_s"]
         cell = trial.data.root(out) / "cell.json"
         data = {"cell": trial.data.id, **(read_json(cell) if cell.is_file() else {})}
-        data.update({"demos_pin": run["demos"]} if trial.method in BASELINE_METHODS else {"reward_pin": run["reward"]})
+        pin = run["demos"] if trial.method in BASELINE_METHODS else run["reward"]
+        data.update({"demos_pin" if trial.method in BASELINE_METHODS else "reward_pin": _reported_pin(pin, root, out)})
     final_norm = [p["normalized"] for p in last]
     record = {
         "id": trial.id, "env": trial.env, "method": trial.method, "demos": trial.demos, "seed": trial.seed,

@@ -30,7 +30,7 @@ from pathlib import Path
 
 from ilflow_hub.atomic import atomic_write_text
 from ilflow_hub.bench.config import BASELINE_METHODS, REWARD_METHODS, SAC_ENV, Protocol, Settings
-from ilflow_hub.bench.planner import DataCell, Trial, plan, select
+from ilflow_hub.bench.planner import DataCell, Trial, inside, plan, select
 from ilflow_hub.bench.report import is_finished, trial_record, write_report
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.jsonfile import read_json
@@ -138,13 +138,6 @@ def cell_reward(cell: DataCell, out: Path) -> str:
     return cell.reward if cell.reward is not None else str(cell.root(out) / "reward")
 
 
-def _inside(path: str | None, out: Path) -> str | None:
-    """``path`` relative to the bench directory when it lies inside it (how cell.json records it)."""
-    if path is None or not Path(path).is_absolute() or not Path(path).is_relative_to(out):
-        return path
-    return str(Path(path).relative_to(out))
-
-
 def _with_reward(cell: DataCell, reward: str, done: Path, out: Path) -> dict:
     """``cell.json`` of a cell with a fitted (or given) reward, checked to be the cell's; paths
     inside the bench directory are recorded relative to it."""
@@ -158,8 +151,10 @@ def _with_reward(cell: DataCell, reward: str, done: Path, out: Path) -> dict:
         raise IlflowError(f"{cell.id}: the reward {reward} was fitted on {fitted_on} demos, not {cell.demos}; "
                           f"name it in a [[data]] entry with demos = {fitted_on}")
     dataset = {k: model.config.get("dataset", {}).get(k) for k in ("source", "repo_id", "revision", "commit", "episodes")}
-    dataset["source"] = _inside(dataset["source"], out)
-    info = {"env": cell.env, "demos": cell.demos, "seed": cell.seed, "reward": {**pin, "ref": _inside(pin["ref"], out)},
+    if cell.reward is None and dataset["repo_id"] is None:  # fitted here: the reward names its demos by folder name
+        dataset["source"] = cell_demos(cell, out)
+    dataset["source"] = inside(dataset["source"], out)
+    info = {"env": cell.env, "demos": cell.demos, "seed": cell.seed, "reward": {**pin, "ref": inside(pin["ref"], out)},
             "dataset": dataset}
     atomic_write_text(done, json.dumps(info, indent=2) + "\n")
     return info

@@ -43,9 +43,11 @@ def resolve_expert(expert: str, env_id: str, env, *, deterministic: bool = True)
             path, name = builtin_expert(env_id), f"builtin:{env_id}"
         else:
             from ilflow_hub.hub import resolve
+            from ilflow_hub.hub.ref import local_name
 
+            # a local expert by its folder's name: a pushed dataset names no path
             pulled = resolve(expert, kind="model")
-            path, name, commit = pulled.path, pulled.label if pulled.repo_id else str(expert), pulled.commit
+            path, name, commit = pulled.path, pulled.label if pulled.repo_id else local_name(expert), pulled.commit
         policy = load_policy(path, env=env)
         if policy.env_id != env_id:
             raise IlflowError(f"expert {name} was trained on {policy.env_id}, not {env_id}")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import hashlib
 import json
 import traceback
 from dataclasses import dataclass, field
@@ -273,6 +274,18 @@ def write_demos(
 
         write_card(tmp)
     return out
+
+
+def states_sha256(episodes: list[Episode]) -> str:
+    """The SHA-256 of the episodes' states (float32, in order, each episode's length first): what
+    names a local dataset in a pushed reward (its path is not published), and equal for the same
+    states wherever they are stored, a local copy or the Hub's."""
+    digest = hashlib.sha256()
+    for ep in episodes:
+        states = np.ascontiguousarray(ep.states, dtype=np.float32)
+        digest.update(np.int64(states.shape[0]).tobytes())
+        digest.update(states.tobytes())
+    return digest.hexdigest()
 
 
 def read_local(root: str | Path, *, check: bool = True) -> DemoSet:

@@ -97,8 +97,8 @@ class SB3Policy:
 
     @property
     def name(self) -> str:
-        """How a dataset's metadata names it."""
-        return f"{self.path} (Stable-Baselines3 {self.version} {self.family.name})"
+        """How a dataset's metadata names it: by the file's name (a pushed dataset names no path)."""
+        return f"{self.path.name} (Stable-Baselines3 {self.version} {self.family.name})"
 
     @property
     def deterministic_only(self) -> bool:

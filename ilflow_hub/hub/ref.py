@@ -63,6 +63,27 @@ class Pulled:
         return {"ref": self.label, "repo_id": self.repo_id, "revision": self.revision, "commit": self.commit}
 
 
+def published(pin: dict) -> dict:
+    """``pin`` as an artifact that may be pushed records it: a Hub source as it is (id and
+    commit), a local one by its folder's name only, marked ``local``: a pushed model card or
+    config must not publish where its user keeps files (``/home/alice/...``). The run's own
+    ``run.json`` keeps the full pin: that is what it reloads from.
+
+    Args:
+        pin: a ``ref``/``commit`` dict as :meth:`Pulled.pin` writes it, maybe with ``path``
+            (a run's reward, relative to the run) and fields of its own (``episodes``).
+    """
+    if pin.get("repo_id") is not None:
+        return dict(pin)
+    kept = {k: v for k, v in pin.items() if k not in ("ref", "path")}
+    return {"ref": local_name(pin["ref"]), **kept, "local": True}
+
+
+def local_name(path: str | os.PathLike) -> str:
+    """A local folder's name, as artifacts that may be pushed name it (see :func:`published`)."""
+    return Path(path).resolve().name or str(path)
+
+
 @dataclass(frozen=True)
 class Pushed:
     """The outcome of a push: the commit that now holds the files, the repo's URL, and the

@@ -271,6 +271,7 @@ class _Policy:
 
     def save(self, where: Path, evaluation: dict) -> None:
         from ilflow_hub.envs.imitation import wrapper_specs
+        from ilflow_hub.hub.ref import published
         from ilflow_hub.policy import policy_config, save_policy
 
         setup, trainer = self.setup, self.trainer
@@ -279,7 +280,8 @@ class _Policy:
         try:
             cfg = policy_config(env, actor, env_id=setup.env_id, evaluation=evaluation, wrappers=wrapper_specs(env),
                                 training={"algorithm": "IL-flOw: finite-horizon SAC on a flow reward",
-                                          "reward": setup.run.reward.to_dict(), "shaping": setup.shaping.to_dict(),
+                                          "reward": published(setup.run.reward.to_dict()),
+                                          "shaping": setup.shaping.to_dict(),
                                           "steps": trainer.env_steps, "config": trainer.config.to_dict(),
                                           "actor": setup.run.act_with})
         finally:

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from ilflow_hub.envs.budgets import POLICY_STEPS
+from ilflow_hub.hub.ref import local_name
 
 
 def _fmt(v, digits: int = 3) -> str:
@@ -14,6 +15,17 @@ def _fmt(v, digits: int = 3) -> str:
     if isinstance(v, float):
         return f"{v:.{digits}f}"
     return str(v)
+
+
+def _dataset_line(ds: dict) -> str:
+    """The card's dataset: a Hub dataset by id and commit, a local one by its folder's name and
+    the SHA-256 of its states (rewards from before ``local`` was recorded hold the full path)."""
+    if ds.get("commit"):
+        return f"`{ds.get('source')}` at commit `{ds['commit']}`"
+    if ds.get("source") is None:
+        return "n/a"
+    sha = f", states SHA-256 `{ds['states_sha256']}`" if ds.get("states_sha256") else ""
+    return f"`{local_name(ds['source'])}` (a local dataset{sha})"
 
 
 def pulled_name(hub_ref: str) -> str:
@@ -110,7 +122,7 @@ def card_text(model, hub_ref: str | None = None) -> str:
         "",
         "## Training data",
         "",
-        f"- dataset: `{ds.get('source')}`" + (f" at commit `{ds['commit']}`" if ds.get("commit") else ""),
+        f"- dataset: {_dataset_line(ds)}",
         f"- episodes: {ds.get('episodes')} ({len(ds.get('train_episodes', []))} for training, "
         f"{len(ds.get('val_episodes', []))} held out), {ds.get('transitions')} training transitions",
         f"- expert return in the data: {_fmt(ds.get('return_mean'), 1)} ± {_fmt(ds.get('return_std'), 1)}",

@@ -213,9 +213,15 @@ def _fit_into(tmp: Path, log: TrainLog, config, demos, eps, train, val, train_id
                                       "final_train_ll": deg_history["train_ll"][-1]}}
 
     returns = [ep.env_return for ep in eps if ep.env_return is not None]
-    dataset_info = {
-        "source": demos.source if demos.commit is None else f"{demos.source}",
-        "repo_id": demos.source if demos.commit else None,
+    from ilflow_hub.demos.dataset import states_sha256
+    from ilflow_hub.hub.ref import local_name
+
+    local = demos.commit is None
+    dataset_info = {  # a local dataset by its folder's name: a pushed reward does not publish the user's path
+        "source": local_name(demos.source) if local and demos.source else demos.source,
+        "local": local,
+        "states_sha256": states_sha256(eps),
+        "repo_id": None if local else demos.source,
         "revision": demos.revision,
         "commit": demos.commit,
         "episodes": len(eps),
