@@ -51,8 +51,8 @@ def note_skipped(folder, pushed) -> None:
 
 
 def pull_and_report(ref: str, *, load, as_json: bool, local_dir=None) -> None:
-    """Pull ``ref`` (safetensors and JSON only; into ``local_dir`` if given, else the cache), check it
-    with ``load(path)``, print the pinned commit."""
+    """Pull ``ref`` (safetensors, JSON, the card, figures and the log, nothing pickled; into
+    ``local_dir`` if given, else the cache), check it with ``load(path)``, print the pinned commit."""
     from ilflow_hub.hub import resolve
 
     pulled = resolve(ref, kind="model", root=local_dir)

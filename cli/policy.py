@@ -146,7 +146,7 @@ def pull(
     local_dir: LocalDirOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
-    """Download a policy (safetensors and JSON only) and record the commit it resolved.
+    """Download a policy (safetensors, JSON, the card, figures and the log: nothing pickled) and record the commit it resolved.
 
     Examples:
       ilflow policy pull user/hopper-expert

@@ -282,7 +282,7 @@ def pull(
     local_dir: LocalDirOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
-    """Download a reward model (safetensors and JSON only) and record the commit it resolved.
+    """Download a reward model (safetensors, JSON, the card, figures and the log: nothing pickled) and record the commit it resolved.
 
     Examples:
       ilflow reward pull user/pendulum-flow

@@ -76,7 +76,7 @@ def _shell_lines(env_id: str, hub_ref: str | None, folder: str, *, expert: bool)
                     "folder; from elsewhere give --expert its path or Hub id"]
         return ["ilflow policy eval .  # in RUN/policy or RUN/best: this policy in the run's env (as `policy train` "
                 "wrapped it), true and learned returns"]
-    lines = [f"ilflow policy pull {hub_ref} --local-dir {folder}  # safetensors + JSON only, pinned to the commit it "
+    lines = [f"ilflow policy pull {hub_ref} --local-dir {folder}  # nothing pickled; pinned to the commit it "
              "resolved"]
     if expert:
         lines.append(f"ilflow demos collect --env {env_id} --expert {folder} --episodes 10 --out {env_id}-demos")

@@ -237,7 +237,7 @@ def _use_commands(env_id: str, hub_ref: str | None) -> list[str]:
     if hub_ref is None:
         return ["# in this reward's folder; from elsewhere give --reward its path or Hub id (user/name[@revision])",
                 f"ilflow policy train --reward . --env {env_id} --steps {steps} --out ../{env_id}-policy"]
-    return [f"ilflow reward pull {hub_ref} --local-dir {pulled_name(hub_ref)}  # safetensors + JSON only, "
+    return [f"ilflow reward pull {hub_ref} --local-dir {pulled_name(hub_ref)}  # nothing pickled; "
             "pinned to the commit it resolved",
             f"ilflow policy train --reward {hub_ref} --env {env_id} --steps {steps} --out {env_id}-policy"]
 
