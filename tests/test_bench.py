@@ -468,6 +468,14 @@ GOOD = 'envs = ["Pendulum-v1"]\nmethods = ["contrast"]\ndemos = [3]\nseeds = [0,
      "methods: unknown method 'state'; choose from contrast, paper, gaifo, firl-fkl, bco, sac-env"),
     (GOOD + "record_every = 0\n", "record_every: must be an integer >= 1, got 0"),
     (GOOD + "bootstrap_reps = 10\n", "bootstrap_reps: must be an integer >= 100, got 10"),
+    # every trial's last evaluation is at its last step: `final` ends there, and sac-env logs no other
+    (GOOD + "eval_every = 200\n", "steps: 300: eval_every = 200 does not divide it"),
+    (GOOD.replace("steps = 300", "steps = 305"), "steps: 305: the default cadence, steps // 10, does not divide it"),
+    # a [[data]] entry is read when the protocol is, not hours into a bench
+    (GOOD + "[[data]]\nenv = 'Hopper-v5'\ndemos = 3\ndataset = 'user/d'\n",
+     "data[1].env: no trial of the grid reads Hopper-v5 with 3 demos"),
+    (GOOD.replace('"contrast"', '"contrast", "gaifo"') + "[[data]]\nenv = 'Pendulum-v1'\ndemos = 3\nreward = 'user/r'\n",
+     "data[1].reward: gaifo learn from the demos, and this entry names only a reward"),
 ])
 def test_a_bad_protocol_is_one_line_naming_the_file_and_the_key(tmp_path, text, message):
     from ilflow_hub.bench import load_protocol
@@ -487,6 +495,21 @@ def test_a_bad_protocol_exits_non_zero_and_writes_nothing(tmp_path):
         proc = bench(str(protocol), "--out", str(tmp_path / "out"))
         assert proc.returncode == 1 and proc.stderr.startswith(f"error: {protocol}: ") and message in proc.stderr
         assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
+
+
+def test_a_missing_bench_extra_is_one_line_naming_the_install_and_writes_nothing(tmp_path, monkeypatch):
+    import importlib.util
+
+    from inprocess import run_ilflow
+
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "ray" else find_spec(name, *a))
+    path = tmp_path / "p.toml"
+    path.write_text(GOOD)
+    proc = run_ilflow(["bench", path, "--out", tmp_path / "out"])
+    assert proc.returncode == 1 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "needs ray" in proc.stderr and "pip install 'ilflow-hub[bench]'" in proc.stderr
+    assert not (tmp_path / "out").exists()
 
 
 def test_a_rerun_with_other_settings_is_refused(tmp_path):

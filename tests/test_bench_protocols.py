@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -50,6 +51,17 @@ def test_a_protocols_sac_table_changes_every_trials_learner(tmp_path):
     # a rerun of a finished trial trains nothing and reports the same (its config is never passed again)
     last = trials[-1]
     assert run_trial(last, protocol.settings, out, cell) == record
+    # a trial killed between run.json and its first checkpoint (what kill -9 leaves) starts again with
+    # the protocol's [sac], not the bare preset
+    for trial in trials:
+        root = trial.root(out)
+        run_json = (root / "run.json").read_bytes()
+        shutil.rmtree(root)
+        root.mkdir()
+        (root / "run.json").write_bytes(run_json)
+        run_trial(trial, protocol.settings, out, cell)
+        config = json.loads((root / "checkpoint" / "state.json").read_text())["config"]
+        assert config["critic_layer_norm"] is True and config["critic_hidden"] == [32, 32], trial.method
 
 
 @pytest.mark.parametrize("table, message", [

@@ -217,7 +217,8 @@ def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, r
         if pace is not None and run["method"] != "firl-fkl":
             raise IlflowError(f"--pace: only firl-fkl has a pace, and {run_dir.root} is a {run['method']} run")
         run_dir.refuse_conflicts([("--pace", pace, _pace_of(run))])
-        if demos_ref is not None and demos_ref not in (run["demos"]["ref"], run["demos"].get("repo_id")):
+        pinned = f"{run['demos'].get('repo_id')}@{run['demos'].get('commit')}"  # as the bench names a Hub cell's demos
+        if demos_ref is not None and demos_ref not in (run["demos"]["ref"], run["demos"].get("repo_id"), pinned):
             raise IlflowError(f"{run_dir.root}: --dataset {demos_ref} is not the run's demos ({run['demos']['ref']}); "
                               "a resume keeps them (leave --dataset out, or start a new --out)")
         if sac is not None or learner is not None:

@@ -14,9 +14,9 @@ level's (their trials are the union), and the settings every trial shares::
     reward_epochs = 1000
     record_every = 300000    # policy train's recording: the first and last evaluation's policies only
     firl_pace = "authors"    # firl-fkl trials' pace: authors or short (baseline train --pace)
+    bootstrap_reps = 2000    # the report's resamples per CI (not a setting: a rerun may change it)
     [sac]                    # optional: SACConfig fields changed in every trial's preset
     critic_layer_norm = true
-    bootstrap_reps = 2000    # the report's resamples per CI (not a setting: a rerun may change it)
 
     [[data]]                 # optional: a cell's demos or reward by path or Hub id
     env = "Hopper-v5"
@@ -206,6 +206,14 @@ def load_protocol(path: str | Path) -> Protocol:
         firl_pace=_firl_pace(read, raw.get("firl_pace", "authors")),
         sac=_sac_overrides(read, raw.get("sac", {})),
     )
+    for i, grid in enumerate(grids):  # every trial's last evaluation is at its last step (`final` ends there)
+        where = f"grid[{i + 1}]." if "grid" in raw else ""
+        for steps in grid.steps:
+            every = settings.eval_every or steps // 10
+            if every < 1 or steps % every:
+                cadence = f"eval_every = {settings.eval_every}" if settings.eval_every else "the default cadence, steps // 10,"
+                raise read.fail(where + "steps", f"{steps}: {cadence} does not divide it; a trial's last evaluation "
+                                "must be at its last step")
     data = []
     entries = raw.get("data", [])
     if not isinstance(entries, list) or not all(isinstance(d, dict) for d in entries):
@@ -224,6 +232,15 @@ def load_protocol(path: str | Path) -> Protocol:
             raise read.fail(where + "dataset", "give a dataset or a reward (one of them)")
         if any(d.env == source.env and d.demos == source.demos for d in data):
             raise read.fail(where + "env", f"{source.env} with {source.demos} demos is given twice")
+        # the cell's methods: an entry that names no cell of the grid would be ignored, and a
+        # baseline learns from demos, which a reward alone does not give
+        uses = {m for g in grids if source.env in g.envs and source.demos in g.demos for m in g.methods} - {SAC_ENV}
+        if not uses:
+            raise read.fail(where + "env", f"no trial of the grid reads {source.env} with {source.demos} demos")
+        baselines = sorted(uses & set(BASELINE_METHODS))
+        if source.dataset is None and baselines:
+            raise read.fail(where + "reward", f"{', '.join(baselines)} learn from the demos, and this entry names "
+                            "only a reward; name its dataset instead (the reward is then fitted here)")
         data.append(source)
     name = read.string("name", raw["name"]) if "name" in raw else path.stem
     reps = read.integer("bootstrap_reps", raw.get("bootstrap_reps", BOOTSTRAP_REPS), 100)

@@ -71,10 +71,10 @@ class Trial:
 def inside(path: str | None, out: Path) -> str | None:
     """``path`` relative to the bench directory when it lies inside it (how cell.json and the
     report record it: they name no paths of the machine the bench ran on)."""
-    out = Path(out).resolve()
-    if path is None or not Path(path).is_absolute() or not Path(path).is_relative_to(out):
+    if path is None or not Path(path).is_absolute():
         return path
-    return str(Path(path).relative_to(out))
+    out, resolved = Path(out).resolve(), Path(path).resolve()  # through symlinks, as the bench directory is named
+    return str(resolved.relative_to(out)) if resolved.is_relative_to(out) else path
 
 
 def plan(protocol: Protocol) -> list[Trial]:

@@ -23,6 +23,7 @@ from ilflow_hub.bench.config import BASELINE_METHODS, OURS, SAC_ENV
 from ilflow_hub.bench.planner import Trial, inside
 from ilflow_hub.bench.stats import BOOTSTRAP_REPS, BOOTSTRAP_SEED, by_env, group_runs, interval_estimates, \
     probability_of_improvement, score_matrix
+from ilflow_hub.errors import IlflowError
 from ilflow_hub.hub.ref import published
 from ilflow_hub.jsonfile import read_json
 from ilflow_hub.runlog import read_metrics
@@ -101,6 +102,8 @@ def trial_record(trial: Trial, out: Path) -> dict:
     evals = [e for e in metrics if e.get("kind") == "eval" and e["step"] <= trial.steps]
     curve = [{"step": e["step"], "return": e["return_mean"], "normalized": _normalized(e["return_mean"], norm),
               "learned": e.get("learned_return_mean")} for e in evals]
+    if not curve:  # a protocol's cadence divides its steps (load_protocol): only a run made otherwise
+        raise IlflowError(f"{root}: finished without an evaluation at or below its {trial.steps} steps")
     last = curve[-FINAL_EVALS:]
     # best/ holds the first evaluation with the top score (a later tie does not replace it): max() picks that one
     if trial.method == "bco":  # it learns no reward to select by: best/ is its latest policy

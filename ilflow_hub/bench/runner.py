@@ -52,9 +52,11 @@ def _attempt_log(out: Path, what: str, event: dict) -> None:
 
 
 def attempts(out: str | Path, what: str) -> list[dict]:
-    """The attempts logged for a trial or cell id."""
-    path = Path(out) / ATTEMPTS_DIR / (what.replace("/", "__") + ".jsonl")
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
+    """The attempts logged for a trial or cell id (a last line cut short by a kill is dropped, as
+    :func:`~ilflow_hub.runlog.read_metrics` drops one)."""
+    from ilflow_hub.runlog import read_metrics
+
+    return read_metrics(Path(out) / ATTEMPTS_DIR / (what.replace("/", "__") + ".jsonl"))
 
 
 def _logged(out: Path, what: str, work: Callable[[], dict]) -> dict:
@@ -160,6 +162,14 @@ def _with_reward(cell: DataCell, reward: str, done: Path, out: Path) -> dict:
     return info
 
 
+def _pinned(pin: dict | None) -> str | None:
+    """A Hub source of a cell at the commit cell.json pinned (``user/name@commit``), so every trial of
+    the cell reads what it pinned even if the revision moves during the bench; a local one: None."""
+    if pin and pin.get("repo_id") and pin.get("commit"):
+        return f"{pin['repo_id']}@{pin['commit']}"
+    return None
+
+
 def run_trial(trial: Trial, settings: Settings, out: str | Path, cell: dict | None, gpus: float = 0.0) -> dict:
     """Train (or resume) the trial in its run directory to its steps; return its report record."""
     out = Path(out)
@@ -173,7 +183,9 @@ def run_trial(trial: Trial, settings: Settings, out: str | Path, cell: dict | No
 
         root = trial.root(out)
         root.parent.mkdir(parents=True, exist_ok=True)
-        resume = (root / "run.json").is_file()
+        # only a checkpoint is resumed: a trial killed before its first one starts again, with the
+        # protocol's config (a resume is given none: it keeps the run's, which such a trial lacks)
+        resume = (root / "checkpoint").is_dir()
         overrides = dict(settings.sac)
 
         def custom(**fixed):
@@ -195,7 +207,8 @@ def run_trial(trial: Trial, settings: Settings, out: str | Path, cell: dict | No
             _refuse_reward_only(trial.data)
             from ilflow_hub.baselines.train import GAMMA
 
-            train_baseline(trial.method, cell_demos(trial.data, out), trial.env, trial.steps, root,
+            train_baseline(trial.method, _pinned((cell or {}).get("dataset")) or cell_demos(trial.data, out),
+                           trial.env, trial.steps, root,
                            demo_episodes=trial.demos, pace=settings.firl_pace if trial.method == "firl-fkl" else None,
                            sac=custom(gamma=GAMMA), **common)
         else:
@@ -205,7 +218,8 @@ def run_trial(trial: Trial, settings: Settings, out: str | Path, cell: dict | No
             from ilflow_hub.reward.shaping import default_gamma
 
             sac = custom(actor_ema=ACTOR_EMA)  # a given config keeps its discount: give the form's
-            train_policy(cell_reward(trial.data, out), trial.env, trial.steps, root, form=trial.method,
+            reward = _pinned((cell or {}).get("reward")) or cell_reward(trial.data, out)
+            train_policy(reward, trial.env, trial.steps, root, form=trial.method,
                          record_every=settings.record_every, config=sac,
                          gamma=default_gamma(trial.method) if sac is not None else None, **common)
         return trial_record(trial, out)
@@ -231,6 +245,16 @@ def _prepare(out: Path, protocol: Protocol) -> None:
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(marker, json.dumps(record, indent=2) + "\n")
     atomic_write_text(out / "protocol.toml", protocol.path.read_text())  # `bench report` re-plans from it
+
+
+def require_extra(*modules: str) -> None:
+    """One line naming the install, before anything is written, where the bench extra is missing."""
+    import importlib.util
+
+    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    if missing:
+        raise IlflowError(f"`ilflow bench` needs {' and '.join(missing)}, which a plain install leaves out: "
+                          "pip install 'ilflow-hub[bench]'")
 
 
 def _loopback(address: str) -> bool:
@@ -302,6 +326,7 @@ def run_bench(protocol: Protocol, out: str | Path, *, workers: int | None = None
     tell = on_event or (lambda event: None)
     trials = plan(protocol)
     chosen = select(trials, only)
+    require_extra("ray", "rliable")
     _prepare(out, protocol)
     todo = []
     for trial in chosen:
@@ -401,6 +426,7 @@ def rebuild_report(out: str | Path) -> dict:
     out = Path(out)
     if not (out / "protocol.toml").is_file():
         raise IlflowError(f"{out}: not a bench directory (no protocol.toml)")
+    require_extra("rliable")
     protocol = load_protocol(out / "protocol.toml")
     trials = plan(protocol)
     failed = []
