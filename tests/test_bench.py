@@ -535,6 +535,25 @@ def test_a_rerun_with_other_settings_is_refused(tmp_path):
         _prepare(tmp_path / "other", load_protocol(path))
 
 
+def test_a_rerun_may_grow_the_grid_but_not_drop_a_finished_trial(tmp_path):
+    """The report is re-planned from the rerun's protocol: a finished trial it left out would vanish."""
+    from ilflow_hub.bench import load_protocol, plan
+    from ilflow_hub.bench.runner import _prepare
+
+    path, out = tmp_path / "p.toml", tmp_path / "out"
+    path.write_text(GOOD)
+    _prepare(out, load_protocol(path))
+    seed1 = next(t for t in plan(load_protocol(path)) if t.seed == 1)
+    seed1.root(out).mkdir(parents=True)
+    (seed1.root(out) / "summary.json").write_text(json.dumps({"steps": 300}))  # as a finished run leaves it
+    path.write_text(GOOD.replace('"contrast"', '"contrast", "paper"'))  # grown: accepted
+    _prepare(out, load_protocol(path))
+    path.write_text(GOOD.replace("seeds = [0, 1]", "seeds = [0]"))
+    with pytest.raises(IlflowError, match=r"leaves out 1 finished trial\(s\) .*seed1.*--only"):
+        _prepare(out, load_protocol(path))
+    assert "seeds = [0, 1]" in (out / "protocol.toml").read_text()  # the grown grid is kept
+
+
 def test_trials_share_one_data_cell_and_sac_env_needs_none(tmp_path):
     from ilflow_hub.bench import load_protocol, plan
 

@@ -240,11 +240,30 @@ def _prepare(out: Path, protocol: Protocol) -> None:
             if old.get(key) != record[key]:
                 raise IlflowError(f"{out}: was run with other {key} ({old.get(key)}); a rerun keeps them: restore "
                                   f"them in {protocol.path} or choose another --out")
+        _refuse_dropped_trials(out, protocol)
     elif out.exists() and any(out.iterdir()):
         raise IlflowError(f"{out}: exists and is not a bench directory (no protocol.json); choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(marker, json.dumps(record, indent=2) + "\n")
     atomic_write_text(out / "protocol.toml", protocol.path.read_text())  # `bench report` re-plans from it
+
+
+def _refuse_dropped_trials(out: Path, protocol: Protocol) -> None:
+    """A grid may grow between reruns (a method added), never lose a finished trial: the report is
+    re-planned from ``protocol.toml``, which this run replaces, so a dropped trial would vanish from
+    it (its run directory kept). A part of a protocol is run with ``--only`` instead."""
+    from ilflow_hub.bench.config import load_protocol
+
+    try:
+        before = plan(load_protocol(out / "protocol.toml"))
+    except IlflowError:  # a protocol this version reads otherwise: nothing to compare with
+        return
+    ids = {t.id for t in plan(protocol)}
+    dropped = [t.id for t in before if t.id not in ids and is_finished(t, out)]
+    if dropped:
+        raise IlflowError(f"{out}: {protocol.path} leaves out {len(dropped)} finished trial(s) of its grid (e.g. "
+                          f"{dropped[0]}), which its report would drop; run a part of it with --only, or choose "
+                          "another --out")
 
 
 def require_extra(*modules: str) -> None:
