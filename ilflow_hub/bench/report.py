@@ -110,7 +110,11 @@ def trial_record(trial: Trial, out: Path) -> dict:
         best = {**curve[-1], "by": "latest"}
     else:
         by = "env return" if trial.method == SAC_ENV else "learned return"
-        best = {**max(curve, key=lambda p: p["return"] if trial.method == SAC_ENV else p["learned"]), "by": by}
+        def score(p):  # RunLoop's rule: a NaN (an empty evaluation's learned return) never beats anything
+            value = p["return"] if trial.method == SAC_ENV else p["learned"]
+            return -np.inf if value is None or value != value else value
+
+        best = {**max(curve, key=score), "by": by}
     if trial.method == SAC_ENV:
         wall = read_json(root / "checkpoint" / "state.json")["timers"]["wall_s"]
         data = None
