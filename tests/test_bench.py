@@ -293,6 +293,19 @@ def test_killed_bench_resumes_to_the_numbers_of_an_uninterrupted_run(smoke, tmp_
     finished = [t for t in every if is_finished(t, out)]
     assert len(finished) < len(every)
     stamps = {t.id: [p.stat().st_mtime_ns for p in sorted(t.root(out).rglob("*")) if p.is_file()] for t in finished}
+    # the report names the trials the rerun will resume, and one whose replay buffer is gone
+    from ilflow_hub.bench.runner import rebuild_report
+
+    killed = next(t for t in every if not is_finished(t, out) and (t.root(out) / "checkpoint").is_dir())
+    buffer = killed.root(out) / "checkpoint" / "state.safetensors"
+    step = json.loads((killed.root(out) / "checkpoint" / "state.json").read_text())["env_steps"]
+    assert rebuild_report(out)["in_progress"][killed.id] == {"step": step, "resumable": True}
+    assert f"- `{killed.id}`: checkpoint at step {step}\n" in (out / "bench.md").read_text()
+    buffer.rename(buffer.with_suffix(".aside"))
+    assert rebuild_report(out)["in_progress"][killed.id] == {"step": step, "resumable": False}
+    assert f"lacks its replay buffer (state.safetensors): it cannot resume; remove `trials/{killed.id}`" in \
+        (out / "bench.md").read_text()
+    buffer.with_suffix(".aside").rename(buffer)
 
     again = bench(str(SMOKE), "--out", str(out), "--workers", "2")
     assert again.returncode == 0, again.stderr[-3000:]

@@ -396,7 +396,25 @@ def markdown(name: str, report: dict) -> str:
         lines += [f"- `{f['id']}`: {f['error']}" for f in report["failed"]]
     if report["unfinished"]:
         lines += ["", f"Unfinished trials (not in the table): {len(report['unfinished'])}."]
+        progress = report.get("in_progress", {})
+        if progress:
+            lines += ["", "In progress (the same command resumes each from its checkpoint):", ""]
+            lines += [f"- `{tid}`: " + (f"checkpoint at step {p['step']}" if p["resumable"] else
+                                        f"checkpoint at step {p['step']} lacks its replay buffer "
+                                        f"(state.safetensors): it cannot resume; remove `trials/{tid}` to rerun it")
+                      for tid, p in progress.items()]
     return "\n".join(lines) + "\n"
+
+
+def _checkpointed(trial: Trial, out: Path) -> dict | None:
+    """An unfinished trial's checkpoint: its step, and whether it can resume (its replay buffer,
+    ``state.safetensors``, is there; a copy that kept only tracked files lacks it). None: none yet."""
+    checkpoint = trial.root(out) / "checkpoint"
+    try:
+        state = read_json(checkpoint / "state.json")
+    except IlflowError:  # none yet, or one being written
+        return None
+    return {"step": state.get("env_steps"), "resumable": (checkpoint / "state.safetensors").is_file()}
 
 
 def write_report(name: str, trials: list[Trial], out: str | Path, failed: list[dict] | None = None, *,
@@ -408,15 +426,17 @@ def write_report(name: str, trials: list[Trial], out: str | Path, failed: list[d
     out = Path(out)
     failed = failed or []
     failed_ids = {f["id"] for f in failed}
-    records, unfinished = [], []
+    records, unfinished, in_progress = [], [], {}
     for trial in trials:
         if is_finished(trial, out):
             records.append(trial_record(trial, out))
         elif trial.id not in failed_ids:
             unfinished.append(trial.id)
+            if (checkpoint := _checkpointed(trial, out)) is not None:
+                in_progress[trial.id] = checkpoint
     report = {"format": "ilflow-bench-report", "format_version": 1, "name": name,
               "bootstrap": {"reps": reps, "seed": BOOTSTRAP_SEED, "confidence": 0.95},
-              "trials": records, "failed": failed, "unfinished": unfinished,
+              "trials": records, "failed": failed, "unfinished": unfinished, "in_progress": in_progress,
               "aggregates": aggregate(records, reps)}
     report["plots"] = write_plots(report["aggregates"], group_runs(records), out, reps)
     atomic_write_text(out / "bench.json", json.dumps(report, indent=2) + "\n")

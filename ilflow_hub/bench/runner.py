@@ -456,4 +456,5 @@ def rebuild_report(out: str | Path) -> dict:
                            "attempts": sum(a["event"] == "started" for a in tried)})
     report = write_report(protocol.name, trials, out, failed, reps=protocol.bootstrap_reps)
     return {"out": str(out), "trials": len(trials), "finished": len(report["trials"]), "failed": failed,
-            "report": str(out / "bench.json"), "markdown": str(out / "bench.md")}
+            "in_progress": report["in_progress"], "report": str(out / "bench.json"),
+            "markdown": str(out / "bench.md")}
