@@ -81,8 +81,12 @@ def _tell(event: dict) -> None:
     if kind == "skipped":
         note(f"skip   {event['label']}: already finished")
         return
-    count = f"[{event['done']}/{event['total']}, {_duration(event['elapsed_s'])} elapsed, " \
-            f"eta {_duration(event['eta_s'])}]"
+    eta = "unknown" if event["eta_s"] is None else _duration(event["eta_s"])
+    count = f"[{event['done']}/{event['total']}, {_duration(event['elapsed_s'])} elapsed, eta {eta}]"
+    if kind == "progress":
+        running = "; ".join(f"{r['label']} at {r['step']}/{r['steps']}" for r in event["running"])
+        note(f"run    {running} {count}")
+        return
     if kind == "failed":
         note(f"FAILED {event['label']} after {event['attempts']} attempt(s): {event['error']} {count}")
         return
@@ -114,6 +118,10 @@ def run(
                                                    "OUT/trials/) matches this glob; repeat for more. To share a "
                                                    "protocol among machines without a cluster, or run its cheap "
                                                    "trials first. The report covers every finished trial.")] = None,
+    progress_every: Annotated[float, typer.Option("--progress-every", min=1, metavar="SECONDS",
+                                                  help="While no trial finishes, a line this often with each "
+                                                  "running trial's step and an ETA from the steps trained so "
+                                                  "far.")] = 900.0,
     as_json: JsonOpt = False,
 ) -> None:
     """Run a protocol's trials on Ray and write OUT/bench.json and OUT/bench.md; rerun to resume.
@@ -131,7 +139,8 @@ def run(
     progress = _Progress()
     try:
         summary = run_bench(load_protocol(protocol), out, workers=workers, address=address,
-                            gpus_per_trial=gpus_per_trial, only=only, on_event=progress)
+                            gpus_per_trial=gpus_per_trial, only=only, on_event=progress,
+                            progress_every=progress_every)
     finally:
         progress.close()
     emit(summary, _summary_text(summary), as_json=as_json)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import shutil
 import subprocess
@@ -123,7 +124,8 @@ def smoke(tmp_path_factory):
     """The shipped smoke protocol, uninterrupted, on a local Ray with 2 workers."""
     out = tmp_path_factory.mktemp("bench") / "smoke"
     started = time.monotonic()
-    proc, addresses, stderr = _run_watching([str(SMOKE), "--out", str(out), "--workers", "2"])
+    proc, addresses, stderr = _run_watching([str(SMOKE), "--out", str(out), "--workers", "2",
+                                             "--progress-every", "5"])
     return {"out": out, "rc": proc.returncode, "stdout": proc.stdout.read(), "stderr": stderr,
             "addresses": addresses, "seconds": time.monotonic() - started}
 
@@ -139,6 +141,10 @@ def test_smoke_protocol_runs_end_to_end_on_local_ray(smoke):
     assert smoke["rc"] == 0, smoke["stderr"][-3000:]
     done = [line for line in smoke["stderr"].splitlines() if line.startswith("done ")]
     assert len(done) == 4 and all("final" in line and "best" in line and "eta" in line for line in done)
+    # between them, a line now and then with the running trials' steps (of 300) and an ETA
+    running = [line for line in smoke["stderr"].splitlines() if line.startswith("run    ")]
+    assert running and all(re.search(r"Pendulum-v1 \S+ .*seed \d .* at \d+/300", line) and "eta" in line
+                           for line in running), smoke["stderr"][-3000:]
     # only Ray's servers listened, and only on the loopback interface
     assert smoke["addresses"] and all(_local_only(a) for a in smoke["addresses"]), smoke["addresses"]
     # one data cell, made once, shared by both contrast seeds
@@ -523,6 +529,18 @@ def test_a_missing_bench_extra_is_one_line_naming_the_install_and_writes_nothing
     assert proc.returncode == 1 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert "needs ray" in proc.stderr and "pip install 'ilflow-hub[bench]'" in proc.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_latest_step_reads_the_logs_tail_and_skips_a_torn_line(tmp_path):
+    from ilflow_hub.bench.runner import latest_step
+
+    assert latest_step(tmp_path) == 0  # no log yet
+    log = tmp_path / "metrics.jsonl"
+    lines = [json.dumps({"kind": "episode", "step": s, "return": 1.0, "pad": "x" * 200}) for s in range(0, 9000, 100)]
+    log.write_text("\n".join(lines) + "\n" + '{"kind": "train", "st')  # longer than the tail read, cut at the end
+    assert latest_step(tmp_path) == 8900
+    log.write_text(json.dumps({"kind": "device", "step": 0}) + "\n" + json.dumps({"kind": "eval", "step": 300}) + "\n")
+    assert latest_step(tmp_path) == 300
 
 
 def test_a_rerun_with_other_settings_is_refused(tmp_path):

@@ -41,6 +41,7 @@ ATTEMPTS_DIR = "attempts"
 # 127.0.0.1 as its node address and every server it starts listens there only. Ray reads
 # it once, when it is first imported.
 LOCAL_ONLY_ENV = ("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+HEARTBEAT_S = 900.0  # how often a bench waiting on its trials says where they are (--progress-every)
 
 
 def _attempt_log(out: Path, what: str, event: dict) -> None:
@@ -319,7 +320,7 @@ def _one_line(error: BaseException) -> str:
 
 def run_bench(protocol: Protocol, out: str | Path, *, workers: int | None = None, address: str | None = None,
               gpus_per_trial: float = 0.0, only: list[str] | None = None,
-              on_event: Callable[[dict], None] | None = None) -> dict:
+              on_event: Callable[[dict], None] | None = None, progress_every: float = HEARTBEAT_S) -> dict:
     """Run every unfinished trial of ``protocol`` under ``out``; write the report; return a summary.
 
     Args:
@@ -332,8 +333,10 @@ def run_bench(protocol: Protocol, out: str | Path, *, workers: int | None = None
         only: glob patterns over trial ids (``ENV/METHOD/demosN/PRESET-STEPS/seedK``): run only the
             trials that match one (a share of the protocol, e.g. on one of several machines); the
             report still covers every finished trial of the protocol.
-        on_event: told ``{"kind": "skipped"|"planned"|"ray"|"done"|"failed", ...}`` as the bench goes
-            (``planned``: how many trials are left to run).
+        on_event: told ``{"kind": "skipped"|"planned"|"ray"|"done"|"failed"|"progress", ...}`` as the
+            bench goes (``planned``: how many trials are left to run; ``progress``: after
+            ``progress_every`` seconds without a finished trial, each running trial's latest step).
+        progress_every: seconds between ``progress`` events.
     """
     from ilflow_hub.checks import at_least
 
@@ -357,7 +360,7 @@ def run_bench(protocol: Protocol, out: str | Path, *, workers: int | None = None
     tell({"kind": "planned", "total": len(todo), "skipped": len(chosen) - len(todo)})
     if todo:
         failed = _run_on_ray(todo, protocol.settings, out, workers=workers or os.cpu_count() or 1, address=address,
-                             gpus=gpus_per_trial, tell=tell)
+                             gpus=gpus_per_trial, tell=tell, heartbeat=progress_every)
     report = write_report(protocol.name, trials, out, failed, reps=protocol.bootstrap_reps)
     return {"out": str(out), "trials": len(trials), "selected": len(chosen), "ran": len(todo),
             "skipped": len(chosen) - len(todo),
@@ -377,8 +380,28 @@ def check_gpus(ray, gpus: float) -> None:
                           "train on the CPU, or join a cluster with GPUs (--address)")
 
 
+def latest_step(root: Path) -> int:
+    """The env step a trial's run directory has logged last (0 for none): the tail of its
+    ``metrics.jsonl``, read without parsing the whole log."""
+    path = root / "metrics.jsonl"
+    try:
+        with open(path, "rb") as f:
+            f.seek(max(0, f.seek(0, os.SEEK_END) - 8192))
+            tail = f.read().decode(errors="replace").splitlines()
+    except OSError:
+        return 0
+    for line in reversed(tail[1:] if len(tail) > 1 else tail):  # the first may be cut by the seek
+        try:
+            step = json.loads(line).get("step")
+        except (ValueError, AttributeError):
+            continue
+        if isinstance(step, int):
+            return step
+    return 0
+
+
 def _run_on_ray(todo: list[Trial], settings: Settings, out: Path, *, workers: int, address: str | None,
-                gpus: float, tell: Callable[[dict], None]) -> list[dict]:
+                gpus: float, tell: Callable[[dict], None], heartbeat: float = HEARTBEAT_S) -> list[dict]:
     ray = start_ray(address, workers)
     try:
         check_gpus(ray, gpus)
@@ -405,21 +428,38 @@ def _run_on_ray(todo: list[Trial], settings: Settings, out: Path, *, workers: in
         slots = max(1, int(ray.cluster_resources().get("CPU", workers)))
         pending: dict = {}
 
+        first = {t.id: latest_step(t.root(out)) for t in todo}  # where each starts: 0, or a checkpoint's step
+
         def submit() -> None:
             while queue and len(pending) < slots:
                 t = queue.pop(0)
                 pending[trial_task.remote(t, settings, str(out), cell_of(t), gpus)] = t
 
+        def steps_eta(elapsed: float) -> dict:
+            """The running trials' steps, and an ETA from the env steps trained in this session."""
+            now = {t.id: min(latest_step(t.root(out)), t.steps) for t in pending.values()}
+            trained = sum(now[t.id] - first[t.id] for t in pending.values()) + sum(
+                t.steps - first[t.id] for t in done_trials)
+            left = sum(t.steps - now[t.id] for t in pending.values()) + sum(t.steps - first[t.id] for t in queue)
+            return {"running": [{"label": t.label(), "step": now[t.id], "steps": t.steps} for t in pending.values()],
+                    "eta_s": elapsed / trained * left if trained > 0 else None}
+
         submit()
-        started, finished, failed = time.monotonic(), 0, []
+        started, finished, failed, done_trials = time.monotonic(), 0, [], []
         while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
+            ready, _ = ray.wait(list(pending), num_returns=1, timeout=heartbeat)
+            elapsed = time.monotonic() - started
+            if not ready:  # a line now and then while trials run for hours
+                tell({"kind": "progress", "done": finished, "total": len(todo), "elapsed_s": elapsed,
+                      **steps_eta(elapsed)})
+                continue
             trial = pending.pop(ready[0])
+            done_trials.append(trial)
             submit()
             finished += 1
-            elapsed = time.monotonic() - started
+            eta = steps_eta(elapsed)["eta_s"]
             progress = {"done": finished, "total": len(todo), "elapsed_s": elapsed,
-                        "eta_s": elapsed / finished * (len(todo) - finished)}
+                        "eta_s": eta if eta is not None else elapsed / finished * (len(todo) - finished)}
             try:
                 record = ray.get(ready[0])
             except Exception as e:  # the trial, its retry, or its data cell failed
