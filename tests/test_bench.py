@@ -674,6 +674,14 @@ def test_report_compares_contrast_with_every_other_method_and_draws_the_plots(tm
     below_md = markdown("below", {**report, "aggregates": aggregate(below, reps=100), "trials": below, "plots": {}})
     [row] = [line for line in below_md.splitlines() if line.startswith("| Hopper-v5 | contrast | 10 | 300 |")]
     assert row.endswith("| — |")
+    # a trial that cannot be normalized (no expert return for its env) is named, not silently left out
+    raw = _record("Ant-v5", "sac-env", 0, 0.5)
+    raw["final"]["normalized"] = None
+    raw["curve"] = [{**p, "normalized": None} for p in raw["curve"]]
+    raw["best"]["normalized"] = None
+    raw_md = markdown("raw", {**report, "aggregates": aggregate(below + [raw], reps=100), "trials": below + [raw],
+                              "plots": {}})
+    assert "Finished but not normalized, so in no aggregate" in raw_md and "`Ant-v5/sac-env/seed0`" in raw_md
 
 
 @pytest.mark.parametrize("args", [("-h",), ("run", "-h")])

@@ -394,6 +394,11 @@ def markdown(name: str, report: dict) -> str:
     if report["failed"]:
         lines += ["", "## Failed trials", ""]
         lines += [f"- `{f['id']}`: {f['error']}" for f in report["failed"]]
+    raw = [t["id"] for t in report["trials"] if t["final"]["normalized"] is None]
+    if raw:  # e.g. sac-env on an env without a bundled expert: no expert return to normalize by
+        lines += ["", f"Finished but not normalized, so in no aggregate (no bundled expert's random and expert "
+                      f"returns, none in the run): {', '.join(f'`{i}`' for i in raw)}; their returns are in "
+                      "bench.json."]
     if report["unfinished"]:
         lines += ["", f"Unfinished trials (not in the table): {len(report['unfinished'])}."]
         progress = report.get("in_progress", {})
