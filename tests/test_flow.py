@@ -266,3 +266,24 @@ def test_linear_gaussian_fit_matches_the_true_density():
     assert history["val_ll"][-1] == pytest.approx(learned, abs=1e-5)
     assert noisy < learned - 0.5  # larger h: lower log-prob on the data ...
     assert far_noisy > far_clean + 5  # ... and higher far from it
+
+
+def test_validation_sees_each_epochs_weights_without_spectral_norm():
+    """The inference cache keys on parameter versions, which a fused optimizer step does not bump:
+    without spectral norm (whose buffers change on every training pass) it must still be dropped
+    after training, or validation and the returned model would read stale weights."""
+    rng = np.random.default_rng(0)
+    s = rng.normal(size=(600, 2)).astype(np.float32)
+    s_next = (s + 0.3 * rng.normal(size=(600, 2))).astype(np.float32)
+    val = (s[:200] + 0.01, s_next[:200])
+    config = FlowConfig(epochs=6, batch_size=128, state_flow=False, spectral_norm=False, validate_every=2)
+    model, history = train_flow(s, s_next, config, val=val, seed=0)
+    with torch.no_grad():
+        cached = model.log_prob(*val, 0.0).mean().item()
+        for module in model.modules():
+            if hasattr(module, "_cache"):
+                module._cache = None
+        fresh = model.log_prob(*val, 0.0).mean().item()
+    assert cached == fresh
+    assert history["val_ll"][-1] == pytest.approx(fresh, abs=1e-5)
+    assert len(set(history["val_ll"])) == len(history["val_ll"])  # each validation saw new weights

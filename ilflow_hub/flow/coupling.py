@@ -181,9 +181,12 @@ class SplineCouplingFlows(nn.Module):
         """Effective weights of ``flows`` for one pass.
 
         In eval mode without gradients (reward inference) they are computed once and reused
-        until a parameter or buffer changes.
+        until a parameter or buffer changes. A pass in training mode or with gradients drops the
+        cache: an optimizer step may follow that changes the weights without bumping their
+        version counters (fused Adam does not), which the cache's key reads.
         """
         if self.training or torch.is_grad_enabled():
+            self._cache = None
             weights = self._compute_weights()
         else:
             key = tuple((t.data_ptr(), t._version, t.dtype) for t in (*self.parameters(), *self.buffers()))
