@@ -67,6 +67,15 @@ def test_make_reward_model_scores_like_flow_reward(trained):
     assert LearnedReward.of(ours).form == "contrast"
     torch.testing.assert_close(default, LearnedReward.of(ours)(s, s_next), rtol=0, atol=0)
     assert not torch.allclose(default, got)
+    # LeRobot's train() and forward passes in that mode leave the reward as it was (the flows'
+    # spectral norm never iterates), and its state_dict holds both flows
+    model = _lerobot_reward(reward_dir)
+    model.train()
+    for _ in range(3):
+        again = model.compute_reward({"observation.state": torch.stack([s, s_next], dim=1)})
+    torch.testing.assert_close(again, default, rtol=0, atol=0)
+    assert any(k.startswith("contrast.") for k in model.state_dict()) and any(k.startswith("flow.")
+                                                                               for k in model.state_dict())
 
 
 def test_lerobot_dataset_batch_through_lerobot_processors(trained):

@@ -269,6 +269,9 @@ def test_a_recorded_shaping_of_a_research_form_is_refused_and_an_older_product_o
         RewardShaping.from_dict({**old, "form": "custom", "fixed_horizon": True})
     with pytest.raises(IlflowError, match="zero level 'zero-action' is not one of"):
         RewardShaping.from_dict({**old, "form": "custom", "zero_level": "zero-action"})
+    # the veto is added after the cap: a shaping with one and no cap is refused when it is read, not at its first reward
+    with pytest.raises(IlflowError, match="a support veto \\(support_level\\) needs a cap"):
+        RewardShaping.from_dict({**old, "cap": None, "support_level": -13.0, "support_slope": 7.0})
 
 
 def test_trained_reward_carries_the_trap_audit_in_config_and_card(tmp_path):
@@ -402,7 +405,8 @@ def _check_contrast_form(reward_dir, config):
     before = FlowRewardModel.from_pretrained(reward_dir)
     unvetoed = RewardShaping.for_model(before, form="contrast")
     assert unvetoed.support_level is None and unvetoed.support_slope is None and unvetoed.floor == shaping.floor
-    assert torch.allclose(unvetoed.log_prob(before, s, s_next, h), ratio)
+    # ... capped, as ℓ is with the veto: raw consumers read one convention whatever the reward's age
+    assert torch.allclose(unvetoed.log_prob(before, s, s_next, h), ratio.clamp(max=unvetoed.cap))
     from ilflow_hub.reward.card import card_text
 
     assert "fitted before the support veto" in card_text(before) and f"below {level:.1f}" in card_text(model)

@@ -226,6 +226,13 @@ def test_wrappers_refuse_bad_arguments_in_one_line(model, states):
         FlowRewardVecEnv(DummyVecEnv([lambda: gym.make("CartPole-v1")]), model)
     with pytest.raises(IlflowError, match="step\\(\\) before reset\\(\\)"):
         FlowReward(Replay(states, 0), model).step(np.zeros(1, np.float32))
+    # h as training reads it: a form without the h-action only at 0, the paper's within the flow's range
+    with pytest.raises(IlflowError, match="FlowReward: h='info' reads the h-action's noise level, and the form "
+                                          "contrast has none"):
+        FlowReward(Replay(states, 0), model, h="info")
+    with pytest.raises(IlflowError, match=r"FlowReward: h = 9 is outside \[0, 4.5\]"):
+        FlowReward(Replay(states, 0), model, form="paper", h=9.0)
+    FlowReward(Replay(states, 0), model, form="paper", h="info")  # the h-action's form reads info["h"]
 
 
 def test_importing_the_wrapper_module_does_not_import_stable_baselines3():

@@ -51,7 +51,9 @@ class IlflowFlowRewardModel(PreTrainedRewardModel):
             raise IlflowError("ilflow_flow: set pretrained_path to a reward artifact (a folder or user/name); "
                               "train one with `ilflow reward train`")
         self.flow_reward = flow_reward
-        self.flow = flow_reward.flow  # a submodule, so LeRobot's .to()/.eval() reach the weights
+        self.flow = flow_reward.flow  # submodules, so LeRobot's .to(), .eval() and state_dict() reach the weights
+        if flow_reward.contrast is not None:
+            self.contrast = flow_reward.contrast
         self.state_dim = int(flow_reward.config["state_dim"])
         if config.h > flow_reward.h_max:
             raise IlflowError(f"ilflow_flow: h = {config.h} is above the h_max {flow_reward.h_max} the flow was "
@@ -64,6 +66,16 @@ class IlflowFlowRewardModel(PreTrainedRewardModel):
             raise IlflowError(f"ilflow_flow: {e}") from e
         config.input_features = {OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(self.state_dim,))}
         config.output_features = {"reward": PolicyFeature(type=FeatureType.REWARD, shape=(1,))}
+
+    def train(self, mode: bool = True) -> IlflowFlowRewardModel:
+        """LeRobot's mode switch; the flows stay in eval mode: they were fitted by ``ilflow reward
+        train`` and are never trained here, and a training-mode pass would run their spectral
+        norm's power iteration, rewriting its buffers and so the reward."""
+        super().train(mode)
+        self.flow.eval()
+        if self.flow_reward.contrast is not None:
+            self.contrast.eval()
+        return self
 
     @property
     def form(self) -> str:

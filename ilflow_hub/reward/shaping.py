@@ -281,6 +281,8 @@ class RewardShaping:
                               f"slope positive) or both null, got {self.support_level} and {self.support_slope}")
         if self.cap is not None and not (math.isfinite(self.cap) and self.cap > self.floor):
             raise IlflowError(f"reward shaping: cap must be a finite number above the floor, got {self.cap}")
+        if self.support_level is not None and self.cap is None:  # the veto is added after the cap
+            raise IlflowError("reward shaping: a support veto (support_level) needs a cap")
         if min(self.state_weight, self.conditional_weight, self.contrast_weight) < 0:
             raise IlflowError(f"reward shaping: weights must be >= 0, got c={self.conditional_weight}, "
                               f"w={self.state_weight}, k={self.contrast_weight}")
@@ -290,10 +292,12 @@ class RewardShaping:
             form_named(self.form)
 
     def log_prob(self, model, s, s_next, h):
-        """``ℓ`` (:meth:`combine`) of ``model`` for transitions (N, d); (N,)."""
+        """``ℓ`` (:meth:`combine`: capped, with the veto where there is one) of ``model`` for
+        transitions (N, d); (N,)."""
         if self.support_level is None:
-            return model.reward(s, s_next, h, state_weight=self.state_weight,
-                                conditional_weight=self.conditional_weight, contrast_weight=self.contrast_weight)
+            return self._capped(model.reward(s, s_next, h, state_weight=self.state_weight,
+                                             conditional_weight=self.conditional_weight,
+                                             contrast_weight=self.contrast_weight))
         import torch
 
         # the veto reads log p(s') on its own: the terms are computed once each and combined here
@@ -309,15 +313,23 @@ class RewardShaping:
         return self(self.log_prob(model, s, s_next, h))
 
     def combine(self, conditional, state, contrast):
-        """``ℓ = c · conditional + w · state − k · contrast`` from the three log-probs (any array
-        type), with the support veto after the cap where the shaping has one."""
-        ell = self.conditional_weight * conditional + self.state_weight * state - self.contrast_weight * contrast
+        """``ℓ = min(c · conditional + w · state − k · contrast, cap)`` from the three log-probs (any
+        array type), plus the support veto where the shaping has one (it comes after the cap, so
+        ℓ is capped in either case: what ``raw`` consumers, ``reward score`` and
+        :class:`~ilflow_hub.envs.absorbing.AbsorbingTermination` read)."""
+        ell = self._capped(self.conditional_weight * conditional + self.state_weight * state
+                           - self.contrast_weight * contrast)
         if self.support_level is None:
             return ell
         below = state - self.support_level
         if hasattr(ell, "clamp"):
-            return ell.clamp(max=self.cap) + self.support_slope * below.clamp(max=0.0)
-        return np.minimum(ell, self.cap) + self.support_slope * np.minimum(below, 0.0)
+            return ell + self.support_slope * below.clamp(max=0.0)
+        return ell + self.support_slope * np.minimum(below, 0.0)
+
+    def _capped(self, ell):
+        if self.cap is None:
+            return ell
+        return ell.clamp(max=self.cap) if hasattr(ell, "clamp") else np.minimum(ell, self.cap)
 
     def __call__(self, log_prob):
         """``(max(min(ℓ, cap), floor) − floor) / scale`` for numpy arrays or torch tensors."""
@@ -418,7 +430,8 @@ class LearnedReward:
         return h
 
     def log_prob(self, s, s_next, h=0.0):
-        """``ℓ`` of the form (before zero level, cap and scale) for transitions ``(N, d)``; ``(N,)``."""
+        """``ℓ`` of the form (capped, with its veto; before zero level and scale) for transitions
+        ``(N, d)``; ``(N,)``."""
         return self.shaping.log_prob(self.model, s, s_next, h)
 
     def __call__(self, s, s_next, h=0.0):
