@@ -28,7 +28,7 @@ from ilflow_hub.cli.options import (
     push_target,
     renamed,
 )
-from ilflow_hub.cli.output import emit
+from ilflow_hub.cli.output import emit, note
 
 app = typer.Typer(help="Flow reward models log p(s'|s,h): train, score, calibrate, info, push, pull.",
                   no_args_is_help=True)
@@ -81,6 +81,10 @@ def train(
         pushed = push_reward(out, push)
         note_skipped(out, pushed)
         result.update(repo_id=pushed.repo_id, commit=pushed.commit)
+    if contrast and result["default_form"] != "contrast":
+        note(f"note: {out}: the contrast form's calibration failed (its expert median does not beat random), so "
+             f"this reward's default form is {result['default_form']}: policy train then uses its discount and "
+             "h-action (docs/method.md)")
     emit(result, train_summary(result), as_json=as_json)
 
 

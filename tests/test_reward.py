@@ -470,3 +470,33 @@ def test_a_push_carries_the_training_log_and_a_pull_brings_it_back(hub_server, h
     ilflow("reward", "pull", "alice/flow-log", "--local-dir", "pulled", "--json")
     assert (tmp_path / "pulled" / "metrics.jsonl").read_text() == log
     FlowRewardModel.from_pretrained(tmp_path / "pulled")
+
+
+def test_reward_train_says_when_the_contrast_form_falls_back_to_the_papers(tmp_path, monkeypatch):
+    """A reward whose contrast calibration fails (a short fit can rank the expert below random) defaults
+    to the paper's form, which policy train trains with another discount and the h-action: said, not silent."""
+    from inprocess import run_ilflow
+
+    from ilflow_hub.demos.collect import collect
+    from ilflow_hub.reward import shaping
+
+    collect("Pendulum-v1", 3, tmp_path / "demos", seed=0)
+    real = shaping.shapings
+    monkeypatch.setattr(shaping, "shapings", lambda model: {k: v for k, v in real(model).items() if k != "contrast"})
+    proc = run_ilflow(["reward", "train", "--dataset", tmp_path / "demos", "--out", tmp_path / "reward",
+                       "--epochs", "2", "--calibrate-expert", "none", "--json"])
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads(proc.stdout)["default_form"] == "paper"
+    assert "the contrast form's calibration failed" in proc.stderr and "default form is paper" in proc.stderr
+    assert json.loads((tmp_path / "reward" / "ilflow_reward.json").read_text())["default_form"] == "paper"
+
+
+def test_a_nan_log_prob_pays_what_being_dead_pays():
+    import numpy as np
+
+    from ilflow_hub.reward.shaping import RewardShaping
+
+    shaping = RewardShaping(floor=-10.0, scale=5.0, cap=20.0)
+    got = shaping(torch.tensor([float("nan"), float("-inf"), 30.0, 0.0]))
+    assert got.tolist() == [0.0, 0.0, 6.0, 2.0]  # NaN and -inf at the floor, +30 at the cap
+    assert shaping(np.array([np.nan, 5.0])).tolist() == [0.0, 3.0] and shaping(float("nan")) == 0.0

@@ -284,6 +284,7 @@ def _fit_into(tmp: Path, log: TrainLog, config, demos, eps, train, val, train_id
         "calibration": model.config["calibration"],
         "trap_margin": {name: f["trap_margin"] for name, f in model.config["audit"]["forms"].items()},
         "trap_margin_basis": margin_basis(model.config["audit"]),
+        "default_form": model.config["default_form"],
     }
     if figure_numbers:
         from ilflow_hub.reward.calibrate import FIGURE_KEYS

@@ -332,9 +332,17 @@ class RewardShaping:
         return ell.clamp(max=self.cap) if hasattr(ell, "clamp") else np.minimum(ell, self.cap)
 
     def __call__(self, log_prob):
-        """``(max(min(ℓ, cap), floor) − floor) / scale`` for numpy arrays or torch tensors."""
+        """``(max(min(ℓ, cap), floor) − floor) / scale`` for numpy arrays or torch tensors; a NaN ℓ
+        (a NaN state, or −inf − (−inf) between two flows) pays 0, what being dead pays, rather than
+        reach the replay buffer and the critic."""
         from ilflow_hub.envs.absorbing import absorbing_reward
 
+        if hasattr(log_prob, "clamp"):
+            log_prob = log_prob.nan_to_num(nan=self.floor, posinf=float("inf"), neginf=float("-inf"))
+        elif not isinstance(log_prob, float | int):
+            log_prob = np.where(np.isnan(log_prob), self.floor, log_prob)
+        elif log_prob != log_prob:
+            log_prob = self.floor
         if self.cap is not None:
             log_prob = log_prob.clamp(max=self.cap) if hasattr(log_prob, "clamp") else np.minimum(log_prob, self.cap)
         return absorbing_reward(log_prob, self.floor, self.scale)
