@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from ilflow_hub.errors import IlflowError
 from ilflow_hub.hub.ref import published
 
 ENV = "Pendulum-v1"
@@ -47,17 +48,28 @@ def test_a_reward_names_its_local_dataset_by_folder_name_and_the_states_hash(pen
 def test_a_policy_names_its_local_reward_by_folder_name_and_its_run_still_finds_it(pendulum_reward, tmp_path):
     from ilflow_hub.imitation.run import evaluate_run
     from ilflow_hub.imitation.train import train_policy
+    from ilflow_hub.reward.fit import train_reward
+    from ilflow_hub.reward.model import weights_sha256
 
     reward = tmp_path / "private" / "alice" / "reward"
     shutil.copytree(pendulum_reward / "reward", reward)
     run = tmp_path / "run"
     train_policy(str(reward), ENV, 200, run, eval_every=200, eval_episodes=1, config=tiny_sac())
+    sha = weights_sha256(reward)
     for folder in (run / "policy", run / "best"):
         assert "private" not in pushable_text(folder), folder
         pin = json.loads((folder / "config.json").read_text())["training"]["reward"]
-        assert pin == {"ref": "reward", "commit": None, "local": True}
+        assert pin == {"ref": "reward", "commit": None, "sha256": sha, "local": True}
     assert json.loads((run / "run.json").read_text())["reward"]["ref"] == str(reward)  # the run keeps the full pin
     assert evaluate_run(run, episodes=1)["episodes"] == 1
+    # the folder retrained since (other weights under the same name): the run refuses it, in one line
+    other = tmp_path / "other"
+    train_reward(str(pendulum_reward / "demos"), other, epochs=3, calibrate_expert="none", seed=1)
+    shutil.copyfile(other / "model.safetensors", reward / "model.safetensors")
+    with pytest.raises(IlflowError, match=r"is not the one this run started with \(its model.safetensors changed"):
+        train_policy(None, None, 400, run, resume=True)
+    with pytest.raises(IlflowError, match="is not the one this run started with"):
+        evaluate_run(run, episodes=1)
 
 
 def test_a_baseline_policy_names_its_local_demos_by_folder_name(pendulum_reward, tmp_path):

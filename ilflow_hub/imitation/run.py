@@ -38,7 +38,8 @@ IMITATION_RUN_SCHEMA = {"allOf": [RUN_SCHEMA, {
     "properties": {
         "reward": {"type": "object", "required": ["ref"], "properties": {
             "ref": {"type": "string", "minLength": 1}, "repo_id": {"type": ["string", "null"]},
-            "revision": {"type": ["string", "null"]}, "commit": {"type": ["string", "null"]}}},
+            "revision": {"type": ["string", "null"]}, "commit": {"type": ["string", "null"]},
+            "sha256": {"type": "string", "pattern": "^[0-9a-f]{64}$"}}},
         "shaping": SHAPING_SCHEMA,
         "h_max": {"type": ["number", "null"], "minimum": 0},
         "expert_return": {"type": ["number", "null"]},
@@ -84,16 +85,24 @@ class RewardPin:
     # a local reward's folder relative to the run directory, so the run finds it from any working
     # directory (runs from before it was recorded: None, and ``ref`` is read relative to the cwd)
     path: str | None = None
+    # a local reward's weights (model.safetensors' SHA-256): a resume or an evaluation refuses a
+    # folder retrained since (runs from before it was recorded: None, not checked)
+    sha256: str | None = None
 
     @classmethod
     def from_dict(cls, pin: dict) -> RewardPin:
-        return cls(pin["ref"], pin.get("commit"), pin.get("repo_id"), pin.get("revision"), pin.get("path"))
+        return cls(pin["ref"], pin.get("commit"), pin.get("repo_id"), pin.get("revision"), pin.get("path"),
+                   pin.get("sha256"))
 
     def to_dict(self) -> dict:
-        """As :meth:`~ilflow_hub.hub.ref.Ref.pin` writes it (a local reward: ``ref``, ``commit`` and ``path``)."""
+        """As :func:`~ilflow_hub.reward.model.load_reward` pins it (a local reward: ``ref``, ``commit``,
+        ``path`` and ``sha256``)."""
         if self.repo_id is None and self.revision is None:
             local = {"ref": self.ref, "commit": self.commit}
-            return local if self.path is None else {**local, "path": self.path}
+            for key in ("path", "sha256"):
+                if getattr(self, key) is not None:
+                    local[key] = getattr(self, key)
+            return local
         return {"ref": self.ref, "repo_id": self.repo_id, "revision": self.revision, "commit": self.commit}
 
     def located(self, run_dir: Path) -> RewardPin:
@@ -310,7 +319,12 @@ def reward_model_on(model, device):
 def load_run(files: RunFiles) -> RunSetup:
     """Rebuild a run's setup from its ``run.json`` (the reward is loaded at its pinned commit)."""
     run = files.read_run()  # its shaping is checked before the reward is fetched
-    model, _ = load_reward(run.reward.source(files.root))
+    where = run.reward.source(files.root)
+    model, pin = load_reward(where)
+    if run.reward.sha256 is not None and pin.get("sha256") != run.reward.sha256:
+        raise IlflowError(f"{files.root}: the reward at {where} is not the one this run started with (its "
+                          f"model.safetensors changed: sha256 {str(pin.get('sha256'))[:12]}…, the run's "
+                          f"{run.reward.sha256[:12]}…); restore that reward, or start a new --out")
     return RunSetup(files, run, model)
 
 

@@ -310,7 +310,22 @@ def load_reward(ref: str):
     from ilflow_hub.reward import FlowRewardModel
 
     pulled = resolve(ref, kind="model")
-    return FlowRewardModel.from_pretrained(pulled.path), pulled.pin()
+    model = FlowRewardModel.from_pretrained(pulled.path)
+    pin = pulled.pin()
+    if pulled.repo_id is None:  # a local folder has no commit: its weights' hash tells a later reader it is the same
+        pin["sha256"] = weights_sha256(pulled.path)
+    return model, pin
+
+
+def weights_sha256(folder: str | os.PathLike) -> str:
+    """The SHA-256 of a reward folder's ``model.safetensors``: a local reward's identity in a run's pin."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(Path(folder) / MODEL_FILE, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def _json_default(v):
