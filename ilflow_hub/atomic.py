@@ -7,6 +7,7 @@ sees a half-written file or directory.
 from __future__ import annotations
 
 import contextlib
+import functools
 import glob
 import os
 import shutil
@@ -64,15 +65,31 @@ def _alive(pid: int) -> bool:
     return True
 
 
+def recover_replaced(path: Path) -> bool:
+    """Put back the output a writer that died between its two renames had moved aside
+    (``.NAME.old-PID`` while ``NAME`` is missing, see :func:`atomic_dir`); whether it did. Where
+    the directory swap is one atomic exchange (Linux) there is no such window."""
+    path = Path(path)
+    if path.exists() or path.is_symlink() or not path.parent.is_dir():
+        return False
+    for old in sorted(path.parent.glob(f".{glob.escape(path.name)}.old-*")):
+        pid = old.name[len(path.name) + 6:]
+        if pid.isdigit() and not _alive(int(pid)):
+            os.replace(old, path)
+            return True
+    return False
+
+
 def clean_stale_temps(path: Path) -> int:
     """Remove the temporary siblings of ``path`` left by writers that died (``kill -9``); returns how many.
 
     Two kinds: ``.NAME.PID.*.tmp`` (a new output being written) and ``.NAME.old-PID`` (the
-    output it replaced, between the two renames).
+    output it replaced, between the two renames: put back first if ``path`` is missing).
     """
     removed = 0
     if not path.parent.is_dir():
         return 0
+    recover_replaced(path)
     stale = [(p, p.name[len(path.name) + 2:].split(".")[0]) for p in path.parent.glob(f".{glob.escape(path.name)}.*.tmp")]
     stale += [(p, p.name[len(path.name) + 6:]) for p in path.parent.glob(f".{glob.escape(path.name)}.old-*")]
     for p, pid in stale:
@@ -165,12 +182,45 @@ def atomic_dir(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     if path.exists() or path.is_symlink():
+        if _exchange(tmp, path):  # one step: the old output is now at tmp
+            _remove(tmp)
+            return
         old = path.with_name(f".{path.name}.old-{os.getpid()}")  # a file or a link replaced by a directory too
-        os.replace(path, old)
+        os.replace(path, old)  # killed before the next rename: recover_replaced puts it back
         os.replace(tmp, path)
         _remove(old)
     else:
         os.replace(tmp, path)
+
+
+_RENAME_EXCHANGE = 2  # linux/fs.h
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap ``a`` and ``b`` in one atomic step (Linux's ``renameat2(RENAME_EXCHANGE)``); False where
+    the OS, its C library or the filesystem has no such call (the caller renames in two steps)."""
+    renameat2 = _renameat2()
+    if renameat2 is None:
+        return False
+    at_fdcwd = -100
+    return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), _RENAME_EXCHANGE) == 0
+
+
+@functools.cache
+def _renameat2():
+    """The C library's ``renameat2``, or None (not Linux, or a C library without it: glibc < 2.28)."""
+    import ctypes
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):
+        return None
+    renameat2.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    renameat2.restype = ctypes.c_int
+    return renameat2
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:

@@ -248,8 +248,11 @@ class RunDir:
 
     @property
     def started(self) -> bool:
-        """Whether training has checkpointed at least once (there is something to resume)."""
-        return self.checkpoint.is_dir()
+        """Whether training has checkpointed at least once (there is something to resume); a
+        checkpoint that a writer killed mid-replace had moved aside is put back first."""
+        from ilflow_hub.atomic import recover_replaced
+
+        return self.checkpoint.is_dir() or (recover_replaced(self.checkpoint) and self.checkpoint.is_dir())
 
     def refuse_fewer_steps(self, steps: int) -> None:
         """A resume continues to ``steps``: refuse a total below what the checkpoint has done."""

@@ -132,3 +132,46 @@ def test_the_run_lock_follows_a_group_writable_umask(tmp_path):
     finally:
         os.umask(before)
     assert stat.S_IMODE((tmp_path / LOCK_NAME).stat().st_mode) == 0o664
+
+
+def test_replacing_a_directory_never_leaves_it_missing(tmp_path, monkeypatch):
+    """A directory replaced in one atomic exchange where the OS has one (Linux); elsewhere in two
+    renames, and a writer killed between them leaves the old copy aside, which the next reader of
+    a run (and the next writer) puts back instead of deleting."""
+    import subprocess
+    import sys
+
+    from ilflow_hub import atomic
+    from ilflow_hub.runlog import RunDir
+
+    with atomic_dir(tmp_path / "checkpoint") as d:
+        (d / "state.json").write_text("1")
+    renames = []
+    real_replace = os.replace
+    monkeypatch.setattr(atomic.os, "replace", lambda a, b: (renames.append((a, b)), real_replace(a, b))[1])
+    with atomic_dir(tmp_path / "checkpoint", overwrite=True) as d:
+        (d / "state.json").write_text("2")
+    assert (tmp_path / "checkpoint" / "state.json").read_text() == "2" and sorted(os.listdir(tmp_path)) == ["checkpoint"]
+    if atomic._renameat2() is not None:
+        assert renames == []  # swapped in one step: no moment without a checkpoint
+    # what a writer killed between the two renames leaves: the old copy aside, the new one a temp
+    dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                              text=True).stdout)
+    real_replace(tmp_path / "checkpoint", tmp_path / f".checkpoint.old-{dead}")
+    (tmp_path / f".checkpoint.{dead}.abc.tmp").mkdir()
+    run = RunDir(tmp_path, "test-run")
+    assert run.started and (tmp_path / "checkpoint" / "state.json").read_text() == "2"
+    real_replace(tmp_path / "checkpoint", tmp_path / f".checkpoint.old-{dead}")
+    with atomic_dir(tmp_path / "checkpoint", overwrite=True) as d:  # the next writer puts it back, then replaces it
+        (d / "state.json").write_text("3")
+    assert (tmp_path / "checkpoint" / "state.json").read_text() == "3" and sorted(os.listdir(tmp_path)) == ["checkpoint"]
+
+
+def test_without_an_atomic_exchange_a_directory_is_replaced_in_two_renames(tmp_path, monkeypatch):
+    from ilflow_hub import atomic
+
+    monkeypatch.setattr(atomic, "_exchange", lambda a, b: False)  # another OS, or an old C library
+    for value in ("1", "2"):
+        with atomic_dir(tmp_path / "out", overwrite=True) as d:
+            (d / "x").write_text(value)
+    assert (tmp_path / "out" / "x").read_text() == "2" and os.listdir(tmp_path) == ["out"]
