@@ -50,6 +50,7 @@ def load_weights_only(source: str | Path | bytes, where: str | Path):
         reason = next((line.strip().rstrip(".") for line in str(e).splitlines() if "nsupported" in line), "")
         raise IlflowError(f"{where}: holds pickled objects other than tensors, which are never unpickled"
                           f"{f' ({reason})' if reason else ''}") from e
-    except (RuntimeError, EOFError, OSError, ValueError, zipfile.BadZipFile) as e:
+    except (RuntimeError, EOFError, OSError, ValueError, zipfile.BadZipFile, KeyError, IndexError, TypeError,
+            AttributeError) as e:  # torch's restricted unpickler fails on garbage with any of these
         raise IlflowError(f"{where}: not a readable torch file (corrupt or truncated): "
-                          f"{' '.join(str(e).split())[:200]}") from e
+                          f"{type(e).__name__} {' '.join(str(e).split())[:200]}") from e

@@ -49,7 +49,7 @@ def test_bad_arguments_write_nothing(tmp_path):
         collect("Pendulum-v1", 1, tmp_path / "o", action_noise=0.1, noise_range=(0, 1))
     with pytest.raises(IlflowError, match="NoSuchEnv"):
         collect("NoSuchEnv-v3", 1, tmp_path / "o", random_policy=True)
-    with pytest.raises(IlflowError, match="no such file or Hub id"):
+    with pytest.raises(IlflowError, match="missing-policy: no such file or directory"):
         collect("Pendulum-v1", 1, tmp_path / "o", expert=str(tmp_path / "missing-policy"))
     assert not (tmp_path / "o").exists()
 

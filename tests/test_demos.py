@@ -262,6 +262,15 @@ def test_firl_pickle_is_refused(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize("garbage", [b"hello world", b"\x80\x02}q\x00.", b"PK\x03\x04garbage", bytes(range(256))])
+def test_a_file_that_is_no_torch_file_is_one_line(tmp_path, garbage):
+    """torch's restricted unpickler fails on garbage with KeyError, IndexError and others: each is one line."""
+    from ilflow_hub.pickles import load_weights_only
+
+    with pytest.raises(IlflowError, match=r"expert.pt: (not a readable torch file|holds pickled objects)"):
+        load_weights_only(garbage, "expert.pt")
+
+
 def test_unknown_env_and_format(tmp_path, small_npz):
     proc = run_cli("demos", "convert", str(small_npz[0]), "--from", "npz", "--env", "NoSuchEnv-v0", "--out", "o",
                    cwd=tmp_path)

@@ -75,11 +75,27 @@ def test_parse_ref_local_path_wins_over_hub_id(tmp_path, monkeypatch):
     assert str(parse_ref("a/b@refs/pr/1")) == "a/b@refs/pr/1"
 
 
-@pytest.mark.parametrize("bad", ["/no/such/dir", "./missing", "a/b/c", "a--b/c", "user/name@", ""])
+@pytest.mark.parametrize("bad", ["a/b/c", "a--b/c", "user/name@", ""])
 def test_parse_ref_rejects_what_is_neither(bad, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     with pytest.raises(IlflowError, match="no such file or Hub id"):
         parse_ref(bad)
+
+
+@pytest.mark.parametrize("missing", ["/no/such/dir", "./missing", "../up", "~/nothing-here", "experts/ppo_hopper.zip",
+                                     "demos.npz", "runs/expert.pt"])
+def test_a_missing_local_path_is_never_taken_for_a_hub_id(missing, tmp_path, monkeypatch):
+    """A path-like or file-named ref that does not exist is a missing file: no request sends its name."""
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(IlflowError, match=f"^{re.escape(missing)}: no such file or directory$"):
+        parse_ref(missing)
+
+
+@pytest.mark.parametrize("ref", ["user/repo.git", "user/repo.git@main"])
+def test_a_git_url_ending_is_refused_in_one_line(ref):
+    with pytest.raises(IlflowError, match="a Hub repo id has no .git ending"):
+        parse_ref(ref)
+    assert parse_ref("user/my.github").repo_id == "user/my.github"
 
 
 def test_missing_pathlike_is_a_missing_file(tmp_path):
@@ -450,7 +466,7 @@ def test_round_trips_in_a_loopback_only_network_namespace(hub_env, tmp_path):
 def test_hub_refs_that_could_leave_the_cache_are_refused_before_any_request(ref):
     from ilflow_hub.hub import parse_ref
 
-    with pytest.raises(IlflowError, match="no such file or Hub id"):
+    with pytest.raises(IlflowError, match="no such file (or Hub id|or directory)"):
         parse_ref(ref)
 
 

@@ -155,6 +155,8 @@ def hub_errors(repo_id: str, *, kind: str, revision: str | None = None, pushing:
         raise HubError(f"cannot push {what}: {_host_of(e)} is unreachable ({type(e).__name__})") from e
     except hf.HfHubHTTPError as e:
         raise HubError(f"{what}: the Hub at {endpoint()} refused the request ({first_line(e)})") from e
+    except hf.HFValidationError as e:  # an id the client's own rules refuse (ours let it through)
+        raise HubError(f"{repo_id!r}: not a valid Hub repo id ({first_line(e)})") from e
 
 
 def _host_of(error: BaseException) -> str:

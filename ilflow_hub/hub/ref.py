@@ -14,13 +14,19 @@ from pathlib import Path
 from ilflow_hub.errors import IlflowError
 
 # The Hub's own rule for each part of a repo id: letters, digits, '-', '_', '.', at most
-# 96 characters, no '--' or '..', not starting or ending with '-' or '.'.
-_NAME = r"(?![^/@]*(?:--|\.\.))[A-Za-z0-9_](?:[A-Za-z0-9_.\-]{0,94}[A-Za-z0-9_])?"
+# 96 characters, no '--' or '..', not starting or ending with '-' or '.', not ending in '.git'.
+_NAME = r"(?![^/@]*(?:--|\.\.))(?![^/@]*\.git(?:$|[/@]))[A-Za-z0-9_](?:[A-Za-z0-9_.\-]{0,94}[A-Za-z0-9_])?"
 # A revision is a branch, tag or commit id: git ref characters only, and no part that could
 # leave the cache once huggingface_hub writes it as a path (refs/<revision>): no '..', no
 # empty or leading/trailing '/', no '.' at the start of a part.
 _REVISION = r"(?!.*\.\.)(?!.*//)(?!/)(?!.*/$)(?!\.)(?!.*/\.)[A-Za-z0-9_.\-/]{1,255}"
 _HUB_ID = re.compile(rf"(?P<repo_id>(?:{_NAME}/)?{_NAME})(?:@(?P<revision>{_REVISION}))?")
+
+
+# What only a local file is named like (a Hub repo id has no such ending): a ref that ends so and
+# does not exist is a missing file, not a Hub id.
+FILE_SUFFIXES = frozenset({".zip", ".npz", ".npy", ".pt", ".pth", ".pkl", ".pickle", ".json", ".jsonl", ".safetensors",
+                           ".parquet", ".h5", ".hdf5", ".csv", ".txt", ".tar", ".gz"})
 
 
 @dataclass(frozen=True)
@@ -112,8 +118,13 @@ def parse_ref(ref: str | os.PathLike) -> ArtifactRef:
     path = Path(text).expanduser()
     if text and path.exists():
         return ArtifactRef(local_path=path)
+    if path.suffix.lower() in FILE_SUFFIXES or text.startswith(("./", "../", "/", "~")):
+        # a mistyped local path: never a Hub request that sends its name
+        raise IlflowError(f"{text}: no such file or directory")
     match = _HUB_ID.fullmatch(text)
     if match is None:
+        if re.search(r"^[^@]*\.git(?:@|$)", text):  # pasted from a git URL
+            raise IlflowError(f"{text!r}: a Hub repo id has no .git ending; give user/name[@revision]")
         raise IlflowError(f"{text!r}: no such file or Hub id (expected a path or user/name[@revision])")
     return ArtifactRef(repo_id=match["repo_id"], revision=match["revision"])
 
