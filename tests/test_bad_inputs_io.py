@@ -16,6 +16,7 @@ Small Pendulum artifacts are built once for the module.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import shlex
@@ -189,7 +190,9 @@ def test_npz_bomb_is_refused_before_it_is_allocated(tmp_path, member):
     assert bomb.stat().st_size < 1_000_000
     tracemalloc.start()
     try:
-        with pytest.raises(IlflowError, match=r"bomb\.npz: .*16000000-byte cap.*--max-bytes"):
+        # a member that is no array is refused by name before it is read
+        cause = r"16000000-byte cap.*--max-bytes" if member.endswith(".npy") else r"'notes' is not a \.npy array"
+        with pytest.raises(IlflowError, match=rf"bomb\.npz: .*{cause}"):
             read_npz(bomb, max_bytes=16_000_000)
         peak = tracemalloc.get_traced_memory()[1]
     finally:
@@ -207,6 +210,26 @@ def test_npz_bomb_is_one_line_and_max_bytes_raises_the_cap(work, tmp_path):
     from ilflow_hub.demos.convert import _check_npz_sizes
 
     _check_npz_sizes(bomb, 65_000_000)  # under a cap that fits, the same archive passes the check
+
+
+def test_npz_members_that_are_no_arrays_or_overflow_their_size_are_one_line(tmp_path):
+    """A member numpy would return as raw bytes, and a header whose size overflows int64 (a
+    product of dims that numpy's own int64 arithmetic wraps to 0), are refused by name."""
+    from ilflow_hub.demos.convert import read_npz
+
+    raw = tmp_path / "raw.npz"
+    with zipfile.ZipFile(raw, "w") as z:
+        z.writestr("observations", b"\x00" * 64)  # no .npy: np.load gives back bytes
+    with pytest.raises(IlflowError, match=r"raw\.npz: member 'observations' is not a \.npy array"):
+        read_npz(raw)
+    header = {"descr": "<f4", "fortran_order": False, "shape": (2**32, 2**32)}  # 2**64 elements: 0 in int64
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, header)  # the magic string and the header, no data
+    huge = tmp_path / "huge.npz"
+    with zipfile.ZipFile(huge, "w") as z:
+        z.writestr("observations.npy", buf.getvalue())
+    with pytest.raises(IlflowError, match=r"huge\.npz: member 'observations.npy' declares \(4294967296, 4294967296\)"):
+        read_npz(huge)
 
 
 # ── item 10: a full disk while writing safetensors ─────────────────────

@@ -24,6 +24,7 @@ hold a real 6 GB array), before numpy allocates anything.
 
 from __future__ import annotations
 
+import math
 import zipfile
 from pathlib import Path
 
@@ -108,16 +109,17 @@ def _check_npz_sizes(src: Path, max_bytes: int) -> None:
         with zipfile.ZipFile(src) as archive:
             for info in archive.infolist():
                 with archive.open(info) as f:
-                    declared = None
-                    if info.filename.endswith(".npy"):
-                        version = np.lib.format.read_magic(f)
-                        shape, _, dtype = (np.lib.format.read_array_header_1_0(f) if version == (1, 0)
-                                           else np.lib.format.read_array_header_2_0(f))
-                        declared = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize if dtype.itemsize else 0
-                        if total + declared > max_bytes:
-                            raise IlflowError(f"{src}: member {info.filename!r} declares {shape} {dtype} "
-                                              f"({declared / 2**30:.1f} GiB), over the {max_bytes}-byte cap on what "
-                                              "an archive may decompress to; pass --max-bytes to raise it")
+                    if not info.filename.endswith(".npy"):  # numpy would hand it back as raw bytes
+                        raise IlflowError(f"{src}: member {info.filename!r} is not a .npy array; an .npz holds "
+                                          "only .npy members (np.savez writes them)")
+                    version = np.lib.format.read_magic(f)
+                    shape, _, dtype = (np.lib.format.read_array_header_1_0(f) if version == (1, 0)
+                                       else np.lib.format.read_array_header_2_0(f))
+                    declared = math.prod(int(n) for n in shape) * dtype.itemsize  # exact: no int64 overflow
+                    if total + declared > max_bytes:
+                        raise IlflowError(f"{src}: member {info.filename!r} declares {shape} {dtype} "
+                                          f"({declared / 2**30:.1f} GiB), over the {max_bytes}-byte cap on what "
+                                          "an archive may decompress to; pass --max-bytes to raise it")
                     held = 0
                     while chunk := f.read(_CHUNK):
                         held += len(chunk)
@@ -125,7 +127,7 @@ def _check_npz_sizes(src: Path, max_bytes: int) -> None:
                             raise IlflowError(f"{src}: member {info.filename!r} decompresses past the {max_bytes}-byte "
                                               "cap on what an archive may decompress to; pass --max-bytes to raise it")
                 total += held
-                if declared is not None and declared > held:
+                if declared > held:
                     raise IlflowError(f"{src}: member {info.filename!r} declares {shape} {dtype} "
                                       f"({declared / 2**30:.1f} GiB) but holds {held} bytes; corrupt or hostile archive")
     except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:
@@ -139,8 +141,10 @@ def read_npz(src: Path, *, max_bytes: int = MAX_BYTES) -> list[Episode]:
     try:
         with np.load(src, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-    except ValueError as e:
-        raise IlflowError(f"{src}: holds pickled objects, which are never loaded ({e})") from e
+    except ValueError as e:  # numpy refuses an object array with "Object arrays cannot be loaded ..."
+        if "allow_pickle" in str(e) or "Object arrays" in str(e):
+            raise IlflowError(f"{src}: holds pickled objects, which are never loaded ({e})") from e
+        raise IlflowError(f"{src}: not a readable .npz archive ({' '.join(str(e).split())[:200]})") from e
     except (zipfile.BadZipFile, OSError, EOFError) as e:
         raise IlflowError(f"{src}: not a readable .npz archive (corrupt or truncated): {e}") from e
     unknown = sorted(set(arrays) - _NPZ_KEYS)
