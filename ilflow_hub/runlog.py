@@ -395,15 +395,19 @@ class RunDir:
         """Cut the log and the snapshots back to env step ``step``; return the events kept."""
         self._tb_from = step + 1  # TensorBoard events past it are purged when the writer opens
         kept = trim_metrics(self.metrics, step)
-        if self.snapshots.is_dir():
-            for p in self.snapshots.glob("step_*"):
-                if int(p.name.removeprefix("step_")) > step:
-                    shutil.rmtree(p)
+        for at, p in self._snapshots():
+            if at > step:
+                shutil.rmtree(p)
         return kept
 
     def snapshot_steps(self) -> list[int]:
-        return sorted(int(p.name.removeprefix("step_")) for p in self.snapshots.glob("step_*")) \
-            if self.snapshots.is_dir() else []
+        return sorted(at for at, _ in self._snapshots())
+
+    def _snapshots(self) -> list[tuple[int, Path]]:
+        """The run's own ``snapshots/step_N`` folders (a folder the user put there, named otherwise, is left alone)."""
+        if not self.snapshots.is_dir():
+            return []
+        return [(int(p.name[5:]), p) for p in self.snapshots.glob("step_*") if p.name[5:].isdigit() and p.is_dir()]
 
     def log(self, event: dict) -> None:
         """Append one event to ``metrics.jsonl`` (and its scalars to ``tensorboard/`` when on)."""
