@@ -93,3 +93,44 @@ def test_a_baseline_policy_names_its_local_demos_by_folder_name(pendulum_reward,
 ])
 def test_published_pins(pin, expected):
     assert published(pin) == expected
+
+
+@pytest.mark.slow
+def test_a_push_of_an_older_artifact_takes_its_local_paths_out(pendulum_reward, hub_server, hub_env, tmp_path):
+    """Artifacts saved before sources were recorded by name hold their user's paths: a push uploads
+    their configs with the paths taken out, and leaves the folders as they are."""
+    import subprocess
+    import sys
+
+    from ilflow_hub.imitation.train import train_policy
+
+    reward = tmp_path / "reward"
+    shutil.copytree(pendulum_reward / "reward", reward)
+    config = json.loads((reward / "ilflow_reward.json").read_text())
+    secret = "/home/alice/secret-project/demos"
+    config["dataset"] = {k: v for k, v in config["dataset"].items() if k not in ("local", "states_sha256")}
+    config["dataset"]["source"] = secret  # as the reward of an older version recorded it
+    (reward / "ilflow_reward.json").write_text(json.dumps(config, indent=2))
+    run = tmp_path / "run"
+    train_policy(str(reward), ENV, 200, run, eval_every=200, eval_episodes=1, config=tiny_sac())
+    policy_config = json.loads((run / "policy" / "config.json").read_text())
+    policy_config["training"]["reward"] = {"ref": "/home/alice/secret-project/reward", "commit": None,
+                                           "path": "../reward"}  # as an older version saved it
+    (run / "policy" / "config.json").write_text(json.dumps(policy_config, indent=2))
+    before = {p: p.read_bytes() for p in (reward / "ilflow_reward.json", run / "policy" / "config.json")}
+
+    def ilflow(*args):
+        proc = subprocess.run([sys.executable, "-m", "ilflow_hub.cli.main", *args], cwd=tmp_path, env=hub_env,
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+
+    ilflow("reward", "push", "alice/old-flow", "reward")
+    ilflow("policy", "push", "alice/old-policy", str(run / "policy"))
+    ilflow("reward", "pull", "alice/old-flow", "--local-dir", "pulled-reward")
+    ilflow("policy", "pull", "alice/old-policy", "--local-dir", "pulled-policy")
+    for folder in (tmp_path / "pulled-reward", tmp_path / "pulled-policy"):
+        assert "secret-project" not in pushable_text(folder), folder
+    assert json.loads((tmp_path / "pulled-reward" / "ilflow_reward.json").read_text())["dataset"]["source"] == "demos"
+    pin = json.loads((tmp_path / "pulled-policy" / "config.json").read_text())["training"]["reward"]
+    assert pin == {"ref": "reward", "commit": None, "local": True}
+    assert all(p.read_bytes() == data for p, data in before.items())  # the local folders are as they were

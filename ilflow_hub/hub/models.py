@@ -107,6 +107,7 @@ def push_model(
     private: bool = False,
     commit_message: str | None = None,
     card: str | None = None,
+    replace: dict[str, bytes] | None = None,
 ) -> Pushed:
     """Upload the model ``folder`` to the Hub repo ``repo_id`` (created if missing).
 
@@ -118,6 +119,8 @@ def push_model(
         commit_message: defaults to "Upload <folder name> with ilflow-hub".
         card: the ``README.md`` to upload in place of the folder's own (the folder is not
             changed), e.g. a model card that names ``repo_id``; None uploads the folder's.
+        replace: other top-level files to upload with these contents instead of the folder's
+            (the folder is not changed), e.g. a config with a local path taken out.
 
     Only the artifact's known files are uploaded: the top-level ``*.safetensors``,
     ``*.json``, ``*.md`` and ``*.png`` (:data:`~ilflow_hub.hub.upload.MODEL_FILE_PATTERNS`,
@@ -143,9 +146,11 @@ def push_model(
     from huggingface_hub import CommitOperationAdd, HfApi
 
     operations = [CommitOperationAdd(path_in_repo=f, path_or_fileobj=str(folder / f)) for f in uploaded
-                  if not (card is not None and f == CARD_FILE)]
+                  if not (card is not None and f == CARD_FILE) and f not in (replace or {})]
     if card is not None:
         operations.append(CommitOperationAdd(path_in_repo=CARD_FILE, path_or_fileobj=card.encode()))
+    operations += [CommitOperationAdd(path_in_repo=f, path_or_fileobj=data) for f, data in (replace or {}).items()
+                   if f in uploaded]
     api = HfApi()
     with hub_errors(repo_id, kind="model", revision=revision, pushing=True):
         if is_offline():

@@ -7,6 +7,7 @@ value ``"mean +/- std"``), so the Hub shows the policy's deterministic return.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 
 def policy_card_text(config: dict, hub_ref: str | None = None) -> str:
@@ -115,4 +116,29 @@ def push_policy(policy, repo_id: str, *, revision: str | None = None, private: b
 
     hub_ref = repo_id if revision in (None, "main") else f"{repo_id}@{revision}"
     return push_model(policy.path, repo_id, revision=revision, private=private,
-                      card=policy_card_text(policy.config, hub_ref))
+                      card=policy_card_text(_published_config(policy.config), hub_ref),
+                      replace=_without_local_paths(policy))
+
+
+def _published_config(config: dict) -> dict:
+    """The policy's config with its training's local sources named by folder (policies saved before
+    they were: their reward's or demos' path), as a push uploads it."""
+    from ilflow_hub.hub.ref import published
+
+    training = dict(config.get("training") or {})
+    for key in ("reward", "demos"):
+        pin = training.get(key)
+        if isinstance(pin, dict) and pin.get("ref") and pin.get("repo_id") is None and "local" not in pin:
+            training[key] = published(pin)
+    return {**config, "training": training} if training else config
+
+
+def _without_local_paths(policy) -> dict[str, bytes]:
+    """``config.json`` as a push uploads it: the file on disk, its training's local sources by name."""
+    from ilflow_hub.safeload import CONFIG_FILE
+
+    on_disk = json.loads((Path(policy.path) / CONFIG_FILE).read_text())
+    published = _published_config(on_disk)
+    if published == on_disk:
+        return {}
+    return {CONFIG_FILE: (json.dumps(published, indent=2) + "\n").encode()}

@@ -260,4 +260,21 @@ def push_reward(folder: str | Path, repo_id: str, *, revision: str | None = None
 
     model = FlowRewardModel.from_pretrained(folder)
     hub_ref = repo_id if revision in (None, "main") else f"{repo_id}@{revision}"
-    return push_model(folder, repo_id, revision=revision, private=private, card=card_text(model, hub_ref))
+    return push_model(folder, repo_id, revision=revision, private=private, card=card_text(model, hub_ref),
+                      replace=_without_local_paths(Path(folder)))
+
+
+def _without_local_paths(folder: Path) -> dict[str, bytes]:
+    """``ilflow_reward.json`` as a push uploads it, where a reward fitted before local datasets were
+    recorded by name still holds the dataset's path (a reward of this version: nothing to change)."""
+    from ilflow_hub.reward.model import CONFIG_FILE
+
+    path = folder / CONFIG_FILE
+    if not path.is_file():
+        return {}
+    config = json.loads(path.read_text())
+    ds = config.get("dataset") or {}
+    if ds.get("commit") or "local" in ds or not ds.get("source"):
+        return {}
+    config["dataset"] = {**ds, "source": local_name(ds["source"]), "local": True}
+    return {CONFIG_FILE: (json.dumps(config, indent=2) + "\n").encode()}
