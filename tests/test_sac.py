@@ -211,17 +211,26 @@ def test_resume_mid_episode_continues_bit_exactly(tmp_path, reward_fn):
     """Checkpoint mid-episode, rebuild from the files alone, finish: same bits as one run."""
     total, k = 260, 137
     config = TINY.replace(label_every=30)
-    reference = Trainer(pendulum, config, seed=7, num_envs=2, reward_fn=reward_fn)
-    reference.train(total, checkpoint_dir=tmp_path / "reference")
-    first = Trainer(pendulum, config, seed=7, num_envs=2, reward_fn=reward_fn)
-    first.train(k, checkpoint_dir=tmp_path / "resumed")
+    events = {"reference": [], "resumed": []}
+
+    def logged(into):  # the "train" events' averages (not their wall-clock rates)
+        return lambda e: e.get("kind") == "train" and into.append({k: v for k, v in e.items()
+                                                                   if k != "env_steps_per_s"})
+
+    reference = Trainer(pendulum, config, seed=7, num_envs=2, reward_fn=reward_fn, log_every=50)
+    reference.train(total, checkpoint_dir=tmp_path / "reference", callback=logged(events["reference"]))
+    first = Trainer(pendulum, config, seed=7, num_envs=2, reward_fn=reward_fn, log_every=50)
+    first.train(k, checkpoint_dir=tmp_path / "resumed", callback=logged(events["resumed"]))
     del first
     resumed = Trainer.resume(tmp_path / "resumed", pendulum, reward_fn=reward_fn)
+    resumed.log_every = 50
     assert resumed.env_steps == k + 1 and resumed.ep_start.tolist() != [k + 1] * 2
-    resumed.train(total, checkpoint_dir=tmp_path / "resumed")
+    resumed.train(total, checkpoint_dir=tmp_path / "resumed", callback=logged(events["resumed"]))
     ref, got = _all_tensors(tmp_path / "reference"), _all_tensors(tmp_path / "resumed")
     assert ref.keys() == got.keys()
     assert [k for k in ref if not torch.equal(ref[k], got[k])] == []
+    # the checkpoint (at 138, between two log points) carried the open interval: the same averages
+    assert events["resumed"] == events["reference"] and len(events["reference"]) >= 4
 
 
 @pytest.mark.slow

@@ -55,6 +55,8 @@ STATE_SCHEMA = {
         "ep_start": {"type": "array", "items": _COUNT},
         "ep_return": {"type": "array", "items": {"type": "number"}},
         "timers": {"type": "object", "additionalProperties": {"type": "number"}},
+        "log_interval": {"type": "object", "required": ["updates", "env_steps", "step_s"],
+                         "properties": {"updates": _COUNT, "env_steps": _COUNT, "step_s": {"type": "number"}}},
         "agent": {"type": "object"},
         "buffer": {"type": "object"},
         "device": {"type": "string", "minLength": 1},  # absent before devices: the CPU
@@ -68,6 +70,8 @@ def save_checkpoint(trainer, directory: str | Path) -> Path:
     buffer_tensors, buffer_meta = trainer.buffer.state_dict()
     tensors.update(buffer_tensors)
     tensors["rng.generator"] = trainer.generator.get_state()  # a CPU tensor for either kind of generator
+    # the open log interval: a resumed run's next "train" event averages what an uninterrupted one's does
+    tensors["log.update_sums"] = trainer._update_sums.detach().cpu()
     meta = {
         "format": CHECKPOINT_FORMAT,
         "format_version": CHECKPOINT_VERSION,
@@ -85,6 +89,7 @@ def save_checkpoint(trainer, directory: str | Path) -> Path:
         "ep_start": trainer.ep_start.tolist(),
         "ep_return": trainer.ep_return.tolist(),
         "timers": trainer.timers,
+        "log_interval": dict(trainer._interval),
         "agent": agent_meta,
         "buffer": buffer_meta,
         "device": str(trainer.device),
@@ -147,6 +152,13 @@ def resume_trainer(cls, directory: str | Path, make_env: Callable[[], gym.Env], 
     trainer.ep_start = np.array(meta["ep_start"], dtype=np.int64)
     trainer.ep_return = np.array(meta["ep_return"], dtype=np.float64)
     trainer.timers = dict(meta["timers"])
+    sums = tensors.get("log.update_sums")
+    if sums is not None and sums.shape == trainer._update_sums.shape and "log_interval" in meta:
+        # (absent in checkpoints from before it was kept: the first interval after the resume starts empty)
+        trainer._update_sums = tensors["log.update_sums"].to(trainer.device)
+        trainer._interval = {"updates": int(meta["log_interval"]["updates"]),
+                             "env_steps": int(meta["log_interval"]["env_steps"]),
+                             "step_s": float(meta["log_interval"]["step_s"])}
     trainer.obs = np.stack([_replay_episode(trainer, j) for j in range(trainer.num_envs)]).astype(trainer.obs.dtype)
     return trainer
 
