@@ -181,6 +181,19 @@ def atomic_dir(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    try:
+        _fsync_tree(tmp)  # on disk before it is published: a power loss leaves the old output or the new, whole
+    except OSError as e:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise IlflowError(f"{what} {path}: could not be written ({e})") from e
+    try:
+        _publish(tmp, path)
+    finally:
+        _fsync_dir(path.parent)
+
+
+def _publish(tmp: Path, path: Path) -> None:
+    """Rename the finished ``tmp`` to ``path``, replacing what is there."""
     if path.exists() or path.is_symlink():
         if _exchange(tmp, path):  # one step: the old output is now at tmp
             _remove(tmp)
@@ -191,6 +204,34 @@ def atomic_dir(
         _remove(old)
     else:
         os.replace(tmp, path)
+
+
+def _fsync_tree(root: Path) -> None:
+    """fsync every regular file under ``root`` and every directory (links are not followed)."""
+    for folder, _, files in os.walk(root):
+        for name in files:
+            file = Path(folder, name)
+            if file.is_file() and not file.is_symlink():
+                fd = os.open(file, os.O_RDONLY)
+                try:
+                    os.fsync(fd)
+                finally:
+                    os.close(fd)
+        _fsync_dir(Path(folder))
+
+
+def _fsync_dir(folder: Path) -> None:
+    """fsync a directory's entries (where the OS allows opening one)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 _RENAME_EXCHANGE = 2  # linux/fs.h
