@@ -506,3 +506,19 @@ def test_a_run_can_act_with_an_average_of_its_actor(reward_dir, tmp_path):
         train_policy(str(reward_dir), ENV, 300, tmp_path / "custom", act_with="ema-0.001", config=small_config(),
                      **kwargs)
     assert not (tmp_path / "custom").exists()  # refused before anything is written
+
+
+def test_a_run_labelled_before_the_cap_is_not_resumed_with_mixed_labels(reward_dir, tmp_path):
+    """A run an earlier version trained (no `training_reward` in run.json) labelled its buffer
+    without the cap: resuming it with a capped shaping would mix two rewards in one buffer."""
+    from ilflow_hub.imitation import train_policy
+
+    run = tmp_path / "run"
+    train_policy(str(reward_dir), ENV, 200, run, eval_every=200, eval_episodes=1, config=small_config(),
+                 learning_starts=50, tensorboard=False)
+    written = json.loads((run / "run.json").read_text())
+    assert written["shaping"]["cap"] is not None and written["training_reward"]["cap"] is True
+    del written["training_reward"]
+    (run / "run.json").write_text(json.dumps(written))
+    with pytest.raises(IlflowError, match="labelled before the reward's cap"):
+        train_policy(None, None, 400, run, resume=True)

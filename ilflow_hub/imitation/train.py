@@ -153,6 +153,10 @@ def _create_or_resume(files: RunFiles, config: PolicyRunConfig, resume: bool) ->
         run = files.read_run()
         files.refuse_fewer_steps(config.steps)
         _refuse_conflicts(files, run, config)
+        if run.training_reward is None and run.shaping.cap is not None:
+            raise IlflowError(f"{files.root}: its replay buffer was labelled before the reward's cap (by an earlier "
+                              "version); a resume would label new transitions capped beside old ones uncapped: start "
+                              "a new --out")
         run = run.replace(steps=config.steps, buffer_size=grown_buffer(run.buffer_size, config.buffer_size))
         if run.buffer_size is not None and (config.buffer_size is not None or config.device != run.device):
             # the env alone tells the widths: the reward is loaded once, later
