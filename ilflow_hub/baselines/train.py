@@ -217,16 +217,16 @@ def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, r
         if pace is not None and run["method"] != "firl-fkl":
             raise IlflowError(f"--pace: only firl-fkl has a pace, and {run_dir.root} is a {run['method']} run")
         run_dir.refuse_conflicts([("--pace", pace, _pace_of(run))])
-        pinned = f"{run['demos'].get('repo_id')}@{run['demos'].get('commit')}"  # as the bench names a Hub cell's demos
-        if demos_ref is not None and demos_ref not in (run["demos"]["ref"], run["demos"].get("repo_id"), pinned):
+        # the run's demos: a local path, or a Hub id at its pinned commit (as the bench names a Hub cell's)
+        ref = run["demos"]["ref"] if run["demos"].get("repo_id") is None else \
+            f"{run['demos']['repo_id']}@{run['demos']['commit']}"
+        if demos_ref is not None and demos_ref not in (run["demos"]["ref"], run["demos"].get("repo_id"), ref):
             raise IlflowError(f"{run_dir.root}: --dataset {demos_ref} is not the run's demos ({run['demos']['ref']}); "
                               "a resume keeps them (leave --dataset out, or start a new --out)")
         if sac is not None or learner is not None:
             raise IlflowError(f"{run_dir.root}: a resume keeps the run's SAC and learner configs; do not pass one")
         run.update(steps=steps, buffer_size=grown_buffer(run["buffer_size"], buffer_size),
                    eval_every=eval_every or run["eval_every"])
-        ref = run["demos"]["ref"] if run["demos"].get("repo_id") is None else \
-            f"{run['demos']['repo_id']}@{run['demos']['commit']}"
         demos = _first_episodes(load_demos(ref), run["demos"]["episodes"], ref)
         make = lambda: _make_env(run["env_id"])  # noqa: E731
         config = learner_type(run["method"]).config_type.from_dict(run["learner"])

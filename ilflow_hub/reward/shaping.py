@@ -343,9 +343,7 @@ class RewardShaping:
             log_prob = np.where(np.isnan(log_prob), self.floor, log_prob)
         elif log_prob != log_prob:
             log_prob = self.floor
-        if self.cap is not None:
-            log_prob = log_prob.clamp(max=self.cap) if hasattr(log_prob, "clamp") else np.minimum(log_prob, self.cap)
-        return absorbing_reward(log_prob, self.floor, self.scale)
+        return absorbing_reward(self._capped(log_prob), self.floor, self.scale)
 
     def episode_return(self, log_probs: np.ndarray, horizon: int) -> float:
         """Learned return of one episode over the full horizon (absorbing after the end).
@@ -429,8 +427,12 @@ class LearnedReward:
         return cls(model, shaping, shaping.form)
 
     def check_h(self, h: float, option: str = "h") -> float:
-        """``h`` as a fixed noise level to score at: refused unless 0 for a form without the
-        h-action (it is scored at h = 0, as policy training scores it)."""
+        """``h`` as a fixed noise level to score at: refused outside [0, h_max] (the levels the flow
+        was trained on), and unless 0 for a form without the h-action (it is scored at h = 0, as
+        policy training scores it)."""
+        if not 0.0 <= h <= self.model.h_max:
+            raise IlflowError(f"{option} = {h:g} is outside [0, {self.model.h_max:g}], the noise levels the flow "
+                              "was trained on")
         if h and not self.shaping.h_action:
             raise IlflowError(f"{option} {h:g}: the form {self.form} is scored at h = 0 (only a form with the "
                               f"h-action, such as {PAPER}, reads h); choose the form {PAPER}{_spelled(option)}, or "

@@ -88,9 +88,6 @@ class _Scorer:
             raise IlflowError(f"{who}: h='info' reads the h-action's noise level, and the form {self.learned.form} "
                               "has none (it is scored at h = 0); leave h at 0, or choose the form paper")
         if h != "info":
-            if not 0.0 <= h <= model.h_max:
-                raise IlflowError(f"{who}: h = {h:g} is outside [0, {model.h_max:g}], the noise levels the flow "
-                                  "was trained on")
             self.learned.check_h(h, option=f"{who}: h")
         self.h, self.raw, self.num_threads = h, bool(raw), num_threads
 

@@ -155,7 +155,7 @@ def resume_trainer(cls, directory: str | Path, make_env: Callable[[], gym.Env], 
     sums = tensors.get("log.update_sums")
     if sums is not None and sums.shape == trainer._update_sums.shape and "log_interval" in meta:
         # (absent in checkpoints from before it was kept: the first interval after the resume starts empty)
-        trainer._update_sums = tensors["log.update_sums"].to(trainer.device)
+        trainer._update_sums = sums.to(trainer.device)
         trainer._interval = {"updates": int(meta["log_interval"]["updates"]),
                              "env_steps": int(meta["log_interval"]["env_steps"]),
                              "step_s": float(meta["log_interval"]["step_s"])}
