@@ -104,8 +104,9 @@ RevisionOpt = Annotated[str | None, typer.Option("--revision", help="Branch, tag
                                                                     "REPO@revision (both given must agree).")]
 PushRevisionOpt = Annotated[str | None, typer.Option("--revision", help="Branch to commit to (created from main if "
                                                                         "missing); the same as REPO@branch.")]
-LocalDirOpt = Annotated[Path | None, typer.Option("--local-dir", help="Download into this directory, updated in "
-                                                                      "place by later pulls (default: the cache).")]
+LocalDirOpt = Annotated[Path | None, typer.Option("--local-dir", help="Download into this directory (default: the "
+                                                                      "cache); a later pull replaces it with the new "
+                                                                      "revision's files once it succeeds.")]
 PrivateOpt = Annotated[bool, typer.Option("--private", help="Create the Hub repo as private.")]
 MaxBytesOpt = Annotated[int | None, typer.Option("--max-bytes", min=1, help="Refuse an npz archive that decompresses to more "
                                           "than this many bytes in all (default 2000000000: 2 GB).")]

@@ -215,6 +215,55 @@ def test_model_revisions_branches_and_history(hub_server, hub_env, tmp_path):
     assert any("cursor=" in r.path for r in hub_server.requests_since(mark)), "tree listing was not paginated"
 
 
+def test_a_pull_over_an_earlier_one_holds_the_new_revision_only(hub_server, hub_env, tmp_path):
+    """huggingface_hub never deletes in a local dir: a pull of a revision that dropped a file
+    (here the `best/` weights) over an earlier pull kept it, so the folder held two revisions.
+    The files the user added stay, and a failed pull leaves the folder as it was."""
+    from safetensors.numpy import save_file
+
+    v1, v2 = make_model(tmp_path / "v1", scale=1.0), make_model(tmp_path / "v2", scale=2.0)
+    (v1 / "best").mkdir()
+    save_file({"weight": np.ones(4, dtype=np.float32)}, str(v1 / "best" / "model.safetensors"))
+    into = tmp_path / "pulled"
+    out = run_client(
+        """
+        from pathlib import Path
+        from huggingface_hub import HfApi
+        from ilflow_hub.errors import HubError
+        from ilflow_hub.hub import pull_model
+        v1, v2, into = sys.argv[1:]
+        api, repo = HfApi(), "alice/reward-dropped"
+        api.create_repo(repo)
+        old = api.upload_folder(folder_path=v1, repo_id=repo).oid
+        new = api.upload_folder(folder_path=v2, repo_id=repo, delete_patterns=["*"]).oid  # v2 replaces v1
+
+        def files():
+            return sorted(p.relative_to(into).as_posix() for p in Path(into).rglob("*")
+                          if p.is_file() and ".cache" not in p.parts)
+        first = pull_model(f"{repo}@{old}", local_dir=into)
+        listed = [files()]
+        (Path(into) / "notes.txt").write_text("mine")
+        second = pull_model(repo, local_dir=into)
+        listed.append(files())
+        try:
+            pull_model(f"{repo}@no-such-branch", local_dir=into)
+        except HubError as e:
+            failed = str(e)
+        listed.append(files())
+        print(json.dumps(dict(old=old, new=new, commits=[first.commit, second.commit], listed=listed, failed=failed,
+                              path=str(second.path))))
+        """,
+        hub_env, tmp_path, str(v1), str(v2), str(into),
+    )
+    assert out["commits"] == [out["old"], out["new"]] and out["path"] == str(into)
+    assert out["listed"][0] == ["README.md", "best/model.safetensors", "config.json", "model.safetensors"]
+    assert out["listed"][1] == out["listed"][2] == ["README.md", "config.json", "model.safetensors", "notes.txt"]
+    assert not (into / "best").exists() and not (into / ".cache/huggingface/download/best").exists()
+    assert (into / "model.safetensors").read_bytes() == (v2 / "model.safetensors").read_bytes()
+    assert "has no revision 'no-such-branch'" in out["failed"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pulled", "v1", "v2"], "a staged copy was left behind"
+
+
 def test_unknown_repo_and_revision_are_one_line_errors(hub_server, hub_env, tmp_path):
     folder = make_model(tmp_path / "model")
     out = run_client(
@@ -401,6 +450,38 @@ def test_dataset_round_trip_with_lerobot_push_and_loader(hub_server, hub_env, tm
         "Hub dataset alice/never-pulled@v3.0 is not in the local cache and the network is off (HF_HUB_OFFLINE=1); "
         "pull it once online"
     )
+
+
+@pytest.mark.slow
+def test_a_dataset_pull_over_an_earlier_one_serves_the_new_revision_only(hub_server, hub_env, tmp_path):
+    """LeRobot's loader reads every data/*/*.parquet under the root: a parquet file that a newer
+    revision dropped, left by an earlier pull into the same root, was served as frames."""
+    repo = "alice/demos-dropped"
+    out = run_client(
+        MAKE_AND_PUSH_DATASET + READ_PULLED + textwrap.dedent("""
+        from huggingface_hub import HfApi
+        api, into = HfApi(), sys.argv[4]
+        extra = "data/chunk-000/file-001.parquet"
+        grown = api.upload_file(path_or_fileobj=(root / "data/chunk-000/file-000.parquet").read_bytes(),
+                                path_in_repo=extra, repo_id=repo, repo_type="dataset").oid
+        shrunk = api.delete_file(extra, repo_id=repo, repo_type="dataset").oid
+        rows = lambda pulled: LeRobotDataset(repo, root=pulled.path).hf_dataset.num_rows
+        before = rows(pull_dataset(f"{repo}@{grown}", root=into))
+        pulled = pull_dataset(f"{repo}@{shrunk}", root=into)
+        after = dict(read(pulled), rows=rows(pulled))
+        print(json.dumps(dict(shrunk=shrunk, before=before, after=after,
+                              parquet=sorted(p.relative_to(into).as_posix() for p in Path(into).rglob("*.parquet")
+                                             if ".cache" not in p.parts))))
+        """),
+        hub_env, tmp_path, str(tmp_path / "made"), repo, json.dumps(DATASET_STATES.tolist()), str(tmp_path / "pulled"),
+    )
+    expected = DATASET_STATES.reshape(-1, 3)
+    assert out["before"] == 2 * len(expected)  # the grown revision really loads the extra file's rows
+    assert out["after"]["rows"] == len(expected)
+    assert out["after"]["commit"] == out["shrunk"] and out["after"]["path"] == str(tmp_path / "pulled")
+    np.testing.assert_array_equal(np.asarray(out["after"]["states"], dtype=np.float32), expected)
+    assert out["parquet"] == ["data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet",
+                             "meta/tasks.parquet"]
 
 
 # ── nothing leaks to the public Hub ───────────────────────────────────

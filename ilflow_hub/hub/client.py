@@ -7,6 +7,8 @@ helpers ask it (never the environment) so they agree with what the client does.
 from __future__ import annotations
 
 import contextlib
+import os
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -110,6 +112,67 @@ def check_local_dir(root: Path | None, filename: str, *, what: str) -> None:
         raise IlflowError(f"{root}: exists and is not a directory; choose another directory to pull into")
     if root is not None and root.is_dir() and any(root.iterdir()) and local_dir_commit(root, filename) is None:
         raise IlflowError(f"{root}: exists and is not an earlier pull of a Hub {what}; choose another directory")
+
+
+@contextlib.contextmanager
+def staged_pull(root: Path | None, *, what: str) -> Iterator[Path | None]:
+    """Pull into a copy of ``root`` that replaces it only when the block succeeds.
+
+    ``huggingface_hub`` updates a local dir in place: a pull that fails half-way (a dropped
+    connection, a full disk) would leave files of two revisions under one download record.
+    The copy keeps the files' times, so the client still skips the files that did not change.
+    A ``root`` that is a link to a folder stays a link; the folder it names is replaced.
+    Yields None (nothing to stage) when ``root`` is None.
+    """
+    if root is None:
+        yield None
+        return
+    from ilflow_hub.atomic import atomic_dir
+
+    real = Path(os.path.realpath(root))
+    with atomic_dir(real, overwrite=True, what=f"{what} pull into", create=False) as tmp:
+        if real.is_dir():
+            shutil.copytree(real, tmp, symlinks=True)
+        else:
+            tmp.mkdir()
+        yield tmp
+
+
+def prune_stale(root: Path, keep: set[str]) -> list[str]:
+    """Remove from the local dir ``root`` the files an earlier pull put there that are not in
+    ``keep`` (the repo files the pull at hand downloads); their names, sorted.
+
+    ``huggingface_hub`` never deletes in a local dir, so pulling a newer revision over an
+    older one kept the files the newer one dropped: LeRobot's loader, which reads every
+    ``data/*/*.parquet``, then served another revision's frames. Only files with a download
+    record are touched: whatever the user put into the folder stays.
+    """
+    records = root / ".cache" / "huggingface" / "download"
+    if not records.is_dir() or records.is_symlink():
+        return []
+    removed = []
+    for record in sorted(records.rglob("*.metadata")):
+        name = record.relative_to(records).as_posix().removesuffix(".metadata")
+        if name in keep or record.is_symlink():
+            continue
+        target = root / name
+        if os.path.realpath(target).startswith(os.path.realpath(root) + os.sep) and not target.is_symlink():
+            target.unlink(missing_ok=True)
+            _remove_empty_parents(target.parent, root)
+        record.unlink()
+        record.with_suffix(".lock").unlink(missing_ok=True)
+        _remove_empty_parents(record.parent, records)
+        removed.append(name)
+    return removed
+
+
+def _remove_empty_parents(folder: Path, stop: Path) -> None:
+    while folder != stop and folder.is_relative_to(stop):
+        try:
+            folder.rmdir()
+        except OSError:
+            return  # not empty
+        folder = folder.parent
 
 
 def not_cached(what: str) -> HubError:

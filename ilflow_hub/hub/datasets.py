@@ -7,8 +7,8 @@ resolved to.
 
 from __future__ import annotations
 
+import dataclasses
 import os
-import shutil
 from pathlib import Path
 
 from ilflow_hub.errors import HubError, IlflowError
@@ -22,6 +22,8 @@ from ilflow_hub.hub.client import (
     local_dir_commit,
     local_read,
     not_cached,
+    prune_stale,
+    staged_pull,
 )
 from ilflow_hub.hub.ref import ArtifactRef, Pulled, Pushed, parse_ref, require_hub_id
 from ilflow_hub.hub.upload import check_tree
@@ -33,8 +35,10 @@ def pull_dataset(ref: str | os.PathLike, *, root: str | os.PathLike | None = Non
     Args:
         ref: a local dataset folder (returned as is), or ``user/name[@revision]``; without
             a revision LeRobot's rule applies (the ``v3.0`` tag).
-        root: download into this folder (updated in place on later pulls); if None, into
-            LeRobot's revision-safe cache under ``$HF_LEROBOT_HOME/hub``.
+        root: download into this folder; if None, into LeRobot's revision-safe cache under
+            ``$HF_LEROBOT_HOME/hub``. A later pull replaces the folder whole, and only once it
+            succeeded: files the new revision dropped are gone (LeRobot's loader reads every
+            ``data/*/*.parquet`` it finds), files the user added stay.
 
     Offline (or with the Hub unreachable) the cache, or an earlier pull into ``root``,
     answers; the pulled folder is then the one recorded at that earlier pull.
@@ -47,19 +51,23 @@ def pull_dataset(ref: str | os.PathLike, *, root: str | os.PathLike | None = Non
 
     root = Path(root) if root is not None else None
     check_local_dir(root, "meta/info.json", what="dataset")
-    created = root is not None and not root.exists()
-    try:
-        with hub_errors(ref.repo_id, kind="dataset", revision=ref.revision):
-            if not is_offline():
+    if not is_offline():
+        try:  # the folder changes only if the pull succeeds; the client's errors are one line inside it
+            with staged_pull(root, what="dataset") as into, \
+                    hub_errors(ref.repo_id, kind="dataset", revision=ref.revision):
                 try:
-                    return _pull_online(ref, root)
-                except httpx.TransportError:
-                    pass  # unreachable: fall back on what an earlier pull left
-            return _pull_cached(ref, root)
-    except BaseException:
-        if created:
-            shutil.rmtree(root, ignore_errors=True)
-        raise
+                    pulled = _pull_online(ref, into)
+                except httpx.TransportError as e:
+                    raise _Unreachable from e
+            return pulled if root is None else dataclasses.replace(pulled, path=root)
+        except _Unreachable:
+            pass  # fall back on what an earlier pull left
+    with hub_errors(ref.repo_id, kind="dataset", revision=ref.revision):
+        return _pull_cached(ref, root)
+
+
+class _Unreachable(Exception):
+    """The Hub did not answer during a pull: the staged copy is dropped and the cache answers."""
 
 
 def _load(repo_id: str, **kwargs):
@@ -95,6 +103,10 @@ def _pull_online(ref: ArtifactRef, root: Path | None) -> Pulled:
             ) from e
     # force_cache_sync: a pull fetches the revision's current files even when a copy is
     # on disk (LeRobot would otherwise load any local copy without asking the Hub).
+    if root is not None:  # huggingface_hub never deletes in a local dir: drop what this revision lacks
+        from huggingface_hub import HfApi
+
+        prune_stale(root, set(HfApi().list_repo_files(ref.repo_id, revision=revision, repo_type="dataset")))
     dataset = _load(ref.repo_id, root=root, revision=revision, force_cache_sync=True)
     path = Path(dataset.root)
     return Pulled(path=path, repo_id=ref.repo_id, revision=revision, commit=_commit_of(path, root))

@@ -7,11 +7,10 @@ can carry a pickle, and refuse a repo that has one.
 from __future__ import annotations
 
 import os
-import shutil
 from pathlib import Path
 
 from ilflow_hub.errors import HubError, IlflowError
-from ilflow_hub.hub.client import check_local_dir, hub_errors, is_offline, local_dir_commit
+from ilflow_hub.hub.client import check_local_dir, hub_errors, is_offline, local_dir_commit, prune_stale, staged_pull
 from ilflow_hub.hub.ref import Pulled, Pushed, parse_ref, require_hub_id
 from ilflow_hub.hub.upload import MODEL_FILE_PATTERNS, check_tree, known_files
 from ilflow_hub.pickles import PICKLE_SUFFIXES  # file kinds torch/pickle can run code from (one list)
@@ -31,9 +30,10 @@ def pull_model(ref: str | os.PathLike, *, allow_patterns=DEFAULT_ALLOW_PATTERNS,
     Args:
         ref: a local folder, or ``user/name[@revision]`` on the Hub.
         allow_patterns: glob patterns of the repo files to download.
-        local_dir: download into this folder (``hf download --local-dir``'s layout, updated in
-            place by later pulls); if None, into the Hub cache. A folder that holds files no
-            earlier pull put there is refused.
+        local_dir: download into this folder (``hf download --local-dir``'s layout); if None,
+            into the Hub cache. A later pull replaces the folder whole, and only once it
+            succeeded: files the new revision dropped are gone, files the user added stay. A
+            folder that holds files no earlier pull put there is refused.
 
     A local folder is returned as is. On the Hub the repo's file list is checked first
     and a repo with pickle-capable files is refused; offline (or with the Hub
@@ -45,35 +45,42 @@ def pull_model(ref: str | os.PathLike, *, allow_patterns=DEFAULT_ALLOW_PATTERNS,
 
     local_dir = Path(local_dir).expanduser() if local_dir is not None else None
     check_local_dir(local_dir, "config.json", what="model")
-    created = local_dir is not None and not local_dir.exists()
-    try:
+    if is_offline() and local_dir is not None and local_dir.is_dir():  # what an earlier pull left answers
         path, commit = _download(ref.repo_id, ref.revision, allow_patterns, local_dir)
-    except BaseException:
-        if created:
-            shutil.rmtree(local_dir, ignore_errors=True)
-        raise
-    return Pulled(path=path, repo_id=ref.repo_id, revision=ref.revision, commit=commit)
+    else:
+        with staged_pull(local_dir, what="model") as into:  # the folder changes only if the pull succeeds
+            path, commit = _download(ref.repo_id, ref.revision, allow_patterns, into)
+    return Pulled(path=local_dir if local_dir is not None else path, repo_id=ref.repo_id, revision=ref.revision,
+                  commit=commit)
 
 
 def _download(repo_id: str, revision: str | None, allow_patterns, local_dir: Path | None) -> tuple[Path, str | None]:
     """Check the repo's file list, download the allowed files; ``(folder, commit)``."""
     import httpx
     from huggingface_hub import HfApi, snapshot_download
+    from huggingface_hub.utils import filter_repo_objects
 
+    ignore_patterns = [f"*{s}" for s in PICKLE_SUFFIXES]  # never on disk, whatever the patterns
     with hub_errors(repo_id, kind="model", revision=revision):
+        info = None
         if not is_offline():
             try:
                 info = HfApi().model_info(repo_id, revision=revision)
             except httpx.TransportError:
-                info = None  # unreachable: the cache may still have it
-            if info is not None:
-                _check_file_names(repo_id, [s.rfilename for s in info.siblings or []])
+                pass  # unreachable: the cache may still have it
+        if info is not None:
+            names = [s.rfilename for s in info.siblings or []]
+            _check_file_names(repo_id, names)
+            if local_dir is not None:
+                prune_stale(local_dir, set(filter_repo_objects(names, allow_patterns=list(allow_patterns),
+                                                               ignore_patterns=ignore_patterns)))
+                revision = info.sha or revision  # the files of the commit just listed, even if the branch moves
         path = Path(
             snapshot_download(
                 repo_id,
                 revision=revision,
                 allow_patterns=list(allow_patterns),
-                ignore_patterns=[f"*{s}" for s in PICKLE_SUFFIXES],  # never on disk, whatever the patterns
+                ignore_patterns=ignore_patterns,
                 local_dir=local_dir,
             )
         )

@@ -22,7 +22,7 @@ def resolve(ref: str | os.PathLike, *, kind: Literal["model", "dataset"], root: 
         ref: a local folder, or ``user/name[@revision]`` on the Hub.
         kind: ``model`` (reward models and policies, through ``huggingface_hub``) or
             ``dataset`` (LeRobot datasets, through LeRobot's loader).
-        root: download into this folder (updated in place by later pulls) instead of the
+        root: download into this folder (replaced whole by a later pull) instead of the
             cache (models: the Hub cache; datasets: LeRobot's).
 
     Returns:
