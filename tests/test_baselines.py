@@ -75,6 +75,8 @@ def test_a_resumed_run_equals_an_uninterrupted_one(demos, tmp_path, method, step
         assert meta["pretrained"] and meta["rounds"] == 4 and "reward_learner.clone_opt.0.exp_avg" in a
         assert [e["best"] for e in evals(tmp_path / "whole")] == [True, True, True]  # the latest policy
         assert policy["training"]["algorithm"].startswith("baseline bco: behavioural cloning")
+        assert all(e["reward_share"] == 0 for e in evals(tmp_path / "whole")), "BCO's cloning was timed as a reward"
+        assert whole["time_shares"]["reward_s"] == 0 < whole["time_shares"]["update_s"]
 
 
 @pytest.mark.slow

@@ -204,17 +204,18 @@ class Trainer:
         self.obs = next_obs
 
         if self.env_steps >= cfg.learning_starts:
+            trains_actor = getattr(self.reward_learner, "trains_actor", False)
             if self.reward_learner is not None:
                 t0 = time.perf_counter()
-                self.reward_learner.update(self)
-                self.timers["reward_s"] += time.perf_counter() - t0
+                self.reward_learner.update(self)  # BCO's update is its policy's: it learns no reward
+                self.timers["update_s" if trains_actor else "reward_s"] += time.perf_counter() - t0
             elif self.reward_fn is not None and (
                 self.buffer.unlabeled >= cfg.label_every or self.buffer.labeled < cfg.batch_size
             ):
                 t0 = time.perf_counter()
                 self.buffer.label(self.reward_fn)
                 self.timers["reward_s"] += time.perf_counter() - t0
-            if getattr(self.reward_learner, "trains_actor", False):
+            if trains_actor:
                 return  # it trained the actor itself (BCO): no critic, no SAC update
             t0 = time.perf_counter()
             for _ in range(n * cfg.updates_per_step):
