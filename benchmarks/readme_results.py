@@ -29,9 +29,9 @@ def section() -> str:
              f"`ilflow bench benchmarks/protocols/table1-cpu.toml` ({done} of its {planned} trials finished so far; "
              "rerunning the command with `--out benchmarks/results/table1-cpu` runs the rest): normalized true "
              "return, IQM over seeds with 95% stratified-bootstrap CIs. `final`: the mean of the last 3 "
-             "evaluations; `best`: the policy `best/` selected by the learned return (by the env return for "
-             "`sac-env`, SAC on the env reward with the same preset: the ceiling; the latest for `bco`, which learns "
-             "no reward). The paper's column is its "
+             "evaluations; `best`: the policy `best/` selected by the learned return (the latest for `bco`, which "
+             "learns no reward; for `sac-env`, a standard SAC on the env reward with the same preset and budget, "
+             "picked by env return and scored on other seeds). One seed has no CI. The paper's column is its "
              "return over its own expert's. Per trial and more: "
              "[`bench.md`](benchmarks/results/table1-cpu/bench.md).", "",
              *headline(report), END]

@@ -188,6 +188,10 @@ def test_smoke_protocol_runs_end_to_end_on_local_ray(smoke):
         if t["method"] == "sac-env":
             assert (learner["trainer"], learner["gamma"], learner["finite_horizon"]) == ("expert train", 0.99, False)
             assert t["best"]["held_out"]["episodes"] >= 10 and t["best"]["held_out"]["normalized"] is not None
+            # picked on the evaluation's seeds by their env return: scored on the others
+            assert t["best"]["normalized"] == t["best"]["held_out"]["normalized"]
+            assert t["best"]["at_selection"]["normalized"] == next(
+                p["normalized"] for p in t["curve"] if p["step"] == t["best"]["step"])
         else:
             assert (learner["trainer"], learner["finite_horizon"], learner["time_feature"]) == \
                 ("policy train", True, True)
@@ -682,6 +686,21 @@ def test_report_compares_contrast_with_every_other_method_and_draws_the_plots(tm
     raw_md = markdown("raw", {**report, "aggregates": aggregate(below + [raw], reps=100), "trials": below + [raw],
                               "plots": {}})
     assert "Finished but not normalized, so in no aggregate" in raw_md and "`Ant-v5/sac-env/seed0`" in raw_md
+    # one seed on an env: no CI, no aggregate over envs that cuts the other env's seeds to one, and no
+    # probability of improvement from one run a side
+    uneven = [r for r in records if not (r["env"] == "Hopper-v5" and r["method"] == "contrast" and r["seed"] > 0)]
+    uneven_agg = aggregate(uneven, reps=100)
+    assert [g["method"] for g in uneven_agg["over_envs"]] == ["sac-env"]
+    assert uneven_agg["over_envs_pending"] == [{"method": "contrast", "demos": 10, "steps": 300, "preset": "cpu",
+                                                "envs": ["Hopper-v5", "Walker2d-v5"],
+                                                "runs": {"Hopper-v5": 1, "Walker2d-v5": 3}}]
+    assert uneven_agg["improvement"] == [] and len(uneven_agg["improvement_pending"]) == 2
+    uneven_md = markdown("uneven", {**report, "aggregates": uneven_agg, "trials": uneven, "plots": {}})
+    assert "| Hopper-v5 | contrast | 10 | 300 | cpu | 1 | 0.47 (1 seed) | 0.70 (1 seed) |" in uneven_md
+    assert ("| all (Hopper-v5, Walker2d-v5) | contrast | 10 | 300 | cpu | Hopper-v5 1, Walker2d-v5 3 | waits for "
+            "as many seeds on every env (≥ 2) |") in uneven_md
+    assert "contrast against sac-env (Hopper-v5 1, Walker2d-v5 3 against Hopper-v5 3, Walker2d-v5 3)" in uneven_md
+    write_plots(uneven_agg, group_runs(uneven), tmp_path / "uneven", reps=100)  # the profile leaves contrast out
 
 
 @pytest.mark.parametrize("args", [("-h",), ("run", "-h")])

@@ -36,7 +36,7 @@ from pathlib import Path
 from ilflow_hub.bench.stats import BOOTSTRAP_REPS
 from ilflow_hub.errors import IlflowError
 
-SAC_ENV = "sac-env"  # expert train's SAC (classic: discounted, infinite-horizon) on the env's reward: the ceiling
+SAC_ENV = "sac-env"  # expert train's SAC (classic: discounted, infinite-horizon) on the env's reward: the reference at the same budget
 REWARD_METHODS = ("contrast", "paper")  # IL-flOw reward forms (policy train --form): ours, and the paper's
 BASELINE_METHODS = ("gaifo", "firl-fkl", "bco")  # baseline train --method: from the demos alone
 FIRL_PACES = ("authors", "short")  # the names of baselines.firl.PACES (without importing torch to read a protocol)

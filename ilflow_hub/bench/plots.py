@@ -85,10 +85,14 @@ def _iqm_plot(aggregates: dict, labels: dict[tuple, str], colors: dict[tuple, st
     _save(fig, path)
 
 
-def _profile_plot(groups: dict[tuple, list[dict]], labels, colors, path: Path, reps: int) -> None:
+def _profile_plot(groups: dict[tuple, list[dict]], labels, colors, path: Path, reps: int) -> bool:
+    """Draw the performance profiles of the methods with as many runs on each of their envs (rliable
+    resamples a ``(runs, envs)`` matrix); False, and nothing drawn, where no method has."""
     plt = _pyplot()
     scores = {key: {which: score_matrix(env_runs, sorted(env_runs), which) for which in WHICH}
-              for key, env_runs in by_env(groups).items()}
+              for key, env_runs in by_env(groups).items() if len({len(rs) for rs in env_runs.values()}) == 1}
+    if not scores:
+        return False
     every = np.concatenate([s[w].ravel() for s in scores.values() for w in WHICH])
     taus = np.linspace(min(0.0, every.min()), max(1.0, every.max()), 101)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
@@ -97,13 +101,14 @@ def _profile_plot(groups: dict[tuple, list[dict]], labels, colors, path: Path, r
             profile = performance_profile(by_which[which], taus, reps)
             ax.plot(taus, profile["fraction"], color=colors[key], label=labels[key])
             ax.fill_between(taus, profile["low"], profile["high"], color=colors[key], alpha=0.2)
-        ax.set_title(f"{which}: every env's runs", fontsize=10)
+        ax.set_title(f"{which}: every env's runs (methods with as many on each)", fontsize=10)
         ax.set_xlabel("normalized score τ")
         ax.set_ylim(-0.02, 1.02)
     axes[0].set_ylabel("fraction of runs with score > τ")
     axes[1].legend(loc="best", fontsize=8)
     fig.tight_layout()
     _save(fig, path)
+    return True
 
 
 def _curves_plot(groups: dict[tuple, list[dict]], labels, colors, path: Path, reps: int) -> None:
@@ -135,7 +140,7 @@ def _curves_plot(groups: dict[tuple, list[dict]], labels, colors, path: Path, re
 def write_plots(aggregates: dict, groups: dict[tuple, list[dict]], out: str | Path,
                 reps: int = BOOTSTRAP_REPS) -> dict[str, str]:
     """Draw :data:`PLOTS` into ``out`` from the report's aggregates and its finished runs grouped
-    by ``(env, method, demos, steps, preset)``; return ``{what: file name}`` (none without runs)."""
+    by ``(env, method, demos, steps, preset)``; return ``{what: file name}`` of those drawn (none without runs)."""
     if not groups:
         return {}
     out = Path(out)
@@ -144,6 +149,9 @@ def write_plots(aggregates: dict, groups: dict[tuple, list[dict]], out: str | Pa
     palette = _pyplot().get_cmap("tab10").colors
     colors = {key: palette[i % len(palette)] for i, key in enumerate(keys)}
     _iqm_plot(aggregates, labels, colors, out / PLOTS["IQM per env and method"])
-    _profile_plot(groups, labels, colors, out / PLOTS["performance profile"], reps)
+    drawn = dict(PLOTS)
+    if not _profile_plot(groups, labels, colors, out / PLOTS["performance profile"], reps):
+        (out / PLOTS["performance profile"]).unlink(missing_ok=True)  # an older report's: it would be stale
+        del drawn["performance profile"]
     _curves_plot(groups, labels, colors, out / PLOTS["learning curves"], reps)
-    return dict(PLOTS)
+    return drawn

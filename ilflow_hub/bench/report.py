@@ -3,7 +3,7 @@
 Per trial: the curve (step, normalized true return, learned return), ``final`` (the mean of
 the last :data:`FINAL_EVALS` evaluations: what the run ends with) beside ``best`` (the
 evaluation of the run's ``best/`` policy, when it was picked: by learned return for IL-flOw,
-what a user can pick without the env's reward; by env return for sac-env, the ceiling), the
+what a user can pick without the env's reward; by env return for sac-env, scored on other seeds), the
 learner (trainer, γ, horizon), the trainer's wall time (summed over resumes) and the data's pins.
 Per (env, method, demos, steps, preset) and over envs: IQM and mean with 95% stratified
 bootstrap CIs over seeds; the probability that ``contrast`` improves on every other method;
@@ -21,8 +21,8 @@ import numpy as np
 from ilflow_hub.atomic import atomic_write_text
 from ilflow_hub.bench.config import BASELINE_METHODS, OURS, SAC_ENV
 from ilflow_hub.bench.planner import Trial, inside
-from ilflow_hub.bench.stats import BOOTSTRAP_REPS, BOOTSTRAP_SEED, by_env, group_runs, interval_estimates, \
-    probability_of_improvement, score_matrix
+from ilflow_hub.bench.stats import BOOTSTRAP_REPS, BOOTSTRAP_SEED, MIN_RUNS, balanced, by_env, group_runs, \
+    interval_estimates, probability_of_improvement, score_matrix
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.hub.ref import published
 from ilflow_hub.jsonfile import read_json
@@ -120,9 +120,11 @@ def trial_record(trial: Trial, out: Path) -> dict:
         data = None
         # expert train re-evaluates best/ at the end on seeds it was not picked on
         final = next((e for e in reversed(metrics) if e.get("kind") == "final"), None)
-        if final is not None:
+        if final is not None:  # picked by env return on the evaluation's seeds, it is scored on others
+            best["at_selection"] = {"return": best["return"], "normalized": best["normalized"]}
             best["held_out"] = {"return": final["return_mean"], "normalized": _normalized(final["return_mean"], norm),
                                 "episodes": final.get("episodes")}
+            best["return"], best["normalized"] = best["held_out"]["return"], best["held_out"]["normalized"]
     else:
         wall = read_json(root / "summary.json", nonfinite_ok=("$",))["wall_s"]
         cell = trial.data.root(out) / "cell.json"
@@ -140,6 +142,7 @@ def trial_record(trial: Trial, out: Path) -> dict:
         "best": best,
         "wall_s": wall,
         "normalization": norm,
+        "demos_return": run.get("expert_return"),  # the demos' mean return (runs that learn from demos)
         "data": data,
     }
     averaged = _averaged_actors(evals, norm)
@@ -176,28 +179,36 @@ def aggregate(records: list[dict], reps: int = BOOTSTRAP_REPS) -> dict:
                 **{which: interval_estimates(np.array([[r[which]["normalized"]] for r in rs]), reps)
                    for which in ("final", "best")}}
                for (env, method, demos, steps, preset), rs in groups.items()]
-    over_envs = []
+    over_envs, pending = [], []
     for (method, demos, steps, preset), envs_runs in by_env(groups).items():
         if len(envs_runs) < 2:
             continue
         envs = sorted(envs_runs)
-        over_envs.append({"method": method, "demos": demos, "steps": steps, "preset": preset, "envs": envs,
-                          "runs_per_env": min(len(rs) for rs in envs_runs.values()),
+        entry = {"method": method, "demos": demos, "steps": steps, "preset": preset, "envs": envs}
+        runs = balanced(envs_runs, envs)
+        if runs is None:
+            pending.append({**entry, "runs": {e: len(envs_runs[e]) for e in envs}})
+            continue
+        over_envs.append({**entry, "runs_per_env": runs,
                           **{which: interval_estimates(score_matrix(envs_runs, envs, which), reps)
                              for which in ("final", "best")}})
-    return {"per_env": per_env, "over_envs": over_envs, "improvement": improvements(groups, reps)}
+    compared, waiting = improvements(groups, reps)
+    return {"per_env": per_env, "over_envs": over_envs, "over_envs_pending": pending,
+            "improvement": compared, "improvement_pending": waiting}
 
 
-def improvements(groups: dict[tuple, list[dict]], reps: int = BOOTSTRAP_REPS) -> list[dict]:
+def improvements(groups: dict[tuple, list[dict]], reps: int = BOOTSTRAP_REPS) -> tuple[list[dict], list[dict]]:
     """P(contrast > Y) for every other method Y of the grid, at the same steps and preset (and
-    demo count, where Y has one): over the envs both ran, for ``final`` and ``best``.
+    demo count, where Y has one): over the envs both ran, for ``final`` and ``best``. Returns the
+    comparisons made, and those that wait for runs (fewer than :data:`MIN_RUNS` or unequal runs
+    per env on a side: a probability from one run a side reads as certainty).
 
     rliable's ``probability_of_improvement``: per env the Mann-Whitney U statistic over every
     pair of runs, ``P(X > Y) + P(X = Y) / 2``, averaged over envs; its CI resamples each method's
     runs within each env independently.
     """
     by_method = by_env(groups)
-    out = []
+    out, waiting = [], []
     for (method, demos, steps, preset), ours in by_method.items():
         if method != OURS:
             continue
@@ -208,13 +219,17 @@ def improvements(groups: dict[tuple, list[dict]], reps: int = BOOTSTRAP_REPS) ->
             if not envs:
                 continue
             entry = {"x": method, "x_demos": demos, "y": other, "y_demos": other_demos, "steps": steps,
-                     "preset": preset, "envs": envs,
-                     "runs": [min(len(ours[e]) for e in envs), min(len(theirs[e]) for e in envs)]}
+                     "preset": preset, "envs": envs}
+            runs = [balanced(ours, envs), balanced(theirs, envs)]
+            if None in runs:
+                waiting.append({**entry, "runs": [{e: len(ours[e]) for e in envs}, {e: len(theirs[e]) for e in envs}]})
+                continue
+            entry["runs"] = runs
             for which in ("final", "best"):
                 entry[which] = probability_of_improvement(score_matrix(ours, envs, which), score_matrix(theirs, envs, which),
                                                           reps)
             out.append(entry)
-    return out
+    return out, waiting
 
 
 def _ratios(per_env: list[dict]) -> dict[tuple, float | None]:
@@ -229,9 +244,16 @@ def _ratios(per_env: list[dict]) -> dict[tuple, float | None]:
     return out
 
 
-def _cell(stat: dict) -> str:
+def _cell(stat: dict, runs: int) -> str:
+    """IQM and its CI; one run has no interval to give (its bootstrap is that run)."""
+    if runs == 1:
+        return f"{stat['iqm']:.2f} (1 seed)"
     lo, hi = stat["iqm_ci"]
     return f"{stat['iqm']:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _counts(runs: dict[str, int]) -> str:
+    return ", ".join(f"{env} {n}" for env, n in runs.items())
 
 
 def _probability(stat: dict) -> str:
@@ -245,7 +267,7 @@ def _gammas(records: list[dict], method: str) -> str:
 
 
 def _methods(records: list[dict]) -> list[str]:
-    """What each method of the report is, read from its runs: so a reader knows what the ceiling is."""
+    """What each method of the report is, read from its runs: so a reader knows what sac-env is."""
     lines = []
     for method in sorted({r["method"] for r in records}):
         gamma = _gammas(records, method)
@@ -255,9 +277,11 @@ def _methods(records: list[dict]) -> list[str]:
                 f"mode on the env's own reward, γ = {gamma}: discounted and infinite-horizon, so a time-limit "
                 "truncation bootstraps from the next state (only a termination stops the bootstrap), with no "
                 "time-to-horizon feature and no h-action. It is not the finite-horizon learner the IL-flOw rows "
-                "use: it is a standard SAC's ceiling at the same budget, warm-up and evaluation seeds, not that "
-                "learner's on the true reward. Its `best` is picked by env return (an oracle's choice); bench.json "
-                "also holds that policy re-evaluated on seeds it was not picked on (`best.held_out`).")
+                "use: it is a standard SAC on the true reward at the same budget, warm-up and evaluation seeds, not "
+                "that learner's on the true reward, and not a ceiling: at 300k steps a standard SAC is still far from "
+                "the expert, and its seeds spread wide (research/baselines.md). Its `best` is picked by env return (an oracle's choice) and scored on "
+                "evaluation seeds it was not picked on (bench.json: `best.held_out`; its score when picked: "
+                "`best.at_selection`).")
         elif method == "bco":
             lines.append(
                 "- `bco`: `ilflow baseline train --method bco`, BCO(α): the same actor, preset, warm-up (its "
@@ -295,7 +319,7 @@ def headline(report: dict) -> list[str]:
         row = paper.OURS_TO_PAPER.get(g["method"])
         theirs = paper.fraction_of_expert(row, g["env"], g["demos"]) if row and g["demos"] else None
         lines.append(f"| {g['env']} | {g['method']} | {'—' if g['demos'] is None else g['demos']} | {g['steps']} | "
-                     f"{len(g['seeds'])} | {_cell(g['final'])} | {_cell(g['best'])} | "
+                     f"{len(g['seeds'])} | {_cell(g['final'], len(g['seeds']))} | {_cell(g['best'], len(g['seeds']))} | "
                      f"{'—' if ratio is None else f'{ratio:.2f}'} | {'—' if theirs is None else f'{theirs:.2f}'} |")
     return lines
 
@@ -313,7 +337,7 @@ def _beside_the_paper(per_env: list[dict]) -> list[str]:
             continue
         env = paper.paper_env(g["env"])
         rows.append(f"| {g['env']} | {g['demos']} | {g['method']} | {g['steps']} | {len(g['seeds'])} | "
-                    f"{_cell(g['final'])} | {row} | {paper.STEPS} | {theirs:.2f} "
+                    f"{_cell(g['final'], len(g['seeds']))} | {row} | {paper.STEPS} | {theirs:.2f} "
                     f"({paper.RETURNS[row][env][paper.DEMOS.index(g['demos'])]:.0f} of {paper.EXPERT[env]:.0f}) |")
     if not rows:
         return []
@@ -345,6 +369,30 @@ def _per_trial(records: list[dict]) -> list[str]:
     return lines
 
 
+def _normalization(records: list[dict]) -> list[str]:
+    """Per env the returns a score is normalized by, beside the demos' own mean return: what a
+    policy that matched the demos exactly would score (the expert's evaluation is deterministic,
+    the demos were not)."""
+    rows = []
+    for env in sorted({r["env"] for r in records}):
+        rs = [r for r in records if r["env"] == env and r.get("normalization")]
+        if not rs or rs[0]["normalization"]["random"] is None:
+            continue
+        norm = rs[0]["normalization"]
+        demos = sorted({round(r["demos_return"], 2) for r in rs if r.get("demos_return") is not None})
+        fmt = lambda v: f"{v:.1f}"  # noqa: E731
+        rows.append(f"| {env} | {fmt(norm['random'])} | {fmt(norm['expert'])} ({norm['source']}) | "
+                    + (" / ".join(fmt(d) for d in demos) if demos else "—") + " | "
+                    + (" / ".join(f"{_normalized(d, norm):.2f}" for d in demos) if demos else "—") + " |")
+    if not rows:
+        return []
+    return ["(return − random) / (expert − random), with the returns below. The demos' mean return, normalized "
+            "alike, is what a policy that matched the demos exactly would score: the targets (0.9) and the "
+            "paper's fraction of its expert compare to the expert's 1.", "",
+            "| env | random | expert | the demos' mean return | the demos, normalized |", "|---|---|---|---|---|",
+            *rows]
+
+
 def markdown(name: str, report: dict) -> str:
     """``bench.md``: one row per group, final beside best, the ratio to sac-env's final, the
     probability of improvement, what each method is and the plots."""
@@ -355,21 +403,26 @@ def markdown(name: str, report: dict) -> str:
              "Normalized true return, (agent − random) / (expert − random); IQM over seeds with 95% stratified "
              f"bootstrap CIs (rliable, {reps} resamples). `final`: the mean of the last {FINAL_EVALS} "
              "evaluations, what the run ends with. `best`: the evaluation of the run's `best/` policy when it was "
-             "picked, by learned return (IL-flOw and the baselines that learn a reward) or by env return (sac-env); "
-             "BCO's is its latest policy. "
+             "picked, by learned return (IL-flOw and the baselines that learn a reward); sac-env's is picked by env "
+             "return and scored on other seeds; BCO's is its latest policy. "
              "`final / sac-env`: the ratio of final IQMs at the same env, steps and preset, where sac-env's is "
-             "above random.", "",
+             "above random. The IQM trims a quarter of the runs on each side: with 3 seeds an env's IQM is their "
+             "mean and its CI spans about their range; over 3 envs × 3 seeds it trims 2 of the 9 on each side.", "",
              "| env | method | demos | steps | preset | seeds | final IQM [95% CI] | best IQM [95% CI] | final / sac-env |",
              "|---|---|---|---|---|---|---|---|---|"]
     for g in agg["per_env"]:
         ratio = ratios[(g["env"], g["method"], g["demos"], g["steps"], g["preset"])]
         lines.append(f"| {g['env']} | {g['method']} | {'—' if g['demos'] is None else g['demos']} | {g['steps']} | "
-                     f"{g['preset']} | {len(g['seeds'])} | {_cell(g['final'])} | {_cell(g['best'])} | "
-                     f"{'—' if ratio is None else f'{ratio:.2f}'} |")
+                     f"{g['preset']} | {len(g['seeds'])} | {_cell(g['final'], len(g['seeds']))} | "
+                     f"{_cell(g['best'], len(g['seeds']))} | {'—' if ratio is None else f'{ratio:.2f}'} |")
     for g in agg["over_envs"]:
         lines.append(f"| all ({', '.join(g['envs'])}) | {g['method']} | {'—' if g['demos'] is None else g['demos']} | "
-                     f"{g['steps']} | {g['preset']} | {g['runs_per_env']} per env | {_cell(g['final'])} | "
-                     f"{_cell(g['best'])} | |")
+                     f"{g['steps']} | {g['preset']} | {g['runs_per_env']} per env | {_cell(g['final'], 2)} | "
+                     f"{_cell(g['best'], 2)} | |")
+    for g in agg.get("over_envs_pending", []):
+        lines.append(f"| all ({', '.join(g['envs'])}) | {g['method']} | {'—' if g['demos'] is None else g['demos']} | "
+                     f"{g['steps']} | {g['preset']} | {_counts(g['runs'])} | waits for as many seeds on every env "
+                     f"(≥ {MIN_RUNS}) | | |")
     if agg["improvement"]:
         lines += ["", "## Probability of improvement", "",
                   "P(X > Y): the chance that a run of X scores above a run of Y on the same env (ties count "
@@ -382,12 +435,22 @@ def markdown(name: str, report: dict) -> str:
             y = p["y"] + ("" if p["y_demos"] is None else f" ({p['y_demos']} demos)")
             lines.append(f"| {x} | {y} | {', '.join(p['envs'])} | {p['steps']} | {p['preset']} | "
                          f"{p['runs'][0]}, {p['runs'][1]} | {_probability(p['final'])} | {_probability(p['best'])} |")
+    waiting = agg.get("improvement_pending", [])
+    if waiting:
+        lines += ([] if agg["improvement"] else ["", "## Probability of improvement"]) + [""]
+        lines.append(f"Not yet compared (each side needs as many runs on every env both ran, at least {MIN_RUNS}; "
+                     "from one run a side the probability reads as certainty): "
+                     + "; ".join(f"{p['x']} against {p['y']} ({_counts(p['runs'][0])} against {_counts(p['runs'][1])})"
+                                 for p in waiting) + ".")
     beside = _beside_the_paper(agg["per_env"])
     if beside:
         lines += ["", "## Beside the paper's Table 1", "", *beside]
     if report["trials"]:
         lines += ["", "## Per trial", "", *_per_trial(report["trials"])]
         lines += ["", "## Methods", "", *_methods(report["trials"])]
+        normalization = _normalization(report["trials"])
+        if normalization:
+            lines += ["", "## Normalization", "", *normalization]
     if report["plots"]:
         lines += ["", "## Plots", ""]
         lines += [f"![{what}]({path})" for what, path in report["plots"].items()]

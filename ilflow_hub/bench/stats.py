@@ -37,11 +37,27 @@ def by_env(groups: dict[tuple, list[dict]]) -> dict[tuple, dict[str, list[dict]]
     return dict(over)
 
 
+MIN_RUNS = 2  # an aggregate over envs, or a probability of improvement, needs this many runs per env and side
+
+
+def balanced(env_runs: dict[str, list[dict]], envs: list[str]) -> int | None:
+    """The runs per env of ``env_runs`` (env → records) over ``envs`` if every env has as many and
+    at least :data:`MIN_RUNS`; None otherwise (rliable's matrices take one count per task, and
+    cutting an env's runs to another's would drop seeds from the estimate)."""
+    counts = {len(env_runs[e]) for e in envs}
+    if len(counts) != 1:
+        return None
+    runs = counts.pop()
+    return runs if runs >= MIN_RUNS else None
+
+
 def score_matrix(env_runs: dict[str, list[dict]], envs: list[str], which: str) -> np.ndarray:
     """``(runs, envs)`` normalized ``which`` (``final`` or ``best``) scores of ``env_runs`` (env →
-    records): as many runs per env as the env with fewest has (its lowest seeds)."""
-    runs = min(len(env_runs[e]) for e in envs)
-    return np.array([[env_runs[e][i][which]["normalized"] for e in envs] for i in range(runs)])
+    records); every env must have as many runs (:func:`balanced`)."""
+    counts = {len(env_runs[e]) for e in envs}
+    if len(counts) != 1:
+        raise ValueError(f"unequal runs per env: {({e: len(env_runs[e]) for e in envs})}")
+    return np.array([[r[which]["normalized"] for r in rs] for rs in (env_runs[e] for e in envs)]).T
 
 
 @contextlib.contextmanager
