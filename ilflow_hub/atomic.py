@@ -188,6 +188,9 @@ def atomic_dir(
         raise IlflowError(f"{what} {path}: could not be written ({e})") from e
     try:
         _publish(tmp, path)
+    except OSError as e:  # e.g. EBUSY: ``path`` is a mount point; what is left at tmp is not the output
+        _remove(tmp)
+        raise IlflowError(f"{what} {path}: could not be published ({e})") from e
     finally:
         _fsync_dir(path.parent)
 
@@ -200,7 +203,11 @@ def _publish(tmp: Path, path: Path) -> None:
             return
         old = path.with_name(f".{path.name}.old-{os.getpid()}")  # a file or a link replaced by a directory too
         os.replace(path, old)  # killed before the next rename: recover_replaced puts it back
-        os.replace(tmp, path)
+        try:
+            os.replace(tmp, path)
+        except OSError:
+            os.replace(old, path)  # the old output back where it was
+            raise
         _remove(old)
     else:
         os.replace(tmp, path)

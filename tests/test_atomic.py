@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from ilflow_hub.atomic import atomic_dir, atomic_write_text
+from ilflow_hub.errors import IlflowError
 
 
 def test_published_files_and_dirs_get_the_umask_mode_not_tempfile_private_ones(tmp_path):
@@ -175,3 +176,29 @@ def test_without_an_atomic_exchange_a_directory_is_replaced_in_two_renames(tmp_p
         with atomic_dir(tmp_path / "out", overwrite=True) as d:
             (d / "x").write_text(value)
     assert (tmp_path / "out" / "x").read_text() == "2" and os.listdir(tmp_path) == ["out"]
+
+
+def test_a_publish_that_fails_leaves_the_old_output_whole_and_no_temporary(tmp_path, monkeypatch):
+    """A destination that cannot be swapped (EBUSY: a mount point) fails in one line; the old
+    output is where it was, and the finished copy does not stay behind as a hidden sibling."""
+    import errno
+
+    import ilflow_hub.atomic as atomic
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "old.txt").write_text("old")
+    real_replace = os.replace
+
+    def replace(src, dst):
+        if Path(dst) == out and not Path(src).name.startswith(".out.old-"):
+            raise OSError(errno.EBUSY, "Device or resource busy")
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(atomic, "_exchange", lambda a, b: False)  # the two-step path, as without renameat2
+    monkeypatch.setattr(atomic.os, "replace", replace)
+    with pytest.raises(IlflowError, match=r"^output .*out: could not be published \(\[Errno 16\]"):
+        with atomic.atomic_dir(out, overwrite=True) as tmp:
+            (tmp / "new.txt").write_text("new")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    assert sorted(p.name for p in out.iterdir()) == ["old.txt"]

@@ -14,6 +14,7 @@ import socket
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -262,6 +263,62 @@ def test_a_pull_over_an_earlier_one_holds_the_new_revision_only(hub_server, hub_
     assert (into / "model.safetensors").read_bytes() == (v2 / "model.safetensors").read_bytes()
     assert "has no revision 'no-such-branch'" in out["failed"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["pulled", "v1", "v2"], "a staged copy was left behind"
+    # offline, the folder answers only for what it holds: main (pulled last), or its commit
+    offline = run_client(
+        """
+        from ilflow_hub.errors import HubError
+        from ilflow_hub.hub import pull_model
+        into, repo, old, new = sys.argv[1:]
+        out = {}
+        for ref in (repo, f"{repo}@main", f"{repo}@{new[:8]}", f"{repo}@{old}", f"{repo}@exp", "alice/other"):
+            try:
+                out[ref] = pull_model(ref, local_dir=into).commit
+            except HubError as e:
+                out[ref] = str(e)
+        print(json.dumps(out))
+        """,
+        {**hub_env, "HF_HUB_OFFLINE": "1"}, tmp_path, str(into), "alice/reward-dropped", out["old"], out["new"],
+    )
+    repo = "alice/reward-dropped"
+    assert offline[repo] == offline[f"{repo}@main"] == offline[f"{repo}@{out['new'][:8]}"] == out["new"]
+    assert offline[f"{repo}@{out['old']}"] == (f"{into}: holds commit {out['new'][:12]}, not {out['old']}; "
+                                               f"pull Hub model {repo}@{out['old']} once online")
+    assert offline[f"{repo}@exp"] == (f"{into}: holds revision 'main' ({out['new'][:12]}), not 'exp'; "
+                                      f"pull Hub model {repo}@exp once online")
+    assert offline["alice/other"] == f"{into}: holds {repo}@{out['new'][:12]}, not Hub model alice/other; pull it once online"
+    # pulled from inside the folder, which cannot be swapped under the shell standing in it: in place
+    inside = run_client(
+        """
+        import os
+        from pathlib import Path
+        from ilflow_hub.hub import pull_model
+        pulled = pull_model(f"alice/reward-dropped@{sys.argv[1]}", local_dir=".")
+        print(json.dumps([pulled.commit, str(pulled.path), os.path.samefile(os.getcwd(), sys.argv[2]),
+                          sorted(p.as_posix() for p in Path(".").rglob("*") if p.is_file() and ".cache" not in p.parts)]))
+        """,
+        hub_env, into, out["old"], str(into),
+    )
+    assert inside == [out["old"], ".", True, out["listed"][0][:1] + ["best/model.safetensors", "config.json",
+                                                                     "model.safetensors", "notes.txt"]]
+
+
+def test_a_pull_whose_files_are_not_all_of_its_commit_is_refused(tmp_path):
+    """huggingface_hub keeps a local file as it is when the Hub does not answer for it mid-pull, and
+    the pull succeeds: the folder would hold two commits under one pin. Offline, such a folder
+    (an interrupted pull in place) is refused too."""
+    from ilflow_hub.hub.client import DOWNLOAD_RECORDS, check_pulled, earlier_pull
+
+    records = tmp_path / DOWNLOAD_RECORDS
+    records.mkdir(parents=True)
+    for name, commit in (("config.json", "b" * 40), ("model.safetensors", "a" * 40)):
+        (tmp_path / name).write_text("{}")
+        (records / f"{name}.metadata").write_text(f"{commit}\netag\n{time.time()}\n")
+    with pytest.raises(HubError, match=r"^Hub model u/n: the Hub did not answer for model.safetensors \(still the "
+                                       r"earlier pull's files\); pull again$"):
+        check_pulled(tmp_path, "b" * 40, ["config.json", "model.safetensors"], what="Hub model u/n")
+    check_pulled(tmp_path, "b" * 40, ["config.json"], what="Hub model u/n")
+    with pytest.raises(HubError, match="holds files of several commits"):
+        earlier_pull(tmp_path, "u/n", "main", what="Hub model u/n")
 
 
 def test_unknown_repo_and_revision_are_one_line_errors(hub_server, hub_env, tmp_path):

@@ -114,15 +114,24 @@ def check_local_dir(root: Path | None, filename: str, *, what: str) -> None:
         raise IlflowError(f"{root}: exists and is not an earlier pull of a Hub {what}; choose another directory")
 
 
+DOWNLOAD_RECORDS = Path(".cache") / "huggingface" / "download"  # huggingface_hub's per-file records in a local dir
+PULL_RECORD = Path(".cache") / "huggingface" / "ilflow-pull.json"  # ours: which repo and revision the folder holds
+
+
 @contextlib.contextmanager
 def staged_pull(root: Path | None, *, what: str) -> Iterator[Path | None]:
     """Pull into a copy of ``root`` that replaces it only when the block succeeds.
 
     ``huggingface_hub`` updates a local dir in place: a pull that fails half-way (a dropped
     connection, a full disk) would leave files of two revisions under one download record.
-    The copy keeps the files' times, so the client still skips the files that did not change.
-    A ``root`` that is a link to a folder stays a link; the folder it names is replaced.
-    Yields None (nothing to stage) when ``root`` is None.
+    The copy hard-links the files (the client replaces a file by renaming a new one over it)
+    and copies its own records (which it rewrites in place); the files' times are kept, so the
+    client still skips the files that did not change. A ``root`` that is a link to a folder
+    stays a link; the folder it names is replaced. Where the folder cannot be swapped (the
+    working directory is in it, it is a mount point, its parent is not writable) the pull
+    works in place: its record of the pull is removed first and written last, so an
+    interrupted pull there is refused offline (:func:`earlier_pull`). Yields None (nothing to
+    stage) when ``root`` is None.
     """
     if root is None:
         yield None
@@ -130,12 +139,98 @@ def staged_pull(root: Path | None, *, what: str) -> Iterator[Path | None]:
     from ilflow_hub.atomic import atomic_dir
 
     real = Path(os.path.realpath(root))
+    cwd = Path(os.path.realpath(Path.cwd()))
+    if real.is_dir() and (cwd == real or real in cwd.parents or os.path.ismount(real)
+                          or not os.access(real.parent, os.W_OK | os.X_OK)):
+        (real / PULL_RECORD).unlink(missing_ok=True)
+        yield real
+        return
     with atomic_dir(real, overwrite=True, what=f"{what} pull into", create=False) as tmp:
         if real.is_dir():
-            shutil.copytree(real, tmp, symlinks=True)
+            _stage_copy(real, tmp)
         else:
             tmp.mkdir()
         yield tmp
+
+
+def _stage_copy(src: Path, dst: Path) -> None:
+    def link_or_copy(a: str, b: str) -> None:
+        try:
+            os.link(a, b)
+        except OSError:  # another filesystem below src, or links not allowed
+            shutil.copy2(a, b)
+
+    shutil.copytree(src, dst, symlinks=True, copy_function=link_or_copy,
+                    ignore=lambda folder, names: [".cache"] if Path(folder) == src else [])
+    if (src / ".cache").is_dir() and not (src / ".cache").is_symlink():
+        shutil.copytree(src / ".cache", dst / ".cache", symlinks=True)  # rewritten in place: real copies
+
+
+def _records(root: Path) -> dict[str, Path]:
+    """The download records in the local dir ``root``: repo file name → its record."""
+    records = root / DOWNLOAD_RECORDS
+    if not records.is_dir() or records.is_symlink():
+        return {}
+    return {r.relative_to(records).as_posix().removesuffix(".metadata"): r for r in sorted(records.rglob("*.metadata"))
+            if not r.is_symlink()}
+
+
+def _record_commit(record: Path) -> str | None:
+    try:
+        return record.read_text().splitlines()[0].strip() or None
+    except (OSError, IndexError, UnicodeDecodeError):
+        return None
+
+
+def check_pulled(root: Path, commit: str, names, *, what: str) -> None:
+    """After a pull of ``commit`` into ``root``: every file of ``names`` that the client recorded
+    must be recorded at that commit. The client keeps a local file as it is when the Hub does
+    not answer for it mid-pull, and still succeeds: the folder would then mix two commits."""
+    records = _records(root)
+    stale = sorted(n for n in names if n in records and _record_commit(records[n]) != commit)
+    if stale:
+        raise HubError(f"{what}: the Hub did not answer for {', '.join(stale[:3])} (still the earlier pull's "
+                       f"files); pull again")
+
+
+def write_pull_record(root: Path, repo_id: str, revision: str | None, commit: str) -> None:
+    """Note in ``root`` which repo, revision and commit it now holds (read back offline)."""
+    import json
+
+    from ilflow_hub.atomic import atomic_write_text
+
+    (root / PULL_RECORD).parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(root / PULL_RECORD, json.dumps({"repo_id": repo_id, "revision": revision, "commit": commit}))
+
+
+def earlier_pull(root: Path, repo_id: str, revision: str, *, what: str) -> str:
+    """The commit an earlier pull of ``repo_id@revision`` left whole in the local dir ``root``, for
+    a pull that cannot reach the Hub; a one-line error if ``root`` holds another repo or
+    revision, or files of several commits (a pull that was interrupted)."""
+    import json
+
+    where = f"{root}"
+    commits = {_record_commit(r) for r in _records(root).values()}
+    if not commits:
+        raise not_cached(what)
+    if len(commits) != 1 or None in commits:
+        raise HubError(f"{where}: holds files of several commits (an interrupted pull of {what}); pull it again online")
+    [commit] = commits
+    try:
+        pulled = json.loads((root / PULL_RECORD).read_text())
+        held = (pulled["repo_id"], pulled["revision"] or "main", pulled["commit"])
+    except (OSError, ValueError, KeyError, TypeError):
+        held = None  # a folder pulled before ilflow kept this record: its files say the commit only
+    if held is not None and (held[0] != repo_id or held[2] != commit):
+        raise HubError(f"{where}: holds {held[0]}@{held[2][:12]}, not {what}; pull it once online")
+    is_commit = len(revision) >= 7 and all(c in "0123456789abcdef" for c in revision)
+    if is_commit:
+        if not commit.startswith(revision):
+            raise HubError(f"{where}: holds commit {commit[:12]}, not {revision}; pull {what} once online")
+    elif held is None or held[1] != revision:
+        got = "an unrecorded revision" if held is None else f"revision {held[1]!r}"
+        raise HubError(f"{where}: holds {got} ({commit[:12]}), not {revision!r}; pull {what} once online")
+    return commit
 
 
 def prune_stale(root: Path, keep: set[str]) -> list[str]:
@@ -147,13 +242,10 @@ def prune_stale(root: Path, keep: set[str]) -> list[str]:
     ``data/*/*.parquet``, then served another revision's frames. Only files with a download
     record are touched: whatever the user put into the folder stays.
     """
-    records = root / ".cache" / "huggingface" / "download"
-    if not records.is_dir() or records.is_symlink():
-        return []
+    records_dir = root / DOWNLOAD_RECORDS
     removed = []
-    for record in sorted(records.rglob("*.metadata")):
-        name = record.relative_to(records).as_posix().removesuffix(".metadata")
-        if name in keep or record.is_symlink():
+    for name, record in _records(root).items():
+        if name in keep:
             continue
         target = root / name
         if os.path.realpath(target).startswith(os.path.realpath(root) + os.sep) and not target.is_symlink():
@@ -161,7 +253,7 @@ def prune_stale(root: Path, keep: set[str]) -> list[str]:
             _remove_empty_parents(target.parent, root)
         record.unlink()
         record.with_suffix(".lock").unlink(missing_ok=True)
-        _remove_empty_parents(record.parent, records)
+        _remove_empty_parents(record.parent, records_dir)
         removed.append(name)
     return removed
 
@@ -173,6 +265,22 @@ def _remove_empty_parents(folder: Path, stop: Path) -> None:
         except OSError:
             return  # not empty
         folder = folder.parent
+
+
+def check_file_names(what: str, names: list[str]) -> None:
+    """Refuse a repo (``what``: "Hub model user/name") whose file names leave its folder or that
+    holds pickle-capable files, from its file list, before anything is downloaded."""
+    from ilflow_hub.pickles import PICKLE_SUFFIXES
+
+    unsafe = [n for n in names if n.startswith("/") or "\\" in n or ":" in n
+              or any(part in ("", ".", "..") for part in n.split("/"))]
+    if unsafe:
+        raise IlflowError(f"{what}: refusing a repo whose file names leave its folder "
+                          f"({', '.join(map(repr, unsafe[:3]))})")
+    pickles = sorted(n for n in names if n.lower().endswith(PICKLE_SUFFIXES))
+    if pickles:
+        raise IlflowError(f"{what}: refusing a repo with pickle-capable files ({', '.join(pickles)}); "
+                          "ilflow loads safetensors only")
 
 
 def not_cached(what: str) -> HubError:

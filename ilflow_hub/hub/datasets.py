@@ -14,16 +14,19 @@ from pathlib import Path
 from ilflow_hub.errors import HubError, IlflowError
 from ilflow_hub.hub.client import (
     cards_validated_on_endpoint,
+    check_file_names,
+    check_pulled,
+    earlier_pull,
     check_local_dir,
     endpoint,
     first_line,
     hub_errors,
     is_offline,
-    local_dir_commit,
     local_read,
     not_cached,
     prune_stale,
     staged_pull,
+    write_pull_record,
 )
 from ilflow_hub.hub.ref import ArtifactRef, Pulled, Pushed, parse_ref, require_hub_id
 from ilflow_hub.hub.upload import check_tree
@@ -101,15 +104,24 @@ def _pull_online(ref: ArtifactRef, root: Path | None) -> Pulled:
                 f"Hub dataset {ref.repo_id} has no LeRobot version tag ({CODEBASE_VERSION}); "
                 "push it with LeRobot's push_to_hub, or name a revision with @"
             ) from e
+    from huggingface_hub import HfApi
+
+    info = HfApi().dataset_info(ref.repo_id, revision=revision)
+    names = [s.rfilename for s in info.siblings or []]
+    check_file_names(f"Hub dataset {ref.repo_id}", names)
     # force_cache_sync: a pull fetches the revision's current files even when a copy is
     # on disk (LeRobot would otherwise load any local copy without asking the Hub).
-    if root is not None:  # huggingface_hub never deletes in a local dir: drop what this revision lacks
-        from huggingface_hub import HfApi
-
-        prune_stale(root, set(HfApi().list_repo_files(ref.repo_id, revision=revision, repo_type="dataset")))
-    dataset = _load(ref.repo_id, root=root, revision=revision, force_cache_sync=True)
-    path = Path(dataset.root)
-    return Pulled(path=path, repo_id=ref.repo_id, revision=revision, commit=_commit_of(path, root))
+    if root is None:  # LeRobot's cache, by the revision's name (so that offline the name finds it)
+        dataset = _load(ref.repo_id, root=None, revision=revision, force_cache_sync=True)
+        path = Path(dataset.root)
+        commit = path.name if path.parent.name == "snapshots" else None  # .../snapshots/<commit>
+        return Pulled(path=path, repo_id=ref.repo_id, revision=revision, commit=commit)
+    prune_stale(root, set(names))  # huggingface_hub never deletes in a local dir: drop what this commit lacks
+    _load(ref.repo_id, root=root, revision=info.sha, force_cache_sync=True)  # the commit just listed
+    what = f"Hub dataset {ref.repo_id}@{revision}"
+    check_pulled(root, info.sha, [n for n in names if n.split("/")[0] in ("meta", "data", "videos")], what=what)
+    write_pull_record(root, ref.repo_id, revision, info.sha)
+    return Pulled(path=root, repo_id=ref.repo_id, revision=revision, commit=info.sha)
 
 
 def _pull_cached(ref: ArtifactRef, root: Path | None) -> Pulled:
@@ -120,11 +132,12 @@ def _pull_cached(ref: ArtifactRef, root: Path | None) -> Pulled:
     what = f"Hub dataset {ref.repo_id}"
     revision = ref.revision or CODEBASE_VERSION
     if root is not None:
-        if _download_commit(root) is None:
+        if not root.is_dir():
             raise not_cached(what)
+        commit = earlier_pull(root, ref.repo_id, revision, what=f"{what}@{revision}")
         with local_read():
             dataset = _load(ref.repo_id, root=root)
-        return Pulled(path=Path(dataset.root), repo_id=ref.repo_id, revision=revision, commit=_commit_of(root, root))
+        return Pulled(path=Path(dataset.root), repo_id=ref.repo_id, revision=revision, commit=commit)
     cached = try_to_load_from_cache(
         ref.repo_id, "meta/info.json", cache_dir=HF_LEROBOT_HUB_CACHE, revision=revision, repo_type="dataset"
     )
@@ -134,19 +147,6 @@ def _pull_cached(ref: ArtifactRef, root: Path | None) -> Pulled:
     with local_read():
         dataset = _load(ref.repo_id, revision=commit)
     return Pulled(path=Path(dataset.root), repo_id=ref.repo_id, revision=revision, commit=commit)
-
-
-def _commit_of(path: Path, root: Path | None) -> str | None:
-    """The commit a pulled folder holds: the snapshot's name in the cache, or what
-    huggingface_hub recorded when it downloaded into ``root``."""
-    if root is None:
-        return path.name if path.parent.name == "snapshots" else None
-    return _download_commit(root)
-
-
-def _download_commit(root: Path) -> str | None:
-    """The commit huggingface_hub recorded when it downloaded ``meta/info.json`` into ``root``."""
-    return local_dir_commit(root, "meta/info.json")
 
 
 def push_dataset(root: str | os.PathLike, repo_id: str, *, private: bool = False, card: dict | None = None) -> Pushed:

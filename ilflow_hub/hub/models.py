@@ -10,7 +10,8 @@ import os
 from pathlib import Path
 
 from ilflow_hub.errors import HubError, IlflowError
-from ilflow_hub.hub.client import check_local_dir, hub_errors, is_offline, local_dir_commit, prune_stale, staged_pull
+from ilflow_hub.hub.client import check_file_names, check_local_dir, check_pulled, earlier_pull, hub_errors, is_offline, not_cached, \
+    prune_stale, staged_pull, write_pull_record
 from ilflow_hub.hub.ref import Pulled, Pushed, parse_ref, require_hub_id
 from ilflow_hub.hub.upload import MODEL_FILE_PATTERNS, check_tree, known_files
 from ilflow_hub.pickles import PICKLE_SUFFIXES  # file kinds torch/pickle can run code from (one list)
@@ -37,7 +38,8 @@ def pull_model(ref: str | os.PathLike, *, allow_patterns=DEFAULT_ALLOW_PATTERNS,
 
     A local folder is returned as is. On the Hub the repo's file list is checked first
     and a repo with pickle-capable files is refused; offline (or with the Hub
-    unreachable) the local cache, or an earlier pull into ``local_dir``, answers.
+    unreachable) the local cache answers, or an earlier pull into ``local_dir`` if it holds
+    that repo and revision, whole (:func:`~ilflow_hub.hub.client.earlier_pull`).
     """
     ref = parse_ref(ref)
     if ref.is_local:
@@ -45,65 +47,58 @@ def pull_model(ref: str | os.PathLike, *, allow_patterns=DEFAULT_ALLOW_PATTERNS,
 
     local_dir = Path(local_dir).expanduser() if local_dir is not None else None
     check_local_dir(local_dir, "config.json", what="model")
-    if is_offline() and local_dir is not None and local_dir.is_dir():  # what an earlier pull left answers
-        path, commit = _download(ref.repo_id, ref.revision, allow_patterns, local_dir)
-    else:
-        with staged_pull(local_dir, what="model") as into:  # the folder changes only if the pull succeeds
-            path, commit = _download(ref.repo_id, ref.revision, allow_patterns, into)
-    return Pulled(path=local_dir if local_dir is not None else path, repo_id=ref.repo_id, revision=ref.revision,
-                  commit=commit)
-
-
-def _download(repo_id: str, revision: str | None, allow_patterns, local_dir: Path | None) -> tuple[Path, str | None]:
-    """Check the repo's file list, download the allowed files; ``(folder, commit)``."""
-    import httpx
-    from huggingface_hub import HfApi, snapshot_download
-    from huggingface_hub.utils import filter_repo_objects
+    what = f"Hub model {ref.repo_id}" + ("" if ref.revision is None else f"@{ref.revision}")
+    info = _listing(ref)
+    if info is None and local_dir is not None:  # offline or unreachable: what an earlier pull left answers
+        if not local_dir.is_dir():
+            raise not_cached(what)
+        commit = earlier_pull(local_dir, ref.repo_id, ref.revision or "main", what=what)
+        return Pulled(path=local_dir, repo_id=ref.repo_id, revision=ref.revision, commit=commit)
+    from huggingface_hub import snapshot_download as snapshot
 
     ignore_patterns = [f"*{s}" for s in PICKLE_SUFFIXES]  # never on disk, whatever the patterns
-    with hub_errors(repo_id, kind="model", revision=revision):
-        info = None
-        if not is_offline():
-            try:
-                info = HfApi().model_info(repo_id, revision=revision)
-            except httpx.TransportError:
-                pass  # unreachable: the cache may still have it
-        if info is not None:
-            names = [s.rfilename for s in info.siblings or []]
-            _check_file_names(repo_id, names)
-            if local_dir is not None:
-                prune_stale(local_dir, set(filter_repo_objects(names, allow_patterns=list(allow_patterns),
-                                                               ignore_patterns=ignore_patterns)))
-                revision = info.sha or revision  # the files of the commit just listed, even if the branch moves
-        path = Path(
-            snapshot_download(
-                repo_id,
-                revision=revision,
-                allow_patterns=list(allow_patterns),
-                ignore_patterns=ignore_patterns,
-                local_dir=local_dir,
-            )
-        )
+    if local_dir is None:  # the Hub cache (or, offline, what it holds)
+        with hub_errors(ref.repo_id, kind="model", revision=ref.revision):
+            path = Path(snapshot(ref.repo_id, revision=ref.revision, allow_patterns=list(allow_patterns),
+                                 ignore_patterns=ignore_patterns))
+        _check_some_files(ref.repo_id, path, allow_patterns)
+        return Pulled(path=path, repo_id=ref.repo_id, revision=ref.revision, commit=path.name)  # .../snapshots/<commit>
+    from huggingface_hub.utils import filter_repo_objects
+
+    keep = set(filter_repo_objects([s.rfilename for s in info.siblings or []], allow_patterns=list(allow_patterns),
+                                   ignore_patterns=ignore_patterns))
+    with staged_pull(local_dir, what="model") as into:  # the folder changes only if the pull succeeds
+        prune_stale(into, keep)
+        with hub_errors(ref.repo_id, kind="model", revision=ref.revision):
+            # the files of the commit just listed, even if the branch moves meanwhile
+            snapshot(ref.repo_id, revision=info.sha, allow_patterns=list(allow_patterns),
+                     ignore_patterns=ignore_patterns, local_dir=into)
+        _check_some_files(ref.repo_id, into, allow_patterns)
+        check_pulled(into, info.sha, keep, what=what)
+        write_pull_record(into, ref.repo_id, ref.revision, info.sha)
+    return Pulled(path=local_dir, repo_id=ref.repo_id, revision=ref.revision, commit=info.sha)
+
+
+def _listing(ref):
+    """The repo's file list at the revision (checked: no pickle-capable files, no names that leave
+    the folder), or None offline or with the Hub unreachable."""
+    import httpx
+    from huggingface_hub import HfApi
+
+    if is_offline():
+        return None
+    with hub_errors(ref.repo_id, kind="model", revision=ref.revision):
+        try:
+            info = HfApi().model_info(ref.repo_id, revision=ref.revision)
+        except httpx.TransportError:
+            return None  # unreachable: the cache may still have it
+    check_file_names(f"Hub model {ref.repo_id}", [s.rfilename for s in info.siblings or []])
+    return info
+
+
+def _check_some_files(repo_id: str, path: Path, allow_patterns) -> None:
     if not path.is_dir() or not any(p.name != ".cache" for p in path.iterdir()):
         raise HubError(f"Hub model {repo_id} has no files matching {', '.join(allow_patterns)}")
-    if local_dir is None:
-        return path, path.name  # .../snapshots/<commit>
-    return local_dir, local_dir_commit(local_dir, "config.json")
-
-
-def _check_file_names(repo_id: str, names: list[str]) -> None:
-    """Refuse a repo whose file names leave its folder or that holds pickle-capable files."""
-    unsafe = [n for n in names if n.startswith("/") or "\\" in n or ":" in n
-              or any(part in ("", ".", "..") for part in n.split("/"))]
-    if unsafe:
-        raise IlflowError(f"Hub model {repo_id}: refusing a repo whose file names leave its folder "
-                          f"({', '.join(map(repr, unsafe[:3]))})")
-    pickles = _pickle_files(names)
-    if pickles:
-        raise IlflowError(
-            f"Hub model {repo_id}: refusing a repo with pickle-capable files ({', '.join(pickles)}); "
-            "ilflow loads safetensors only"
-        )
 
 
 def push_model(
