@@ -133,6 +133,9 @@ def main() -> None:
     # Commands that want more (SAC's num_threads) set it explicitly; the user's setting wins.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     as_json = json_requested(sys.argv[1:])
+    from ilflow_hub.cli.output import start_command
+
+    start_command()
     try:
         rc = app(standalone_mode=False)  # click returns, not raises, an Exit's code here
     except IlflowError as e:

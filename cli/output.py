@@ -6,7 +6,12 @@ import json
 import sys
 
 
-_printed = {"json": False}  # whether this process has printed its one JSON object
+_printed = {"json": False}  # whether this command has printed its one JSON object (main() resets it)
+
+
+def start_command() -> None:
+    """A new command begins: it has printed nothing yet (main() may run more than once in a process)."""
+    _printed["json"] = False
 
 
 def emit(result: dict, summary: str, *, as_json: bool) -> None:

@@ -184,3 +184,18 @@ def test_stage_progress_on_a_terminal_draws_on_stderr_and_keeps_each_stage(capsy
                 advance(done, **{"return": -1.0})
     out, err = capsys.readouterr()
     assert out == "" and "rollouts" in err and "3/3" in err and "done in" in err
+
+
+def test_each_command_run_in_one_process_prints_its_own_json_error(monkeypatch, capsys):
+    """main() run twice in a process (a notebook, a test's fork): the second command's error is its
+    one JSON object too (the first's printed object once silenced every later one)."""
+    import json
+
+    from ilflow_hub.cli.main import main
+
+    for _ in range(2):
+        monkeypatch.setattr(sys, "argv", ["ilflow", "reward", "info", "no/such/dir", "--json"])
+        with pytest.raises(SystemExit) as done:
+            main()
+        out = capsys.readouterr().out
+        assert done.value.code == 1 and "no/such/dir" in json.loads(out)["error"]
