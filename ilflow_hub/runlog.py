@@ -115,6 +115,11 @@ class RunLock:
         self._fd = fd
         return self
 
+    @property
+    def held(self) -> bool:
+        """Whether this process holds the lock."""
+        return self._fd is not None
+
     def release(self) -> None:
         if self._fd is not None:
             fcntl.flock(self._fd, fcntl.LOCK_UN)
@@ -358,6 +363,8 @@ class RunDir:
     def discard_if_unstarted(self, created_root: bool) -> None:
         """After a failed new run: remove what it wrote if it never checkpointed (nothing was
         trained, nothing is lost), the lock file too, and the directory if this call made it."""
+        if not self.lock.held:
+            return  # it never held the directory (another process does, and this one's create failed): not ours
         try:
             if not self.root.is_dir() or not self.is_dead():
                 return

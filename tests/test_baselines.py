@@ -278,3 +278,21 @@ def test_firls_pace_is_named_recorded_and_kept_by_a_resume(demos, tmp_path):
     path.write_text(f'envs = "{ENV}"\nmethods = ["firl-fkl"]\ndemos = 2\nseeds = 0\nsteps = 300\nfirl_pace = "fast"\n')
     with pytest.raises(IlflowError, match="p.toml: firl_pace: unknown pace 'fast'; choose from authors, short"):
         load_protocol(path)
+
+
+def test_a_moved_run_resumes_with_the_demos_that_moved_with_it(demos, tmp_path):
+    """A baseline run records its local demos relative to itself too: moved or copied together
+    (a bench directory, committed and rerun elsewhere), it resumes without being told the demos."""
+    import shutil
+
+    from ilflow_hub.baselines import train_baseline
+
+    here = tmp_path / "here"
+    shutil.copytree(demos, here / "data" / "demos")
+    settings = dict(eval_every=100, eval_episodes=1, learning_starts=100, device="cpu", tensorboard=False)
+    train_baseline("gaifo", str(here / "data" / "demos"), ENV, 200, here / "run", sac=tiny_sac(), **settings)
+    assert json.loads((here / "run" / "run.json").read_text())["demos"]["path"] == "../data/demos"
+    there = tmp_path / "there"
+    here.rename(there)
+    summary = train_baseline(None, None, None, 300, there / "run", resume=True, **settings)
+    assert summary["steps"] == 300

@@ -238,3 +238,19 @@ def test_refuse_overlap_names_the_relation(tmp_path):
                           (tmp_path, "contains")):
         with pytest.raises(IlflowError, match=f"{relation} the input"):
             refuse_overlap(out, [tmp_path / "data"])
+
+
+def test_a_second_process_that_loses_the_race_for_a_new_run_leaves_the_winners_run(tmp_path):
+    """Two trainings start a new run in one directory at once (two benches on one bench
+    directory): the one whose create fails never held the directory, so it removes nothing;
+    it once took the winner's fresh run for a dead one and deleted its run.json and lock."""
+    from ilflow_hub.errors import IlflowError
+    from ilflow_hub.runlog import RunDir
+
+    winner, loser = RunDir(tmp_path / "run", "ilflow-test"), RunDir(tmp_path / "run", "ilflow-test")
+    with winner.training():
+        winner.create({"seed": 0})
+        with pytest.raises(IlflowError), loser.training():
+            loser.create({"seed": 0})
+        assert sorted(p.name for p in (tmp_path / "run").iterdir()) == [".lock", "run.json"]
+        assert winner.lock.held

@@ -20,6 +20,7 @@ continues as an uninterrupted one.
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -39,6 +40,21 @@ GAMMA = 0.99  # the contrast form's discount inside the horizon: the learner IL-
 ALGORITHMS = {"gaifo": "baseline gaifo: finite-horizon SAC on a learned reward",
               "firl-fkl": "baseline firl-fkl: finite-horizon SAC on a learned reward",
               "bco": "baseline bco: behavioural cloning of the actor on actions inferred by an inverse dynamics model"}
+
+
+def _relative_path(demos_ref, commit: str | None, run_root: Path) -> dict:
+    """``{"path": the local demos relative to the run}`` (so a moved or copied run, or bench, finds
+    them where they moved with it); {} for Hub demos."""
+    if commit is not None or not Path(demos_ref).exists():
+        return {}
+    return {"path": os.path.relpath(Path(demos_ref).resolve(), Path(run_root).resolve())}
+
+
+def _demos_source(pin: dict, run_root: Path) -> str:
+    """What a resume loads: the demos at their recorded place relative to the run, if there, else ``ref``."""
+    if pin.get("path") is not None and (Path(run_root) / pin["path"]).is_dir():
+        return str(Path(run_root) / pin["path"])
+    return pin["ref"]
 
 
 def learner_type(method: str):
@@ -199,7 +215,7 @@ def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, r
     dead = run_dir.is_dead()
     if resume and dead:
         old = run_dir.read()
-        method, demos_ref = method or old["method"], demos_ref or old["demos"]["ref"]
+        method, demos_ref = method or old["method"], demos_ref or _demos_source(old["demos"], run_dir.root)
         env_id, seed = env_id or old["env_id"], old["seed"] if seed is None else seed
         preset = preset or (old["preset"] if old["preset"] != "custom" else None)
         if learner is None and pace is None and "learner" in old:
@@ -217,8 +233,9 @@ def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, r
         if pace is not None and run["method"] != "firl-fkl":
             raise IlflowError(f"--pace: only firl-fkl has a pace, and {run_dir.root} is a {run['method']} run")
         run_dir.refuse_conflicts([("--pace", pace, _pace_of(run))])
-        # the run's demos: a local path, or a Hub id at its pinned commit (as the bench names a Hub cell's)
-        ref = run["demos"]["ref"] if run["demos"].get("repo_id") is None else \
+        # the run's demos: a local path (by its place relative to the run where that was recorded and
+        # is there: a moved or copied bench directory), or a Hub id at its pinned commit
+        ref = _demos_source(run["demos"], run_dir.root) if run["demos"].get("repo_id") is None else \
             f"{run['demos']['repo_id']}@{run['demos']['commit']}"
         if demos_ref is not None and demos_ref not in (run["demos"]["ref"], run["demos"].get("repo_id"), ref):
             raise IlflowError(f"{run_dir.root}: --dataset {demos_ref} is not the run's demos ({run['demos']['ref']}); "
@@ -271,7 +288,8 @@ def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, r
         learner = make_learner(method, demos, seed or 0, device, _horizon(make), learner)
         run = {"format_version": 1, "tool": f"ilflow-hub {__version__}", "method": method, "env_id": env_id,
                "demos": {"ref": str(demos_ref), "repo_id": demos.source if demos.commit else None,
-                         "commit": demos.commit, "episodes": len(demos.episodes)},
+                         "commit": demos.commit, "episodes": len(demos.episodes),
+                         **_relative_path(demos_ref, demos.commit, run_dir.root)},
                "learner": learner.config.to_dict(), "preset": (preset or "cpu") if sac is None else "custom",
                "seed": seed or 0, "steps": steps, "eval_every": eval_every or max(steps // 10, 1),
                "eval_episodes": eval_episodes, "eval_seed": EVAL_SEED, "buffer_size": capacity,

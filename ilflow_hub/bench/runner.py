@@ -20,12 +20,13 @@ directory there; the driver reads them to build the report).
 
 from __future__ import annotations
 
+import contextlib
 import ipaddress
 import json
 import os
 import socket
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from ilflow_hub.atomic import atomic_write_text
@@ -85,10 +86,16 @@ def run_cell(cell: DataCell, settings: Settings, out: str | Path, fit_reward: bo
     """
     out = Path(out)
     done = cell.root(out) / "cell.json"
-    if done.is_file():
-        info = read_json(done)
-        if "reward" in info or not fit_reward:
-            return info
+
+    def made() -> dict | None:
+        if done.is_file():
+            info = read_json(done)
+            if "reward" in info or not fit_reward:
+                return info
+        return None
+
+    if (info := made()) is not None:
+        return info
 
     def work() -> dict:
         root = cell.root(out)
@@ -108,7 +115,27 @@ def run_cell(cell: DataCell, settings: Settings, out: str | Path, fit_reward: bo
                              episodes=cell.demos, seed=cell.seed, device="cpu", calibrate_expert="none")
         return _with_reward(cell, reward, done, out)
 
-    return _logged(out, cell.id, work)
+    with _cell_lock(cell.root(out)):  # another bench on this directory making the cell: wait, then use it
+        if (info := made()) is not None:
+            return info
+        return _logged(out, cell.id, work)
+
+
+@contextlib.contextmanager
+def _cell_lock(root: Path) -> Iterator[None]:
+    """Hold the cell directory ``root`` (``.lock``, flock, waiting for a holder): two benches on one
+    directory (``--only`` shares) would each fit the cell's reward, the second swapping it under
+    the first's trials (whose pins it would then break)."""
+    import fcntl
+
+    root.mkdir(parents=True, exist_ok=True)
+    fd = os.open(root / ".lock", os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
 
 
 def _demos_only(cell: DataCell, out: Path, done: Path) -> dict:
@@ -208,8 +235,9 @@ def run_trial(trial: Trial, settings: Settings, out: str | Path, cell: dict | No
             _refuse_reward_only(trial.data)
             from ilflow_hub.baselines.train import GAMMA
 
-            train_baseline(trial.method, _pinned((cell or {}).get("dataset")) or cell_demos(trial.data, out),
-                           trial.env, trial.steps, root,
+            # a resume keeps the run's demos (found relative to it: the bench may have moved)
+            demos = None if resume else _pinned((cell or {}).get("dataset")) or cell_demos(trial.data, out)
+            train_baseline(trial.method, demos, trial.env, trial.steps, root,
                            demo_episodes=trial.demos, pace=settings.firl_pace if trial.method == "firl-fkl" else None,
                            sac=custom(gamma=GAMMA), **common)
         else:
@@ -219,7 +247,8 @@ def run_trial(trial: Trial, settings: Settings, out: str | Path, cell: dict | No
             from ilflow_hub.reward.shaping import default_gamma
 
             sac = custom(actor_ema=ACTOR_EMA)  # a given config keeps its discount: give the form's
-            reward = _pinned((cell or {}).get("reward")) or cell_reward(trial.data, out)
+            # a resume keeps the run's pinned reward (found relative to it: the bench may have moved)
+            reward = None if resume else _pinned((cell or {}).get("reward")) or cell_reward(trial.data, out)
             train_policy(reward, trial.env, trial.steps, root, form=trial.method,
                          record_every=settings.record_every, config=sac,
                          gamma=default_gamma(trial.method) if sac is not None else None, **common)
@@ -380,6 +409,15 @@ def check_gpus(ray, gpus: float) -> None:
                           "train on the CPU, or join a cluster with GPUs (--address)")
 
 
+def checkpoint_step(root: Path) -> int:
+    """The env step a trial resumes from: its checkpoint's (0 without one, or one being written)."""
+    try:
+        step = read_json(root / "checkpoint" / "state.json").get("env_steps")
+    except IlflowError:
+        return 0
+    return step if isinstance(step, int) else 0
+
+
 def latest_step(root: Path) -> int:
     """The env step a trial's run directory has logged last (0 for none): the tail of its
     ``metrics.jsonl``, read without parsing the whole log."""
@@ -428,7 +466,8 @@ def _run_on_ray(todo: list[Trial], settings: Settings, out: Path, *, workers: in
         slots = max(1, int(ray.cluster_resources().get("CPU", workers)))
         pending: dict = {}
 
-        first = {t.id: latest_step(t.root(out)) for t in todo}  # where each starts: 0, or a checkpoint's step
+        first = {t.id: checkpoint_step(t.root(out)) for t in todo}  # where each resumes: 0, or its checkpoint
+        trained_done = [0]  # env steps the trials that ended (finished or failed) trained in this session
 
         def submit() -> None:
             while queue and len(pending) < slots:
@@ -438,14 +477,13 @@ def _run_on_ray(todo: list[Trial], settings: Settings, out: Path, *, workers: in
         def steps_eta(elapsed: float) -> dict:
             """The running trials' steps, and an ETA from the env steps trained in this session."""
             now = {t.id: min(latest_step(t.root(out)), t.steps) for t in pending.values()}
-            trained = sum(now[t.id] - first[t.id] for t in pending.values()) + sum(
-                t.steps - first[t.id] for t in done_trials)
+            trained = sum(max(0, now[t.id] - first[t.id]) for t in pending.values()) + trained_done[0]
             left = sum(t.steps - now[t.id] for t in pending.values()) + sum(t.steps - first[t.id] for t in queue)
             return {"running": [{"label": t.label(), "step": now[t.id], "steps": t.steps} for t in pending.values()],
                     "eta_s": elapsed / trained * left if trained > 0 else None}
 
         submit()
-        started, finished, failed, done_trials = time.monotonic(), 0, [], []
+        started, finished, failed = time.monotonic(), 0, []
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=heartbeat)
             elapsed = time.monotonic() - started
@@ -454,16 +492,19 @@ def _run_on_ray(todo: list[Trial], settings: Settings, out: Path, *, workers: in
                       **steps_eta(elapsed)})
                 continue
             trial = pending.pop(ready[0])
-            done_trials.append(trial)
-            submit()
             finished += 1
+            try:
+                record, error = ray.get(ready[0]), None
+                trained_done[0] += trial.steps - first[trial.id]
+            except Exception as e:  # the trial, its retry, or its data cell failed
+                record, error = None, e
+                trained_done[0] += max(0, min(latest_step(trial.root(out)), trial.steps) - first[trial.id])
+            submit()
             eta = steps_eta(elapsed)["eta_s"]
             progress = {"done": finished, "total": len(todo), "elapsed_s": elapsed,
                         "eta_s": eta if eta is not None else elapsed / finished * (len(todo) - finished)}
-            try:
-                record = ray.get(ready[0])
-            except Exception as e:  # the trial, its retry, or its data cell failed
-                failure = {"id": trial.id, "label": trial.label(), "error": _one_line(e),
+            if error is not None:
+                failure = {"id": trial.id, "label": trial.label(), "error": _one_line(error),
                            "attempts": sum(a["event"] == "started" for a in attempts(out, trial.id))}
                 failed.append(failure)
                 tell({"kind": "failed", **failure, **progress})
