@@ -326,3 +326,26 @@ def test_every_file_of_a_policy_run_follows_the_umask(work, mask, file_mode, dir
     wrong = {name: oct(m) for name, m in modes.items()
              if m != (dir_mode if (run / name).is_dir() else file_mode)}
     assert not wrong, f"not {oct(file_mode)}/{oct(dir_mode)} under umask {mask:03o}: {wrong}"
+
+
+@pytest.mark.parametrize("extra, culprit", [
+    (dict(observations=np.ones((2, 4, 3), np.complex64)), "'observations' has dtype complex64, expected real numbers"),
+    (dict(observations=np.full((2, 4, 3), 1e39)), "'observations' is 1e+39 at index (0, 0, 0), beyond float32's range"),
+    (dict(seeds=np.array([1.5, 2.0])), "'seeds' must be whole numbers in [0, 2**32), got [1.5, 2.0]"),
+    (dict(seeds=np.array([-5, 3])), "'seeds' must be whole numbers in [0, 2**32)"),
+    (dict(seeds=np.array([2**64 - 1, 0], np.uint64)), "'seeds' must be whole numbers in [0, 2**32)"),
+    (dict(terminated=np.array([0.5, 1.0])), "'terminated' must be booleans (or 0/1), got [0.5]"),
+    (dict(action_noise=np.array([-1.0, 0.1])), "'action_noise' must be >= 0, got [-1.0]"),
+], ids=["complex", "float32-overflow", "seed-fraction", "seed-negative", "seed-uint64", "terminated-half",
+        "noise-negative"])
+def test_npz_values_that_would_be_stored_as_something_else_are_refused(tmp_path, extra, culprit):
+    """Each was stored changed (the imaginary part dropped, a seed 1.5 as 1, terminated 0.5 as True,
+    1e39 as inf) or refused later under another file's name."""
+    from ilflow_hub.demos.convert import read_npz
+
+    arrays = {"observations": np.zeros((2, 4, 3), np.float32), **extra}
+    path = tmp_path / "demos.npz"
+    np.savez(path, **arrays)
+    with pytest.raises(IlflowError) as info:
+        read_npz(path)
+    assert str(info.value).startswith(f"{path}: ") and culprit in str(info.value)

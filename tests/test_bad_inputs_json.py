@@ -289,3 +289,134 @@ def test_a_run_json_seed_outside_the_seed_rule_is_named(tmp_path):
                                                    "seed": 2**70}))
     with pytest.raises(IlflowError, match=r"run.json: \$\.seed"):
         RunDir(tmp_path, "ilflow-expert-run").read()
+
+
+# ── values that parse but make no reward, policy or dataset (a review's crafted inputs) ──
+
+@pytest.mark.parametrize("key, value, culprit", [
+    ("state_std", 0.0, "state_std must be > 0 everywhere"),
+    ("target_var", -1.0, "target_var must be > 0 everywhere"),
+    ("contrast.state_target_var", 0.0, "contrast.state_target_var must be > 0 everywhere"),
+])
+def test_a_reward_whose_scales_are_not_positive_is_refused(work, tmp_path, key, value, culprit):
+    """Loaded, it scored NaN (a division by a zero std, the log of a negative variance): `reward
+    score` printed NaN and exited 0, and policy training paid 0 everywhere."""
+    from safetensors.torch import load_file, save_file
+
+    reward = _copy(work, "reward", tmp_path)
+    tensors = load_file(reward / "model.safetensors")
+    assert key in tensors
+    tensors[key] = torch.full_like(tensors[key], value)
+    save_file(tensors, reward / "model.safetensors", metadata={"format": "pt"})
+    config = json.loads((reward / "ilflow_reward.json").read_text())
+    config.pop("normalization", None)  # else the edited std disagrees with it first
+    _write(reward / "ilflow_reward.json", config)
+    assert culprit in _one_line(lambda: _load_reward(reward))
+
+
+@pytest.mark.parametrize("edit, culprit", [
+    (lambda c: c.pop("env_id"), "$: 'env_id' is a required property"),
+    (lambda c: c.pop("h_max"), "$: 'h_max' is a required property"),
+    (lambda c: c.update(h_max=c["h_max"] * 20), "disagrees with the flow config's"),
+    (lambda c: c["flow"].update(spline_bound=1e308), "$.flow.spline_bound must be <= 10000"),
+], ids=["no-env-id", "no-h-max", "h-max-beside-the-flows", "spline-bound"])
+def test_reward_config_fields_the_consumers_read_are_checked(work, tmp_path, edit, culprit):
+    """Missing, they were KeyError tracebacks in `reward calibrate` and `reward score`; a top-level
+    h_max other than the flow's let --h run far outside the range the flow was trained on."""
+    reward = _copy(work, "reward", tmp_path)
+    config = json.loads((reward / "ilflow_reward.json").read_text())
+    edit(config)
+    _write(reward / "ilflow_reward.json", config)
+    assert culprit in _one_line(lambda: _load_reward(reward))
+
+
+@pytest.mark.parametrize("wrappers, culprit", [
+    ([{"name": "TimeToHorizon", "horizon": "abc"}], "horizon must be integer"),
+    ([{"name": "TimeToHorizon", "horizon": -3}], "horizon must be >= 1"),
+    ([{"name": "NoiseLevelAction", "h_max": "x"}, {"name": "TimeToHorizon", "horizon": 200}], "h_max must be number"),
+])
+def test_a_policys_wrapper_settings_are_checked(work, tmp_path, wrappers, culprit):
+    policy = _copy(work, "policy", tmp_path)
+    config = json.loads((policy / "config.json").read_text())
+    config["wrappers"] = wrappers
+    _write(policy / "config.json", config)
+    assert culprit in _one_line(lambda: _load_policy(policy))
+
+
+def _rewrite_data(demos: Path, change) -> None:
+    import pyarrow.parquet as pq
+
+    [data] = sorted((demos / "data").glob("chunk-*/file-*.parquet"))
+    pq.write_table(change(pq.read_table(data)), data)
+
+
+@pytest.mark.parametrize("change, culprit", [
+    # episode 1's frames first: readers split episodes in file order and gave it episode 0's metadata
+    (lambda t: t.take(np.concatenate([np.flatnonzero(t.column("episode_index").to_numpy() == 1),
+                                      np.flatnonzero(t.column("episode_index").to_numpy() != 1)])),
+     "episode_index goes back from 1 to 0"),
+    # a declared column gone: its values loaded as NaN
+    (lambda t: t.drop_columns(["next.reward"]), "columns ['next.reward'] are missing"),
+], ids=["episodes-out-of-order", "declared-column-missing"])
+def test_a_dataset_whose_rows_disagree_with_its_meta_is_refused(work, tmp_path, change, culprit):
+    from ilflow_hub.demos.dataset import read_local
+    from ilflow_hub.demos.spec import check_dataset
+
+    demos = _copy(work, "demos", tmp_path)
+    _rewrite_data(demos, change)
+    assert culprit in _one_line(lambda: check_dataset(demos))
+    assert culprit in _one_line(lambda: read_local(demos))
+
+
+def test_ragged_state_rows_are_refused(work, tmp_path):
+    """Rows of 2 and 4 values sum to the right size: only the total was checked, and LeRobot's own
+    loader then failed with "An error occurred while generating the dataset"."""
+    import pyarrow as pa
+
+    from ilflow_hub.demos.spec import check_dataset
+
+    def ragged(t):
+        rows = t.column("observation.state").to_pylist()
+        rows[0], rows[1] = rows[0][:2], rows[1] + rows[0][2:]
+        i = t.column_names.index("observation.state")
+        return t.set_column(i, "observation.state", pa.array(rows, type=pa.list_(pa.float32())))
+
+    demos = _copy(work, "demos", tmp_path)
+    _rewrite_data(demos, ragged)
+    assert "observation.state is not a list of 3 float32 values per frame" in _one_line(lambda: check_dataset(demos))
+
+
+def test_a_lerobot_config_that_does_not_parse_is_refused_not_read_as_defaults(work, tmp_path):
+    """A torn config.json, or one with h NaN, loaded with the default knobs (h = 0) as if absent."""
+    from ilflow_hub.lerobot_plugin.modeling_ilflow import IlflowFlowRewardModel
+
+    reward = _copy(work, "reward", tmp_path)
+    config = json.loads((reward / "config.json").read_text())
+    assert config["type"] == "ilflow_flow"
+    _write(reward / "config.json", dict(config, h="RAW"), "NaN")
+    assert "config.json: $.h is nan" in _one_line(lambda: IlflowFlowRewardModel.from_pretrained(reward))
+    (reward / "config.json").write_text(json.dumps(config)[:-5])
+    assert "config.json: not valid JSON" in _one_line(lambda: IlflowFlowRewardModel.from_pretrained(reward))
+
+
+def test_demos_of_an_env_with_discrete_actions_are_one_line(tmp_path):
+    from ilflow_hub.demos.collect import collect
+
+    message = _one_line(lambda: collect("CartPole-v1", 1, tmp_path / "demos", random_policy=True))
+    assert message.startswith("--env CartPole-v1: its actions are Discrete, not continuous")
+    assert not (tmp_path / "demos").exists()
+
+
+def test_reward_train_refuses_demos_whose_states_are_not_their_envs(work, monkeypatch):
+    """Caught only after every epoch of the flows, by a message naming neither the data nor the env."""
+    import types
+
+    from ilflow_hub.demos import load_demos
+    from ilflow_hub.demos import envinfo
+    from ilflow_hub.reward import fit
+
+    demos = load_demos(work / "demos")
+    fit._check_env_states(demos, work / "demos")  # Pendulum-v1's 3 dimensions: fine
+    monkeypatch.setattr(envinfo, "env_info", lambda env_id: types.SimpleNamespace(state_dim=4))
+    message = _one_line(lambda: fit._check_env_states(demos, work / "demos"))
+    assert message == f"{work / 'demos'}: its states have 3 dimensions, but Pendulum-v1's observations have 4"

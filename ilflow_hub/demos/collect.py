@@ -95,6 +95,13 @@ def collect_episodes(
         raise IlflowError(f"--noise-range must be LO,HI with 0 <= LO <= HI, got {noise_range}")
     own_env = env is None
     env = env or make_env(env_id)
+    from gymnasium.spaces import Box
+
+    if not isinstance(env.action_space, Box):
+        if own_env:
+            env.close()
+        raise IlflowError(f"--env {env_id}: its actions are {type(env.action_space).__name__}, not continuous "
+                          "(Box): ilflow imitates with continuous-action learners")
     low, high = env.action_space.low.astype(np.float32), env.action_space.high.astype(np.float32)
     rng = np.random.default_rng(seed)
     out = []

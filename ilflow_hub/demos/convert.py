@@ -89,11 +89,30 @@ def _check_dim(src, episodes: list[Episode], env) -> None:
 
 
 def _finite(src, name: str, a: np.ndarray) -> None:
-    if not np.issubdtype(a.dtype, np.number) and a.dtype != bool:
-        raise IlflowError(f"{src}: {name!r} has dtype {a.dtype}, expected numbers")
+    """Real numbers, finite, and within float32's range (every value is stored as float32)."""
+    if (not np.issubdtype(a.dtype, np.number) and a.dtype != bool) or np.issubdtype(a.dtype, np.complexfloating):
+        raise IlflowError(f"{src}: {name!r} has dtype {a.dtype}, expected real numbers")
     if np.issubdtype(a.dtype, np.floating) and not np.isfinite(a).all():
         idx = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
         raise IlflowError(f"{src}: {name!r} is {a[idx]} (not finite) at index {idx}")
+    if a.size and np.issubdtype(a.dtype, np.number) and a.dtype != bool:
+        big = np.abs(a.astype(np.float64)) > np.finfo(np.float32).max
+        if big.any():
+            idx = tuple(int(i) for i in np.argwhere(big)[0])
+            raise IlflowError(f"{src}: {name!r} is {a[idx]} at index {idx}, beyond float32's range")
+
+
+def _per_episode(src, key: str, a: np.ndarray) -> np.ndarray:
+    """``terminated`` booleans (or 0/1), ``seeds`` integers in [0, 2**32), ``action_noise`` >= 0."""
+    if key == "terminated" and not (a.dtype == bool or (np.issubdtype(a.dtype, np.number) and np.isin(a, (0, 1)).all())):
+        raise IlflowError(f"{src}: 'terminated' must be booleans (or 0/1), got {a[~np.isin(a, (0, 1))][:3].tolist()}")
+    if key == "seeds":
+        whole = np.issubdtype(a.dtype, np.integer) or (np.issubdtype(a.dtype, np.floating) and (a == np.round(a)).all())
+        if not whole or a.dtype == bool or (a.astype(np.float64) < 0).any() or (a.astype(np.float64) >= 2**32).any():
+            raise IlflowError(f"{src}: 'seeds' must be whole numbers in [0, 2**32), got {a[:3].tolist()}")
+    if key == "action_noise" and (a < 0).any():
+        raise IlflowError(f"{src}: 'action_noise' must be >= 0, got {a[a < 0][:3].tolist()}")
+    return a
 
 
 def _check_npz_sizes(src: Path, max_bytes: int) -> None:
@@ -197,7 +216,7 @@ def read_npz(src: Path, *, max_bytes: int = MAX_BYTES) -> list[Episode]:
             if a.shape[0] != E:
                 raise IlflowError(f"{src}: {key!r} has {a.shape[0]} entries for {E} episodes")
             _finite(src, key, a)
-            per_episode[key] = a
+            per_episode[key] = _per_episode(src, key, a)
     episodes = []
     for i, (a, b) in enumerate(zip(starts, ends, strict=True)):
         episodes.append(

@@ -166,6 +166,7 @@ def _read_json(path: Path, v: list[str], schema: dict | None = None, nonfinite_o
 def _data_violations(root: Path, info: dict, meta: dict | None, state_dim: int | None) -> list[str]:
     import numpy as np
     import pyarrow as pa
+    import pyarrow.compute as pc
     import pyarrow.parquet as pq
 
     v: list[str] = []
@@ -180,7 +181,10 @@ def _data_violations(root: Path, info: dict, meta: dict | None, state_dim: int |
         except (pa.ArrowException, OSError) as e:
             v.append(f"{rel} is not a readable parquet file (corrupt or truncated): {str(e).splitlines()[0]}")
             continue
-        missing = [c for c in ("observation.state", "episode_index", "frame_index", "task_index") if c not in t.column_names]
+        declared = [k for k, f in (info.get("features") or {}).items()
+                    if not (isinstance(f, dict) and f.get("dtype") in ("video", "image"))]  # those live in videos/
+        missing = [c for c in dict.fromkeys(("observation.state", "episode_index", "frame_index", "task_index",
+                                              *declared)) if c not in t.column_names]
         if missing:
             v.append(f"{rel}: columns {missing} are missing")
             continue
@@ -196,7 +200,8 @@ def _data_violations(root: Path, info: dict, meta: dict | None, state_dim: int |
         col = t.column("observation.state").combine_chunks()
         flat = col.values.to_numpy(zero_copy_only=False) if hasattr(col, "values") else None
         n = len(t)
-        if flat is None or state_dim is None or flat.size != n * state_dim:
+        lengths = pc.list_value_length(col).to_numpy(zero_copy_only=False) if hasattr(col, "values") else None
+        if flat is None or state_dim is None or flat.size != n * state_dim or (lengths != state_dim).any():
             v.append(f"{rel}: observation.state is not a list of {state_dim} float32 values per frame")
             offset += n
             continue
@@ -210,6 +215,10 @@ def _data_violations(root: Path, info: dict, meta: dict | None, state_dim: int |
             )
         offset += n
 
+    if (np.diff(ep_idx) < 0).any():  # readers split the frames into episodes in file order
+        row = int(np.argmax(np.diff(ep_idx) < 0)) + 1
+        v.append(f"data: episode_index goes back from {ep_idx[row - 1]} to {ep_idx[row]} at row {row}; an "
+                 "episode's frames must be one run, episodes in order")
     episodes, starts, counts = np.unique(ep_idx, return_index=True, return_counts=True)
     if not np.array_equal(episodes, np.arange(len(episodes))):
         v.append("data: episode_index values are not 0..E-1")

@@ -14,6 +14,7 @@ ACTIVATIONS = ("sine", "relu", "tanh")
 # Bounds on the sizes a config may ask for (the paper's flows use 3 layers, 8 bins, 8-wide
 # networks): a config read from a file is checked against them before anything is built.
 MAX_TRANSFORMS, MAX_BINS, MAX_WIDTH, MAX_LAYERS = 1024, 1024, 65536, 64
+MAX_SCALE = 1e4  # omega0 and spline_bound: far beyond any trained value (2π, 5), short of float32's overflow
 
 
 def _numbers(*names: str, **rule) -> dict:
@@ -33,7 +34,8 @@ FLOW_CONFIG_SCHEMA = {
         "noise": {"enum": list(NOISE_TYPES)},
         **{name: {"type": "boolean"} for name in ("spectral_norm", "increment", "scale_targets", "state_flow",
                                                   "transition_flow")},
-        **_numbers("omega0", "spline_bound", "min_bin_size", "lr", exclusiveMinimum=0),
+        **_numbers("omega0", "spline_bound", exclusiveMinimum=0, maximum=MAX_SCALE),
+        **_numbers("min_bin_size", "lr", exclusiveMinimum=0),
         **_numbers("h_max", "weight_decay", minimum=0),
         **{name: {"type": "integer", "minimum": 1} for name in ("epochs", "batch_size", "validate_every")},
         "patience": {"type": ["integer", "null"], "minimum": 1},
@@ -135,6 +137,9 @@ class FlowConfig:
         for name in ("omega0", "spline_bound", "lr"):
             if not getattr(self, name) > 0:
                 raise IlflowError(f"flow config: {name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("omega0", "spline_bound"):
+            if not getattr(self, name) <= MAX_SCALE:
+                raise IlflowError(f"flow config: {name} must be <= {MAX_SCALE:g}, got {getattr(self, name)!r}")
         if not 0 <= self.h_max < math.inf:
             raise IlflowError(f"flow config: h_max must be finite and >= 0, got {self.h_max!r}")
         if not 0 < self.min_bin_size * self.bins < 1:

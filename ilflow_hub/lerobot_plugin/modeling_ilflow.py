@@ -148,10 +148,16 @@ def _saved_config(path: Path) -> IlflowFlowConfig | None:
     from ilflow_hub.jsonfile import read_json
     from ilflow_hub.reward.model import LEROBOT_CONFIG_FILE, LEROBOT_TYPE
 
-    try:
-        saved = read_json(Path(path) / LEROBOT_CONFIG_FILE)
-    except IlflowError:
+    file = Path(path) / LEROBOT_CONFIG_FILE
+    if not file.is_file():
         return None  # no LeRobot config to read (the reward's own loading names what is wrong)
+    try:
+        saved = read_json(file)
+    except IlflowError as strict:  # torn JSON, or NaN: refused in a LeRobot config, not read as "none"
+        lenient = read_json(file, nonfinite_ok=("$",))  # a format-1 config.json (ilflow's) may hold NaN
+        if isinstance(lenient, dict) and lenient.get("type") == LEROBOT_TYPE:
+            raise strict from None
+        return None
     if not isinstance(saved, dict) or saved.get("type") != LEROBOT_TYPE:
         return None
     try:

@@ -42,7 +42,10 @@ CONFIG_SCHEMA = {
     "required": ["env_id", "network", "observation_space", "action_space"],
     "properties": {
         "env_id": {"type": "string"},
-        "wrappers": {"type": "array", "items": {"type": "object"}},
+        "wrappers": {"type": "array", "maxItems": 2, "items": {"type": "object", "required": ["name"], "properties": {
+            "name": {"enum": ["NoiseLevelAction", "TimeToHorizon"]},
+            "h_max": {"type": "number", "exclusiveMinimum": 0},
+            "horizon": {"type": "integer", "minimum": 1}}}},
         "network": {"type": "object", "required": ["obs_dim", "act_dim", "hidden", "activation"], "properties": {
             "obs_dim": _WIDTH, "act_dim": _WIDTH, "hidden": {"type": "array", "maxItems": 64, "items": _WIDTH},
             "activation": {"type": "string"}}},

@@ -106,6 +106,20 @@ def side_epochs(epochs: int, n_demo: int, n_side: int, share: float = 1.0) -> in
     return int(min(epochs, max(MIN_SIDE_EPOCHS, math.ceil(share * epochs * n_demo / max(n_side, 1)))))
 
 
+def _check_env_states(demos, dataset) -> None:
+    """Refuse demos whose states are not the env's they name (before the flows train for nothing);
+    an env this machine cannot make is not checked (its reward can still be fitted and shared)."""
+    from ilflow_hub.demos.envinfo import env_info
+
+    try:
+        env_dim = env_info(demos.env_id).state_dim
+    except IlflowError:
+        return
+    if demos.state_dim != env_dim:
+        raise IlflowError(f"{dataset}: its states have {demos.state_dim} dimensions, but {demos.env_id}'s "
+                          f"observations have {env_dim}")
+
+
 def train_reward(
     dataset: str,
     out: str | Path,
@@ -149,6 +163,7 @@ def train_reward(
         inputs = [dataset] + ([calibrate_expert] if calibrate_expert not in (None, "none", "builtin") else [])
         out = check_free(out, overwrite=overwrite, what="reward model", inputs=inputs)
         demos = load_demos(dataset)
+        _check_env_states(demos, dataset)
         eps = demos.episodes
         if episodes is not None:
             if episodes < 1 or episodes > len(eps):

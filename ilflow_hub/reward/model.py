@@ -51,7 +51,7 @@ def _config_schema() -> dict:
     numbers = {"type": "object", "additionalProperties": {"type": ["number", "null"]}}
     return {
         "type": "object",
-        "required": ["state_dim", "state_names", "flow"],
+        "required": ["env_id", "state_dim", "state_names", "h_max", "flow"],
         "properties": {
             "env_id": {"type": "string"},
             "state_dim": {"type": "integer", "minimum": 1, "maximum": MAX_STATE_DIM},
@@ -259,6 +259,10 @@ class FlowRewardModel:
             raise IlflowError(f"{config_file}: the contrast flow has no state-density flow")
         if bool(cfg.get("has_state_flow", flow_config.state_flow)) != flow_config.state_flow:
             raise IlflowError(f"{config_file}: has_state_flow disagrees with the flow config")
+        for key in ("h_max", "noise"):  # what the consumers read, beside what the flow was trained with
+            if key in cfg and cfg[key] != getattr(flow_config, key):
+                raise IlflowError(f"{config_file}: {key} {cfg[key]!r} disagrees with the flow config's "
+                                  f"{getattr(flow_config, key)!r}")
         # shapes from the configs alone, compared with the header before anything is allocated
         expected = NoiseConditionedFlow.tensor_shapes(flow_config, dim)
         for prefix, side in ((REFERENCE_PREFIX, reference_config), (CONTRAST_PREFIX, contrast_config)):
@@ -266,6 +270,12 @@ class FlowRewardModel:
                 expected.update({prefix + k: v for k, v in NoiseConditionedFlow.tensor_shapes(side, dim).items()})
         check_tensors(model_file, header, expected, config_name=name)
         tensors = load_tensors(model_file)
+        # the flows divide by these and take their logs: a zero or negative one scores NaN, silently
+        scales = sorted(k for k, v in tensors.items() if k.rsplit(".", 1)[-1].endswith(("_std", "_var"))
+                        and not bool((v > 0).all()))
+        if scales:
+            raise IlflowError(f"{model_file}: {', '.join(scales[:3])} must be > 0 everywhere (a scale of the "
+                              "states or targets); the file is corrupt or was edited")
         for key, values in (cfg.get("normalization") or {}).items():
             if key in tensors and (len(values) != dim or not np.allclose(
                     np.asarray(values, np.float64), tensors[key].double().numpy(), rtol=1e-6, atol=1e-9)):
