@@ -701,6 +701,22 @@ def test_report_compares_contrast_with_every_other_method_and_draws_the_plots(tm
             "as many seeds on every env (≥ 2) |") in uneven_md
     assert "contrast against sac-env (Hopper-v5 1, Walker2d-v5 3 against Hopper-v5 3, Walker2d-v5 3)" in uneven_md
     write_plots(uneven_agg, group_runs(uneven), tmp_path / "uneven", reps=100)  # the profile leaves contrast out
+    # the averaged actors a run evaluated beside its trained one: rows of their own in bench.md, not in the README
+    from ilflow_hub.bench.report import acting_with_averages, headline
+
+    for r in records:
+        if r["method"] == "contrast":
+            r["averaged_actors"] = [{"rate": 1e-4, "curve": r["curve"], "final": {"normalized": 0.95},
+                                     "best": dict(r["curve"][-1])}]
+    averaged = acting_with_averages(records)
+    assert {r["method"] for r in averaged} == {"contrast (ema-0.0001)"} and len(averaged) == 6
+    both = aggregate(records + averaged, reps=100)
+    pairs = {p["y"]: p for p in both["improvement"]}
+    assert pairs["contrast (ema-0.0001)"]["final"]["probability"] == 0.0  # the trained actor's 0.48 against 0.95
+    both_md = markdown("averaged", {**report, "aggregates": both, "plots": {}})
+    assert "| Hopper-v5 | contrast (ema-0.0001) | 10 | 300 | cpu | 3 | 0.95 [0.95, 0.95] |" in both_md
+    assert "- `METHOD (ema-R)`, R in 0.0001: the same runs" in both_md
+    assert not [line for line in headline({**report, "aggregates": both}) if "ema-" in line]
 
 
 @pytest.mark.parametrize("args", [("-h",), ("run", "-h")])

@@ -169,6 +169,21 @@ def _averaged_actors(evals: list[dict], norm: dict) -> list[dict]:
     return out
 
 
+def averaged_method(method: str, rate: float) -> str:
+    """The row name of ``method``'s runs acting with their actor averaged at Polyak rate ``rate``."""
+    return f"{method} (ema-{rate:g})"
+
+
+def acting_with_averages(records: list[dict]) -> list[dict]:
+    """Per trial that evaluated averaged actors (policy train's, :func:`_averaged_actors`), one
+    record per rate as if it had acted with that average (``policy train --act-with ema-RATE``:
+    training is the same, only what is evaluated and saved differs), so the report aggregates
+    them beside the trained actor at no extra run: method ``averaged_method(method, rate)``."""
+    return [{**r, "id": f"{r['id']}@ema-{a['rate']:g}", "method": averaged_method(r["method"], a["rate"]),
+             "curve": a["curve"], "final": a["final"], "best": a["best"], "averaged_from": r["id"]}
+            for r in records for a in r.get("averaged_actors", [])]
+
+
 def aggregate(records: list[dict], reps: int = BOOTSTRAP_REPS) -> dict:
     """Per group ``(env, method, demos, steps, preset)`` over seeds, and per ``(method, demos,
     steps, preset)`` over envs, IQM and mean of the ``final`` and ``best`` normalized returns;
@@ -302,6 +317,13 @@ def _methods(records: list[dict]) -> list[str]:
                 f"time-to-horizon in the state and no bootstrap past the horizon T, γ = {gamma} inside it"
                 + (", the agent also picks the noise level h" if h == {True} else "") + "; its `best` is picked by "
                 "learned return, which a user can do without the env's reward.")
+    rates = sorted({a["rate"] for r in records for a in r.get("averaged_actors", [])}, reverse=True)
+    if rates:
+        lines.append(
+            f"- `METHOD (ema-R)`, R in {', '.join(f'{r:g}' for r in rates)}: the same runs, acting with the actor's weights "
+            "averaged at Polyak rate R per update, evaluated beside the trained actor on the same seeds at every "
+            "evaluation (what `policy train --act-with ema-R` would evaluate and save; training is the same run). "
+            "Its `best` is picked by its own learned return.")
     return lines
 
 
@@ -315,6 +337,8 @@ def headline(report: dict) -> list[str]:
     lines = ["| env | method | demos | steps | seeds | final IQM [95% CI] | best IQM [95% CI] | final / sac-env | "
              "paper, Table 1 (1M steps) |", "|---|---|---|---|---|---|---|---|---|"]
     for g in report["aggregates"]["per_env"]:
+        if g["method"].endswith(")") and " (ema-" in g["method"]:
+            continue  # the averaged actors' rows stay in bench.md
         ratio = ratios[(g["env"], g["method"], g["demos"], g["steps"], g["preset"])]
         row = paper.OURS_TO_PAPER.get(g["method"])
         theirs = paper.fraction_of_expert(row, g["env"], g["demos"]) if row and g["demos"] else None
@@ -505,8 +529,8 @@ def write_report(name: str, trials: list[Trial], out: str | Path, failed: list[d
     report = {"format": "ilflow-bench-report", "format_version": 1, "name": name,
               "bootstrap": {"reps": reps, "seed": BOOTSTRAP_SEED, "confidence": 0.95},
               "trials": records, "failed": failed, "unfinished": unfinished, "in_progress": in_progress,
-              "aggregates": aggregate(records, reps)}
-    report["plots"] = write_plots(report["aggregates"], group_runs(records), out, reps)
+              "aggregates": aggregate(records + acting_with_averages(records), reps)}
+    report["plots"] = write_plots(report["aggregates"], group_runs(records + acting_with_averages(records)), out, reps)
     atomic_write_text(out / "bench.json", json.dumps(report, indent=2) + "\n")
     atomic_write_text(out / "bench.md", markdown(name, report))
     return report

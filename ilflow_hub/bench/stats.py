@@ -26,7 +26,8 @@ def group_runs(records: list[dict]) -> dict[tuple, list[dict]]:
     for r in records:
         if r["final"]["normalized"] is not None:
             groups[(r["env"], r["method"], r["demos"], r["steps"], r["preset"])].append(r)
-    return {key: sorted(rs, key=lambda r: r["seed"]) for key, rs in sorted(groups.items(), key=lambda kv: str(kv[0]))}
+    return {key: sorted(rs, key=lambda r: r["seed"])
+            for key, rs in sorted(groups.items(), key=lambda kv: tuple(map(str, kv[0])))}  # a method before its averages
 
 
 def by_env(groups: dict[tuple, list[dict]]) -> dict[tuple, dict[str, list[dict]]]:
