@@ -746,6 +746,19 @@ def test_report_push_shares_the_report_as_a_hub_dataset_without_weights(smoke, h
     # the report only: no trial's weights, checkpoint, metrics or data
     assert tree == {"bench.json", "bench.md", "protocol.toml", "iqm.png", "profile.png", "curves.png", "README.md"}
 
+    # local paths (a protocol's local data; a failed trial's error, scrubbed alike) are not published; a
+    # branch's card fetches the branch
+    with open(out / "protocol.toml", "a") as f:
+        f.write(f'\n# data = "/home/alice/private/demos", the bench at {out}/trials\n')
+    proc = bench("report", str(out), "--push", "alice/bench-report", "--revision", "exp", "--json", env=hub_env,
+                 cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    pushed = {name: hub_server.file_bytes("alice/bench-report", name, "dataset", revision="exp").decode()
+              for name in ("protocol.toml", "bench.md", "README.md")}
+    assert '# data = "…/demos", the bench at ./trials' in pushed["protocol.toml"]
+    assert all("/home/alice" not in text and str(tmp_path) not in text for text in pushed.values())
+    assert "hf download alice/bench-report --repo-type dataset --revision exp --local-dir" in pushed["README.md"]
+
     # a plot that is a link out of the directory is refused before any request, in one line
     (out / "iqm.png").unlink()
     (out / "iqm.png").symlink_to(tmp_path / "elsewhere.png")
@@ -755,3 +768,13 @@ def test_report_push_shares_the_report_as_a_hub_dataset_without_weights(smoke, h
     with pytest.raises(IlflowError, match="iqm.png: not a plain file"):
         push_report(out, "alice/bench-report")
 
+
+
+def test_a_shared_report_names_no_path_of_this_machine(tmp_path):
+    from ilflow_hub.bench.share import scrubbed
+
+    out = tmp_path / "bench"
+    text = (f'dataset = "/home/alice/private/demos"\n- `t`: FileNotFoundError: {out}/trials/x: no such file\n'
+            "see https://huggingface.co/datasets/a/b, 1/2 of ~/data/x.npz and ./rel/path")
+    assert scrubbed(text, out) == ('dataset = "…/demos"\n- `t`: FileNotFoundError: ./trials/x: no such file\n'
+                                   "see https://huggingface.co/datasets/a/b, 1/2 of …/x.npz and ./rel/path")

@@ -321,6 +321,49 @@ def test_a_pull_whose_files_are_not_all_of_its_commit_is_refused(tmp_path):
         earlier_pull(tmp_path, "u/n", "main", what="Hub model u/n")
 
 
+def test_a_push_leaves_on_the_hub_only_the_files_of_the_artifact_it_pushes(hub_server, hub_env, tmp_path):
+    """A re-push once kept the files dropped since the last push (a pull then brought them back),
+    and a branch made from main kept main's; files a pull never reads are left alone."""
+    folder = make_model(tmp_path / "model")
+    (folder / "extra.json").write_text("{}")
+    (folder / "figure.png").write_bytes(b"\x89PNG")
+    repo = "alice/reward-trimmed"
+    refused = run_client(
+        """
+        from pathlib import Path
+        from huggingface_hub import HfApi
+        from ilflow_hub.hub import push_model
+        folder, repo = Path(sys.argv[1]), sys.argv[2]
+        push_model(folder, repo)
+        HfApi().upload_file(path_or_fileobj=b"MIT", path_in_repo="LICENSE", repo_id=repo)  # not the artifact's
+        (folder / "extra.json").unlink()
+        (folder / "figure.png").unlink()
+        push_model(folder, repo)
+        (folder / "notes.json").write_text("{}")
+        push_model(folder, repo, revision="exp")
+        HfApi().create_tag(repo, tag="v1")
+        from ilflow_hub.errors import IlflowError
+        refused = []
+        for branch in ("v1", "abcdef1"):  # a tag's name, a commit id's look: no branch to make
+            try:
+                push_model(folder, repo, revision=branch)
+            except IlflowError as e:
+                refused.append(str(e))
+        print(json.dumps(refused))
+        """,
+        hub_env, tmp_path, str(folder), repo,
+    )
+    assert refused == [f"--revision v1: {repo} has a tag of that name; a branch beside it would make @v1 ambiguous: "
+                       "name another branch", "--revision abcdef1: reads as a commit id; name a branch to push to"]
+    server = hub_server.repo(repo)
+    assert set(server.branches) == {"main", "exp"}
+    main = sorted(server.commits[server.branches["main"]].tree)
+    exp = sorted(server.commits[server.branches["exp"]].tree)
+    assert [f for f in main if f != ".gitattributes"] == ["LICENSE", "README.md", "config.json", "model.safetensors"]
+    assert [f for f in exp if f != ".gitattributes"] == ["LICENSE", "README.md", "config.json", "model.safetensors",
+                                                         "notes.json"]
+
+
 def test_unknown_repo_and_revision_are_one_line_errors(hub_server, hub_env, tmp_path):
     folder = make_model(tmp_path / "model")
     out = run_client(
@@ -539,6 +582,40 @@ def test_a_dataset_pull_over_an_earlier_one_serves_the_new_revision_only(hub_ser
     np.testing.assert_array_equal(np.asarray(out["after"]["states"], dtype=np.float32), expected)
     assert out["parquet"] == ["data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet",
                              "meta/tasks.parquet"]
+
+
+@pytest.mark.slow
+def test_a_dataset_push_uploads_the_dataset_alone_and_drops_what_it_no_longer_holds(hub_server, hub_env, tmp_path):
+    """LeRobot uploads its whole folder: notes, a .env, and the parquet files an earlier push left
+    on the Hub (which its loader reads beside the new ones) were all published."""
+    repo = "alice/demos-only"
+    out = run_client(
+        MAKE_AND_PUSH_DATASET + READ_PULLED + textwrap.dedent("""
+        from huggingface_hub import HfApi
+        from ilflow_hub.errors import IlflowError
+        api = HfApi()
+        api.upload_file(path_or_fileobj=(root / "data/chunk-000/file-000.parquet").read_bytes(),
+                        path_in_repo="data/chunk-000/file-001.parquet", repo_id=repo, repo_type="dataset")
+        (root / "notes.txt").write_text("mine")
+        (root / ".env").write_text("HF_TOKEN=secret")
+        again = push_dataset(root, repo)
+        (root / "meta" / "model.pkl").write_bytes(b"x")
+        try:
+            push_dataset(root, repo)
+        except IlflowError as e:
+            refused = str(e)
+        pulled = read(pull_dataset(repo, root=sys.argv[4]))
+        print(json.dumps(dict(commit=again.commit, refused=refused, pulled=pulled)))
+        """),
+        hub_env, tmp_path, str(tmp_path / "made"), repo, json.dumps(DATASET_STATES.tolist()), str(tmp_path / "pulled"),
+    )
+    server = hub_server.repo(repo, "dataset")
+    files = sorted(server.commits[server.tags["v3.0"]].tree)
+    assert server.tags["v3.0"] == out["commit"] == out["pulled"]["commit"]
+    assert not {"notes.txt", ".env", "data/chunk-000/file-001.parquet"} & set(files), files
+    assert {"README.md", "meta/info.json", "data/chunk-000/file-000.parquet"} <= set(files)
+    assert out["refused"].endswith("refusing to push pickle-capable files (meta/model.pkl); a pull refuses them")
+    np.testing.assert_array_equal(np.asarray(out["pulled"]["states"], dtype=np.float32), DATASET_STATES.reshape(-1, 3))
 
 
 # ── nothing leaks to the public Hub ───────────────────────────────────

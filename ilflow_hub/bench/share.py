@@ -9,10 +9,11 @@ with the command that reproduces it. Weights, checkpoints and replay buffers sta
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 from ilflow_hub.errors import HubError, IlflowError
-from ilflow_hub.hub.client import hub_errors, is_offline
+from ilflow_hub.hub.client import check_push_branch, hub_errors, is_offline
 from ilflow_hub.hub.ref import Pushed, require_hub_id
 
 REPORT_FILES = ("bench.json", "bench.md", "protocol.toml")  # required
@@ -41,7 +42,20 @@ def report_files(out: Path) -> tuple[list[str], dict]:
     return names, report
 
 
-def card_text(out: Path, report: dict, repo_id: str) -> str:
+# an absolute path on this machine (``/home/alice/x/demos``, ``~/x``): not a URL's tail, not a ratio
+_LOCAL_PATH = re.compile(r"(?<![\w.:/~])(?:/|~/)(?:[^\s/'\"`:,;()\[\]{}<>|]+/)*([^\s/'\"`:,;()\[\]{}<>|]+)")
+
+
+def scrubbed(text: str, out: Path) -> str:
+    """``text`` as it may be shared: the bench directory's own path as ``.``, any other absolute
+    path on this machine (a protocol's local data, a failed trial's error) as ``…/NAME`` (its last
+    component): a pushed report must not publish where its user keeps files."""
+    for root in {str(out.resolve()), str(out.absolute())}:
+        text = text.replace(root + "/", "./").replace(root, ".")
+    return _LOCAL_PATH.sub(lambda m: f"…/{m.group(1)}", text)
+
+
+def card_text(out: Path, report: dict, repo_id: str, revision: str | None = None) -> str:
     """The dataset card of ``report`` (``out``'s bench.json): Hub metadata, how to fetch and rerun
     it, then ``bench.md``."""
     envs = sorted({t["env"] for t in report["trials"] if isinstance(t, dict) and "env" in t})
@@ -57,13 +71,14 @@ def card_text(out: Path, report: dict, repo_id: str) -> str:
         "aggregates with 95% stratified bootstrap CIs; `protocol.toml` the grid.",
         "",
         "```bash",
-        f"hf download {repo_id} --repo-type dataset --local-dir bench-report",
+        f"hf download {repo_id} --repo-type dataset"
+        + ("" if revision in (None, "main") else f" --revision {revision}") + " --local-dir bench-report",
         "ilflow bench bench-report/protocol.toml --out bench/rerun   # run the same protocol yourself",
         "```",
         "",
         (out / "bench.md").read_text(),
     ]
-    return "\n".join(lines).rstrip() + "\n"
+    return scrubbed("\n".join(lines).rstrip() + "\n", out)
 
 
 def push_report(out: str | Path, repo_id: str, *, revision: str | None = None, private: bool = False) -> Pushed:
@@ -82,17 +97,23 @@ def push_report(out: str | Path, repo_id: str, *, revision: str | None = None, p
         raise IlflowError(f"{out}: not a bench directory (no such directory)")
     require_hub_id(repo_id)
     names, report = report_files(out)
-    card = card_text(out, report, repo_id)
+    card = card_text(out, report, repo_id, revision)
 
     from huggingface_hub import CommitOperationAdd, HfApi
 
-    operations = [CommitOperationAdd(path_in_repo=name, path_or_fileobj=str(out / name)) for name in names]
+    def content(name: str):  # the text files with local paths taken out; the plots as they are
+        if name in REPORT_FILES:
+            return scrubbed((out / name).read_text(), out).encode()
+        return str(out / name)
+
+    operations = [CommitOperationAdd(path_in_repo=name, path_or_fileobj=content(name)) for name in names]
     operations.append(CommitOperationAdd(path_in_repo=CARD_FILE, path_or_fileobj=card.encode()))
     api = HfApi()
     with hub_errors(repo_id, kind="dataset", revision=revision, pushing=True):
         if is_offline():
             raise HubError(f"cannot push Hub dataset {repo_id}: the network is off (HF_HUB_OFFLINE=1)")
         url = api.create_repo(repo_id, repo_type="dataset", private=private, exist_ok=True)
+        check_push_branch(api, repo_id, revision, repo_type="dataset")
         if revision not in (None, "main"):
             api.create_branch(repo_id, branch=revision, repo_type="dataset", exist_ok=True)
         commit = api.create_commit(repo_id, operations, repo_type="dataset", revision=revision,

@@ -283,6 +283,19 @@ def check_file_names(what: str, names: list[str]) -> None:
                           "ilflow loads safetensors only")
 
 
+def check_push_branch(api, repo_id: str, revision: str | None, *, repo_type: str = "model") -> None:
+    """Refuse a push ``--revision`` that is no branch name to make: an existing tag (a branch of the
+    same name beside it leaves ``@NAME`` ambiguous: git reads the tag) or what reads as a commit id."""
+    if revision in (None, "main"):
+        return
+    if 7 <= len(revision) <= 40 and all(c in "0123456789abcdef" for c in revision):
+        raise IlflowError(f"--revision {revision}: reads as a commit id; name a branch to push to")
+    tags = {t.name for t in api.list_repo_refs(repo_id, repo_type=repo_type).tags}
+    if revision in tags:
+        raise IlflowError(f"--revision {revision}: {repo_id} has a tag of that name; a branch beside it would "
+                          f"make @{revision} ambiguous: name another branch")
+
+
 def not_cached(what: str) -> HubError:
     """The error for an artifact that must come from the cache but is not there."""
     if is_offline():

@@ -32,6 +32,9 @@ from ilflow_hub.hub.ref import ArtifactRef, Pulled, Pushed, parse_ref, require_h
 from ilflow_hub.hub.upload import check_tree
 
 
+DATASET_PARTS = ("meta", "data", "videos")  # what LeRobot's loader reads, and all a push uploads but the card
+
+
 def pull_dataset(ref: str | os.PathLike, *, root: str | os.PathLike | None = None) -> Pulled:
     """Make the LeRobot dataset at ``ref`` available locally, pinned to its Hub commit.
 
@@ -159,16 +162,23 @@ def push_dataset(root: str | os.PathLike, repo_id: str, *, private: bool = False
         card: ``tags`` and fields of LeRobot's dataset-card template (``dataset_description``,
             ``paper``, ``citation_bibtex``...), e.g. :func:`ilflow_hub.demos.card.card_fields`.
 
-    LeRobot uploads the folder and a dataset card to ``main`` and moves the ``v3.0`` tag
-    there; the returned commit is the one the tag points to. A folder with a symlink that
-    leads outside it, or a special file, is refused first
-    (:func:`~ilflow_hub.hub.upload.check_tree`): LeRobot uploads whatever the tree holds.
+    LeRobot uploads the dataset's ``meta/``, ``data/`` and ``videos/`` and a dataset card to
+    ``main`` and moves the ``v3.0`` tag there; the returned commit is the one the tag points
+    to. Other files of the folder (notes, a ``.env``) are not uploaded; the repo's dataset
+    files that the folder no longer holds are deleted first. A folder with a symlink that
+    leads outside it, a special file, or a pickle-capable file in its dataset parts is refused
+    before any request (:func:`~ilflow_hub.hub.upload.check_tree`).
     """
     root = Path(root)
     if not (root / "meta" / "info.json").is_file():
         raise IlflowError(f"{root}: not a LeRobot dataset (no meta/info.json)")
     require_hub_id(repo_id)
-    check_tree(root, what="dataset")
+    shared = [f for f in check_tree(root, what="dataset", within=DATASET_PARTS) if f.split("/")[0] in DATASET_PARTS]
+    from ilflow_hub.pickles import PICKLE_SUFFIXES
+
+    pickles = sorted(f for f in shared if f.lower().endswith(PICKLE_SUFFIXES))
+    if pickles:
+        raise IlflowError(f"{root}: refusing to push pickle-capable files ({', '.join(pickles[:3])}); a pull refuses them")
     if is_offline():
         raise HubError(f"cannot push Hub dataset {repo_id}: the network is off (HF_HUB_OFFLINE=1)")
 
@@ -188,8 +198,21 @@ def push_dataset(root: str | os.PathLike, repo_id: str, *, private: bool = False
     except Exception as e:  # a corrupt file: LeRobot's own error, on one line
         raise IlflowError(f"{root}: LeRobot could not load the dataset ({type(e).__name__}: {first_line(e)})") from e
 
+    from huggingface_hub import CommitOperationDelete
+
     with hub_errors(repo_id, kind="dataset", pushing=True), cards_validated_on_endpoint():
         card = dict(card or {})
-        dataset.push_to_hub(private=private, tags=card.pop("tags", None), **card)
+        api = HfApi()
+        # the repo's dataset files this push does not hold (a parquet file dropped since the last
+        # push): LeRobot's loader would read them beside the new ones, so they go first (the
+        # v3.0 tag, which readers follow, still names the old commit until the push moves it)
+        stale = [] if not api.repo_exists(repo_id, repo_type="dataset") else [
+            f for f in api.list_repo_files(repo_id, repo_type="dataset")
+            if f.split("/")[0] in DATASET_PARTS and f not in shared]
+        if stale:
+            api.create_commit(repo_id, [CommitOperationDelete(path_in_repo=f) for f in stale], repo_type="dataset",
+                              commit_message=f"Remove {len(stale)} file(s) the new push of {root.name} does not hold")
+        dataset.push_to_hub(private=private, tags=card.pop("tags", None),
+                            allow_patterns=[f"{part}/*" for part in DATASET_PARTS], **card)
         commit = HfApi().dataset_info(repo_id, revision=CODEBASE_VERSION).sha
     return Pushed(repo_id=repo_id, commit=commit, url=f"{endpoint()}/datasets/{repo_id}")

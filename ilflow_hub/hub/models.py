@@ -10,8 +10,9 @@ import os
 from pathlib import Path
 
 from ilflow_hub.errors import HubError, IlflowError
-from ilflow_hub.hub.client import check_file_names, check_local_dir, check_pulled, earlier_pull, hub_errors, is_offline, not_cached, \
-    prune_stale, staged_pull, write_pull_record
+from ilflow_hub.hub.client import (check_file_names, check_local_dir, check_pulled, check_push_branch,
+                                   earlier_pull, hub_errors, is_offline, not_cached, prune_stale,
+                                   staged_pull, write_pull_record)
 from ilflow_hub.hub.ref import Pulled, Pushed, parse_ref, require_hub_id
 from ilflow_hub.hub.upload import MODEL_FILE_PATTERNS, check_tree, known_files
 from ilflow_hub.pickles import PICKLE_SUFFIXES  # file kinds torch/pickle can run code from (one list)
@@ -130,22 +131,26 @@ def push_model(
     A folder with a symlink that leads outside it, or a special file, is refused before
     any request (:func:`~ilflow_hub.hub.upload.check_tree`).
 
-    Unchanged files are not uploaded again; if nothing changed, no commit is made and
-    the current head is returned.
+    The repo's files a pull downloads that this push does not hold (dropped since the last push)
+    are deleted in the same commit, so the revision holds this artifact alone. Unchanged files
+    are not uploaded again; if nothing changed, no commit is made and the current head is returned.
     """
     folder = Path(folder)
     if not folder.is_dir():
         raise IlflowError(f"{folder}: not a model folder (no such directory)")
     require_hub_id(repo_id)
-    local = check_tree(folder, what="model")
+    local = check_tree(folder, what="model", within=())  # a model is its top-level files
     pickles = _pickle_files(local)
     if pickles:
         raise IlflowError(f"{folder}: refusing to push pickle-capable files ({', '.join(pickles)}); save safetensors")
     uploaded, skipped = known_files(local)
+    skipped += sorted(f"{d.name}/" for d in folder.iterdir() if d.is_dir() and d.name != ".cache")  # not walked
     if not uploaded:
         raise IlflowError(f"{folder}: no model files to push (none of {', '.join(MODEL_FILE_PATTERNS)})")
 
-    from huggingface_hub import CommitOperationAdd, HfApi
+    import fnmatch
+
+    from huggingface_hub import CommitOperationAdd, CommitOperationDelete, HfApi
 
     operations = [CommitOperationAdd(path_in_repo=f, path_or_fileobj=str(folder / f)) for f in uploaded
                   if not (card is not None and f == CARD_FILE) and f not in (replace or {})]
@@ -158,11 +163,17 @@ def push_model(
         if is_offline():
             raise HubError(f"cannot push Hub model {repo_id}: the network is off (HF_HUB_OFFLINE=1)")
         url = api.create_repo(repo_id, private=private, exist_ok=True)
+        check_push_branch(api, repo_id, revision)
         if revision not in (None, "main"):
             api.create_branch(repo_id, branch=revision, exist_ok=True)
+        # what a pull would bring back that this push does not hold (a file dropped since the last
+        # push, another artifact's on a branch made from main): deleted in the same commit
+        sent = {op.path_in_repo for op in operations}
+        stale = [f for f in api.list_repo_files(repo_id, revision=revision)
+                 if f not in sent and any(fnmatch.fnmatchcase(f, p) for p in MODEL_FILE_PATTERNS)]
         commit = api.create_commit(  # exactly the files checked above; unchanged ones are not sent again
             repo_id,
-            operations,
+            operations + [CommitOperationDelete(path_in_repo=f) for f in stale],
             revision=revision,
             commit_message=commit_message or f"Upload {folder.name} with ilflow-hub",
         )

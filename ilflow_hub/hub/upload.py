@@ -21,12 +21,15 @@ MODEL_FILE_PATTERNS = ("*.safetensors", "*.json", "*.jsonl", "*.md", "*.png")
 HUB_CACHE = ".cache/huggingface"  # the client's own bookkeeping, never uploaded
 
 
-def check_tree(folder: str | os.PathLike, *, what: str) -> list[str]:
+def check_tree(folder: str | os.PathLike, *, what: str, within: tuple[str, ...] | None = None) -> list[str]:
     """The files under ``folder`` (POSIX paths relative to it), refusing a tree that reaches outside it.
 
     Args:
         folder: the folder to be pushed.
         what: how the message names it ("model", "dataset").
+        within: the top-level folders a push uploads from (``()``: the top level's files only,
+            a model's); None: everything. What a push leaves out is neither listed nor checked (a
+            FIFO in a run's ``logs/`` does not refuse the push of its model).
 
     Every entry is checked, resolved: a symlink whose target is outside ``folder`` (or
     missing), and anything that is not a regular file or a directory (a FIFO, a socket, a
@@ -37,6 +40,8 @@ def check_tree(folder: str | os.PathLike, *, what: str) -> list[str]:
     root = folder.resolve()
     files = []
     for dirpath, dirnames, filenames in os.walk(folder, followlinks=False):
+        if within is not None and Path(dirpath) == folder:
+            dirnames[:] = [d for d in dirnames if d in within]  # the subfolders a push leaves out: not walked
         for name in sorted(dirnames) + sorted(filenames):
             path = Path(dirpath) / name
             mode = _mode_within(path, root, what=what)
