@@ -205,7 +205,8 @@ def calibrate(
     check_figure(out)  # a directory or an unwritable place: one line, before any work
     from ilflow_hub.atomic import check_free
 
-    check_free(out, overwrite=overwrite, what="figure", inputs=[reward], kind="file")  # before any work
+    inputs = [reward] + ([expert] if Path(expert).exists() else [])  # a local expert is an input too
+    check_free(out, overwrite=overwrite, what="figure", inputs=inputs, kind="file")  # before any work
     from ilflow_hub.cli.progress import stage_progress
     from ilflow_hub.reward.model import load_reward
     from ilflow_hub.reward.calibrate import SET_EPISODES, calibration_numbers, collect_sets, draw

@@ -134,6 +134,8 @@ def check_free(path: str | os.PathLike, *, overwrite: bool = False, what: str = 
     a read-only filesystem, no permission)."""
     path = Path(path)
     refuse_overlap(path, inputs, what=what)
+    if path.name in ("", ".", ".."):  # the working directory or its parent: not something to replace
+        raise IlflowError(f"{what} {path}: name the output itself (e.g. {what.split()[-1]}-1), not . or ..")
     if path.exists() or path.is_symlink():
         if not overwrite:
             raise IlflowError(f"{what} {path} already exists; choose another path or pass --overwrite")
@@ -186,6 +188,10 @@ def atomic_dir(
     except OSError as e:
         shutil.rmtree(tmp, ignore_errors=True)
         raise IlflowError(f"{what} {path}: could not be written ({e})") from e
+    if not overwrite:  # checked free at the start; another command may have written it since
+        _publish_new(tmp, path, what=what)
+        _fsync_dir(path.parent)
+        return
     try:
         _publish(tmp, path)
     except OSError as e:  # e.g. EBUSY: ``path`` is a mount point; what is left at tmp is not the output
@@ -193,6 +199,33 @@ def atomic_dir(
         raise IlflowError(f"{what} {path}: could not be published ({e})") from e
     finally:
         _fsync_dir(path.parent)
+
+
+def _publish_new(tmp: Path, path: Path, *, what: str) -> None:
+    """Rename the finished ``tmp`` to ``path`` only if nothing is there (Linux:
+    ``renameat2(RENAME_NOREPLACE)``, one step); if something is, keep the new output beside it
+    (``NAME.new-PID``) and say so: a run's hours of work are neither lost nor written over another's."""
+    import errno
+
+    renameat2 = _renameat2()
+    if renameat2 is not None:
+        if renameat2(-100, os.fsencode(tmp), -100, os.fsencode(path), _RENAME_NOREPLACE) == 0:
+            return
+        import ctypes
+
+        code = ctypes.get_errno()
+        if code not in (errno.EEXIST, errno.EINVAL, errno.ENOSYS):
+            _remove(tmp)
+            raise IlflowError(f"{what} {path}: could not be published ({os.strerror(code)})")
+        if code != errno.EEXIST:
+            renameat2 = None  # the filesystem has no such flag: check, then rename
+    if renameat2 is None and not (path.exists() or path.is_symlink()):
+        os.replace(tmp, path)
+        return
+    kept = path.with_name(f"{path.name}.new-{os.getpid()}")
+    os.replace(tmp, kept)
+    raise IlflowError(f"{what} {path}: appeared while this one was being written (another command?); it is left "
+                      f"as it is, and this output is at {kept}")
 
 
 def _publish(tmp: Path, path: Path) -> None:
@@ -241,6 +274,7 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+_RENAME_NOREPLACE = 1  # renameat2's flags (linux/fs.h)
 _RENAME_EXCHANGE = 2  # linux/fs.h
 
 

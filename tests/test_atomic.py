@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import stat
 from pathlib import Path
 
@@ -202,3 +203,33 @@ def test_a_publish_that_fails_leaves_the_old_output_whole_and_no_temporary(tmp_p
             (tmp / "new.txt").write_text("new")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
     assert sorted(p.name for p in out.iterdir()) == ["old.txt"]
+
+
+def test_an_output_made_by_another_command_meanwhile_is_not_replaced(tmp_path):
+    """Checked free at the start, the output was swapped in at the end over whatever another
+    command had written there since (two `demos collect --out race`, the later one's 2 episodes
+    replacing the 40 the first reported): now nothing is replaced, and this output is kept beside."""
+    import re
+
+    out = tmp_path / "race"
+    with pytest.raises(IlflowError) as info:
+        with atomic_dir(out) as tmp:
+            (tmp / "mine.txt").write_text("mine")
+            out.mkdir()
+            (out / "theirs.txt").write_text("theirs")
+    assert re.fullmatch(rf"output {out}: appeared while this one was being written \(another command\?\); it is "
+                        rf"left as it is, and this output is at {out}\.new-\d+", str(info.value)), info.value
+    assert sorted(p.name for p in out.iterdir()) == ["theirs.txt"]
+    [kept] = [p for p in tmp_path.iterdir() if p.name.startswith("race.new-")]
+    assert (kept / "mine.txt").read_text() == "mine"
+
+
+@pytest.mark.parametrize("name", [".", ".."])
+def test_the_working_directory_is_no_output_to_replace(tmp_path, monkeypatch, name):
+    """`--out . --overwrite` was a ValueError traceback that left a temporary sibling behind."""
+    from ilflow_hub.atomic import check_free
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(IlflowError, match=rf"^output {re.escape(name)}: name the output itself"):
+        check_free(name, overwrite=True)
+    assert list(tmp_path.iterdir()) == []

@@ -296,3 +296,22 @@ def test_a_moved_run_resumes_with_the_demos_that_moved_with_it(demos, tmp_path):
     here.rename(there)
     summary = train_baseline(None, None, None, 300, there / "run", resume=True, **settings)
     assert summary["steps"] == 300
+
+
+def test_a_resume_refuses_demos_that_changed_and_a_run_inside_its_demos_is_refused(demos, tmp_path):
+    """A local dataset was pinned by path and episode count: recollected under the same path, a
+    resume trained on other demos. And a run inside its dataset went with the dataset's --overwrite."""
+    import shutil
+
+    from ilflow_hub.baselines import train_baseline
+    from ilflow_hub.demos.collect import collect
+
+    data = tmp_path / "demos"
+    shutil.copytree(demos, data)
+    settings = dict(eval_every=100, eval_episodes=1, learning_starts=100, device="cpu", tensorboard=False)
+    with pytest.raises(IlflowError, match=r"run directory .*inside the input"):
+        train_baseline("gaifo", str(data), ENV, 200, data / "run", sac=tiny_sac(), **settings)
+    train_baseline("gaifo", str(data), ENV, 200, tmp_path / "run", sac=tiny_sac(), **settings)
+    collect(ENV, 4, data, seed=9, overwrite=True)
+    with pytest.raises(IlflowError, match=r"the demos at .* changed since the run started"):
+        train_baseline(None, None, None, 300, tmp_path / "run", resume=True, **settings)

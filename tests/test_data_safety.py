@@ -104,6 +104,8 @@ UNTOUCHED = [
     (("reward", "calibrate", "--reward", "reward", "--figure", "notes.txt"), "notes.txt", "notes.txt"),
     (("reward", "calibrate", "--reward", "reward", "--figure", "reward/model.safetensors", "--overwrite"),
      "reward/model.safetensors", "reward"),
+    (("reward", "calibrate", "--reward", "reward", "--expert", "notes.txt", "--figure", "notes.txt", "--overwrite"),
+     "is the input notes.txt", "notes.txt"),  # the expert is an input too (an SB3 model.zip became a PNG)
     (("reward", "train", "--dataset", "demos", "--out", "demos", "--overwrite", "--epochs", "1"), "is the input",
      "demos"),
     (("reward", "train", "--dataset", "demos", "--out", "demos/meta", "--overwrite", "--epochs", "1"),

@@ -28,7 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from ilflow_hub import __version__
-from ilflow_hub.atomic import atomic_write_text
+from ilflow_hub.atomic import atomic_write_text, refuse_overlap
+from ilflow_hub.demos.dataset import states_sha256
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.imitation.config import warmup_steps
 from ilflow_hub.runlog import RunDir, read_metrics
@@ -245,6 +246,11 @@ def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, r
         run.update(steps=steps, buffer_size=grown_buffer(run["buffer_size"], buffer_size),
                    eval_every=eval_every or run["eval_every"])
         demos = _first_episodes(load_demos(ref), run["demos"]["episodes"], ref)
+        pinned = run["demos"].get("states_sha256")  # older runs: not recorded
+        if pinned is not None and states_sha256(demos.episodes) != pinned:
+            raise IlflowError(f"{run_dir.root}: the demos at {ref} changed since the run started (their states' "
+                              "SHA-256 differs); a resume trains on the demos it began with: restore them, or "
+                              "start a new --out")
         make = lambda: _make_env(run["env_id"])  # noqa: E731
         config = learner_type(run["method"]).config_type.from_dict(run["learner"])
         learner = make_learner(run["method"], demos, run["seed"], device, _horizon(make), config)
@@ -261,6 +267,7 @@ def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, r
             raise IlflowError("--method and --dataset are required for a new run")
         if not dead:
             run_dir.refuse_existing()
+        refuse_overlap(run_dir.root, [demos_ref], what="run directory")  # rewriting the demos would wipe the run
         demos = _first_episodes(load_demos(demos_ref), demo_episodes, demos_ref)
         env_id = env_id or demos.env_id
         if env_id != demos.env_id:
@@ -289,6 +296,7 @@ def _train(run_dir: RunDir, method, demos_ref, env_id, steps, *, seed, preset, r
         run = {"format_version": 1, "tool": f"ilflow-hub {__version__}", "method": method, "env_id": env_id,
                "demos": {"ref": str(demos_ref), "repo_id": demos.source if demos.commit else None,
                          "commit": demos.commit, "episodes": len(demos.episodes),
+                         "states_sha256": states_sha256(demos.episodes),
                          **_relative_path(demos_ref, demos.commit, run_dir.root)},
                "learner": learner.config.to_dict(), "preset": (preset or "cpu") if sac is None else "custom",
                "seed": seed or 0, "steps": steps, "eval_every": eval_every or max(steps // 10, 1),
