@@ -66,8 +66,10 @@ def test_a_policy_names_its_local_reward_by_folder_name_and_its_run_still_finds_
     other = tmp_path / "other"
     train_reward(str(pendulum_reward / "demos"), other, epochs=3, calibrate_expert="none", seed=1)
     shutil.copyfile(other / "model.safetensors", reward / "model.safetensors")
+    before = (run / "run.json").read_bytes()
     with pytest.raises(IlflowError, match=r"is not the one this run started with \(its model.safetensors changed"):
         train_policy(None, None, 400, run, resume=True)
+    assert (run / "run.json").read_bytes() == before  # the refused session's 400 steps were once recorded
     with pytest.raises(IlflowError, match="is not the one this run started with"):
         evaluate_run(run, episodes=1)
 

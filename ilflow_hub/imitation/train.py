@@ -73,8 +73,11 @@ def run_policy(config: PolicyRunConfig, out: str | Path, *, resume: bool = False
 
 def _run_policy(files: RunFiles, config: PolicyRunConfig, resume: bool, progress) -> dict:
     """Create or resume the run, build the trainer, run the loop, summarize."""
-    resume = _create_or_resume(files, config, resume)
-    setup = load_run(files)
+    resume, resumed_run = _create_or_resume(files, config, resume)
+    setup = load_run(files)  # the reward is checked against its pin here: a refusal leaves run.json as it was
+    if resumed_run is not None:  # the session's steps and buffer, recorded once everything checked out
+        setup.run = resumed_run
+        files.write_run(resumed_run)
     trainer = _build_trainer(setup, resume, config)
     session, change = device_session(trainer.device, step=trainer.env_steps, resumed_from=trainer.resumed_from,
                                      reseeded=trainer.reseeded)
@@ -135,8 +138,9 @@ def _restart_settings(config: PolicyRunConfig, old: PolicyRun) -> PolicyRunConfi
     )
 
 
-def _create_or_resume(files: RunFiles, config: PolicyRunConfig, resume: bool) -> bool:
-    """Write (or update) ``run.json``; whether the trainer resumes from the checkpoint."""
+def _create_or_resume(files: RunFiles, config: PolicyRunConfig, resume: bool) -> tuple[bool, PolicyRun | None]:
+    """Write a new run's ``run.json``; whether the trainer resumes from the checkpoint, and for a
+    resume the run as this session extends it (written by the caller once the reward is checked)."""
     from ilflow_hub.sac.buffer import check_buffer_fits
 
     files.refuse_unresumable()  # no checkpoint, but policies or results: kept, never restarted
@@ -161,8 +165,7 @@ def _create_or_resume(files: RunFiles, config: PolicyRunConfig, resume: bool) ->
         if run.buffer_size is not None and (config.buffer_size is not None or config.device != run.device):
             # the env alone tells the widths: the reward is loaded once, later
             check_buffer_fits(run.buffer_size, RunSetup(files, run, None).make_env, device=config.device)
-        files.write_run(run)
-        return True
+        return True, run
     if not dead:
         files.refuse_existing()  # before the reward is loaded
     run = _new_run(config)
@@ -170,7 +173,7 @@ def _create_or_resume(files: RunFiles, config: PolicyRunConfig, resume: bool) ->
     if dead:
         files.clear_dead()  # every input is checked by now
     files.create_run(run)
-    return False
+    return False, None
 
 
 def _new_run(config: PolicyRunConfig) -> PolicyRun:
