@@ -384,6 +384,7 @@ class RunDir:
         end, and, when a new run fails before its first checkpoint, what it wrote removed
         (:meth:`discard_if_unstarted`: nothing was trained, so nothing is lost)."""
         new_root = not self.root.exists()
+        made_lock = not (self.root / LOCK_NAME).exists()
         if not new_root:
             self.lock.acquire()  # before anything in it is read or changed
         new_run = not self.run_json.is_file()
@@ -393,6 +394,9 @@ class RunDir:
             self.close()
             if new_run:
                 self.discard_if_unstarted(new_root)
+                if made_lock and self.lock.held and not self.run_json.is_file():  # a folder refused as --out:
+                    self.lock.release()  # as the user left it, without the lock file this call made
+                    (self.root / LOCK_NAME).unlink(missing_ok=True)
             raise
         finally:
             self.close()

@@ -256,3 +256,17 @@ def test_a_second_process_that_loses_the_race_for_a_new_run_leaves_the_winners_r
             loser.create({"seed": 0})
         assert sorted(p.name for p in (tmp_path / "run").iterdir()) == [".lock", "run.json"]
         assert winner.lock.held
+
+
+def test_a_users_folder_refused_as_a_run_directory_is_left_as_it_was(tmp_path):
+    """The refusal once left the run lock (.lock) behind in the user's folder."""
+    from ilflow_hub.errors import IlflowError
+    from ilflow_hub.runlog import RunDir
+
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("mine")
+    run = RunDir(mine, "ilflow-test")
+    with pytest.raises(IlflowError), run.training():
+        run.create({"seed": 0})
+    assert sorted(p.name for p in mine.iterdir()) == ["notes.txt"]
