@@ -77,8 +77,9 @@ def train(
                                                 "for contrast, the measured design; 1, the paper's undiscounted "
                                                 "objective, for paper).")] = None,
     act_with: Annotated[str | None, typer.Option("--act-with", help="The actor evaluated and saved as policy/ and "
-                                                 "best/: trained (default), or an average of its weights, "
-                                                 "ema-0.001 or ema-0.0001 (the others are evaluated beside it).")
+                                                 "best/: an average of its weights, ema-0.0001 (default: it rides "
+                                                 "through the trained actor's late collapses) or ema-0.001, or "
+                                                 "trained (the others are evaluated beside it).")
                         ] = None,
     tensorboard: TensorboardOpt = None,
     device: DeviceOpt = "auto",

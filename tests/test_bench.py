@@ -491,6 +491,7 @@ GOOD = 'envs = ["Pendulum-v1"]\nmethods = ["contrast"]\ndemos = [3]\nseeds = [0,
      "methods: unknown method 'state'; choose from contrast, paper, gaifo, firl-fkl, bco, sac-env"),
     (GOOD + "record_every = 0\n", "record_every: must be an integer >= 1, got 0"),
     (GOOD + "bootstrap_reps = 10\n", "bootstrap_reps: must be an integer >= 100, got 10"),
+    (GOOD + 'act_with = "ema-0.5"\n', "act_with: unknown actor 'ema-0.5'; choose from trained, ema-0.001, ema-0.0001"),
     # every trial's last evaluation is at its last step: `final` ends there, and sac-env logs no other
     (GOOD + "eval_every = 200\n", "steps: 300: eval_every = 200 does not divide it"),
     (GOOD.replace("steps = 300", "steps = 305"), "steps: 305: the default cadence, steps // 10, does not divide it"),
@@ -561,9 +562,11 @@ def test_a_rerun_with_other_settings_is_refused(tmp_path):
     marker = tmp_path / "out" / "protocol.json"
     old = json.loads(marker.read_text())
     del old["settings"]["record_every"]
+    del old["settings"]["act_with"]  # before policy train's default became the slow average: the trained actor
     marker.write_text(json.dumps(old))
     path.write_text(GOOD)
     _prepare(tmp_path / "out", load_protocol(path))
+    assert load_protocol(path).settings.act_with == "trained"
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "notes.txt").write_text("mine")
     with pytest.raises(IlflowError, match="not a bench directory"):

@@ -412,6 +412,26 @@ def test_run_json_reads_back_typed_and_a_run_of_an_earlier_version_resumes(rewar
 
 
 @pytest.mark.slow
+def test_a_new_run_acts_with_the_slow_average_by_default(reward_dir, tmp_path):
+    """policy/ and best/ hold the actor averaged at 1e-4 (research/steadiness.md §10); the trained
+    actor is evaluated beside it, and a run given --act-with trained acts as before."""
+    from ilflow_hub.imitation import train_policy
+    from ilflow_hub.imitation.config import DEFAULT_ACT_WITH
+
+    kwargs = dict(eval_every=150, eval_episodes=2, learning_starts=50, tensorboard=False)
+    train_policy(str(reward_dir), ENV, 300, tmp_path / "default", **kwargs)
+    train_policy(str(reward_dir), ENV, 300, tmp_path / "trained", act_with="trained", **kwargs)
+    assert DEFAULT_ACT_WITH == "ema-0.0001"
+    assert json.loads((tmp_path / "default" / "run.json").read_text())["act_with"] == "ema-0.0001"
+    default, trained = _logged(tmp_path / "default", ("eval",)), _logged(tmp_path / "trained", ("eval",))
+    # one training (same seed): the default's score is the trained run's slow average, and back
+    assert default[-1]["return_mean"] == next(a for a in trained[-1]["ema"] if a["rate"] == 1e-4)["return_mean"]
+    assert default[-1]["trained"]["return_mean"] == trained[-1]["return_mean"]
+    policy = json.loads((tmp_path / "default" / "policy" / "config.json").read_text())
+    assert policy["training"]["actor"] == "ema-0.0001"
+
+
+@pytest.mark.slow
 def test_a_preset_run_evaluates_its_averaged_actors_beside_the_trained_one(reward_dir, tmp_path):
     """Every evaluation of a run on a preset also scores the two averaged actors (ACTOR_EMA), with
     the trained actor's numbers exactly those of a run that tracks none."""
@@ -420,9 +440,11 @@ def test_a_preset_run_evaluates_its_averaged_actors_beside_the_trained_one(rewar
     from ilflow_hub.sac import CPU
 
     kwargs = dict(eval_every=150, eval_episodes=3, learning_starts=50, tensorboard=False)
-    train_policy(str(reward_dir), ENV, 300, tmp_path / "preset", **kwargs)
+    train_policy(str(reward_dir), ENV, 300, tmp_path / "preset", act_with="trained", **kwargs)
     gamma = json.loads((tmp_path / "preset" / "run.json").read_text())["gamma"]
     train_policy(str(reward_dir), ENV, 300, tmp_path / "plain", config=CPU, gamma=gamma, **kwargs)
+    # a config that tracks no average acts with the trained actor, whatever the default
+    assert json.loads((tmp_path / "plain" / "run.json").read_text())["act_with"] == "trained"
     preset, plain = _logged(tmp_path / "preset", ("eval",)), _logged(tmp_path / "plain", ("eval",))
     assert [e["step"] for e in preset] == [150, 300]
     for with_ema, without in zip(preset, plain, strict=True):

@@ -14,6 +14,7 @@ level's (their trials are the union), and the settings every trial shares::
     reward_epochs = 1000
     record_every = 300000    # policy train's recording: the first and last evaluation's policies only
     firl_pace = "authors"    # firl-fkl trials' pace: authors or short (baseline train --pace)
+    act_with = "trained"     # IL-flOw trials' actor (policy train --act-with); the averages are rows anyway
     bootstrap_reps = 2000    # the report's resamples per CI (not a setting: a rerun may change it)
     [sac]                    # optional: SACConfig fields changed in every trial's preset
     critic_layer_norm = true
@@ -42,7 +43,8 @@ BASELINE_METHODS = ("gaifo", "firl-fkl", "bco")  # baseline train --method: from
 FIRL_PACES = ("authors", "short")  # the names of baselines.firl.PACES (without importing torch to read a protocol)
 OURS = "contrast"  # the method the report compares with every other (probability of improvement)
 GRID_KEYS = ("envs", "methods", "demos", "seeds", "steps", "preset")
-SETTING_KEYS = ("eval_every", "eval_episodes", "record_every", "reward_epochs", "data_seed", "firl_pace", "sac")
+SETTING_KEYS = ("eval_every", "eval_episodes", "record_every", "reward_epochs", "data_seed", "firl_pace", "act_with",
+                "sac")
 TOP_KEYS = ("name", *GRID_KEYS, *SETTING_KEYS, "bootstrap_reps", "grid", "data")
 # SAC fields a protocol's [sac] table may not set: each trainer sets them itself (the discount of
 # each method, the horizon mode, the warm-up and buffer rules every method shares)
@@ -85,6 +87,10 @@ class Settings:
     reward_epochs: int = 1000  # the paper's
     data_seed: int = 0  # demos of a cell reset with data_seed + i; its reward fits with this seed
     firl_pace: str = "authors"  # firl-fkl trials' pace (baseline train --pace; baselines.firl.PACES)
+    # IL-flOw trials' actor (policy train --act-with): the trained one, so that a row is the learner's
+    # own; the averages it tracks are reported beside it as rows of their own (contrast (ema-R)). Not
+    # policy train's default (ema-0.0001), and the default of benches run before the setting existed.
+    act_with: str = "trained"
     # SACConfig fields every trial's preset is changed by ([sac]; a variant of the learner, e.g.
     # critic_layer_norm = true, measured as a bench of its own against the defaults' bench)
     sac: dict = field(default_factory=dict)
@@ -204,6 +210,7 @@ def load_protocol(path: str | Path) -> Protocol:
         reward_epochs=read.integer("reward_epochs", raw.get("reward_epochs", 1000), 1),
         data_seed=read.integer("data_seed", raw.get("data_seed", 0)),
         firl_pace=_firl_pace(read, raw.get("firl_pace", "authors")),
+        act_with=_act_with(read, raw.get("act_with", "trained")),
         sac=_sac_overrides(read, raw.get("sac", {})),
     )
     for i, grid in enumerate(grids):  # every trial's last evaluation is at its last step (`final` ends there)
@@ -245,6 +252,15 @@ def load_protocol(path: str | Path) -> Protocol:
     name = read.string("name", raw["name"]) if "name" in raw else path.stem
     reps = read.integer("bootstrap_reps", raw.get("bootstrap_reps", BOOTSTRAP_REPS), 100)
     return Protocol(path=path, name=name, grids=tuple(grids), settings=settings, data=tuple(data), bootstrap_reps=reps)
+
+
+def _act_with(read: _Reader, value) -> str:
+    from ilflow_hub.imitation.config import ACTORS
+
+    actor = read.string("act_with", value)
+    if actor not in ACTORS:
+        raise read.fail("act_with", f"unknown actor {actor!r}; choose from {', '.join(ACTORS)}")
+    return actor
 
 
 def _firl_pace(read: _Reader, value) -> str:

@@ -250,7 +250,7 @@ def run_trial(trial: Trial, settings: Settings, out: str | Path, cell: dict | No
             # a resume keeps the run's pinned reward (found relative to it: the bench may have moved)
             reward = None if resume else _pinned((cell or {}).get("reward")) or cell_reward(trial.data, out)
             train_policy(reward, trial.env, trial.steps, root, form=trial.method,
-                         record_every=settings.record_every, config=sac,
+                         record_every=settings.record_every, config=sac, act_with=None if resume else settings.act_with,
                          gamma=default_gamma(trial.method) if sac is not None else None, **common)
         return trial_record(trial, out)
 

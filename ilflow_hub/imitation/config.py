@@ -24,6 +24,12 @@ ACTOR_EMA = (1e-3, 1e-4)
 # What a run may act with at evaluation and save as policy/ and best/: the trained actor, or one
 # of the averages above (``policy train --act-with``)
 ACTORS = ("trained", *(f"ema-{rate:g}" for rate in ACTOR_EMA))
+# New runs act with the slow average: over table1-cpu's six contrast runs (Hopper-v5, Walker2d-v5,
+# 3 seeds each) the trained actor fell in at least half of an evaluation's episodes after it had
+# learned to move in four runs, once inside the final window (Hopper-v5 seed 0: final 0.66, best
+# 0.90); the average at 1e-4 never did, and ends level with it or higher (final 0.88 there;
+# research/steadiness.md §10). A run whose SAC config tracks no such average acts with the trained one.
+DEFAULT_ACT_WITH = "ema-0.0001"
 
 
 def actor_rate(act_with: str) -> float | None:
@@ -74,8 +80,9 @@ class PolicyRunConfig:
             ``contrast``, 1 (the paper's undiscounted objective) for ``paper``; a given
             ``sac`` keeps its own; the horizon still ends every bootstrap).
         act_with: the actor evaluations score and ``policy/`` and ``best/`` hold (:data:`ACTORS`):
-            ``trained`` (new runs' default) or an average of its weights, ``ema-0.001`` or
-            ``ema-0.0001`` (``best/`` is then selected by the average's learned return); the
+            an average of its weights, ``ema-0.0001`` (new runs' default, :data:`DEFAULT_ACT_WITH`)
+            or ``ema-0.001``, or the ``trained`` actor itself (the default where the SAC config
+            tracks no average); ``best/`` is selected by that actor's learned return, and the
             others are still evaluated beside it. A resume keeps the run's.
         device: where to train: ``auto`` (CUDA when available), ``cpu`` or ``cuda[:N]``
             (:func:`~ilflow_hub.devices.resolve_device`), resolved here to the device's name.

@@ -24,7 +24,7 @@ import numpy as np
 from ilflow_hub import __version__
 from ilflow_hub.atomic import atomic_write_text, refuse_overlap
 from ilflow_hub.errors import IlflowError
-from ilflow_hub.imitation.config import ACTOR_EMA, PolicyRunConfig, actor_rate, warmup_steps
+from ilflow_hub.imitation.config import ACTOR_EMA, DEFAULT_ACT_WITH, PolicyRunConfig, actor_rate, warmup_steps
 from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, random_returns
 from ilflow_hub.imitation.run import PolicyRun, RewardPin, RunFiles, RunSetup, load_run
 from ilflow_hub.reward.model import load_reward
@@ -199,8 +199,9 @@ def _new_run(config: PolicyRunConfig) -> PolicyRun:
               "its ratio is two flows' extrapolations, which can pay them (research/steadiness.md); retrain it with "
               "`ilflow reward train`", file=sys.stderr)
     sac, steps = config.sac, config.steps
-    rate = actor_rate(config.act_with or "trained")
     tracked = ACTOR_EMA if sac is None else sac.actor_ema
+    act_with = config.act_with or (DEFAULT_ACT_WITH if actor_rate(DEFAULT_ACT_WITH) in tracked else "trained")
+    rate = actor_rate(act_with)
     if rate is not None and rate not in tracked:
         raise IlflowError(f"--act-with {config.act_with}: this run tracks no average at rate {rate:g} (the given SAC "
                           f"config averages at {list(tracked)}); add it to its actor_ema, or act with trained")
@@ -228,7 +229,7 @@ def _new_run(config: PolicyRunConfig) -> PolicyRun:
         # how the replay buffer is labelled (runs before this key ignored the cap; see RewardShaping.reward)
         training_reward={"function": "RewardShaping.reward", "cap": True},
         device=config.device,
-        act_with=config.act_with or "trained",
+        act_with=act_with,
         random={},
     )
     setup = RunSetup(None, run, model)

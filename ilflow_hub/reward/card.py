@@ -230,16 +230,21 @@ def _shaping_lines(model) -> list[str]:
             "under `shaping`.", ""]
 
 
+ACTS_WITH = "policy/ and best/: the actor's slow average (--act-with ema-0.0001, the default)"
+
+
 def _use_commands(env_id: str, hub_ref: str | None) -> list[str]:
     """The card's shell block: policy training on this reward, run from the card's folder
     (on disk) or anywhere (pushed: pull, then train against the Hub id, pinned to its commit)."""
     steps = POLICY_STEPS.get(env_id, 100_000)
     if hub_ref is None:
         return ["# in this reward's folder; from elsewhere give --reward its path or Hub id (user/name[@revision])",
-                f"ilflow policy train --reward . --env {env_id} --steps {steps} --out ../{env_id}-policy"]
+                f"ilflow policy train --reward . --env {env_id} --steps {steps} --out ../{env_id}-policy  "
+                f"# {ACTS_WITH}"]
     return [f"ilflow reward pull {hub_ref} --local-dir {pulled_name(hub_ref)}  # nothing pickled; "
             "pinned to the commit it resolved",
-            f"ilflow policy train --reward {hub_ref} --env {env_id} --steps {steps} --out {env_id}-policy"]
+            f"ilflow policy train --reward {hub_ref} --env {env_id} --steps {steps} --out {env_id}-policy  "
+            f"# {ACTS_WITH}"]
 
 
 def write_card(directory: str | Path, model) -> Path:
