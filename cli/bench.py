@@ -98,6 +98,20 @@ def _tell(event: dict) -> None:
 
 
 @app.command("run")
+def _stoppable() -> None:
+    """Stop the bench as Ctrl-C does (Ray shut down, trials resumable) on SIGTERM, and on SIGINT
+    also when the shell started it in the background (``nohup ilflow bench … &`` ignores SIGINT,
+    so ``kill -INT`` did nothing)."""
+    import signal
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def run(
     protocol: Annotated[Path, typer.Argument(help="The protocol: a TOML file (see benchmarks/protocols/).")],
     out: Annotated[Path, typer.Option("--out", help="The bench directory: new, or this protocol's from an earlier "
@@ -136,6 +150,7 @@ def run(
     from ilflow_hub.bench import load_protocol, run_bench
     from ilflow_hub.errors import IlflowError
 
+    _stoppable()
     progress = _Progress()
     try:
         summary = run_bench(load_protocol(protocol), out, workers=workers, address=address,

@@ -199,3 +199,16 @@ def test_each_command_run_in_one_process_prints_its_own_json_error(monkeypatch, 
             main()
         out = capsys.readouterr().out
         assert done.value.code == 1 and "no/such/dir" in json.loads(out)["error"]
+
+
+def test_a_bench_started_in_the_background_stops_on_sigint_and_sigterm():
+    """A shell starts `nohup ilflow bench … &` with SIGINT ignored: kill -INT did nothing, and
+    SIGTERM ended it without shutting Ray down. Both now stop it as Ctrl-C does."""
+    import subprocess
+
+    code = ("import signal; signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
+            "from ilflow_hub.cli.bench import _stoppable\n_stoppable()\n"
+            "print(signal.getsignal(signal.SIGINT) is signal.default_int_handler)\n"
+            "try:\n    signal.raise_signal(signal.SIGTERM)\nexcept KeyboardInterrupt:\n    print('interrupted')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.split() == ["True", "interrupted"], out.stderr
