@@ -97,7 +97,6 @@ def _tell(event: dict) -> None:
          f"{_duration(r['wall_s'])} {count}")
 
 
-@app.command("run")
 def _stoppable() -> None:
     """Stop the bench as Ctrl-C does (Ray shut down, trials resumable) on SIGTERM, and on SIGINT
     also when the shell started it in the background (``nohup ilflow bench … &`` ignores SIGINT,
@@ -112,6 +111,7 @@ def _stoppable() -> None:
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
+@app.command("run")
 def run(
     protocol: Annotated[Path, typer.Argument(help="The protocol: a TOML file (see benchmarks/protocols/).")],
     out: Annotated[Path, typer.Option("--out", help="The bench directory: new, or this protocol's from an earlier "

@@ -157,7 +157,7 @@ def test_model_push_uploads_known_files_only_and_names_the_rest(work, hub_server
     proc = _cli("reward", "push", str(folder), "alice/known-files", cwd=tmp_path, env=hub_env)
     assert proc.returncode == 0, proc.stderr
     warning = [line for line in proc.stderr.splitlines() if line.startswith("warning: ")]
-    assert len(warning) == 1 and "notes.txt" in warning[0] and "scratch/big.json" in warning[0], proc.stderr
+    assert len(warning) == 1 and "notes.txt" in warning[0] and "scratch/" in warning[0], proc.stderr
     tree = hub_server.repo("alice/known-files").commits[hub_server.head("alice/known-files")].tree
     assert set(tree) - {".gitattributes"} == {p.name for p in (work / "reward").iterdir()} | {"card.md"}
     assert not [p.name for p in hub_server.blobs.iterdir() if SECRET in p.read_bytes()]

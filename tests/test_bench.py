@@ -170,12 +170,13 @@ def test_smoke_protocol_runs_end_to_end_on_local_ray(smoke):
         assert t["final"]["normalized"] == pytest.approx(np.mean([p["normalized"] for p in t["curve"]]))
         assert t["best"]["by"] == ("env return" if t["method"] == "sac-env" else "learned return")
     groups = report["aggregates"]["per_env"]
-    assert {(g["method"], g["demos"]) for g in groups} == {("contrast", 3), ("sac-env", None)}
+    assert {(g["method"], g["demos"]) for g in groups} == {("contrast", 3), ("sac-env", None),
+                                                           ("contrast (ema-0.001)", 3), ("contrast (ema-0.0001)", 3)}
     for g in groups:
         lo, hi = g["final"]["iqm_ci"]
         assert g["seeds"] == [0, 1] and lo <= g["final"]["iqm"] <= hi
     # contrast's probability of improvement over sac-env, over the one env, with its CI
-    [poi] = report["aggregates"]["improvement"]
+    [poi] = [p for p in report["aggregates"]["improvement"] if p["y"] == "sac-env"]
     assert (poi["x"], poi["x_demos"], poi["y"], poi["y_demos"], poi["envs"], poi["runs"]) == \
         ("contrast", 3, "sac-env", None, ["Pendulum-v1"], [2, 2])
     for which in ("final", "best"):
