@@ -31,7 +31,9 @@ def section() -> str:
              "return, IQM over seeds with 95% stratified-bootstrap CIs. `final`: the mean of the last 3 "
              "evaluations; `best`: the policy `best/` selected by the learned return (the latest for `bco`, which "
              "learns no reward; for `sac-env`, a standard SAC on the env reward with the same preset and budget, "
-             "picked by env return and scored on other seeds). One seed has no CI. The paper's column is its "
+             "picked by env return and scored on other seeds). One seed has no CI. IL-flOw's rows are the trained "
+             "actor; `policy train` acts with its slow average by default, whose rows (`contrast (ema-0.0001)`) "
+             "are in bench.md. The paper's column is its "
              "return over its own expert's. Per trial and more: "
              "[`bench.md`](benchmarks/results/table1-cpu/bench.md).", "",
              *headline(report), END]
