@@ -86,6 +86,20 @@ def tensorboard_available() -> bool:
     return importlib.util.find_spec("tensorboard") is not None
 
 
+def relative_to_run(folder: str | os.PathLike, run_root: str | os.PathLike) -> str:
+    """``folder`` (an input a run reads: its reward, its demos) as a path relative to the run, so
+    that a run moved or copied together with it (a bench directory) finds it where it moved."""
+    return os.path.relpath(Path(folder).resolve(), Path(run_root).resolve())
+
+
+def found_from_run(path: str | None, ref: str, run_root: str | os.PathLike) -> str:
+    """What a run loads an input from: ``path`` (:func:`relative_to_run`) where it was recorded and
+    is there, else ``ref`` as given (a Hub id, or a path from the working directory)."""
+    if path is not None and (Path(run_root) / path).is_dir():
+        return str(Path(run_root) / path)
+    return ref
+
+
 class RunLock:
     """An exclusive, non-blocking lock on a run directory (``DIR/.lock``, flock).
 

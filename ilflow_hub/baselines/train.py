@@ -20,7 +20,6 @@ continues as an uninterrupted one.
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -32,7 +31,7 @@ from ilflow_hub.atomic import atomic_write_text, refuse_overlap
 from ilflow_hub.demos.dataset import states_sha256
 from ilflow_hub.errors import IlflowError
 from ilflow_hub.imitation.config import warmup_steps
-from ilflow_hub.runlog import RunDir, read_metrics
+from ilflow_hub.runlog import RunDir, found_from_run, read_metrics, relative_to_run
 from ilflow_hub.runloop import RunLoop, best_logged
 
 BASELINE_RUN_FORMAT = "ilflow-baseline-run"
@@ -48,14 +47,12 @@ def _relative_path(demos_ref, commit: str | None, run_root: Path) -> dict:
     them where they moved with it); {} for Hub demos."""
     if commit is not None or not Path(demos_ref).exists():
         return {}
-    return {"path": os.path.relpath(Path(demos_ref).resolve(), Path(run_root).resolve())}
+    return {"path": relative_to_run(demos_ref, run_root)}
 
 
 def _demos_source(pin: dict, run_root: Path) -> str:
     """What a resume loads: the demos at their recorded place relative to the run, if there, else ``ref``."""
-    if pin.get("path") is not None and (Path(run_root) / pin["path"]).is_dir():
-        return str(Path(run_root) / pin["path"])
-    return pin["ref"]
+    return found_from_run(pin.get("path"), pin["ref"], run_root)
 
 
 def learner_type(method: str):

@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from ilflow_hub.atomic import atomic_write_bytes
-from ilflow_hub.bench.stats import BOOTSTRAP_REPS, by_env, curve_estimates, performance_profile, score_matrix
+from ilflow_hub.bench.stats import BOOTSTRAP_REPS, by_env, curve_estimates, performance_profile, runs_per_env, \
+    score_matrix
 
 PLOTS = {"IQM per env and method": "iqm.png", "performance profile": "profile.png",
          "learning curves": "curves.png"}
@@ -90,7 +91,7 @@ def _profile_plot(groups: dict[tuple, list[dict]], labels, colors, path: Path, r
     resamples a ``(runs, envs)`` matrix); False, and nothing drawn, where no method has."""
     plt = _pyplot()
     scores = {key: {which: score_matrix(env_runs, sorted(env_runs), which) for which in WHICH}
-              for key, env_runs in by_env(groups).items() if len({len(rs) for rs in env_runs.values()}) == 1}
+              for key, env_runs in by_env(groups).items() if runs_per_env(env_runs, sorted(env_runs)) is not None}
     if not scores:
         return False
     every = np.concatenate([s[w].ravel() for s in scores.values() for w in WHICH])

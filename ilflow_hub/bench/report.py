@@ -169,9 +169,12 @@ def _averaged_actors(evals: list[dict], norm: dict) -> list[dict]:
     return out
 
 
+AVERAGED = " (ema-"  # what an averaged actor's row name adds to its method's
+
+
 def averaged_method(method: str, rate: float) -> str:
     """The row name of ``method``'s runs acting with their actor averaged at Polyak rate ``rate``."""
-    return f"{method} (ema-{rate:g})"
+    return f"{method}{AVERAGED}{rate:g})"
 
 
 def acting_with_averages(records: list[dict]) -> list[dict]:
@@ -294,8 +297,8 @@ def _methods(records: list[dict]) -> list[str]:
                 "time-to-horizon feature and no h-action. It is not the finite-horizon learner the IL-flOw rows "
                 "use: it is a standard SAC on the true reward at the same budget, warm-up and evaluation seeds, not "
                 "that learner's on the true reward, and not a ceiling: at 300k steps a standard SAC is still far from "
-                "the expert, and its seeds spread wide (research/baselines.md). Its `best` is picked by env return (an oracle's choice) and scored on "
-                "evaluation seeds it was not picked on (bench.json: `best.held_out`; its score when picked: "
+                "the expert, and its seeds spread wide (research/baselines.md). Its `best` is picked by env return "
+                "(an oracle's choice) and scored on evaluation seeds it was not picked on (bench.json: `best.held_out`; its score when picked: "
                 "`best.at_selection`).")
         elif method == "bco":
             lines.append(
@@ -337,7 +340,7 @@ def headline(report: dict) -> list[str]:
     lines = ["| env | method | demos | steps | seeds | final IQM [95% CI] | best IQM [95% CI] | final / sac-env | "
              "paper, Table 1 (1M steps) |", "|---|---|---|---|---|---|---|---|---|"]
     for g in report["aggregates"]["per_env"]:
-        if g["method"].endswith(")") and " (ema-" in g["method"]:
+        if AVERAGED in g["method"]:
             continue  # the averaged actors' rows stay in bench.md
         ratio = ratios[(g["env"], g["method"], g["demos"], g["steps"], g["preset"])]
         row = paper.OURS_TO_PAPER.get(g["method"])
@@ -529,8 +532,8 @@ def write_report(name: str, trials: list[Trial], out: str | Path, failed: list[d
     report = {"format": "ilflow-bench-report", "format_version": 1, "name": name,
               "bootstrap": {"reps": reps, "seed": BOOTSTRAP_SEED, "confidence": 0.95},
               "trials": records, "failed": failed, "unfinished": unfinished, "in_progress": in_progress,
-              "aggregates": aggregate(records + acting_with_averages(records), reps)}
-    report["plots"] = write_plots(report["aggregates"], group_runs(records + acting_with_averages(records)), out, reps)
+              "aggregates": aggregate(scored := records + acting_with_averages(records), reps)}
+    report["plots"] = write_plots(report["aggregates"], group_runs(scored), out, reps)
     atomic_write_text(out / "bench.json", json.dumps(report, indent=2) + "\n")
     atomic_write_text(out / "bench.md", markdown(name, report))
     return report

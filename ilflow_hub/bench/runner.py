@@ -467,7 +467,7 @@ def _run_on_ray(todo: list[Trial], settings: Settings, out: Path, *, workers: in
         pending: dict = {}
 
         first = {t.id: checkpoint_step(t.root(out)) for t in todo}  # where each resumes: 0, or its checkpoint
-        trained_done = [0]  # env steps the trials that ended (finished or failed) trained in this session
+        trained_done = 0  # env steps the trials that ended (finished or failed) trained in this session
 
         def submit() -> None:
             while queue and len(pending) < slots:
@@ -477,7 +477,7 @@ def _run_on_ray(todo: list[Trial], settings: Settings, out: Path, *, workers: in
         def steps_eta(elapsed: float) -> dict:
             """The running trials' steps, and an ETA from the env steps trained in this session."""
             now = {t.id: min(latest_step(t.root(out)), t.steps) for t in pending.values()}
-            trained = sum(max(0, now[t.id] - first[t.id]) for t in pending.values()) + trained_done[0]
+            trained = sum(max(0, now[t.id] - first[t.id]) for t in pending.values()) + trained_done
             left = sum(t.steps - now[t.id] for t in pending.values()) + sum(t.steps - first[t.id] for t in queue)
             return {"running": [{"label": t.label(), "step": now[t.id], "steps": t.steps} for t in pending.values()],
                     "eta_s": elapsed / trained * left if trained > 0 else None}
@@ -495,10 +495,10 @@ def _run_on_ray(todo: list[Trial], settings: Settings, out: Path, *, workers: in
             finished += 1
             try:
                 record, error = ray.get(ready[0]), None
-                trained_done[0] += trial.steps - first[trial.id]
+                trained_done += trial.steps - first[trial.id]
             except Exception as e:  # the trial, its retry, or its data cell failed
                 record, error = None, e
-                trained_done[0] += max(0, min(latest_step(trial.root(out)), trial.steps) - first[trial.id])
+                trained_done += max(0, min(latest_step(trial.root(out)), trial.steps) - first[trial.id])
             submit()
             eta = steps_eta(elapsed)["eta_s"]
             progress = {"done": finished, "total": len(todo), "elapsed_s": elapsed,

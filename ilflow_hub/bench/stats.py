@@ -41,22 +41,24 @@ def by_env(groups: dict[tuple, list[dict]]) -> dict[tuple, dict[str, list[dict]]
 MIN_RUNS = 2  # an aggregate over envs, or a probability of improvement, needs this many runs per env and side
 
 
-def balanced(env_runs: dict[str, list[dict]], envs: list[str]) -> int | None:
-    """The runs per env of ``env_runs`` (env → records) over ``envs`` if every env has as many and
-    at least :data:`MIN_RUNS`; None otherwise (rliable's matrices take one count per task, and
-    cutting an env's runs to another's would drop seeds from the estimate)."""
+def runs_per_env(env_runs: dict[str, list[dict]], envs: list[str]) -> int | None:
+    """How many runs each env of ``envs`` has in ``env_runs`` (env → records), if every one has as
+    many; None otherwise (rliable's matrices take one count per task, and cutting an env's runs to
+    another's would drop seeds from the estimate)."""
     counts = {len(env_runs[e]) for e in envs}
-    if len(counts) != 1:
-        return None
-    runs = counts.pop()
-    return runs if runs >= MIN_RUNS else None
+    return counts.pop() if len(counts) == 1 else None
+
+
+def balanced(env_runs: dict[str, list[dict]], envs: list[str]) -> int | None:
+    """:func:`runs_per_env` where it is at least :data:`MIN_RUNS`, else None."""
+    runs = runs_per_env(env_runs, envs)
+    return runs if runs is not None and runs >= MIN_RUNS else None
 
 
 def score_matrix(env_runs: dict[str, list[dict]], envs: list[str], which: str) -> np.ndarray:
     """``(runs, envs)`` normalized ``which`` (``final`` or ``best``) scores of ``env_runs`` (env →
-    records); every env must have as many runs (:func:`balanced`)."""
-    counts = {len(env_runs[e]) for e in envs}
-    if len(counts) != 1:
+    records); every env must have as many runs (:func:`runs_per_env`)."""
+    if runs_per_env(env_runs, envs) is None:
         raise ValueError(f"unequal runs per env: {({e: len(env_runs[e]) for e in envs})}")
     return np.array([[r[which]["normalized"] for r in rs] for rs in (env_runs[e] for e in envs)]).T
 

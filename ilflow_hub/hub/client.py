@@ -203,18 +203,22 @@ def write_pull_record(root: Path, repo_id: str, revision: str | None, commit: st
     atomic_write_text(root / PULL_RECORD, json.dumps({"repo_id": repo_id, "revision": revision, "commit": commit}))
 
 
+def looks_like_commit(revision: str) -> bool:
+    """Whether ``revision`` reads as a (short or full) commit id: 7 to 40 lowercase hex digits."""
+    return 7 <= len(revision) <= 40 and all(c in "0123456789abcdef" for c in revision)
+
+
 def earlier_pull(root: Path, repo_id: str, revision: str, *, what: str) -> str:
     """The commit an earlier pull of ``repo_id@revision`` left whole in the local dir ``root``, for
     a pull that cannot reach the Hub; a one-line error if ``root`` holds another repo or
     revision, or files of several commits (a pull that was interrupted)."""
     import json
 
-    where = f"{root}"
     commits = {_record_commit(r) for r in _records(root).values()}
     if not commits:
         raise not_cached(what)
     if len(commits) != 1 or None in commits:
-        raise HubError(f"{where}: holds files of several commits (an interrupted pull of {what}); pull it again online")
+        raise HubError(f"{root}: holds files of several commits (an interrupted pull of {what}); pull it again online")
     [commit] = commits
     try:
         pulled = json.loads((root / PULL_RECORD).read_text())
@@ -222,14 +226,13 @@ def earlier_pull(root: Path, repo_id: str, revision: str, *, what: str) -> str:
     except (OSError, ValueError, KeyError, TypeError):
         held = None  # a folder pulled before ilflow kept this record: its files say the commit only
     if held is not None and (held[0] != repo_id or held[2] != commit):
-        raise HubError(f"{where}: holds {held[0]}@{held[2][:12]}, not {what}; pull it once online")
-    is_commit = len(revision) >= 7 and all(c in "0123456789abcdef" for c in revision)
-    if is_commit:
+        raise HubError(f"{root}: holds {held[0]}@{held[2][:12]}, not {what}; pull it once online")
+    if looks_like_commit(revision):
         if not commit.startswith(revision):
-            raise HubError(f"{where}: holds commit {commit[:12]}, not {revision}; pull {what} once online")
+            raise HubError(f"{root}: holds commit {commit[:12]}, not {revision}; pull {what} once online")
     elif held is None or held[1] != revision:
         got = "an unrecorded revision" if held is None else f"revision {held[1]!r}"
-        raise HubError(f"{where}: holds {got} ({commit[:12]}), not {revision!r}; pull {what} once online")
+        raise HubError(f"{root}: holds {got} ({commit[:12]}), not {revision!r}; pull {what} once online")
     return commit
 
 
@@ -270,14 +273,14 @@ def _remove_empty_parents(folder: Path, stop: Path) -> None:
 def check_file_names(what: str, names: list[str]) -> None:
     """Refuse a repo (``what``: "Hub model user/name") whose file names leave its folder or that
     holds pickle-capable files, from its file list, before anything is downloaded."""
-    from ilflow_hub.pickles import PICKLE_SUFFIXES
+    from ilflow_hub.pickles import is_pickle_capable
 
     unsafe = [n for n in names if n.startswith("/") or "\\" in n or ":" in n
               or any(part in ("", ".", "..") for part in n.split("/"))]
     if unsafe:
         raise IlflowError(f"{what}: refusing a repo whose file names leave its folder "
                           f"({', '.join(map(repr, unsafe[:3]))})")
-    pickles = sorted(n for n in names if n.lower().endswith(PICKLE_SUFFIXES))
+    pickles = sorted(filter(is_pickle_capable, names))
     if pickles:
         raise IlflowError(f"{what}: refusing a repo with pickle-capable files ({', '.join(pickles)}); "
                           "ilflow loads safetensors only")
@@ -288,7 +291,7 @@ def check_push_branch(api, repo_id: str, revision: str | None, *, repo_type: str
     same name beside it leaves ``@NAME`` ambiguous: git reads the tag) or what reads as a commit id."""
     if revision in (None, "main"):
         return
-    if 7 <= len(revision) <= 40 and all(c in "0123456789abcdef" for c in revision):
+    if looks_like_commit(revision):
         raise IlflowError(f"--revision {revision}: reads as a commit id; name a branch to push to")
     tags = {t.name for t in api.list_repo_refs(repo_id, repo_type=repo_type).tags}
     if revision in tags:

@@ -174,9 +174,9 @@ def push_dataset(root: str | os.PathLike, repo_id: str, *, private: bool = False
         raise IlflowError(f"{root}: not a LeRobot dataset (no meta/info.json)")
     require_hub_id(repo_id)
     shared = [f for f in check_tree(root, what="dataset", within=DATASET_PARTS) if f.split("/")[0] in DATASET_PARTS]
-    from ilflow_hub.pickles import PICKLE_SUFFIXES
+    from ilflow_hub.pickles import is_pickle_capable
 
-    pickles = sorted(f for f in shared if f.lower().endswith(PICKLE_SUFFIXES))
+    pickles = sorted(filter(is_pickle_capable, shared))
     if pickles:
         raise IlflowError(f"{root}: refusing to push pickle-capable files ({', '.join(pickles[:3])}); a pull refuses them")
     if is_offline():

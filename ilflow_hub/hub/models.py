@@ -15,14 +15,10 @@ from ilflow_hub.hub.client import (check_file_names, check_local_dir, check_pull
                                    staged_pull, write_pull_record)
 from ilflow_hub.hub.ref import Pulled, Pushed, parse_ref, require_hub_id
 from ilflow_hub.hub.upload import MODEL_FILE_PATTERNS, check_tree, known_files
-from ilflow_hub.pickles import PICKLE_SUFFIXES  # file kinds torch/pickle can run code from (one list)
+from ilflow_hub.pickles import PICKLE_SUFFIXES, is_pickle_capable  # what torch/pickle can run code from
 
 DEFAULT_ALLOW_PATTERNS = MODEL_FILE_PATTERNS
 CARD_FILE = "README.md"
-
-
-def _pickle_files(paths) -> list[str]:
-    return sorted(p for p in paths if p.lower().endswith(PICKLE_SUFFIXES))
 
 
 def pull_model(ref: str | os.PathLike, *, allow_patterns=DEFAULT_ALLOW_PATTERNS,
@@ -140,7 +136,7 @@ def push_model(
         raise IlflowError(f"{folder}: not a model folder (no such directory)")
     require_hub_id(repo_id)
     local = check_tree(folder, what="model", within=())  # a model is its top-level files
-    pickles = _pickle_files(local)
+    pickles = sorted(filter(is_pickle_capable, local))
     if pickles:
         raise IlflowError(f"{folder}: refusing to push pickle-capable files ({', '.join(pickles)}); save safetensors")
     uploaded, skipped = known_files(local)

@@ -20,7 +20,6 @@ A run directory holds::
 from __future__ import annotations
 
 import dataclasses
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,7 +27,7 @@ from ilflow_hub.errors import IlflowError
 from ilflow_hub.imitation.evaluate import EVAL_SEED, evaluate, normalized, rollout
 from ilflow_hub.reward.model import load_reward
 from ilflow_hub.reward.shaping import SHAPING_SCHEMA, RewardShaping
-from ilflow_hub.runlog import RUN_SCHEMA, RunDir, read_metrics
+from ilflow_hub.runlog import RUN_SCHEMA, RunDir, found_from_run, read_metrics, relative_to_run
 
 RECORD_EPISODES = 2
 RUN_FORMAT = "ilflow-imitation-run"
@@ -109,14 +108,12 @@ class RewardPin:
         """This pin with a local reward's folder recorded relative to ``run_dir`` (a Hub pin: itself)."""
         if self.repo_id is not None or not Path(self.ref).is_dir():
             return self
-        return dataclasses.replace(self, path=os.path.relpath(Path(self.ref).resolve(), Path(run_dir).resolve()))
+        return dataclasses.replace(self, path=relative_to_run(self.ref, run_dir))
 
     def source(self, run_dir: Path) -> str:
         """What to load: a local reward by its folder relative to ``run_dir`` where that was
         recorded and still exists, else ``ref`` as given (a Hub id, or a path from the cwd)."""
-        if self.path is not None and (Path(run_dir) / self.path).is_dir():
-            return str(Path(run_dir) / self.path)
-        return self.ref
+        return found_from_run(self.path, self.ref, run_dir)
 
 
 # run.json's keys in the order a run writes them; the fields of PolicyRun, each under its own name

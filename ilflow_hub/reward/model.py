@@ -271,8 +271,10 @@ class FlowRewardModel:
         check_tensors(model_file, header, expected, config_name=name)
         tensors = load_tensors(model_file)
         # the flows divide by these and take their logs: a zero or negative one scores NaN, silently
-        scales = sorted(k for k, v in tensors.items() if k.rsplit(".", 1)[-1].endswith(("_std", "_var"))
-                        and not bool((v > 0).all()))
+        from ilflow_hub.flow.model import STAT_NAMES
+
+        scales = sorted(k for k, v in tensors.items() if k.rsplit(".", 1)[-1] in STAT_NAMES
+                        and k.endswith(("_std", "_var")) and not bool((v > 0).all()))
         if scales:
             raise IlflowError(f"{model_file}: {', '.join(scales[:3])} must be > 0 everywhere (a scale of the "
                               "states or targets); the file is corrupt or was edited")
